@@ -1,0 +1,67 @@
+"""Sampling from a trained generator and writing clips (BVH, latents, viewer page).
+
+Latent files are JSON: ``{"z": [...], "model_latent_dim": N}`` so that a result can be edited later
+(interpolated, used in a transition, refined).
+"""
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from dcmm.features import FeatureSpec, decode_motion
+from dcmm.io.bvh import format_bvh
+from dcmm.io.files import atomic_write_text
+from dcmm.models import project_latent
+
+
+def sample_latents(n: int, latent_dim: int, seed: int) -> torch.Tensor:
+    """``n`` latents from N(0, I) projected onto the model's sphere, reproducible from ``seed``."""
+    gen = torch.Generator().manual_seed(int(seed))
+    return project_latent(torch.randn(n, latent_dim, generator=gen))
+
+
+@torch.no_grad()
+def generate(G: torch.nn.Module, z: torch.Tensor) -> np.ndarray:
+    """(B, T, D) normalised clips for latents (B, N)."""
+    return G(torch.as_tensor(z, dtype=torch.float32)).numpy()
+
+
+def save_latent(path: str | os.PathLike, z: np.ndarray, **info) -> None:
+    z = np.asarray(z, dtype=np.float64).reshape(-1)
+    atomic_write_text(path, json.dumps({"z": z.tolist(), "latent_dim": len(z), **info}, indent=1))
+
+
+def load_latent(path: str | os.PathLike, latent_dim: int | None = None) -> np.ndarray:
+    try:
+        d = json.loads(Path(path).read_text())
+        z = np.asarray(d["z"], dtype=np.float64)
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise ValueError(f"{path}: not a DCMM latent file ({e}); write one with `dcmm sample` or `dcmm keypose`") from e
+    if latent_dim is not None and z.shape != (latent_dim,):
+        raise ValueError(f"{path}: latent has {z.size} values but the model's latent space has {latent_dim}")
+    return z
+
+
+def write_clips(spec: FeatureSpec, clips: np.ndarray, out_dir: str | os.PathLike, prefix: str = "clip",
+                latents: np.ndarray | None = None, page: bool = True) -> list[Path]:
+    """Decode normalised clips ``(B, T, D)`` to BVH files in ``out_dir`` (+ latents, + viewer page)."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths, texts = [], []
+    for i, x in enumerate(clips):
+        text = format_bvh(decode_motion(spec, x))
+        p = out_dir / f"{prefix}_{i:03d}.bvh"
+        atomic_write_text(p, text)
+        paths.append(p)
+        texts.append((p.stem, text))
+        if latents is not None:
+            save_latent(out_dir / f"{prefix}_{i:03d}.latent.json", latents[i])
+    if page:
+        from dcmm.viewer import write_viewer_page
+
+        write_viewer_page(texts, out_dir / "index.html", title=f"DCMM - {out_dir.name}")
+    return paths

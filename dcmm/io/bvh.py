@@ -1,0 +1,381 @@
+"""BVH reader and writer (numpy).
+
+A BVH file is a joint hierarchy (offsets, channel lists, End Sites) followed by a table of
+channel values, one row per frame, columns in hierarchy order. We keep the table exactly as the
+file has it (`Motion.values`, degrees and file units) so that read -> write -> read is lossless;
+interpretation (rotations, positions) happens in :mod:`dcmm.kinematics` and :mod:`dcmm.features`.
+
+Notation used across the project:
+- rotation channel order "Zrotation Xrotation Yrotation" means the intrinsic order "ZXY"
+  (scipy ``Rotation.from_euler("ZXY", [z, x, y])``, uppercase = intrinsic), R = Rz @ Rx @ Ry;
+- angles are radians inside the library and degrees only at the BVH boundary;
+- quaternions are scipy's scalar-last ``(x, y, z, w)``.
+
+Every malformed input raises :class:`BVHError` naming the file, the line and the problem.
+"""
+from __future__ import annotations
+
+import io
+import os
+import re
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from dcmm.io.files import atomic_write_text, read_source_text
+
+VALID_CHANNELS = ("Xposition", "Yposition", "Zposition", "Xrotation", "Yrotation", "Zrotation")
+MAX_JOINTS = 1024  # far above any real skeleton; a guard against absurd files
+MAX_FRAMES = 10_000_000  # ~3 days at 30 fps
+
+
+class BVHError(ValueError):
+    """A BVH file could not be read. The message names the file, the line and the problem."""
+
+    def __init__(self, source: str, line: int | None, problem: str):
+        self.source, self.line, self.problem = source, line, problem
+        where = f"{source}, line {line}" if line is not None else source
+        super().__init__(f"{where}: {problem}")
+
+
+@dataclass
+class Skeleton:
+    """A joint hierarchy. Joints are in file (depth-first) order; parents come before children."""
+
+    names: list[str]
+    parents: np.ndarray  # (J,) int, -1 for a root
+    offsets: np.ndarray  # (J, 3) float64, file units
+    channels: list[tuple[str, ...]]  # per joint, in file order
+    end_sites: list[np.ndarray | None]  # per joint: End Site offset (3,) or None
+
+    @property
+    def num_joints(self) -> int:
+        return len(self.names)
+
+    @property
+    def num_channels(self) -> int:
+        return sum(len(c) for c in self.channels)
+
+    def index(self, name: str) -> int:
+        try:
+            return self.names.index(name)
+        except ValueError:
+            raise KeyError(f"no joint named {name!r}; joints are {self.names}") from None
+
+    def channel_offsets(self) -> np.ndarray:
+        """(J + 1,) start column of each joint's channels in the frame table."""
+        return np.concatenate([[0], np.cumsum([len(c) for c in self.channels])]).astype(int)
+
+    def rotation_order(self, j: int) -> str | None:
+        """Intrinsic Euler order of joint j ("ZXY"), or None if it has no rotation channels."""
+        order = "".join(c[0] for c in self.channels[j] if c.endswith("rotation"))
+        return order or None
+
+    def layout_signature(self) -> tuple:
+        """What two skeletons must share to be used together: names, parents, channels."""
+        return (tuple(self.names), tuple(int(p) for p in self.parents), tuple(self.channels))
+
+    def to_dict(self) -> dict:
+        return {
+            "names": list(self.names),
+            "parents": [int(p) for p in self.parents],
+            "offsets": self.offsets.tolist(),
+            "channels": [list(c) for c in self.channels],
+            "end_sites": [None if e is None else list(map(float, e)) for e in self.end_sites],
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "Skeleton":
+        return cls(
+            names=list(d["names"]),
+            parents=np.asarray(d["parents"], dtype=int),
+            offsets=np.asarray(d["offsets"], dtype=np.float64).reshape(-1, 3),
+            channels=[tuple(c) for c in d["channels"]],
+            end_sites=[None if e is None else np.asarray(e, dtype=np.float64) for e in d["end_sites"]],
+        )
+
+
+@dataclass
+class Motion:
+    """A skeleton plus its frame table (F, C) in file order and units (degrees)."""
+
+    skeleton: Skeleton
+    frame_time: float  # seconds per frame
+    values: np.ndarray  # (F, C) float64
+    source: str = field(default="<memory>")
+
+    @property
+    def num_frames(self) -> int:
+        return int(self.values.shape[0])
+
+    @property
+    def fps(self) -> float:
+        return 1.0 / self.frame_time
+
+    def joint_channels(self, j: int) -> np.ndarray:
+        """(F, len(channels[j])) values of joint j."""
+        off = self.skeleton.channel_offsets()
+        return self.values[:, off[j] : off[j + 1]]
+
+
+# --------------------------------------------------------------------------------------------
+# Reading
+
+
+def read_bvh(path: str | os.PathLike) -> Motion:
+    """Read a BVH file, or a zip member written as ``archive.zip::member``."""
+    name = str(path)
+    try:
+        text = read_source_text(name)
+    except (OSError, KeyError) as e:
+        raise BVHError(name, None, f"cannot read file ({e})") from e
+    return parse_bvh(text, name)
+
+
+def parse_bvh(text: str, source: str = "<string>") -> Motion:
+    """Parse BVH text. ``source`` names the file in error messages."""
+    lines = text.splitlines()
+    motion_at = _find_motion_line(lines, source)
+    skeleton = _parse_hierarchy(lines[:motion_at], source)
+    frame_time, values = _parse_motion(lines, motion_at, skeleton.num_channels, source)
+    return Motion(skeleton=skeleton, frame_time=frame_time, values=values, source=source)
+
+
+def _find_motion_line(lines: list[str], source: str) -> int:
+    for i, line in enumerate(lines):
+        if line.strip() == "MOTION":
+            return i
+    raise BVHError(source, len(lines), "no MOTION section (file truncated?)")
+
+
+class _Tokens:
+    """Whitespace tokens of the hierarchy, each with its 1-based line number."""
+
+    def __init__(self, lines: list[str], source: str):
+        self.source = source
+        self.items = [(tok, n + 1) for n, line in enumerate(lines) for tok in line.split()]
+        self.pos = 0
+
+    def line(self) -> int:
+        if self.pos < len(self.items):
+            return self.items[self.pos][1]
+        return self.items[-1][1] if self.items else 1
+
+    def error(self, problem: str) -> BVHError:
+        return BVHError(self.source, self.line(), problem)
+
+    def peek(self) -> str | None:
+        return self.items[self.pos][0] if self.pos < len(self.items) else None
+
+    def next(self, what: str) -> str:
+        if self.pos >= len(self.items):
+            raise self.error(f"unexpected end of hierarchy, expected {what}")
+        tok = self.items[self.pos][0]
+        self.pos += 1
+        return tok
+
+    def expect(self, word: str) -> None:
+        tok = self.next(repr(word))
+        if tok != word:
+            self.pos -= 1
+            raise self.error(f"expected {word!r}, found {tok!r}")
+
+    def number(self, what: str) -> float:
+        tok = self.next(what)
+        try:
+            value = float(tok)
+        except ValueError:
+            self.pos -= 1
+            raise self.error(f"{what}: {tok!r} is not a number") from None
+        if not np.isfinite(value):
+            self.pos -= 1
+            raise self.error(f"{what}: {tok!r} is not a finite number")
+        return value
+
+
+def _parse_hierarchy(lines: list[str], source: str) -> Skeleton:
+    toks = _Tokens(lines, source)
+    toks.expect("HIERARCHY")
+    sk = Skeleton(names=[], parents=np.zeros(0, int), offsets=np.zeros((0, 3)), channels=[], end_sites=[])
+    parents: list[int] = []
+    offsets: list[list[float]] = []
+    if toks.peek() != "ROOT":
+        raise toks.error(f"expected 'ROOT', found {toks.peek()!r}")
+    while toks.peek() == "ROOT":
+        toks.next("ROOT")
+        _parse_joint(toks, sk, parents, offsets, parent=-1)
+    if toks.peek() is not None:
+        raise toks.error(f"unexpected {toks.peek()!r} after the hierarchy (unbalanced braces?)")
+    sk.parents = np.asarray(parents, dtype=int)
+    sk.offsets = np.asarray(offsets, dtype=np.float64).reshape(-1, 3)
+    return sk
+
+
+def _parse_offset(toks: _Tokens) -> list[float]:
+    toks.expect("OFFSET")
+    return [toks.number("OFFSET value") for _ in range(3)]
+
+
+def _parse_joint(toks: _Tokens, sk: Skeleton, parents: list, offsets: list, parent: int) -> None:
+    """Parse one ``NAME { OFFSET .. CHANNELS .. children }`` block (iteratively over depth)."""
+    # An explicit stack keeps deep (malicious) nesting from hitting Python's recursion limit.
+    stack = [parent]
+    pending_name = True
+    while stack:
+        if pending_name:
+            name = toks.next("joint name")
+            if name in ("{", "}"):
+                toks.pos -= 1
+                raise toks.error("missing joint name")
+            if name in sk.names:
+                raise toks.error(f"duplicate joint name {name!r}")
+            if len(sk.names) >= MAX_JOINTS:
+                raise toks.error(f"more than {MAX_JOINTS} joints: not a plausible skeleton")
+            toks.expect("{")
+            offset = _parse_offset(toks)
+            toks.expect("CHANNELS")
+            count_tok = toks.next("channel count")
+            if not count_tok.isdigit() or not 0 <= int(count_tok) <= 6:
+                toks.pos -= 1
+                raise toks.error(f"channel count must be 0-6, found {count_tok!r}")
+            chans = tuple(toks.next("channel name") for _ in range(int(count_tok)))
+            for c in chans:
+                if c not in VALID_CHANNELS:
+                    raise toks.error(f"unknown channel {c!r} for joint {name!r}")
+            if len(set(chans)) != len(chans):
+                raise toks.error(f"repeated channel in joint {name!r}")
+            sk.names.append(name)
+            parents.append(stack[-1])
+            offsets.append(offset)
+            sk.channels.append(chans)
+            sk.end_sites.append(None)
+            stack.append(len(sk.names) - 1)
+            pending_name = False
+        tok = toks.next("'JOINT', 'End Site' or '}'")
+        if tok == "JOINT":
+            pending_name = True
+        elif tok == "End":
+            toks.expect("Site")
+            toks.expect("{")
+            sk.end_sites[stack[-1]] = np.asarray(_parse_offset(toks))
+            toks.expect("}")
+        elif tok == "}":
+            stack.pop()
+            if len(stack) == 1:  # closed the block of the joint this call started
+                return
+        else:
+            toks.pos -= 1
+            raise toks.error(f"expected 'JOINT', 'End Site' or '}}', found {tok!r}")
+    raise toks.error("unbalanced braces")  # pragma: no cover - loop exits via return
+
+
+def _header_value(lines: list[str], i: int, key: str, source: str) -> str:
+    if i >= len(lines):
+        raise BVHError(source, i + 1, f"missing '{key}' line (file truncated?)")
+    line = lines[i].strip()
+    if not line.startswith(key):
+        raise BVHError(source, i + 1, f"expected '{key}', found {line[:40]!r}")
+    return line[len(key) :].strip()
+
+
+_ROW_RE = re.compile(r"row (\d+)")
+
+
+def _parse_motion(lines: list[str], motion_at: int, num_channels: int, source: str):
+    i = motion_at + 1
+    frames_tok = _header_value(lines, i, "Frames:", source)
+    if not frames_tok.isdigit():
+        raise BVHError(source, i + 1, f"frame count {frames_tok!r} is not a non-negative integer")
+    num_frames = int(frames_tok)
+    if num_frames > MAX_FRAMES:
+        raise BVHError(source, i + 1, f"frame count {num_frames} is absurd (> {MAX_FRAMES})")
+    ft_tok = _header_value(lines, i + 1, "Frame Time:", source)
+    try:
+        frame_time = float(ft_tok)
+    except ValueError:
+        raise BVHError(source, i + 2, f"frame time {ft_tok!r} is not a number") from None
+    if not (np.isfinite(frame_time) and frame_time > 0):
+        raise BVHError(source, i + 2, f"frame time must be positive, found {ft_tok!r}")
+    first = i + 2  # index of the first frame line
+    body = lines[first:]
+    while body and not body[-1].strip():  # trailing blank lines are harmless
+        body.pop()
+    if len(body) != num_frames:
+        problem = "fewer" if len(body) < num_frames else "more"
+        raise BVHError(source, first + min(len(body), num_frames) + 1,
+                       f"header says {num_frames} frames but the file has {problem} ({len(body)} frame lines)")
+    if num_frames == 0:
+        return frame_time, np.zeros((0, num_channels))
+    if num_channels == 0:
+        if any(line.strip() for line in body):
+            raise BVHError(source, first + 1, "frame values given but the skeleton has no channels")
+        return frame_time, np.zeros((num_frames, 0))
+    for k, line in enumerate(body):
+        if not line.strip():
+            raise BVHError(source, first + k + 1, f"empty frame line, expected {num_channels} values")
+    try:
+        values = np.loadtxt(io.StringIO("\n".join(body)), dtype=np.float64, ndmin=2, comments=None)
+    except ValueError as e:
+        m = _ROW_RE.search(str(e))
+        line = first + int(m.group(1)) if m else None
+        raise BVHError(source, line, f"bad frame values: {e}") from None
+    if values.shape[1] != num_channels:
+        raise BVHError(source, first + 1,
+                       f"frames have {values.shape[1]} values but the hierarchy declares {num_channels} channels")
+    bad = ~np.isfinite(values)
+    if bad.any():
+        r, c = np.argwhere(bad)[0]
+        raise BVHError(source, first + int(r) + 1, f"value {c + 1} is not a finite number")
+    return frame_time, values
+
+
+# --------------------------------------------------------------------------------------------
+# Writing
+
+
+def _fmt(v: float) -> str:
+    return np.format_float_positional(float(v), trim="-", precision=9)
+
+
+def format_bvh(motion: Motion) -> str:
+    sk = motion.skeleton
+    out = ["HIERARCHY"]
+    children: list[list[int]] = [[] for _ in sk.names]
+    for j, p in enumerate(sk.parents):
+        if p >= 0:
+            children[p].append(j)
+
+    def emit(j: int, depth: int) -> None:
+        pad = "\t" * depth
+        kind = "ROOT" if sk.parents[j] < 0 else "JOINT"
+        out.append(f"{pad}{kind} {sk.names[j]}")
+        out.append(f"{pad}{{")
+        out.append(f"{pad}\tOFFSET " + " ".join(_fmt(v) for v in sk.offsets[j]))
+        out.append(f"{pad}\tCHANNELS {len(sk.channels[j])}" + "".join(f" {c}" for c in sk.channels[j]))
+        for c in children[j]:
+            emit(c, depth + 1)
+        if sk.end_sites[j] is not None:
+            out.append(f"{pad}\tEnd Site")
+            out.append(f"{pad}\t{{")
+            out.append(f"{pad}\t\tOFFSET " + " ".join(_fmt(v) for v in sk.end_sites[j]))
+            out.append(f"{pad}\t}}")
+        out.append(f"{pad}}}")
+
+    for j in range(sk.num_joints):
+        if sk.parents[j] < 0:
+            emit(j, 0)
+    out.append("MOTION")
+    out.append(f"Frames: {motion.num_frames}")
+    out.append(f"Frame Time: {motion.frame_time:.9g}")
+    buf = io.StringIO()
+    if motion.num_frames and motion.values.shape[1]:
+        # %.10g keeps 1e-6 absolute precision for values below 10^4 (degrees, cm): lossless here.
+        np.savetxt(buf, motion.values, fmt="%.10g", delimiter=" ")
+    elif motion.num_frames:
+        buf.write("\n" * motion.num_frames)
+    return "\n".join(out) + "\n" + buf.getvalue()
+
+
+def write_bvh(path: str | os.PathLike, motion: Motion) -> None:
+    """Write ``motion`` to ``path`` atomically (temporary file, then rename)."""
+    atomic_write_text(path, format_bvh(motion))

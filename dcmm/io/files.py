@@ -1,0 +1,77 @@
+"""Atomic file writes and motion-file discovery (folders, files, .zip members read in place)."""
+from __future__ import annotations
+
+import os
+import tempfile
+import zipfile
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+
+@contextmanager
+def atomic_path(path: str | os.PathLike):
+    """Yield a temporary path next to ``path``; on success rename it onto ``path``.
+
+    A crash or exception leaves any previous file at ``path`` untouched.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        yield Path(tmp)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; give the file ordinary permissions
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def atomic_write_text(path: str | os.PathLike, text: str) -> None:
+    with atomic_path(path) as tmp:
+        tmp.write_text(text, encoding="utf-8")
+
+
+def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
+    with atomic_path(path) as tmp:
+        tmp.write_bytes(data)
+
+
+def iter_bvh_sources(sources: list[str | os.PathLike]) -> Iterator[tuple[str, str]]:
+    """Yield ``(name, text)`` for every BVH in ``sources`` (files, folders, or .zip archives).
+
+    Folders are searched recursively; zip members are read without unpacking. Names are
+    ``path`` for plain files and ``archive.zip::member`` for zip members, sorted for determinism.
+    """
+    for src in sources:
+        src = Path(src)
+        if not src.exists():
+            raise FileNotFoundError(f"motion source not found: {src}")
+        if src.is_dir():
+            for p in sorted(src.rglob("*")):
+                if p.suffix.lower() == ".bvh" and p.is_file():
+                    yield str(p), p.read_text(encoding="utf-8", errors="replace")
+                elif p.suffix.lower() == ".zip" and p.is_file():
+                    yield from _iter_zip(p)
+        elif src.suffix.lower() == ".zip":
+            yield from _iter_zip(src)
+        else:
+            yield str(src), src.read_text(encoding="utf-8", errors="replace")
+
+
+def _iter_zip(archive: Path) -> Iterator[tuple[str, str]]:
+    with zipfile.ZipFile(archive) as zf:
+        for member in sorted(n for n in zf.namelist() if n.lower().endswith(".bvh")):
+            yield f"{archive}::{member}", zf.read(member).decode("utf-8", errors="replace")
+
+
+def read_source_text(name: str) -> str:
+    """Read the text behind a name produced by :func:`iter_bvh_sources` (``a.zip::member`` too)."""
+    if "::" in name:
+        archive, member = name.split("::", 1)
+        with zipfile.ZipFile(archive) as zf:
+            return zf.read(member).decode("utf-8", errors="replace")
+    return Path(name).read_text(encoding="utf-8", errors="replace")

@@ -1,0 +1,82 @@
+"""Self-describing model files: safetensors for tensors, JSON (in the safetensors header) for the
+network config, the skeleton, the channel layout and the scaling. No pickle anywhere.
+"""
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import torch
+from safetensors import SafetensorError, safe_open
+from safetensors.torch import save_file
+
+from dcmm.features import FeatureSpec
+from dcmm.io.files import atomic_path
+from dcmm.models import (Generator, GeneratorConfig, MotionManifold, MotionManifoldConfig, config_from_dict,
+                         config_to_dict)
+
+FORMAT = "dcmm-model/1"
+PRETRAINED_DIR = Path(__file__).parent / "pretrained"
+DEFAULT_MODEL = PRETRAINED_DIR / "dcmm-bandai-10fps.safetensors"
+
+
+class ModelFileError(ValueError):
+    """A model file is missing, damaged, or not a DCMM model."""
+
+
+@dataclass
+class LoadedModel:
+    kind: str  # "dcmm" (generator) or "motion-manifold"
+    net: torch.nn.Module
+    spec: FeatureSpec
+    info: dict = field(default_factory=dict)  # training facts: steps, data, settings
+
+    @property
+    def latent_dim(self) -> int:
+        return self.net.cfg.latent_dim if self.kind == "dcmm" else int(torch.tensor(self.net.code_shape).prod())
+
+
+def save_model(path: str | os.PathLike, kind: str, net: torch.nn.Module, spec: FeatureSpec, info: dict) -> None:
+    meta = {"format": FORMAT, "kind": kind, "config": config_to_dict(net.cfg), "spec": spec.to_dict(), "info": info}
+    tensors = {k: v.detach().float().contiguous().cpu() for k, v in net.state_dict().items()}
+    with atomic_path(path) as tmp:
+        save_file(tensors, str(tmp), metadata={"dcmm": json.dumps(meta)})
+
+
+def read_metadata(path: str | os.PathLike) -> dict:
+    path = Path(path)
+    if not path.exists():
+        raise ModelFileError(f"model file not found: {path}")
+    try:
+        with safe_open(str(path), framework="pt") as f:
+            header = f.metadata() or {}
+    except (SafetensorError, OSError, ValueError) as e:
+        raise ModelFileError(f"{path}: damaged or not a safetensors model file ({e})") from e
+    if "dcmm" not in header:
+        raise ModelFileError(f"{path}: a safetensors file but not a DCMM model (no 'dcmm' metadata)")
+    meta = json.loads(header["dcmm"])
+    if meta.get("format") != FORMAT:
+        raise ModelFileError(f"{path}: model format {meta.get('format')!r}, this DCMM reads {FORMAT!r}")
+    return meta
+
+
+def load_model(path: str | os.PathLike | None = None) -> LoadedModel:
+    """Load a model file (default: the shipped pretrained model)."""
+    path = Path(path) if path else DEFAULT_MODEL
+    meta = read_metadata(path)
+    if meta["kind"] == "dcmm":
+        net = Generator(config_from_dict(GeneratorConfig, meta["config"]))
+    elif meta["kind"] == "motion-manifold":
+        net = MotionManifold(config_from_dict(MotionManifoldConfig, meta["config"]))
+    else:
+        raise ModelFileError(f"{path}: unknown model kind {meta['kind']!r}")
+    try:
+        with safe_open(str(path), framework="pt") as f:
+            state = {k: f.get_tensor(k) for k in f.keys()}
+        net.load_state_dict(state)
+    except (SafetensorError, RuntimeError, OSError) as e:
+        raise ModelFileError(f"{path}: weights do not match the stored config ({e})") from e
+    net.eval()
+    return LoadedModel(kind=meta["kind"], net=net, spec=FeatureSpec.from_dict(meta["spec"]), info=meta["info"])

@@ -1,0 +1,183 @@
+"""Networks: the DCMM generator and discriminator (paper section 3) and the Motion Manifold
+autoencoder of Holden et al. 2016 (the paper's baseline, SPEC section 7).
+
+Tensors follow PyTorch's 1-D convolution layout: ``(B, C, T)`` with the pose axis as channels.
+
+Latent space. Pixel normalisation right after the first stage would make the generator almost
+blind to |z|, so we decide it explicitly: z is projected onto the sphere of radius sqrt(N)
+(``project_latent``) before the first stage. A standard normal z lies near that sphere anyway
+(|z| ~ 7 for N = 50); search, interpolation and sampling all work with projected latents.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+from torch.nn.utils.parametrizations import spectral_norm
+
+
+@dataclass
+class GeneratorConfig:
+    latent_dim: int = 50  # N in the paper
+    frames: int = 30  # window length T (3 s at 10 fps)
+    pose_dim: int = 62  # filled from the dataset
+    widths: tuple[int, ...] = (128, 128, 96, 96, 64)  # channels of stages 1-5; stage 6 -> pose_dim
+    kernel: int = 3  # temporal kernel of stages 2-6
+    slope: float = 0.2  # LeakyReLU negative slope
+
+
+@dataclass
+class DiscriminatorConfig:
+    frames: int = 30
+    pose_dim: int = 62
+    widths: tuple[int, ...] = (64, 128, 128)  # one strided conv per width (stride 2 along time)
+    slope: float = 0.2
+    minibatch_std: bool = True  # Karras et al. 2018: a batch-statistics feature against mode collapse
+
+
+def stage_lengths(frames: int) -> list[int]:
+    """Time length after each of the 6 generator stages, e.g. 30 -> [4, 8, 15, 30, 30, 30]."""
+    return [math.ceil(frames / 8), math.ceil(frames / 4), math.ceil(frames / 2), frames, frames, frames]
+
+
+def project_latent(z: torch.Tensor) -> torch.Tensor:
+    """Project latents ``(..., N)`` onto the sphere of radius sqrt(N) (the model's latent space)."""
+    n = z.shape[-1]
+    return z * (math.sqrt(n) / z.norm(dim=-1, keepdim=True).clamp_min(1e-8))
+
+
+class PixelNorm(nn.Module):
+    """Pixelwise feature-vector normalisation (Karras et al. 2018): unit RMS over channels per frame."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:  # (B, C, T)
+        return x * torch.rsqrt(x.pow(2).mean(dim=1, keepdim=True) + 1e-8)
+
+
+class Generator(nn.Module):
+    """z (B, N) -> motion (B, T, D) in [-1, 1] through 6 stages (paper section 3.1).
+
+    With the defaults (N = 50, T = 30, D = 62):
+      z            (B, 50)       -> project onto |z| = sqrt(50), view as (B, 50, 1)
+      stage 1      (B, 256, 4)   ConvTranspose1d(50, 256, kernel 4): expands time and channels
+      stage 2      (B, 256, 8)   linear upsample to 8, Conv1d(256, 256, 5)
+      stage 3      (B, 128, 15)  linear upsample to 15, Conv1d(256, 128, 5)   (channel step 1)
+      stage 4      (B, 128, 30)  linear upsample to 30, Conv1d(128, 128, 5)
+      stage 5      (B, 64, 30)   Conv1d(128, 64, 5)                           (channel step 2)
+      stage 6      (B, 62, 30)   Conv1d(64, 62, 5), tanh; returned as (B, 30, 62)
+    LeakyReLU and pixel norm follow every stage but the last. Linear upsampling plus convolution
+    instead of transposed convolutions avoids checkerboard artefacts.
+    """
+
+    def __init__(self, cfg: GeneratorConfig):
+        super().__init__()
+        self.cfg = cfg
+        w, k = cfg.widths, cfg.kernel
+        self.lengths = stage_lengths(cfg.frames)
+        self.stage1 = nn.ConvTranspose1d(cfg.latent_dim, w[0], kernel_size=self.lengths[0])
+        ins, outs = list(w[:-1]) + [w[-1]], list(w[1:]) + [cfg.pose_dim]
+        self.convs = nn.ModuleList(nn.Conv1d(i, o, k, padding=k // 2) for i, o in zip(ins, outs))
+        self.norm = PixelNorm()
+
+    def forward(self, z: torch.Tensor) -> torch.Tensor:
+        x = project_latent(z).unsqueeze(-1)  # (B, N, 1)
+        x = self.norm(F.leaky_relu(self.stage1(x), self.cfg.slope))  # (B, w0, T1)
+        for s, conv in enumerate(self.convs):  # stages 2..6
+            length = self.lengths[s + 1]
+            if x.shape[-1] != length:
+                x = F.interpolate(x, size=length, mode="linear", align_corners=False)  # (B, C, T_s)
+            x = conv(x)
+            if s < len(self.convs) - 1:
+                x = self.norm(F.leaky_relu(x, self.cfg.slope))
+        return torch.tanh(x).transpose(1, 2)  # (B, T, D)
+
+
+class MinibatchStd(nn.Module):
+    """Append the mean over features of the per-feature batch std as one extra channel."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:  # (B, C, T)
+        std = x.float().std(dim=0, unbiased=False).mean().to(x.dtype)
+        return torch.cat([x, std.expand(x.shape[0], 1, x.shape[2])], dim=1)  # (B, C + 1, T)
+
+
+class Discriminator(nn.Module):
+    """motion (B, T, D) -> one logit per clip (paper section 3.2).
+
+    Strided Conv1d(kernel 4, stride 2) per width along time (30 -> 15 -> 7 -> 3 frames with the
+    defaults), LeakyReLU, optional minibatch std, then a dense layer to one logit. Spectral
+    normalisation on every layer.
+    """
+
+    def __init__(self, cfg: DiscriminatorConfig):
+        super().__init__()
+        self.cfg = cfg
+        layers, c, t = [], cfg.pose_dim, cfg.frames
+        for w in cfg.widths:
+            layers.append(spectral_norm(nn.Conv1d(c, w, kernel_size=4, stride=2, padding=1)))
+            c, t = w, (t + 2 - 4) // 2 + 1
+        self.convs = nn.ModuleList(layers)
+        self.mbstd = MinibatchStd() if cfg.minibatch_std else None
+        self.dense = spectral_norm(nn.Linear((c + int(cfg.minibatch_std)) * t, 1))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        x = x.transpose(1, 2)  # (B, D, T)
+        for conv in self.convs:
+            x = F.leaky_relu(conv(x), self.cfg.slope)  # (B, w, T / 2)
+        if self.mbstd is not None:
+            x = self.mbstd(x)
+        return self.dense(x.flatten(1)).squeeze(1)  # (B,)
+
+
+@dataclass
+class MotionManifoldConfig:
+    """Holden et al. 2016 convolutional autoencoder, as published (SPEC section 7)."""
+
+    frames: int = 30
+    pose_dim: int = 62
+    hidden: int = 256  # channels of the code
+    kernel: int = 25  # temporal filter width
+    dropout: float = 0.25
+    l1: float = 0.01  # weight of mean |W| in the loss
+
+
+class MotionManifold(nn.Module):
+    """Encoder: dropout -> Conv1d(D, 256, 25, same) -> ReLU -> max-pool 2 -> code (B, 256, T/2).
+    Decoder: un-pool x2 -> dropout -> Conv1d(256, D, 25, same), linear output."""
+
+    def __init__(self, cfg: MotionManifoldConfig):
+        super().__init__()
+        self.cfg = cfg
+        self.enc = nn.Conv1d(cfg.pose_dim, cfg.hidden, cfg.kernel, padding=cfg.kernel // 2)
+        self.dec = nn.Conv1d(cfg.hidden, cfg.pose_dim, cfg.kernel, padding=cfg.kernel // 2)
+        self.drop = nn.Dropout(cfg.dropout)
+
+    @property
+    def code_shape(self) -> tuple[int, int]:
+        return self.cfg.hidden, self.cfg.frames // 2
+
+    def encode(self, x: torch.Tensor) -> torch.Tensor:  # (B, T, D) -> (B, H, T/2)
+        h = F.relu(self.enc(self.drop(x.transpose(1, 2))))
+        return F.max_pool1d(h, 2)
+
+    def decode(self, code: torch.Tensor) -> torch.Tensor:  # (B, H, T/2) -> (B, T, D)
+        # Un-pooling: each code frame is repeated twice (the published model spreads it evenly).
+        h = code.repeat_interleave(2, dim=-1)  # (B, H, T)
+        return self.dec(self.drop(h)).transpose(1, 2)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.decode(self.encode(x))
+
+    def l1_penalty(self) -> torch.Tensor:
+        return self.cfg.l1 * torch.cat([p.abs().flatten() for n, p in self.named_parameters() if "weight" in n]).mean()
+
+
+def config_to_dict(cfg) -> dict:
+    d = asdict(cfg)
+    return {k: list(v) if isinstance(v, tuple) else v for k, v in d.items()}
+
+
+def config_from_dict(cls, d: dict):
+    fields = cls.__dataclass_fields__
+    return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items() if k in fields})

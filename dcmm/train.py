@@ -1,0 +1,315 @@
+"""GAN training (paper Algorithm 1) with exact resume, EMA, bf16 autocast and DDP.
+
+Reads top to bottom: config -> data -> models -> optimisers -> loop. Each block of the loop is
+labelled with the objective it optimises. Checkpoints are safetensors (weights, Adam moments,
+RNG states) plus JSON metadata, written atomically; ``resume=True`` continues bit-exactly.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from safetensors import safe_open
+from safetensors.torch import save_file
+from tqdm import tqdm
+
+from dcmm.data import MotionDataset
+from dcmm.io.files import atomic_path, atomic_write_text
+from dcmm.modelfile import save_model
+from dcmm.models import Discriminator, DiscriminatorConfig, Generator, GeneratorConfig, config_to_dict
+
+
+@dataclass
+class TrainConfig:
+    loss: str = "sn"  # "sn": paper's loss with spectral-norm D; "wgan-gp": Gulrajani et al. 2017
+    steps: int = 100_000  # generator updates (paper: 1M)
+    batch: int = 64  # minibatch M (paper), split across DDP ranks
+    lr: float = 1e-4  # Adam learning rate (paper)
+    betas: tuple[float, float] | None = None  # None: (0.5, 0.999) for sn, (0.0, 0.9) for wgan-gp
+    d_steps: int | None = None  # D updates per G update; None: 1 for sn, 5 for wgan-gp
+    gp_weight: float = 10.0  # WGAN-GP gradient penalty lambda
+    r1_weight: float = 0.0  # optional R1 penalty on real data (Mescheder et al. 2018); 0 = off
+    ema: float = 0.999  # EMA decay of the generator weights; 0 = off
+    bf16: bool = False  # bf16 autocast: 14x slower than fp32 on this AVX2-only CPU (measured); try it with AMX/CUDA
+    seed: int = 0  # seeds weights, minibatches and latents
+    log_every: int = 100  # steps between log lines
+    ckpt_every: int = 2000  # steps between checkpoints
+    preview_every: int = 10_000  # steps between BVH/viewer previews and loss plots; 0 = off
+    latent_dim: int = 50
+    g_widths: tuple[int, ...] = (128, 128, 96, 96, 64)  # stages 1-5; sized for a 2-core CPU (see README)
+    g_kernel: int = 3  # temporal kernel of generator stages 2-6
+    d_widths: tuple[int, ...] = (64, 128, 128)
+    minibatch_std: bool = True
+    max_loss: float = 1e4  # a loss above this (or NaN) stops training: diverged
+
+    def resolved(self) -> "TrainConfig":
+        c = TrainConfig(**asdict(self))
+        wgan = self.loss == "wgan-gp"
+        if self.loss not in ("sn", "wgan-gp"):
+            raise ValueError(f"loss must be 'sn' or 'wgan-gp', not {self.loss!r}")
+        c.betas = tuple(self.betas) if self.betas else ((0.0, 0.9) if wgan else (0.5, 0.999))
+        c.d_steps = self.d_steps or (5 if wgan else 1)
+        return c
+
+
+class TrainingDiverged(RuntimeError):
+    pass
+
+
+@dataclass
+class State:
+    G: Generator
+    D: Discriminator
+    G_ema: Generator
+    opt_g: torch.optim.Adam
+    opt_d: torch.optim.Adam
+    gen: torch.Generator  # minibatch and latent randomness
+    step: int = 0
+    history: list = field(default_factory=list)  # (step, loss_d, loss_g)
+
+
+def build_state(cfg: TrainConfig, pose_dim: int, frames: int, rank: int = 0) -> State:
+    torch.manual_seed(cfg.seed)
+    G = Generator(GeneratorConfig(latent_dim=cfg.latent_dim, frames=frames, pose_dim=pose_dim, widths=tuple(cfg.g_widths),
+                                  kernel=cfg.g_kernel))
+    D = Discriminator(DiscriminatorConfig(frames=frames, pose_dim=pose_dim, widths=tuple(cfg.d_widths),
+                                          minibatch_std=cfg.minibatch_std))
+    G_ema = Generator(G.cfg)
+    G_ema.load_state_dict(G.state_dict())
+    G_ema.requires_grad_(False)
+    gen = torch.Generator().manual_seed(cfg.seed * 1000 + rank)
+    return State(G, D, G_ema, torch.optim.Adam(G.parameters(), cfg.lr, betas=cfg.betas),
+                 torch.optim.Adam(D.parameters(), cfg.lr, betas=cfg.betas), gen)
+
+
+# ---- checkpoints -------------------------------------------------------------------------------
+
+
+def _flat_opt(prefix: str, opt: torch.optim.Optimizer) -> tuple[dict, dict]:
+    sd = opt.state_dict()
+    tensors = {f"{prefix}.{i}.{k}": v for i, s in sd["state"].items() for k, v in s.items()}
+    return tensors, {"param_groups": sd["param_groups"], "keys": {str(i): list(s) for i, s in sd["state"].items()}}
+
+
+def _unflat_opt(prefix: str, tensors: dict, meta: dict) -> dict:
+    state = {int(i): {k: tensors[f"{prefix}.{i}.{k}"] for k in keys} for i, keys in meta["keys"].items()}
+    return {"state": state, "param_groups": meta["param_groups"]}
+
+
+def save_checkpoint(path: Path, st: State, cfg: TrainConfig, extra: dict) -> None:
+    tensors = {f"G.{k}": v for k, v in st.G.state_dict().items()}
+    tensors |= {f"D.{k}": v for k, v in st.D.state_dict().items()}
+    tensors |= {f"E.{k}": v for k, v in st.G_ema.state_dict().items()}
+    og, og_meta = _flat_opt("optG", st.opt_g)
+    od, od_meta = _flat_opt("optD", st.opt_d)
+    tensors |= og | od
+    tensors["rng.gen"] = st.gen.get_state()
+    tensors["rng.torch"] = torch.get_rng_state()
+    meta = {"step": st.step, "config": config_to_dict(cfg), "optG": og_meta, "optD": od_meta,
+            "history": st.history, **extra}
+    tensors = {k: v.detach().contiguous().cpu() for k, v in tensors.items()}
+    with atomic_path(path) as tmp:
+        save_file(tensors, str(tmp), metadata={"dcmm_checkpoint": json.dumps(meta)})
+
+
+def load_checkpoint(path: Path, st: State) -> dict:
+    with safe_open(str(path), framework="pt") as f:
+        meta = json.loads(f.metadata()["dcmm_checkpoint"])
+        t = {k: f.get_tensor(k) for k in f.keys()}
+    for prefix, net in (("G", st.G), ("D", st.D), ("E", st.G_ema)):
+        net.load_state_dict({k[len(prefix) + 1:]: v for k, v in t.items() if k.startswith(prefix + ".")})
+    st.opt_g.load_state_dict(_unflat_opt("optG", t, meta["optG"]))
+    st.opt_d.load_state_dict(_unflat_opt("optD", t, meta["optD"]))
+    st.gen.set_state(t["rng.gen"])
+    torch.set_rng_state(t["rng.torch"])
+    st.step, st.history = meta["step"], meta["history"]
+    return meta
+
+
+# ---- losses (Algorithm 1) ----------------------------------------------------------------------
+
+
+def _gradient_penalty(D, real, fake, gen):
+    eps = torch.rand(real.shape[0], 1, 1, generator=gen)
+    mix = (eps * real + (1 - eps) * fake).requires_grad_(True)
+    (grad,) = torch.autograd.grad(D(mix).sum(), mix, create_graph=True)
+    return ((grad.flatten(1).norm(dim=1) - 1) ** 2).mean()
+
+
+def _r1_penalty(D, real):
+    real = real.detach().requires_grad_(True)
+    (grad,) = torch.autograd.grad(D(real).sum(), real, create_graph=True)
+    return grad.pow(2).flatten(1).sum(1).mean()
+
+
+def train_step(st: State, cfg: TrainConfig, batch_fn, G=None, D=None) -> tuple[float, float]:
+    """One generator update and ``cfg.d_steps`` discriminator updates. Returns (loss_d, loss_g)."""
+    G, D = G or st.G, D or st.D
+    B = batch_fn.batch
+    amp = torch.autocast("cpu", dtype=torch.bfloat16, enabled=cfg.bf16)
+    for _ in range(cfg.d_steps):
+        # (1) Update D: maximise log D(x) + log(1 - D(G(z)))   [wgan-gp: maximise D(x) - D(G(z)) - GP]
+        real = batch_fn(st.gen)
+        z = torch.randn(B, cfg.latent_dim, generator=st.gen)
+        with amp:
+            with torch.no_grad():
+                fake = G(z)
+            d_real, d_fake = D(real).float(), D(fake).float()
+        if cfg.loss == "sn":
+            loss_d = F.softplus(-d_real).mean() + F.softplus(d_fake).mean()  # -log D(x) - log(1 - D(G(z)))
+        else:
+            loss_d = d_fake.mean() - d_real.mean() + cfg.gp_weight * _gradient_penalty(D, real, fake.float(), st.gen)
+        if cfg.r1_weight:
+            loss_d = loss_d + 0.5 * cfg.r1_weight * _r1_penalty(D, real)
+        st.opt_d.zero_grad(set_to_none=True)
+        loss_d.backward()
+        st.opt_d.step()
+    # (2) Update G: minimise -log D(G(z))   [wgan-gp: minimise -D(G(z))]
+    z = torch.randn(B, cfg.latent_dim, generator=st.gen)
+    with amp:
+        d_gen = D(G(z)).float()
+    loss_g = F.softplus(-d_gen).mean() if cfg.loss == "sn" else -d_gen.mean()
+    st.opt_g.zero_grad(set_to_none=True)
+    loss_g.backward()
+    st.opt_g.step()
+    # (3) EMA of the generator weights
+    if cfg.ema:
+        with torch.no_grad():
+            for pe, p in zip(st.G_ema.parameters(), st.G.parameters()):
+                pe.lerp_(p.detach(), 1.0 - cfg.ema)
+    return loss_d.item(), loss_g.item()
+
+
+class WindowSampler:
+    """Draws minibatches of training windows ``(B, T, D)`` with an explicit torch.Generator."""
+
+    def __init__(self, ds: MotionDataset, batch: int, split: str = "train"):
+        self.frames = torch.from_numpy(np.ascontiguousarray(ds.frames))  # (N, D)
+        ids = ds.window_indices(split)
+        self.first = torch.from_numpy(ds.frame_index(ids)[:, 0])  # (W,)
+        self.offsets = torch.arange(ds.config.window)
+        self.batch = batch
+
+    def __call__(self, gen: torch.Generator) -> torch.Tensor:
+        pick = torch.randint(len(self.first), (self.batch,), generator=gen)
+        return self.frames[self.first[pick][:, None] + self.offsets]  # (B, T, D)
+
+
+# ---- the loop ----------------------------------------------------------------------------------
+
+
+def _dist():
+    import torch.distributed as dist
+
+    return (dist.get_rank(), dist.get_world_size()) if dist.is_available() and dist.is_initialized() else (0, 1)
+
+
+def train(ds: MotionDataset, out: str | os.PathLike, cfg: TrainConfig, resume: bool = False,
+          progress: bool = True, on_step=None) -> State:
+    """Train a DCMM GAN on ``ds`` into ``out`` (checkpoint.safetensors, model.safetensors, train.log)."""
+    cfg = cfg.resolved()
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    rank, world = _dist()
+    if cfg.batch % world:
+        raise ValueError(f"batch {cfg.batch} does not split evenly over {world} ranks")
+    torch.set_flush_denormal(True)  # denormals made steps crawl on this CPU
+    st = build_state(cfg, ds.spec.dim, ds.config.window, rank)
+    ckpt = out / "checkpoint.safetensors"
+    if resume and ckpt.exists():
+        load_checkpoint(ckpt, st)
+    elif resume:
+        raise FileNotFoundError(f"--resume: no checkpoint at {ckpt}")
+    G, D = st.G, st.D
+    if world > 1:
+        from torch.nn.parallel import DistributedDataParallel as DDP
+
+        G, D = DDP(st.G), DDP(st.D, broadcast_buffers=False)
+    sampler = WindowSampler(ds, cfg.batch // world)
+    log = (out / "train.log").open("a") if rank == 0 else None
+    extra = {"data": ds.summary.get("files"), "windows_train": int(len(sampler.first)), "world": world}
+
+    def save():
+        if rank == 0:
+            save_checkpoint(ckpt, st, cfg, extra)
+            save_model(out / "model.safetensors", "dcmm", st.G_ema if cfg.ema else st.G, ds.spec,
+                       {"steps": st.step, "train_config": config_to_dict(cfg), "data_summary": _short_summary(ds),
+                        "ema": bool(cfg.ema)})
+
+    bar = tqdm(total=cfg.steps, initial=st.step, desc=f"train {cfg.loss}", disable=not progress or rank, unit="step")
+    t0, s0 = time.time(), st.step
+    try:
+        while st.step < cfg.steps:
+            ld, lg = train_step(st, cfg, sampler, G, D)
+            st.step += 1
+            if not (math.isfinite(ld) and math.isfinite(lg)) or max(abs(ld), abs(lg)) > cfg.max_loss:
+                raise TrainingDiverged(f"step {st.step}: loss_d={ld:.4g}, loss_g={lg:.4g} is not finite or above "
+                                       f"{cfg.max_loss:g}; the last good checkpoint ({ckpt}) is kept. Lower --lr "
+                                       "or try --loss wgan-gp.")
+            bar.update(1)
+            if st.step % cfg.log_every == 0:
+                rate = (st.step - s0) / max(time.time() - t0, 1e-9)
+                st.history.append([st.step, ld, lg])
+                bar.set_postfix(loss_d=f"{ld:.3f}", loss_g=f"{lg:.3f}", steps_s=f"{rate:.1f}")
+                if log:
+                    log.write(json.dumps({"step": st.step, "loss_d": ld, "loss_g": lg, "steps_per_s": rate,
+                                          "time": time.time()}) + "\n")
+                    log.flush()
+            if st.step % cfg.ckpt_every == 0 or st.step == cfg.steps:
+                save()
+            if rank == 0 and cfg.preview_every and st.step % cfg.preview_every == 0:
+                write_preview(out, st, ds)
+            if on_step:
+                on_step(st)
+    except KeyboardInterrupt:
+        save()
+        bar.write(f"interrupted at step {st.step}: checkpoint saved to {ckpt}; continue with --resume")
+    finally:
+        bar.close()
+        if log:
+            log.close()
+    return st
+
+
+def _short_summary(ds: MotionDataset) -> dict:
+    s = ds.summary
+    keys = ("files", "files_test", "windows", "windows_train", "windows_test", "pose_dims", "dropped_channels")
+    return {k: s[k] for k in keys if k in s} | {"config": asdict(ds.config), "test_files": s.get("test_files", [])}
+
+
+def write_preview(out: Path, st: State, ds: MotionDataset, n: int = 4) -> None:
+    """Loss plot and fixed-seed samples of the EMA generator as BVH plus a viewer page."""
+    from dcmm.generate import sample_latents, write_clips
+
+    plot_losses(st.history, out / "losses.png")
+    z = sample_latents(n, st.G_ema.cfg.latent_dim, seed=1234)
+    with torch.no_grad():
+        x = st.G_ema(z).numpy()
+    write_clips(ds.spec, x, out / "preview" / f"step{st.step:07d}", prefix="sample")
+
+
+def plot_losses(history: list, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    if not history:
+        return
+    h = np.asarray(history)
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    ax.plot(h[:, 0], h[:, 1], label="loss D")
+    ax.plot(h[:, 0], h[:, 2], label="loss G")
+    ax.set_xlabel("generator step")
+    ax.legend()
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png", dpi=100)
+    plt.close(fig)
