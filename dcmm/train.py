@@ -119,6 +119,14 @@ def save_checkpoint(path: Path, st: State, cfg: TrainConfig, extra: dict) -> Non
         save_file(tensors, str(tmp), metadata={"dcmm_checkpoint": json.dumps(meta)})
 
 
+def checkpoint_config(path: Path) -> TrainConfig:
+    """The TrainConfig a checkpoint was written with (to resume with identical settings)."""
+    with safe_open(str(path), framework="pt") as f:
+        meta = json.loads(f.metadata()["dcmm_checkpoint"])
+    fields = TrainConfig.__dataclass_fields__
+    return TrainConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in meta["config"].items() if k in fields})
+
+
 def load_checkpoint(path: Path, st: State) -> dict:
     with safe_open(str(path), framework="pt") as f:
         meta = json.loads(f.metadata()["dcmm_checkpoint"])

@@ -1,0 +1,32 @@
+# Two entry points: `make demo` (the main job on the shipped model) and `make test` (the whole suite).
+# Both create or reuse the virtual environment in .venv and install what they need.
+VENV   ?= .venv
+PY     := $(VENV)/bin/python
+STAMP  := $(VENV)/.installed
+# The CPU build of torch that this project is developed and tested with; users elsewhere may install
+# any torch>=2.1 (pyproject.toml) and get their platform's normal build.
+TORCH  ?= torch==2.13.0
+
+.PHONY: demo test chromium clean
+
+$(STAMP): pyproject.toml
+	test -x $(PY) || python3 -m venv $(VENV)
+	$(VENV)/bin/pip install -q --disable-pip-version-check $(TORCH)
+	$(VENV)/bin/pip install -q --disable-pip-version-check -e '.[test]'
+	touch $(STAMP)
+
+demo: $(STAMP)
+	$(VENV)/bin/dcmm demo --out out/demo
+
+# Browser tests need a Chromium; install Debian's when it is missing (they skip, saying why, only
+# where none can be had).
+chromium:
+	@command -v chromium >/dev/null 2>&1 || command -v chromium-browser >/dev/null 2>&1 || \
+	  { (apt-get update -qq && apt-get install -y -qq chromium) >/dev/null 2>&1 || \
+	    echo "chromium could not be installed: browser tests will skip"; }
+
+test: $(STAMP) chromium
+	$(PY) -m pytest -q
+
+clean:
+	rm -rf out .pytest_cache

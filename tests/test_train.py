@@ -1,0 +1,131 @@
+"""Training: exact resume, divergence guard, interrupt, model files, sampling."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from dcmm.generate import generate, sample_latents
+from dcmm.modelfile import ModelFileError, load_model, save_model
+from dcmm.models import Generator, GeneratorConfig, project_latent
+from dcmm.train import TrainConfig, TrainingDiverged, checkpoint_config, train
+from tests.tinydata import tiny_dataset
+
+SMALL = dict(g_widths=(16, 16, 8, 8, 8), d_widths=(8, 8, 8), latent_dim=8, log_every=5, preview_every=0)
+
+
+@pytest.fixture(scope="module")
+def ds(tmp_path_factory):
+    return tiny_dataset(tmp_path_factory.mktemp("tiny"))
+
+
+def _weights(st):
+    return torch.cat([p.detach().flatten() for p in list(st.G.parameters()) + list(st.D.parameters())])
+
+
+@pytest.mark.parametrize("loss", ["sn", "wgan-gp"])
+def test_resume_is_exact(ds, tmp_path, loss):
+    cfg = TrainConfig(loss=loss, steps=20, ckpt_every=10, **SMALL)
+    straight = train(ds, tmp_path / "a", cfg, progress=False)
+    train(ds, tmp_path / "b", TrainConfig(loss=loss, steps=10, ckpt_every=10, **SMALL), progress=False)
+    resumed = train(ds, tmp_path / "b", cfg, resume=True, progress=False)
+    assert resumed.step == straight.step == 20
+    assert torch.equal(_weights(straight), _weights(resumed))
+    assert torch.equal(torch.cat([p.flatten() for p in straight.G_ema.parameters()]),
+                       torch.cat([p.flatten() for p in resumed.G_ema.parameters()]))
+    assert checkpoint_config(tmp_path / "b" / "checkpoint.safetensors").loss == loss
+
+
+def test_wgan_defaults():
+    c = TrainConfig(loss="wgan-gp").resolved()
+    assert (c.d_steps, c.betas) == (5, (0.0, 0.9))
+    c = TrainConfig().resolved()
+    assert (c.d_steps, c.betas, c.batch, c.lr) == (1, (0.5, 0.999), 64, 1e-4)
+
+
+def test_divergence_stops_and_keeps_checkpoint(ds, tmp_path):
+    cfg = TrainConfig(steps=30, ckpt_every=10, **SMALL)
+    def poison(st):
+        if st.step == 14:
+            with torch.no_grad():
+                next(st.D.parameters()).fill_(float("nan"))
+    with pytest.raises(TrainingDiverged, match="last good checkpoint"):
+        train(ds, tmp_path, cfg, progress=False, on_step=poison)
+    assert checkpoint_config(tmp_path / "checkpoint.safetensors") is not None
+    from safetensors import safe_open
+    with safe_open(str(tmp_path / "checkpoint.safetensors"), "pt") as f:
+        assert json.loads(f.metadata()["dcmm_checkpoint"])["step"] == 10
+        assert all(torch.isfinite(f.get_tensor(k)).all() for k in f.keys() if k.startswith("D."))
+
+
+def test_interrupt_saves_checkpoint(ds, tmp_path):
+    def stop(st):
+        if st.step == 7:
+            raise KeyboardInterrupt
+    st = train(ds, tmp_path, TrainConfig(steps=50, ckpt_every=100, **SMALL), progress=False, on_step=stop)
+    assert st.step == 7
+    resumed = train(ds, tmp_path, TrainConfig(steps=9, ckpt_every=100, **SMALL), resume=True, progress=False)
+    assert resumed.step == 9
+
+
+def test_model_file_round_trip_and_errors(ds, tmp_path):
+    G = Generator(GeneratorConfig(latent_dim=8, pose_dim=ds.spec.dim, widths=(16, 16, 8, 8, 8)))
+    save_model(tmp_path / "m.safetensors", "dcmm", G, ds.spec, {"steps": 0})
+    m = load_model(tmp_path / "m.safetensors")
+    z = sample_latents(3, 8, seed=1)
+    assert np.array_equal(generate(m.net, z), generate(G.eval(), z))
+    assert m.spec.names == ds.spec.names
+    raw = (tmp_path / "m.safetensors").read_bytes()
+    (tmp_path / "cut.safetensors").write_bytes(raw[: len(raw) // 2])
+    with pytest.raises(ModelFileError, match="damaged"):
+        load_model(tmp_path / "cut.safetensors")
+    (tmp_path / "junk.safetensors").write_bytes(b"not a model")
+    with pytest.raises(ModelFileError):
+        load_model(tmp_path / "junk.safetensors")
+    with pytest.raises(ModelFileError, match="not found"):
+        load_model(tmp_path / "missing.safetensors")
+
+
+def test_other_skeleton_is_rejected(ds):
+    from dcmm.features import SkeletonMismatchError
+    from tests.tinydata import walking_motion
+    m = walking_motion(0)
+    m.skeleton.names[1] = "Torso"
+    with pytest.raises(SkeletonMismatchError, match="different skeleton"):
+        ds.spec.check_skeleton(m.skeleton)
+
+
+def test_generator_shapes_and_latent_sphere():
+    for frames in (30, 24, 45):
+        G = Generator(GeneratorConfig(latent_dim=50, frames=frames, pose_dim=17))
+        x = G(torch.randn(3, 50))
+        assert x.shape == (3, frames, 17) and x.abs().max() <= 1
+    z = torch.randn(4, 50) * 5
+    assert torch.allclose(project_latent(z).norm(dim=-1), torch.full((4,), 50 ** 0.5))
+    G = Generator(GeneratorConfig())
+    assert torch.allclose(G(z), G(z * 3), atol=1e-6)  # the latent space is the sphere: scale-free
+
+
+def test_cli_dry_run_and_sample(ds, tmp_path):
+    ds.save(tmp_path / "ds.safetensors")
+    run = [sys.executable, "-m", "dcmm.cli"]
+    r = subprocess.run(run + ["train", "--data", str(tmp_path / "ds.safetensors"), "--out", str(tmp_path / "run"),
+                              "--dry-run"], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    for f in ("checkpoint.safetensors", "model.safetensors", "train.log", "losses.png"):
+        assert (tmp_path / "run" / f).exists(), f
+    assert list((tmp_path / "run" / "preview").glob("*/index.html"))
+    outs = []
+    for k in range(2):
+        r = subprocess.run(run + ["sample", "--model", str(tmp_path / "run" / "model.safetensors"), "--n", "3",
+                                  "--seed", "5", "--out", str(tmp_path / f"s{k}")], capture_output=True, text=True)
+        assert r.returncode == 0, r.stderr
+        outs.append([p.read_text() for p in sorted((tmp_path / f"s{k}").glob("*.bvh"))])
+    assert len(outs[0]) == 3 and outs[0] == outs[1]
+    r = subprocess.run(run + ["sample", "--model", str(tmp_path / "nope.safetensors"), "--out", str(tmp_path / "x")],
+                       capture_output=True, text=True)
+    assert r.returncode == 2 and "not found" in r.stderr
