@@ -53,14 +53,146 @@ def _cmd_train(a: argparse.Namespace) -> None:
     print(f"model: {Path(a.out) / 'model.safetensors'}")
 
 
+def _cmd_demo(a: argparse.Namespace) -> None:
+    from dcmm.demo import run_demo
+
+    run_demo(a.model, a.out, a.seed)
+
+
 def _cmd_sample(a: argparse.Namespace) -> None:
     from dcmm.generate import generate, sample_latents, write_clips
     from dcmm.modelfile import load_model
 
     m = load_model(a.model)
     z = sample_latents(a.n, m.latent_dim, a.seed)
-    paths = write_clips(m.spec, generate(m.net, z), a.out, prefix="sample", latents=z.numpy())
+    paths = write_clips(m.spec, generate(m.net, z), a.out, prefix="sample", latents=z.numpy(), fps=a.fps)
     print(f"wrote {len(paths)} BVH clips and {Path(a.out) / 'index.html'}")
+
+
+def _parse_key(spec, text: str, joints: list[str] | None):
+    """``CLIP.bvh:FRAME[@TARGET]`` or a pose JSON file ``{"pose": [D values], "frame": F?, "joints": [...]?}``."""
+    import numpy as np
+
+    from dcmm.edit import Key, key_from_motion
+    from dcmm.io.bvh import read_bvh
+
+    if text.endswith(".json"):
+        d = json.loads(Path(text).read_text())
+        mask = None
+        if d.get("joints") or joints:
+            mask = np.zeros(spec.dim)
+            for j in d.get("joints") or joints:
+                mask[spec.joint_channels(j)] = 1.0
+        return Key(pose=np.asarray(d["pose"], float), mask=mask, frame=d.get("frame"), label=text)
+    path, _, rest = text.rpartition(":")
+    if not path:
+        raise ValueError(f"key {text!r}: write CLIP.bvh:FRAME or CLIP.bvh:FRAME@TARGET_FRAME, or a pose .json")
+    frame, _, target = rest.partition("@")
+    try:
+        frame_i, target_i = int(frame), (int(target) if target else None)
+    except ValueError:
+        raise ValueError(f"key {text!r}: FRAME and TARGET_FRAME must be integers") from None
+    return key_from_motion(spec, read_bvh(path), frame_i, joints, target_i)
+
+
+def _search_config(a):
+    from dcmm.edit import SearchConfig
+
+    return SearchConfig(popsize=a.popsize, sigma=a.sigma, max_iter=a.max_iter, tol=a.tol, restarts=a.restarts,
+                        refine_steps=a.refine, weighting=a.weighting, prior=a.prior, seed=a.seed)
+
+
+def _cmd_keypose(a: argparse.Namespace) -> None:
+    from dcmm.edit import search_keys
+    from dcmm.generate import save_latent, write_motion
+    from dcmm.modelfile import load_model
+
+    m = load_model(a.model)
+    keys = [_parse_key(m.spec, k, a.joints) for k in a.key]
+    r = search_keys(m.net, m.spec, keys, _search_config(a))
+    write_motion(a.out, m.spec, r.clip, a.fps)
+    latent = Path(a.out).with_suffix(".latent.json")
+    save_latent(latent, r.z, error=r.error, keys=[k.label for k in keys])
+    if a.json:
+        print(json.dumps(r.to_json() | {"bvh": str(a.out), "latent": str(latent)}))
+    else:
+        print(f"error {r.error:.4f} after {r.iterations} iterations ({r.seconds:.2f} s); wrote {a.out} and {latent}")
+        for k, f, e in zip(keys, r.key_frames, r.key_errors_deg):
+            print(f"  key {k.label}: landed at frame {f}, mean joint-angle error {e:.2f} deg")
+
+
+def _load_pair(a):
+    from dcmm.generate import load_latent
+    from dcmm.modelfile import load_model
+
+    m = load_model(a.model)
+    return m, load_latent(a.a, m.latent_dim), load_latent(a.b, m.latent_dim)
+
+
+def _cmd_interpolate(a: argparse.Namespace) -> None:
+    from dcmm.edit import interpolate, slerp
+    from dcmm.generate import save_latent, write_motion
+
+    if not 0.0 <= a.t <= 1.0:
+        raise ValueError(f"--t must be in [0, 1], not {a.t}")
+    m, z0, z1 = _load_pair(a)
+    write_motion(a.out, m.spec, interpolate(m.net, z0, z1, a.t), a.fps)
+    save_latent(Path(a.out).with_suffix(".latent.json"), slerp(z0, z1, a.t))
+    print(f"wrote {a.out}")
+
+
+def _cmd_transition(a: argparse.Namespace) -> None:
+    from dcmm.edit import transition
+    from dcmm.generate import write_motion
+
+    m, z0, z1 = _load_pair(a)
+    write_motion(a.out, m.spec, transition(m.net, z0, z1), a.fps)
+    print(f"wrote {a.out}")
+
+
+def _cmd_compose(a: argparse.Namespace) -> None:
+    from dcmm.edit import compose, search_keys
+    from dcmm.generate import load_latent, write_motion
+    from dcmm.modelfile import load_model
+
+    m = load_model(a.model)
+    timeline = json.loads(Path(a.timeline).read_text())
+    base = Path(a.timeline).parent
+    latents, hold = [], []
+    for i, seg in enumerate(timeline.get("segments", [])):
+        if "latent" in seg:
+            latents.append(load_latent(base / seg["latent"], m.latent_dim))
+        elif "keys" in seg:
+            keys = [_parse_key(m.spec, str(base / k) if not Path(k).is_absolute() else k, seg.get("joints"))
+                    for k in seg["keys"]]
+            r = search_keys(m.net, m.spec, keys, _search_config(a) if "seed" not in seg else
+                            _search_config(argparse.Namespace(**{**vars(a), "seed": seg["seed"]})))
+            latents.append(r.z)
+        else:
+            raise ValueError(f"{a.timeline}: segment {i} needs 'latent' or 'keys'")
+        hold.append(bool(seg.get("hold", False)))
+    x = compose(m.net, latents, hold, overlap=int(timeline.get("overlap", 4)))
+    write_motion(a.out, m.spec, x, a.fps)
+    print(f"wrote {a.out}: {len(x)} frames at {m.spec.fps:g} fps from {len(latents)} segments")
+
+
+def _add_search_flags(s) -> None:
+    s.add_argument("--seed", type=int, default=0, help="random seed (same seed, same result)")
+    s.add_argument("--popsize", type=int, default=10, help="CMA-ES population (paper: 10)")
+    s.add_argument("--sigma", type=float, default=1.0, help="CMA-ES initial step size (paper: 1.0)")
+    s.add_argument("--max-iter", type=int, default=1000, help="iteration cap (paper: 1000)")
+    s.add_argument("--tol", type=float, default=0.01, help="stop below this objective (paper: 0.01)")
+    s.add_argument("--restarts", type=int, default=1, help="batched CMA-ES restarts; the best wins")
+    s.add_argument("--refine", type=int, default=0, help="gradient refinement steps after CMA-ES")
+    s.add_argument("--weighting", choices=["normalised", "degrees"], default="normalised",
+                   help="objective in the [-1, 1] feature space (paper) or as RMS degrees")
+    s.add_argument("--prior", type=float, default=1e-3, help="weight of (|z| - sqrt(N))^2")
+
+
+def _add_out_flags(s) -> None:
+    s.add_argument("--model", default=None, help="model file (default: the shipped model)")
+    s.add_argument("--out", required=True, help="BVH file to write")
+    s.add_argument("--fps", type=float, default=None, help="export frame rate (e.g. 30 or 60; slerp)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -110,7 +242,39 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--n", type=int, default=8, help="number of clips")
     s.add_argument("--out", required=True, help="output folder")
     s.add_argument("--seed", type=int, default=0, help="random seed (same seed, same clips)")
+    s.add_argument("--fps", type=float, default=None, help="export frame rate (e.g. 30 or 60; slerp)")
     s.set_defaults(fn=_cmd_sample)
+
+    s = sub.add_parser("keypose", help="generate a clip that contains the given key poses (CMA-ES)")
+    s.add_argument("--key", action="append", required=True,
+                   help="CLIP.bvh:FRAME (any frame), CLIP.bvh:FRAME@TARGET (timed) or a pose .json; repeat")
+    s.add_argument("--joints", nargs="+", default=None, help="partial keys: only these joints count ('root' too)")
+    s.add_argument("--json", action="store_true", help="print the report as JSON")
+    _add_out_flags(s)
+    _add_search_flags(s)
+    s.set_defaults(fn=_cmd_keypose)
+
+    for name, helptext, fn in (("interpolate", "the clip of a latent between A and B (slerp)", _cmd_interpolate),
+                               ("transition", "a transition clip from latent A to latent B", _cmd_transition)):
+        s = sub.add_parser(name, help=helptext)
+        s.add_argument("a", help="latent file A (.latent.json from sample, keypose or the server)")
+        s.add_argument("b", help="latent file B")
+        if name == "interpolate":
+            s.add_argument("--t", type=float, required=True, help="position between A (0) and B (1)")
+        _add_out_flags(s)
+        s.set_defaults(fn=fn)
+
+    s = sub.add_parser("compose", help="a long motion from a timeline of segments joined by transitions")
+    s.add_argument("timeline", help="timeline JSON (see README)")
+    _add_out_flags(s)
+    _add_search_flags(s)
+    s.set_defaults(fn=_cmd_compose)
+
+    s = sub.add_parser("demo", help="the main job end to end on the shipped model (no dataset needed)")
+    s.add_argument("--model", default=None, help="model file (default: the shipped model)")
+    s.add_argument("--out", default="out/demo", help="output folder")
+    s.add_argument("--seed", type=int, default=0, help="random seed")
+    s.set_defaults(fn=_cmd_demo)
     return p
 
 

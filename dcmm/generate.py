@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from dcmm.features import FeatureSpec, decode_motion
+from dcmm.features import FeatureSpec
 from dcmm.io.bvh import format_bvh
 from dcmm.io.files import atomic_write_text
 from dcmm.models import project_latent
@@ -46,16 +46,37 @@ def load_latent(path: str | os.PathLike, latent_dim: int | None = None) -> np.nd
     return z
 
 
+def clip_to_motion(spec: FeatureSpec, x: np.ndarray, fps: float | None = None, start=(0.0, 0.0, 0.0),
+                   source: str = "<generated>"):
+    """Decode a normalised clip (T, D) to a BVH motion, optionally resampled to ``fps`` (slerp)."""
+    from dcmm.features import decode
+    from dcmm.io.bvh import Motion
+    from dcmm.kinematics import local_to_values, resample_local
+
+    lrot, lpos = decode(spec, x, start)
+    out_fps = fps or spec.fps
+    if out_fps != spec.fps:
+        lrot, lpos = resample_local(lrot, lpos, spec.fps, out_fps)
+    return Motion(skeleton=spec.skeleton, frame_time=1.0 / out_fps, values=local_to_values(spec.skeleton, lrot, lpos),
+                  source=source)
+
+
+def write_motion(path: str | os.PathLike, spec: FeatureSpec, x: np.ndarray, fps: float | None = None) -> str:
+    """Write a normalised clip as BVH; returns the BVH text."""
+    text = format_bvh(clip_to_motion(spec, x, fps))
+    atomic_write_text(path, text)
+    return text
+
+
 def write_clips(spec: FeatureSpec, clips: np.ndarray, out_dir: str | os.PathLike, prefix: str = "clip",
-                latents: np.ndarray | None = None, page: bool = True) -> list[Path]:
+                latents: np.ndarray | None = None, page: bool = True, fps: float | None = None) -> list[Path]:
     """Decode normalised clips ``(B, T, D)`` to BVH files in ``out_dir`` (+ latents, + viewer page)."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     paths, texts = [], []
     for i, x in enumerate(clips):
-        text = format_bvh(decode_motion(spec, x))
         p = out_dir / f"{prefix}_{i:03d}.bvh"
-        atomic_write_text(p, text)
+        text = write_motion(p, spec, x, fps)
         paths.append(p)
         texts.append((p.stem, text))
         if latents is not None:

@@ -120,7 +120,9 @@ def resample_local(lrot: np.ndarray, lpos: np.ndarray, src_fps: float, dst_fps: 
     if F < 2:
         return lrot.copy(), lpos.copy()
     t_src = np.arange(F) / src_fps
-    t_dst = np.arange(0.0, t_src[-1] + 1e-9, 1.0 / dst_fps)
+    # The 1e-9 slack keeps a last sample that lands on the last source frame up to rounding;
+    # clamp it so that it is never past the end (Slerp refuses extrapolation, e.g. 25 -> 10 fps).
+    t_dst = np.minimum(np.arange(0.0, t_src[-1] + 1e-9, 1.0 / dst_fps), t_src[-1])
     out_rot = np.empty((len(t_dst),) + lrot.shape[1:])
     for j in range(lrot.shape[1]):
         out_rot[:, j] = Slerp(t_src, Rotation.from_quat(lrot[:, j]))(t_dst).as_quat()

@@ -18,6 +18,7 @@ from __future__ import annotations
 import io
 import os
 import re
+import zipfile
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -127,7 +128,7 @@ def read_bvh(path: str | os.PathLike) -> Motion:
     name = str(path)
     try:
         text = read_source_text(name)
-    except (OSError, KeyError) as e:
+    except (OSError, KeyError, zipfile.BadZipFile) as e:
         raise BVHError(name, None, f"cannot read file ({e})") from e
     return parse_bvh(text, name)
 
@@ -203,17 +204,59 @@ def _parse_hierarchy(lines: list[str], source: str) -> Skeleton:
         raise toks.error(f"expected 'ROOT', found {toks.peek()!r}")
     while toks.peek() == "ROOT":
         toks.next("ROOT")
+        root = len(sk.names)
         _parse_joint(toks, sk, parents, offsets, parent=-1)
+        closed_at = toks.items[toks.pos - 1][1]  # line of the '}' that closed this root
     if toks.peek() is not None:
-        raise toks.error(f"unexpected {toks.peek()!r} after the hierarchy (unbalanced braces?)")
+        raise toks.error(f"unexpected {toks.peek()!r} after the hierarchy: the '}}' on line {closed_at} "
+                         f"closed the root {sk.names[root]!r} (unbalanced braces?)")
     sk.parents = np.asarray(parents, dtype=int)
     sk.offsets = np.asarray(offsets, dtype=np.float64).reshape(-1, 3)
     return sk
 
 
+def _is_number(tok: str) -> bool:
+    try:
+        float(tok)
+        return True
+    except ValueError:
+        return False
+
+
 def _parse_offset(toks: _Tokens) -> list[float]:
     toks.expect("OFFSET")
-    return [toks.number("OFFSET value") for _ in range(3)]
+    at = toks.items[toks.pos - 1][1]
+    values = []
+    for k in range(3):
+        tok = toks.peek()
+        if tok is not None and toks.line() != at and not _is_number(tok):  # the line had too few
+            raise BVHError(toks.source, at, f"OFFSET has {k} values, expected 3 (then {tok!r})")
+        values.append(toks.number("OFFSET value"))
+    return values
+
+
+def _parse_channels(toks: _Tokens, joint: str) -> tuple[str, ...]:
+    toks.expect("CHANNELS")
+    at = toks.items[toks.pos - 1][1]
+    count_tok = toks.next("channel count")
+    count = _non_negative_int(count_tok)
+    if count is None or count > 6:
+        toks.pos -= 1
+        raise toks.error(f"channel count must be 0-6, found {count_tok!r}")
+    chans: list[str] = []
+    for k in range(count):
+        c = toks.next("channel name")
+        if c not in VALID_CHANNELS:
+            toks.pos -= 1
+            if toks.line() != at:  # the list ended early and the next keyword followed
+                raise BVHError(toks.source, at, f"CHANNELS declares {count} channels for joint {joint!r} "
+                                                f"but lists {k} (then {c!r})")
+            raise toks.error(f"unknown channel {c!r} for joint {joint!r}")
+        if c in chans:
+            toks.pos -= 1
+            raise toks.error(f"repeated channel {c!r} in joint {joint!r}")
+        chans.append(c)
+    return tuple(chans)
 
 
 def _parse_joint(toks: _Tokens, sk: Skeleton, parents: list, offsets: list, parent: int) -> None:
@@ -224,26 +267,17 @@ def _parse_joint(toks: _Tokens, sk: Skeleton, parents: list, offsets: list, pare
     while stack:
         if pending_name:
             name = toks.next("joint name")
+            toks.pos -= 1  # errors about the name point at its line
             if name in ("{", "}"):
-                toks.pos -= 1
                 raise toks.error("missing joint name")
             if name in sk.names:
                 raise toks.error(f"duplicate joint name {name!r}")
             if len(sk.names) >= MAX_JOINTS:
                 raise toks.error(f"more than {MAX_JOINTS} joints: not a plausible skeleton")
+            toks.pos += 1
             toks.expect("{")
             offset = _parse_offset(toks)
-            toks.expect("CHANNELS")
-            count_tok = toks.next("channel count")
-            if not count_tok.isdigit() or not 0 <= int(count_tok) <= 6:
-                toks.pos -= 1
-                raise toks.error(f"channel count must be 0-6, found {count_tok!r}")
-            chans = tuple(toks.next("channel name") for _ in range(int(count_tok)))
-            for c in chans:
-                if c not in VALID_CHANNELS:
-                    raise toks.error(f"unknown channel {c!r} for joint {name!r}")
-            if len(set(chans)) != len(chans):
-                raise toks.error(f"repeated channel in joint {name!r}")
+            chans = _parse_channels(toks, name)
             sk.names.append(name)
             parents.append(stack[-1])
             offsets.append(offset)
@@ -251,10 +285,16 @@ def _parse_joint(toks: _Tokens, sk: Skeleton, parents: list, offsets: list, pare
             sk.end_sites.append(None)
             stack.append(len(sk.names) - 1)
             pending_name = False
+        if toks.peek() is None:
+            raise toks.error(f"hierarchy ends inside joint {sk.names[stack[-1]]!r}: missing '}}' "
+                             "(unbalanced braces or truncated file)")
         tok = toks.next("'JOINT', 'End Site' or '}'")
         if tok == "JOINT":
             pending_name = True
         elif tok == "End":
+            if sk.end_sites[stack[-1]] is not None:
+                toks.pos -= 1
+                raise toks.error(f"second End Site in joint {sk.names[stack[-1]]!r}")
             toks.expect("Site")
             toks.expect("{")
             sk.end_sites[stack[-1]] = np.asarray(_parse_offset(toks))
@@ -278,15 +318,26 @@ def _header_value(lines: list[str], i: int, key: str, source: str) -> str:
     return line[len(key) :].strip()
 
 
-_ROW_RE = re.compile(r"row (\d+)")
+def _non_negative_int(tok: str) -> int | None:
+    """``tok`` as a non-negative integer (ASCII digits only, so not "²"), else None.
+
+    Absurdly long digit strings saturate instead of hitting Python's int-conversion limit.
+    """
+    if not re.fullmatch(r"[0-9]+", tok):
+        return None
+    return int(tok) if len(tok) <= 18 else 10**18
+
+
+# numpy's loadtxt error for a bad token; its row counts from 0, its column from 1.
+_CONVERT_RE = re.compile(r"could not convert string (.*) to \w+ at row (\d+), column (\d+)")
 
 
 def _parse_motion(lines: list[str], motion_at: int, num_channels: int, source: str):
     i = motion_at + 1
     frames_tok = _header_value(lines, i, "Frames:", source)
-    if not frames_tok.isdigit():
+    num_frames = _non_negative_int(frames_tok)
+    if num_frames is None:
         raise BVHError(source, i + 1, f"frame count {frames_tok!r} is not a non-negative integer")
-    num_frames = int(frames_tok)
     if num_frames > MAX_FRAMES:
         raise BVHError(source, i + 1, f"frame count {num_frames} is absurd (> {MAX_FRAMES})")
     ft_tok = _header_value(lines, i + 1, "Frame Time:", source)
@@ -300,28 +351,32 @@ def _parse_motion(lines: list[str], motion_at: int, num_channels: int, source: s
     body = lines[first:]
     while body and not body[-1].strip():  # trailing blank lines are harmless
         body.pop()
-    if len(body) != num_frames:
-        problem = "fewer" if len(body) < num_frames else "more"
-        raise BVHError(source, first + min(len(body), num_frames) + 1,
-                       f"header says {num_frames} frames but the file has {problem} ({len(body)} frame lines)")
+    if num_channels == 0:  # frame lines are blank, so the loop above may have removed them all
+        for k, line in enumerate(body):
+            if line.strip():
+                raise BVHError(source, first + k + 1, "frame values given but the skeleton has no channels")
+        return frame_time, np.zeros((num_frames, 0))
+    for k, line in enumerate(body):  # checked here so that the message names the right line
+        n = len(line.split())
+        if n != num_channels:
+            raise BVHError(source, first + k + 1,
+                           f"frame {k + 1} has {n} values but the hierarchy declares {num_channels} channels")
+    if len(body) < num_frames:  # the line named is the last one the file has
+        raise BVHError(source, first + len(body),
+                       f"file ends after {len(body)} of the {num_frames} frames the header declares (truncated?)")
+    if len(body) > num_frames:
+        raise BVHError(source, first + num_frames + 1,
+                       f"more frame lines than the {num_frames} the header declares")
     if num_frames == 0:
         return frame_time, np.zeros((0, num_channels))
-    if num_channels == 0:
-        if any(line.strip() for line in body):
-            raise BVHError(source, first + 1, "frame values given but the skeleton has no channels")
-        return frame_time, np.zeros((num_frames, 0))
-    for k, line in enumerate(body):
-        if not line.strip():
-            raise BVHError(source, first + k + 1, f"empty frame line, expected {num_channels} values")
     try:
         values = np.loadtxt(io.StringIO("\n".join(body)), dtype=np.float64, ndmin=2, comments=None)
     except ValueError as e:
-        m = _ROW_RE.search(str(e))
-        line = first + int(m.group(1)) if m else None
-        raise BVHError(source, line, f"bad frame values: {e}") from None
-    if values.shape[1] != num_channels:
-        raise BVHError(source, first + 1,
-                       f"frames have {values.shape[1]} values but the hierarchy declares {num_channels} channels")
+        m = _CONVERT_RE.search(str(e))
+        if m is None:
+            raise BVHError(source, None, f"bad frame values: {e}") from None
+        raise BVHError(source, first + int(m.group(2)) + 1,
+                       f"value {m.group(3)} of frame {int(m.group(2)) + 1}, {m.group(1)}, is not a number") from None
     bad = ~np.isfinite(values)
     if bad.any():
         r, c = np.argwhere(bad)[0]
@@ -339,31 +394,40 @@ def _fmt(v: float) -> str:
 
 def format_bvh(motion: Motion) -> str:
     sk = motion.skeleton
+    shape = np.shape(motion.values)
+    if len(shape) != 2 or shape[1] != sk.num_channels:
+        raise ValueError(f"{motion.source}: values have shape {shape}, expected (frames, {sk.num_channels})")
+    if not np.all(np.isfinite(motion.values)):
+        raise ValueError(f"{motion.source}: values contain NaN or infinity; a BVH file cannot hold them")
+    if not (np.isfinite(motion.frame_time) and motion.frame_time > 0):
+        raise ValueError(f"{motion.source}: frame time must be positive, not {motion.frame_time}")
     out = ["HIERARCHY"]
     children: list[list[int]] = [[] for _ in sk.names]
     for j, p in enumerate(sk.parents):
         if p >= 0:
             children[p].append(j)
 
-    def emit(j: int, depth: int) -> None:
+    # Depth-first with an explicit stack, so that any hierarchy the reader accepts (however deep)
+    # can be written back. An entry (j, depth, False) opens joint j, (j, depth, True) closes it.
+    stack = [(j, 0, False) for j in reversed(range(sk.num_joints)) if sk.parents[j] < 0]
+    while stack:
+        j, depth, closing = stack.pop()
         pad = "\t" * depth
+        if closing:
+            if sk.end_sites[j] is not None:
+                out.append(f"{pad}\tEnd Site")
+                out.append(f"{pad}\t{{")
+                out.append(f"{pad}\t\tOFFSET " + " ".join(_fmt(v) for v in sk.end_sites[j]))
+                out.append(f"{pad}\t}}")
+            out.append(f"{pad}}}")
+            continue
         kind = "ROOT" if sk.parents[j] < 0 else "JOINT"
         out.append(f"{pad}{kind} {sk.names[j]}")
         out.append(f"{pad}{{")
         out.append(f"{pad}\tOFFSET " + " ".join(_fmt(v) for v in sk.offsets[j]))
         out.append(f"{pad}\tCHANNELS {len(sk.channels[j])}" + "".join(f" {c}" for c in sk.channels[j]))
-        for c in children[j]:
-            emit(c, depth + 1)
-        if sk.end_sites[j] is not None:
-            out.append(f"{pad}\tEnd Site")
-            out.append(f"{pad}\t{{")
-            out.append(f"{pad}\t\tOFFSET " + " ".join(_fmt(v) for v in sk.end_sites[j]))
-            out.append(f"{pad}\t}}")
-        out.append(f"{pad}}}")
-
-    for j in range(sk.num_joints):
-        if sk.parents[j] < 0:
-            emit(j, 0)
+        stack.append((j, depth, True))
+        stack.extend((c, depth + 1, False) for c in reversed(children[j]))
     out.append("MOTION")
     out.append(f"Frames: {motion.num_frames}")
     out.append(f"Frame Time: {motion.frame_time:.9g}")

@@ -1,0 +1,55 @@
+"""`make demo`: the main job end to end on the shipped model, with no dataset.
+
+Samples clips, takes key poses from one of them, generates a new clip that contains them
+(CMA-ES key-pose search), interpolates and builds a transition between two clips, composes a long
+motion, and writes every result as BVH (30 fps) plus one viewer page that plays them side by side.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from dcmm.edit import Key, SearchConfig, compose, interpolate, search_keys, transition
+from dcmm.generate import generate, sample_latents, save_latent, write_motion
+from dcmm.modelfile import load_model
+
+EXPORT_FPS = 30.0  # what animation tools expect; generation runs at the model's 10 fps
+
+
+def run_demo(model: str | None, out: str, seed: int = 0) -> list[Path]:
+    m = load_model(model)
+    out_dir = Path(out)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    print(f"model: {model or 'shipped default'} ({m.info.get('steps', '?')} training steps, "
+          f"{m.spec.dim} pose dims, latent {m.latent_dim})")
+    z = sample_latents(3, m.latent_dim, seed).numpy().astype(np.float64)
+    clips = generate(m.net, z)
+    results: list[tuple[str, np.ndarray, list[int]]] = [(f"sample_{i}", c, []) for i, c in enumerate(clips)]
+
+    # Key poses: three frames of sample 2, searched from scratch (paper 4.2).
+    frames = (4, 15, 26)
+    keys = [Key(pose=clips[2][f], label=f"sample_2:{f}") for f in frames]
+    r = search_keys(m.net, m.spec, keys, SearchConfig(seed=seed, restarts=2))
+    print(f"keypose: 3 keys from sample_2 frames {frames} -> error {r.error:.3f}, landed at {r.key_frames}, "
+          f"mean joint-angle error {np.mean(r.key_errors_deg):.2f} deg, {r.iterations} iterations, {r.seconds:.1f} s")
+    results.append(("keypose", r.clip, r.key_frames))
+    save_latent(out_dir / "keypose.latent.json", r.z, error=r.error)
+
+    results.append(("interpolate_0_1_t0.5", interpolate(m.net, z[0], z[1], 0.5), []))
+    results.append(("transition_0_to_1", transition(m.net, z[0], z[1]), []))
+    long = compose(m.net, [z[0], z[1], r.z, z[2]])
+    results.append(("compose_4_segments", long, []))
+    print(f"interpolation, transition and a {len(long) / m.spec.fps:.1f} s composed motion")
+
+    from dcmm.viewer import write_viewer_page
+
+    page, paths = [], []
+    for name, x, marks in results:
+        p = out_dir / f"{name}.bvh"
+        text = write_motion(p, m.spec, x, EXPORT_FPS)
+        paths.append(p)
+        page.append((name, text, [int(f * EXPORT_FPS / m.spec.fps) for f in marks]))
+    write_viewer_page(page, out_dir / "index.html", title="DCMM demo")
+    print(f"wrote {len(paths)} BVH files ({EXPORT_FPS:g} fps) and {out_dir / 'index.html'}")
+    return paths

@@ -1,0 +1,336 @@
+"""Editing in the latent space (paper section 4): key-pose search, interpolation, transition.
+
+Key-pose generation (paper eq. in 4.2):
+    z* = argmin_z  sum_k  min_f || W (G_f(z) - P_k) ||
+searched with CMA-ES (Hansen & Ostermeier 1996, the ``cma`` package). ``W`` weights channels:
+``weighting="normalised"`` is the paper's plain norm in the [-1, 1] feature space;
+``weighting="degrees"`` scales each channel by its degrees per normalised unit, so that the error is
+an RMS joint-angle error in degrees, the same for a channel that moves 3 degrees or 240.
+Beyond the paper: timed keys (key k at frame f_k), partial keys (a channel mask), batched restarts
+(K CMA-ES runs evaluated as one generator batch), gradient refinement of z, and a prior term
+``prior * (|z| - sqrt(N))^2`` that keeps z near the sphere where the generator was trained.
+
+Interpolation and transition (paper 4.3): spherical interpolation of latents,
+    z(s) = sin((1 - s) theta) / sin(theta) z0 + sin(s theta) / sin(theta) z1,  s = (t - 1) / (T - 1).
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import cma
+import numpy as np
+import torch
+
+from dcmm.features import FeatureSpec
+from dcmm.models import project_latent
+
+
+@dataclass
+class Key:
+    """One key pose: a normalised pose vector, the channels that count, and an optional frame."""
+
+    pose: np.ndarray  # (D,) normalised pose vector
+    mask: np.ndarray | None = None  # (D,) 0/1 or weights: partial keys; None = all channels
+    frame: int | None = None  # timed key: must appear at this frame of the clip; None = any frame
+    label: str = ""
+
+
+@dataclass
+class SearchConfig:
+    popsize: int = 10  # CMA-ES population (paper: 10)
+    sigma: float = 1.0  # initial step size (paper: 1.0)
+    max_iter: int = 1000  # iteration cap (paper: 1000)
+    tol: float = 0.01  # stop once the objective falls below this (paper: about 0.01)
+    restarts: int = 1  # K independent CMA-ES runs evaluated as one batch; the best wins
+    refine_steps: int = 0  # Adam steps of gradient refinement on z after CMA-ES (0 = off)
+    refine_lr: float = 0.02
+    gradient_only: int = 0  # > 0: skip CMA-ES, run this many Adam steps from K random starts
+    weighting: str = "normalised"  # "normalised" (paper) or "degrees"
+    prior: float = 1e-3  # weight of (|z| - sqrt(N))^2
+    seed: int = 0
+    threads: int = 1  # torch threads during the search (default threading measured 5x slower)
+
+
+@dataclass
+class SearchResult:
+    z: np.ndarray  # (N,) projected onto the latent sphere
+    clip: np.ndarray  # (T, D) normalised
+    error: float  # objective without the prior
+    key_frames: list[int]  # frame where each key landed
+    key_errors_deg: list[float]  # per key: mean absolute joint-angle error in degrees over counted channels
+    iterations: int
+    evaluations: int
+    seconds: float
+    history: list[float] = field(default_factory=list)
+
+    def to_json(self) -> dict:
+        return {"error": self.error, "key_frames": self.key_frames, "key_errors_deg": self.key_errors_deg,
+                "iterations": self.iterations, "evaluations": self.evaluations, "seconds": self.seconds,
+                "latent_norm": float(np.linalg.norm(self.z))}
+
+
+def channel_weights(spec: FeatureSpec, weighting: str) -> np.ndarray:
+    """(D,) weights W of the objective."""
+    if weighting == "normalised":
+        return np.ones(spec.dim)
+    if weighting == "degrees":
+        # Degrees (angles) or cm (root velocity, height) per normalised unit; / sqrt(D) makes the
+        # norm an RMS over channels, so the objective reads as an RMS error in degrees.
+        return spec.channel_scale() / math.sqrt(spec.dim)
+    raise ValueError(f"weighting must be 'normalised' or 'degrees', not {weighting!r}")
+
+
+class KeyObjective:
+    """Batched objective over latents: sum_k min_f || W m_k (G_f(z) - P_k) || (+ prior)."""
+
+    def __init__(self, G: torch.nn.Module, keys: list[Key], weights: np.ndarray, prior: float):
+        if not keys:
+            raise ValueError("give at least one key pose")
+        D = len(weights)
+        T = G.cfg.frames
+        for k in keys:
+            if k.pose.shape != (D,):
+                raise ValueError(f"key {k.label!r} has {k.pose.shape[0]} values; the model's poses have {D}")
+            if k.frame is not None and not 0 <= k.frame < T:
+                raise ValueError(f"key {k.label!r}: frame {k.frame} is outside the clip (0..{T - 1})")
+        self.G, self.N, self.prior = G, G.cfg.latent_dim, prior
+        self.P = torch.tensor(np.stack([k.pose for k in keys]), dtype=torch.float32)  # (K, D)
+        masks = np.stack([np.ones(D) if k.mask is None else k.mask for k in keys])
+        self.W = torch.tensor(masks * weights, dtype=torch.float32)  # (K, D)
+        self.timed = [k.frame for k in keys]
+        self.frame_mask = torch.zeros(len(keys), T)  # (K, T): +inf where a timed key may not land
+        for i, f in enumerate(self.timed):
+            if f is not None:
+                self.frame_mask[i] = float("inf")
+                self.frame_mask[i, f] = 0.0
+
+    def distances(self, clips: torch.Tensor) -> torch.Tensor:
+        """(B, K, T) weighted distance of every frame to every key."""
+        diff = clips[:, None, :, :] - self.P[None, :, None, :]  # (B, K, T, D)
+        return (diff * self.W[None, :, None, :]).pow(2).sum(-1).clamp_min(1e-12).sqrt() + self.frame_mask
+
+    def __call__(self, z: torch.Tensor, soft: float = 0.0):
+        clips = self.G(z)  # (B, T, D)
+        d = self.distances(clips)
+        per_key = -soft * torch.logsumexp(-d / soft, dim=-1) if soft else d.min(dim=-1).values  # (B, K)
+        err = per_key.sum(-1)  # (B,)
+        prior = self.prior * (z.norm(dim=-1) - math.sqrt(self.N)) ** 2
+        return err, err + prior, clips, d
+
+
+def _cma_search(obj: KeyObjective, cfg: SearchConfig, rng: np.random.Generator):
+    """K CMA-ES runs whose populations go through the generator as one batch."""
+    es = [cma.CMAEvolutionStrategy(rng.standard_normal(obj.N), cfg.sigma,
+                                   {"popsize": cfg.popsize, "maxiter": cfg.max_iter, "seed": int(rng.integers(1, 2**31)),
+                                    "verbose": -9, "CMA_diagonal": False})
+          for _ in range(cfg.restarts)]
+    best = (math.inf, None)
+    history, it, evals = [], 0, 0
+    while it < cfg.max_iter:
+        live = [e for e in es if not e.stop()]
+        if not live:
+            break
+        asked = [np.asarray(e.ask()) for e in live]  # K x (P, N)
+        z = torch.tensor(np.concatenate(asked), dtype=torch.float32)
+        with torch.no_grad():
+            err, total, _, _ = obj(z)
+        err, total = err.numpy(), total.numpy()
+        evals += len(z)
+        for i, (e, X) in enumerate(zip(live, asked)):
+            e.tell(list(X), total[i * cfg.popsize:(i + 1) * cfg.popsize].tolist())
+        j = int(np.argmin(err))
+        if err[j] < best[0]:
+            best = (float(err[j]), z[j].numpy().astype(np.float64))
+        history.append(best[0])
+        it += 1
+        if best[0] < cfg.tol:
+            break
+    return best[1], it, evals, history
+
+
+def _refine(obj: KeyObjective, z0: np.ndarray, steps: int, lr: float, tol: float):
+    """Adam on z through the differentiable generator (hard min over frames, as the objective)."""
+    z = torch.tensor(np.atleast_2d(z0), dtype=torch.float32, requires_grad=True)  # (B, N)
+    opt = torch.optim.Adam([z], lr=lr)
+    best_err, best_z = math.inf, z0
+    for _ in range(steps):
+        err, total, _, _ = obj(z)
+        j = int(torch.argmin(err))
+        if float(err[j]) < best_err:
+            best_err, best_z = float(err[j]), z[j].detach().numpy().astype(np.float64)
+        if best_err < tol:
+            break
+        opt.zero_grad()
+        total.sum().backward()
+        opt.step()
+    return best_z, best_err
+
+
+def search_keys(G: torch.nn.Module, spec: FeatureSpec, keys: list[Key], cfg: SearchConfig = SearchConfig()) -> SearchResult:
+    """Find the latent whose clip contains the key poses (paper 4.2, with this module's extensions)."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(cfg.threads)
+    t0 = time.perf_counter()
+    try:
+        rng = np.random.default_rng(cfg.seed)
+        obj = KeyObjective(G, keys, channel_weights(spec, cfg.weighting), cfg.prior)
+        it = evals = 0
+        history: list[float] = []
+        if cfg.gradient_only:
+            starts = project_latent(torch.tensor(rng.standard_normal((cfg.restarts, obj.N)), dtype=torch.float32))
+            z, _ = _refine(obj, starts.numpy(), cfg.gradient_only, cfg.refine_lr, cfg.tol)
+            it = cfg.gradient_only
+        else:
+            z, it, evals, history = _cma_search(obj, cfg, rng)
+            if cfg.refine_steps:
+                with torch.no_grad():
+                    before = float(obj(torch.tensor(z[None], dtype=torch.float32))[0])
+                if before >= cfg.tol:
+                    z2, e2 = _refine(obj, z, cfg.refine_steps, cfg.refine_lr, cfg.tol)
+                    if e2 < before:
+                        z = z2
+        return _result(obj, spec, keys, z, it, evals, time.perf_counter() - t0, history)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _result(obj, spec, keys, z, it, evals, seconds, history) -> SearchResult:
+    zt = torch.tensor(z[None], dtype=torch.float32)
+    with torch.no_grad():
+        err, _, clips, d = obj(zt)
+    frames = d[0].argmin(-1).tolist()
+    clip = clips[0].numpy()
+    deg = spec.channel_scale()
+    key_deg = []
+    for k, f in zip(keys, frames):
+        m = np.ones(spec.dim, bool) if k.mask is None else k.mask > 0
+        m &= np.array([spec.is_angle(n) for n in spec.names])
+        key_deg.append(float(np.mean(np.abs(clip[f] - k.pose)[m] * deg[m])) if m.any() else 0.0)
+    zp = project_latent(zt)[0].numpy().astype(np.float64)
+    return SearchResult(z=zp, clip=clip, error=float(err[0]), key_frames=frames, key_errors_deg=key_deg,
+                        iterations=it, evaluations=evals, seconds=seconds, history=history)
+
+
+def key_from_motion(spec: FeatureSpec, motion, frame: int, joints: list[str] | None = None,
+                    target_frame: int | None = None) -> Key:
+    """The pose at ``frame`` of a BVH motion (counted at the file's own rate) as a key.
+
+    ``joints``: only these joints' channels count (partial key; "root" names the root segment).
+    ``target_frame``: the key must appear at this frame of the generated clip (timed key).
+    """
+    from dcmm.features import encode
+    from dcmm.kinematics import integer_ratio, motion_to_local, resample_local
+
+    spec.check_skeleton(motion.skeleton, motion.source)
+    if not 0 <= frame < motion.num_frames:
+        raise ValueError(f"{motion.source}: frame {frame} is outside 0..{motion.num_frames - 1}")
+    lrot, lpos = motion_to_local(motion)
+    k = integer_ratio(motion.fps, spec.fps)
+    if k:  # exact: the sampling phase that contains the frame
+        idx, phase = frame // k, frame % k
+    else:
+        idx, phase = int(round(frame * spec.fps / motion.fps)), 0
+    lr, lp = resample_local(lrot, lpos, motion.fps, spec.fps, phase=phase)
+    x, _ = encode(spec, lr, lp)
+    mask = None
+    if joints:
+        mask = np.zeros(spec.dim)
+        for j in joints:
+            mask[spec.joint_channels(j)] = 1.0
+    return Key(pose=x[min(idx, len(x) - 1)], mask=mask, frame=target_frame, label=f"{motion.source}:{frame}")
+
+
+# ---- interpolation and transition (paper 4.3) ---------------------------------------------------
+
+
+def slerp(z0: np.ndarray, z1: np.ndarray, s: float | np.ndarray) -> np.ndarray:
+    """Spherical interpolation z(s) of SPEC 5; ``s`` scalar or (S,) -> (N,) or (S, N).
+
+    theta ~ 0 (parallel latents): sin(theta) -> 0, the formula tends to linear interpolation,
+    which we use below theta = 1e-6. theta ~ pi (opposite latents): every great circle joins
+    them, so the path is undefined; we keep the formula (it stays finite down to theta = pi - 1e-6)
+    and below that bend the path through a fixed direction orthogonal to z0.
+    """
+    z0, z1 = np.asarray(z0, float), np.asarray(z1, float)
+    s_arr = np.atleast_1d(np.asarray(s, float))[:, None]  # (S, 1)
+    cos = np.dot(z0, z1) / (np.linalg.norm(z0) * np.linalg.norm(z1))
+    theta = math.acos(float(np.clip(cos, -1.0, 1.0)))
+    if theta < 1e-6:
+        out = (1 - s_arr) * z0 + s_arr * z1
+    elif math.pi - theta < 1e-6:
+        mid = _orthogonal(z0) * math.sqrt(np.linalg.norm(z0) * np.linalg.norm(z1))
+        first = s_arr < 0.5
+        out = np.where(first, slerp(z0, mid, np.clip(2 * s_arr[:, 0], 0, 1)), slerp(mid, z1, np.clip(2 * s_arr[:, 0] - 1, 0, 1)))
+    else:
+        out = (np.sin((1 - s_arr) * theta) * z0 + np.sin(s_arr * theta) * z1) / math.sin(theta)
+    return out[0] if np.ndim(s) == 0 else out
+
+
+def _orthogonal(z: np.ndarray) -> np.ndarray:
+    e = np.zeros_like(z)
+    e[int(np.argmin(np.abs(z)))] = 1.0
+    v = e - np.dot(e, z) / np.dot(z, z) * z
+    return v / np.linalg.norm(v)
+
+
+@torch.no_grad()
+def interpolate(G: torch.nn.Module, z0: np.ndarray, z1: np.ndarray, s: float) -> np.ndarray:
+    """Whole clip G(z(s)) for one 0 <= s <= 1 (paper: 0 < t_c < T)."""
+    return G(torch.tensor(slerp(z0, z1, s)[None], dtype=torch.float32))[0].numpy()
+
+
+@torch.no_grad()
+def transition(G: torch.nn.Module, z0: np.ndarray, z1: np.ndarray) -> np.ndarray:
+    """Transition clip (T, D): frame t is frame t of G(z(s_t)), s_t = (t - 1) / (T - 1)."""
+    T = G.cfg.frames
+    zs = slerp(z0, z1, np.linspace(0.0, 1.0, T))  # (T, N)
+    clips = G(torch.tensor(zs, dtype=torch.float32))  # (T, T, D): clip of every z(s_t)
+    return clips[torch.arange(T), torch.arange(T)].numpy()  # frame t of clip t
+
+
+# ---- long motions -------------------------------------------------------------------------------
+
+
+def crossfade_concat(parts: list[np.ndarray], overlap: int) -> np.ndarray:
+    """Concatenate clips (T_i, D), blending ``overlap`` frames at each seam linearly.
+
+    The root is stored as velocities and yaw rate, so decoding the concatenation integrates one
+    continuous root path: position and heading carry across seams with no jump.
+    """
+    out = parts[0]
+    for nxt in parts[1:]:
+        k = min(overlap, len(out), len(nxt))
+        if k == 0:
+            out = np.concatenate([out, nxt])
+            continue
+        w = np.linspace(0.0, 1.0, k + 2)[1:-1, None]  # (k, 1), excluding the pure ends
+        blend = (1 - w) * out[-k:] + w * nxt[:k]
+        out = np.concatenate([out[:-k], blend, nxt[k:]])
+    return out
+
+
+def compose(G: torch.nn.Module, latents: list[np.ndarray], hold: list[bool] | None = None,
+            overlap: int = 4) -> np.ndarray:
+    """One long clip through segment latents z_1..z_n: the paper's transition between each pair.
+
+    Each consecutive pair contributes ``transition(z_i, z_{i+1})`` (T frames, starting like z_i's
+    clip and ending like z_{i+1}'s); ``hold[i]`` also plays segment i's whole clip before its
+    outgoing transition. Seams are crossfaded over ``overlap`` frames. A single segment gives its clip.
+    """
+    if not latents:
+        raise ValueError("a timeline needs at least one segment")
+    hold = hold or [False] * len(latents)
+    with torch.no_grad():
+        clips = G(torch.tensor(np.stack(latents), dtype=torch.float32)).numpy()
+    if len(latents) == 1:
+        return clips[0]
+    parts = []
+    for i in range(len(latents) - 1):
+        if hold[i]:
+            parts.append(clips[i])
+        parts.append(transition(G, latents[i], latents[i + 1]))
+    if hold[-1]:
+        parts.append(clips[-1])
+    return crossfade_concat(parts, overlap)
