@@ -88,7 +88,9 @@ class MotionDataset:
         meta = {"spec": self.spec.to_dict(), "config": self.config.__dict__, "files": self.files,
                 "summary": self.summary}
         with atomic_path(path) as tmp:
-            save_file(self.arrays, str(tmp), metadata={"dcmm_dataset": json.dumps(meta)})
+            # safetensors writes raw memory: a non-C-contiguous array would be saved scrambled.
+            arrays = {k: np.ascontiguousarray(v) for k, v in self.arrays.items()}
+            save_file(arrays, str(tmp), metadata={"dcmm_dataset": json.dumps(meta)})
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> "MotionDataset":
@@ -138,7 +140,7 @@ def _read_one(item: tuple[str, str], fps: float, cfg: PrepareConfig):
 
 def _encode_one(args):
     spec, lr, lp = args
-    return encode(spec, lr, lp)[0].astype(np.float32)
+    return np.ascontiguousarray(encode(spec, lr, lp)[0], dtype=np.float32)
 
 
 def _pool_map(fn, items, workers: int, desc: str, progress: bool, chunksize: int = 16):

@@ -312,7 +312,7 @@ def encode_raw(spec: FeatureSpec, lrot: np.ndarray, lpos: np.ndarray) -> tuple[n
         joint_cols = np.unwrap(joint_cols, axis=0).reshape(T, -1)  # continuous in time
         centre = spec.branch_centers
         joint_cols += 2 * np.pi * np.round((centre - joint_cols.mean(0)) / (2 * np.pi))  # canonical branch
-    raw = np.concatenate([cols, joint_cols], axis=1)
+    raw = np.ascontiguousarray(np.concatenate([cols, joint_cols], axis=1))  # (T, D_all), C order
     return raw, np.array([gpos[0, 0], gpos[0, 2], yaw[0]])
 
 

@@ -146,7 +146,7 @@ def _find_motion_line(lines: list[str], source: str) -> int:
     for i, line in enumerate(lines):
         if line.strip() == "MOTION":
             return i
-    raise BVHError(source, len(lines), "no MOTION section (file truncated?)")
+    raise BVHError(source, max(1, len(lines)), "no MOTION section (file truncated?)")
 
 
 class _Tokens:
