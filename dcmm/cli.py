@@ -29,9 +29,10 @@ def _cmd_train(a: argparse.Namespace) -> None:
     import torch
 
     from dcmm.data import MotionDataset
-    from dcmm.train import TrainConfig, checkpoint_config, train
+    from dcmm.train import TrainConfig, checkpoint_config, init_distributed, train
 
     torch.set_num_threads(a.threads)
+    init_distributed()  # no-op unless launched with torchrun
     ds = MotionDataset.load(a.data)
     if a.model == "motion-manifold":
         from dcmm.baselines import MMTrainConfig, train_motion_manifold

@@ -213,6 +213,16 @@ class WindowSampler:
 # ---- the loop ----------------------------------------------------------------------------------
 
 
+def init_distributed() -> bool:
+    """Join the process group when launched by torchrun (NCCL on GPUs, gloo on CPU)."""
+    import torch.distributed as dist
+
+    if int(os.environ.get("WORLD_SIZE", "1")) <= 1 or dist.is_initialized():
+        return dist.is_available() and dist.is_initialized()
+    dist.init_process_group(backend="nccl" if torch.cuda.is_available() else "gloo")
+    return True
+
+
 def _dist():
     import torch.distributed as dist
 
