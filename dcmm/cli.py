@@ -54,6 +54,14 @@ def _cmd_train(a: argparse.Namespace) -> None:
     print(f"model: {Path(a.out) / 'model.safetensors'}")
 
 
+def _cmd_export_onnx(a: argparse.Namespace) -> None:
+    from dcmm.export import export_onnx
+    from dcmm.modelfile import load_model
+
+    out = export_onnx(load_model(a.model), a.out)
+    print(f"wrote {out} and {out.with_suffix('.json')} (decoding spec)")
+
+
 def _cmd_demo(a: argparse.Namespace) -> None:
     from dcmm.demo import run_demo
 
@@ -270,6 +278,11 @@ def build_parser() -> argparse.ArgumentParser:
     _add_out_flags(s)
     _add_search_flags(s)
     s.set_defaults(fn=_cmd_compose)
+
+    s = sub.add_parser("export-onnx", help="the generator as ONNX (dynamic batch) plus its decoding spec JSON")
+    s.add_argument("--model", default=None, help="model file (default: the shipped model)")
+    s.add_argument("--out", required=True, help=".onnx file to write")
+    s.set_defaults(fn=_cmd_export_onnx)
 
     s = sub.add_parser("demo", help="the main job end to end on the shipped model (no dataset needed)")
     s.add_argument("--model", default=None, help="model file (default: the shipped model)")

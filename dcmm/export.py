@@ -1,0 +1,51 @@
+"""ONNX export of the generator, for game engines and other runtimes.
+
+The exported graph has one input and one output:
+- ``z``: float32 (batch, N) latents; any norm (the graph projects them onto the sphere |z| = sqrt(N));
+- ``motion``: float32 (batch, T, D) normalised pose vectors in [-1, 1].
+Decoding to joint rotations (the channel layout, Euler orders, [-1, 1] scaling and root
+integration) is described by the JSON written next to the .onnx file (``<name>.json``: the model's
+feature spec); :func:`dcmm.features.decode` is the reference implementation.
+"""
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from dcmm.io.files import atomic_path, atomic_write_text
+from dcmm.modelfile import LoadedModel
+
+
+def export_onnx(model: LoadedModel, out: str | os.PathLike, opset: int = 17) -> Path:
+    """Write ``out`` (.onnx, dynamic batch) and ``out`` with suffix .json (decoding spec)."""
+    if model.kind != "dcmm":
+        raise ValueError(f"only DCMM generators export to ONNX (got {model.kind!r})")
+    out = Path(out)
+    G = model.net.eval()
+    example = torch.zeros(2, G.cfg.latent_dim)
+    example[:, 0] = 1.0
+    with atomic_path(out) as tmp:
+        torch.onnx.export(G, (example,), str(tmp), input_names=["z"], output_names=["motion"], opset_version=opset,
+                          dynamic_axes={"z": {0: "batch"}, "motion": {0: "batch"}}, dynamo=False)
+    meta = {"inputs": {"z": ["batch", G.cfg.latent_dim]},
+            "outputs": {"motion": ["batch", G.cfg.frames, G.cfg.pose_dim]},
+            "fps": model.spec.fps, "channels": model.spec.names, "spec": model.spec.to_dict()}
+    atomic_write_text(out.with_suffix(".json"), json.dumps(meta))
+    return out
+
+
+def onnx_session(path: str | os.PathLike, threads: int = 1):
+    import onnxruntime as ort
+
+    opts = ort.SessionOptions()
+    opts.intra_op_num_threads = threads
+    opts.inter_op_num_threads = 1
+    return ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
+
+
+def run_onnx(session, z: np.ndarray) -> np.ndarray:
+    return session.run(["motion"], {"z": np.asarray(z, dtype=np.float32)})[0]

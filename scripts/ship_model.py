@@ -1,0 +1,106 @@
+"""Ship a trained run as the package's default model, with its model card and quality evidence.
+
+    python scripts/ship_model.py --run runs/dcmm-bandai --data data/bandai.safetensors
+
+Copies the run's EMA generator into dcmm/pretrained/, measures the quality figures of
+dcmm.evaluate (EMA and raw generator, real test windows, Gaussian noise), writes MODEL_CARD.md,
+and copies the training checkpoint to checkpoints/<run>/ so that a later session can --resume it.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import shutil
+import time
+from pathlib import Path
+
+import torch
+
+from dcmm.data import MotionDataset
+from dcmm.evaluate import format_rows, quality_report
+from dcmm.generate import generate, sample_latents
+from dcmm.modelfile import DEFAULT_MODEL, load_model, save_model
+from dcmm.train import build_state, checkpoint_config, load_checkpoint
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def wall_hours(log: Path) -> float:
+    lines = [json.loads(x) for x in log.read_text().splitlines() if x.strip()]
+    return (lines[-1]["time"] - lines[0]["time"]) / 3600 if len(lines) > 1 else 0.0
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--run", default=str(ROOT / "runs/dcmm-bandai"))
+    p.add_argument("--data", required=True, help="the dataset file the run was trained on")
+    p.add_argument("--n", type=int, default=1000, help="samples for the quality figures")
+    a = p.parse_args()
+    torch.set_num_threads(1)
+    run = Path(a.run)
+    ds = MotionDataset.load(a.data)
+    m = load_model(run / "model.safetensors")
+    cfg = checkpoint_config(run / "checkpoint.safetensors")
+    st = build_state(cfg.resolved(), ds.spec.dim, ds.config.window)
+    load_checkpoint(run / "checkpoint.safetensors", st)
+    st.G.eval()
+    t = time.time()
+    raw = generate(st.G, sample_latents(a.n, st.G.cfg.latent_dim, 0))
+    rows = quality_report(m.net, ds, n=a.n, train_subsample=1, extra={"generated (raw, no EMA)": raw})
+    print(format_rows(rows), f"\n({time.time() - t:.0f} s)")
+
+    info = dict(m.info)
+    info |= {"wall_hours": round(wall_hours(run / "train.log"), 2), "hardware": f"{platform.processor() or platform.machine()}, "
+             f"{torch.get_num_threads()} torch thread(s), CPU", "quality": rows, "licence": "CC BY-NC 4.0",
+             "data": "Bandai-Namco-Research-Motiondataset-2 (Kobayashi et al. 2023, arXiv:2306.08861)"}
+    save_model(DEFAULT_MODEL, "dcmm", m.net, m.spec, info)
+    ck = ROOT / "checkpoints" / run.name
+    ck.mkdir(parents=True, exist_ok=True)
+    shutil.copy(run / "checkpoint.safetensors", ck / "checkpoint.safetensors")
+    shutil.copy(run / "train.log", ck / "train.log")
+    write_card(info, rows, ds)
+    print(f"shipped {DEFAULT_MODEL} ({DEFAULT_MODEL.stat().st_size / 1e6:.1f} MB) at step {info['steps']}")
+
+
+def write_card(info: dict, rows: list[dict], ds: MotionDataset) -> None:
+    tc = info["train_config"]
+    s = info["data_summary"]
+    card = f"""# DCMM default model: `dcmm-bandai-10fps.safetensors`
+
+A DCMM generator (latent 50 -> 30 frames x {ds.spec.dim} pose channels at 10 fps), trained by this
+project's own code (`dcmm train`) on the train split of the shared dataset. EMA weights (decay {tc['ema']}).
+
+| fact | value |
+|---|---|
+| data | Bandai-Namco-Research-Motiondataset-2, 2,902 BVH clips (30 fps), 3 performers |
+| split | by file, {s['files_test']} of {s['files']} files held out for test (list inside the model file, `info.data_summary.test_files`) |
+| windows | dense (every 30 fps phase, source stride 1): {s['windows_train']} train / {s['windows_test']} test |
+| features | {ds.spec.dim} channels (66 minus 4 never-moving twist channels), re-ordered Euler angles, paper root |
+| generator steps | {info['steps']} (paper: 1,000,000) |
+| wall time | {info['wall_hours']} h |
+| hardware | {info['hardware']} |
+| settings | loss {tc['loss']}, batch {tc['batch']}, Adam lr {tc['lr']}, betas {tc['betas']}, D steps {tc['d_steps']}, fp32 (bf16 is 25x slower on this AVX2 CPU), G widths {tc['g_widths']} kernel {tc['g_kernel']}, D widths {tc['d_widths']}, minibatch std {tc['minibatch_std']} |
+| licence | CC BY-NC 4.0 (inherited from the data): non-commercial use, attribution required |
+
+Attribution: Kobayashi et al., "Motion Capture Dataset for Practical Use of AI-based Motion Editing and
+Stylization", arXiv:2306.08861, 2023 (Bandai Namco Research Inc.).
+
+## Quality evidence
+Normalised feature space, whole windows (30 x {ds.spec.dim}); {len(rows)} sets of 1000 clips; nearest
+training window searched over all {s['windows_train']} train windows; foot sliding on 200 clips
+(a foot within 5 cm of the clip's floor moving faster than 15 cm/s).
+
+{format_rows(rows)}
+
+Reading: `nn_train` of generated clips near the test windows' figure means realistic but not copied;
+`nn_other` next to real data's shows diversity (lower = partial mode collapse); `std_ratio` = 1
+means the per-channel spread matches real data.
+
+Regenerate: `python scripts/ship_model.py --run runs/dcmm-bandai --data data/bandai.safetensors`.
+"""
+    (DEFAULT_MODEL.parent / "MODEL_CARD.md").write_text(card)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,45 @@
+"""ONNX export: parity with PyTorch at several batch sizes, and the CLI."""
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from dcmm.export import export_onnx, onnx_session, run_onnx
+from dcmm.modelfile import load_model, save_model
+from dcmm.models import Generator, GeneratorConfig
+from tests.tinydata import tiny_dataset
+
+pytest.importorskip("onnxruntime")
+
+
+@pytest.fixture(scope="module")
+def model_file(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("onnx")
+    ds = tiny_dataset(tmp)
+    torch.manual_seed(0)
+    G = Generator(GeneratorConfig(latent_dim=12, pose_dim=ds.spec.dim, widths=(32, 32, 16, 16, 16)))
+    save_model(tmp / "m.safetensors", "dcmm", G, ds.spec, {"steps": 0})
+    return tmp / "m.safetensors"
+
+
+def test_parity_dynamic_batch(model_file, tmp_path):
+    m = load_model(model_file)
+    path = export_onnx(m, tmp_path / "g.onnx")
+    sess = onnx_session(path)
+    rng = np.random.default_rng(0)
+    for b in (1, 10, 80):
+        z = rng.standard_normal((b, 12)).astype(np.float32) * 3
+        with torch.no_grad():
+            ref = m.net(torch.from_numpy(z)).numpy()
+        out = run_onnx(sess, z)
+        assert out.shape == (b, 30, m.spec.dim)
+        assert np.abs(out - ref).max() <= 1e-4
+
+
+def test_cli(model_file, tmp_path):
+    r = subprocess.run([sys.executable, "-m", "dcmm.cli", "export-onnx", "--model", str(model_file),
+                        "--out", str(tmp_path / "g.onnx")], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "g.onnx").stat().st_size > 1000 and (tmp_path / "g.json").exists()
