@@ -24,6 +24,7 @@ import hashlib
 import multiprocessing as mp
 import json
 import os
+from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -94,12 +95,12 @@ class MotionDataset:
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> "MotionDataset":
-        from safetensors import safe_open
+        from safetensors import SafetensorError, safe_open
 
         try:
             with safe_open(str(path), framework="numpy") as f:
                 meta = json.loads((f.metadata() or {})["dcmm_dataset"])
-        except (KeyError, OSError, ValueError) as e:
+        except (KeyError, OSError, ValueError, SafetensorError) as e:  # SafetensorError: not safetensors
             raise ValueError(f"{path}: not a DCMM dataset file ({e}); create one with `dcmm prepare`") from e
         return cls(spec=FeatureSpec.from_dict(meta["spec"]), config=PrepareConfig(**meta["config"]),
                    files=meta["files"], arrays=load_file(str(path)), summary=meta.get("summary", {}))
@@ -163,9 +164,10 @@ def _load_all(sources, cfg: PrepareConfig, progress: bool, workers: int):
 
 
 def _check_layouts(motions: list[tuple[str, Motion]]) -> None:
-    ref_name, ref = motions[0]
-    sig = ref.skeleton.layout_signature()
-    for name, m in motions[1:]:
+    # Compare with the most common layout, so that the odd file is the one named first.
+    sig = Counter(m.skeleton.layout_signature() for _, m in motions).most_common(1)[0][0]
+    ref_name, ref = next((n, m) for n, m in motions if m.skeleton.layout_signature() == sig)
+    for name, m in motions:
         if m.skeleton.layout_signature() != sig:
             a, b = ref.skeleton, m.skeleton
             detail = (f"joints {b.names[:5]}... vs {a.names[:5]}..." if a.names != b.names
@@ -194,7 +196,7 @@ def prepare(sources: list[str | os.PathLike], cfg: PrepareConfig = PrepareConfig
     if not loaded:
         raise ValueError(f"no readable BVH files in {list(map(str, sources))}; skipped: {skipped[:3]}")
     motions = [(n, m) for n, m, _ in loaded]
-    short = [n for n, m in motions if m.num_frames * cfg.fps / m.fps < cfg.window]
+    short = [n for n, _, ph in loaded if max(len(lr) for _, lr, _ in ph) < cfg.window]  # no window at all
     _check_layouts(motions)
     names = [n for n, _ in motions]
     test = split_files(names, [performer_signature(m) for _, m in motions], cfg.test_every)

@@ -119,10 +119,17 @@ def save_checkpoint(path: Path, st: State, cfg: TrainConfig, extra: dict) -> Non
         save_file(tensors, str(tmp), metadata={"dcmm_checkpoint": json.dumps(meta)})
 
 
+def _checkpoint_meta(path: Path) -> dict:
+    try:
+        with safe_open(str(path), framework="pt") as f:
+            return json.loads(f.metadata()["dcmm_checkpoint"])
+    except Exception as e:  # safetensors raises several types for damaged files
+        raise ValueError(f"{path}: damaged or not a DCMM training checkpoint ({e})") from e
+
+
 def checkpoint_config(path: Path) -> TrainConfig:
     """The TrainConfig a checkpoint was written with (to resume with identical settings)."""
-    with safe_open(str(path), framework="pt") as f:
-        meta = json.loads(f.metadata()["dcmm_checkpoint"])
+    meta = _checkpoint_meta(path)
     fields = TrainConfig.__dataclass_fields__
     return TrainConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in meta["config"].items() if k in fields})
 
@@ -241,7 +248,12 @@ def train(ds: MotionDataset, out: str | os.PathLike, cfg: TrainConfig, resume: b
     torch.set_flush_denormal(True)  # denormals made steps crawl on this CPU
     st = build_state(cfg, ds.spec.dim, ds.config.window, rank)
     ckpt = out / "checkpoint.safetensors"
+    layout = {"skeleton": list(ds.spec.skeleton.names), "channels": ds.spec.names}
     if resume and ckpt.exists():
+        if _checkpoint_meta(ckpt).get("layout", layout) != layout:
+            raise ValueError(f"{ckpt} was trained on another skeleton or channel layout than this dataset "
+                             f"({len(ds.spec.names)} channels of {ds.spec.skeleton.names[:3]}...); resume with the "
+                             "dataset the run was started on")
         load_checkpoint(ckpt, st)
     elif resume:
         raise FileNotFoundError(f"--resume: no checkpoint at {ckpt}")
@@ -252,7 +264,8 @@ def train(ds: MotionDataset, out: str | os.PathLike, cfg: TrainConfig, resume: b
         G, D = DDP(st.G), DDP(st.D, broadcast_buffers=False)
     sampler = WindowSampler(ds, cfg.batch // world)
     log = (out / "train.log").open("a") if rank == 0 else None
-    extra = {"data": ds.summary.get("files"), "windows_train": int(len(sampler.first)), "world": world}
+    extra = {"data": ds.summary.get("files"), "windows_train": int(len(sampler.first)), "world": world,
+             "layout": layout}
 
     def save():
         if rank == 0:

@@ -1,0 +1,94 @@
+"""Shared fixtures: the real motion archive (or a skip), its clips, and the synthetic BVH builder.
+
+The real data (Bandai-Namco-Research-Motiondataset-2, CC BY-NC 4.0) is read straight out of its
+zip and never copied into the repository. It is looked up in ``$DCMM_DATA`` (the zip itself or
+a folder holding it) and then in ``../shared/data/`` next to the repository.
+"""
+from __future__ import annotations
+
+import os
+import zipfile
+from pathlib import Path
+
+import pytest
+
+from tests.synthetic import make_bvh_text
+
+ZIP_NAME = "bandai-namco-motiondataset-2.zip"
+DEFAULT_ZIP = Path(__file__).resolve().parents[2] / "shared/data" / ZIP_NAME
+
+
+def find_real_zip() -> Path | None:
+    """The real archive, or None. ``$DCMM_DATA`` may name the zip or a folder containing it."""
+    env = os.environ.get("DCMM_DATA")
+    candidates = []
+    if env:
+        p = Path(env)
+        candidates += [p, p / ZIP_NAME]
+    candidates.append(DEFAULT_ZIP)
+    for c in candidates:
+        if c.is_file() and zipfile.is_zipfile(c):
+            return c
+    return None
+
+
+NO_DATA_REASON = (f"real motion data not found: set DCMM_DATA to {ZIP_NAME} (or its folder), or put it at "
+                  f"{DEFAULT_ZIP}")
+
+
+def real_members(path: Path) -> list[str]:
+    with zipfile.ZipFile(path) as zf:
+        return sorted(n for n in zf.namelist() if n.lower().endswith(".bvh"))
+
+
+def spread(members: list[str], n: int) -> list[str]:
+    """``n`` members spread evenly over the (sorted) archive, so every content is represented."""
+    if n >= len(members):
+        return list(members)
+    step = len(members) / n
+    return [members[int(i * step)] for i in range(n)]
+
+
+@pytest.fixture(scope="session")
+def real_zip() -> Path:
+    """Path of the real archive; skips the test when it is absent."""
+    path = find_real_zip()
+    if path is None:
+        pytest.skip(NO_DATA_REASON)
+    return path
+
+
+@pytest.fixture(scope="session")
+def real_texts(real_zip):
+    """Read ``n`` real clips (spread over the archive) as ``[(name, text)]``; cached per n."""
+    cache: dict[int, list[tuple[str, str]]] = {}
+
+    def get(n: int) -> list[tuple[str, str]]:
+        if n not in cache:
+            with zipfile.ZipFile(real_zip) as zf:
+                cache[n] = [(f"{real_zip}::{m}", zf.read(m).decode("utf-8"))
+                            for m in spread(real_members(real_zip), n)]
+        return cache[n]
+
+    return get
+
+
+@pytest.fixture(scope="session")
+def real_motions(real_texts):
+    """Parsed real clips: ``real_motions(n)`` -> list of Motion (cached per n)."""
+    from dcmm.io.bvh import parse_bvh
+
+    cache: dict[int, list] = {}
+
+    def get(n: int):
+        if n not in cache:
+            cache[n] = [parse_bvh(text, name) for name, text in real_texts(n)]
+        return cache[n]
+
+    return get
+
+
+@pytest.fixture
+def make_bvh():
+    """The synthetic BVH builder (:func:`synthetic.make_bvh_text`) as a fixture."""
+    return make_bvh_text

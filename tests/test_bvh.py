@@ -1,0 +1,363 @@
+"""BVH reader/writer: lossless round trips, zip members, precise errors, atomic writes."""
+from __future__ import annotations
+
+import os
+import re
+import zipfile
+
+import numpy as np
+import pytest
+
+from dcmm.io import bvh as bvh_mod
+from dcmm.io.bvh import BVHError, Motion, format_bvh, parse_bvh, read_bvh, write_bvh
+from dcmm.io.files import atomic_path
+from tests.synthetic import assert_same_motion, make_bvh_text, make_skeleton, make_values
+
+# ------------------------------------------------------------------ round trips (synthetic)
+
+MIXED_CHANNELS = [6, 3, 6, 3, 3, 6, 3, 3, 3, 6]
+MIXED_ORDERS = ["ZYX", "XYZ", "ZXY", "ZYX", "XYZ", "ZXY", "YXZ", "YZX", "XZY", "ZYX"]
+
+SYNTHETIC_CASES = {
+    "3ch-zxy": dict(num_joints=6, channels=3, orders="ZXY"),
+    "6ch-xyz": dict(num_joints=8, channels=6, orders="XYZ", seed=2),
+    "3ch-zyx-rot-root": dict(num_joints=5, channels=3, root_channels=3, orders="ZYX", seed=3),
+    "mixed-orders-channels": dict(num_joints=10, channels=MIXED_CHANNELS, orders=MIXED_ORDERS, seed=4),
+    "inner-end-sites-first": dict(num_joints=10, channels=MIXED_CHANNELS, orders=MIXED_ORDERS,
+                                  end_sites=[0, 2, 3, 6, 9], site_first=True, seed=5),
+    "static-root": dict(num_joints=7, static_root=True, channels=6, orders="ZXY", seed=6),
+    "two-roots": dict(num_joints=6, parents=[-1, 0, 1, -1, 3, 3], orders="ZYX", seed=7),
+    "spaces-indent": dict(num_joints=4, indent="  ", orders="XYZ", seed=8),
+    "one-frame": dict(num_joints=3, frames=1, seed=9),
+    "zero-frames": dict(num_joints=3, frames=0, seed=10),
+    "no-end-sites": dict(num_joints=4, end_sites=[], seed=11),
+}
+
+
+@pytest.mark.parametrize("case", sorted(SYNTHETIC_CASES))
+def test_synthetic_read_write_read_identity(case, tmp_path):
+    kwargs = SYNTHETIC_CASES[case]
+    text = make_bvh_text(**kwargs)
+    src = tmp_path / "a.bvh"
+    src.write_text(text)
+    first = read_bvh(src)
+    assert first.source == str(src)
+    write_bvh(tmp_path / "b.bvh", first)
+    second = read_bvh(tmp_path / "b.bvh")
+    assert_same_motion(first, second)
+
+
+@pytest.mark.parametrize("case", sorted(SYNTHETIC_CASES))
+def test_synthetic_reader_returns_what_was_built(case):
+    """The reader is right, not just self-consistent with the writer."""
+    kw = dict(SYNTHETIC_CASES[case])
+    skel_kw = {k: kw.pop(k) for k in ("channels", "root_channels", "orders", "parents", "end_sites",
+                                      "static_root") if k in kw}
+    seed = kw.pop("seed", 0)
+    frames = kw.pop("frames", 20)
+    skel = make_skeleton(kw.pop("num_joints"), seed=seed, **skel_kw)
+    values = make_values(skel, frames, seed=seed)
+    m = parse_bvh(make_bvh_text(**SYNTHETIC_CASES[case]))
+    sk = m.skeleton
+    assert sk.names == skel["names"]
+    assert list(sk.parents) == skel["parents"]
+    assert sk.channels == skel["channels"]
+    np.testing.assert_allclose(sk.offsets, skel["offsets"], atol=1e-6)
+    for got, want in zip(sk.end_sites, skel["end_sites"]):
+        assert (got is None) == (want is None)
+        if want is not None:
+            np.testing.assert_allclose(got, want, atol=1e-6)
+    assert values.shape == m.values.shape == (frames, sk.num_channels)
+    np.testing.assert_allclose(m.values, values, atol=1e-6)
+    assert m.frame_time == pytest.approx(0.0333333)
+    for j in range(sk.num_joints):
+        assert sk.rotation_order(j) == "".join(c[0] for c in skel["channels"][j] if c.endswith("rotation"))
+
+
+def test_full_precision_values_round_trip():
+    """Arbitrary float64 values (not just the 6 decimals files usually carry) survive to 1e-6."""
+    m = parse_bvh(make_bvh_text(5, frames=30, channels=6, seed=12))
+    rng = np.random.default_rng(0)
+    m.values = rng.uniform(-9999.0, 9999.0, m.values.shape)
+    m.skeleton.offsets = rng.uniform(-500, 500, m.skeleton.offsets.shape)
+    m.frame_time = 1 / 24
+    back = parse_bvh(format_bvh(m))
+    assert_same_motion(m, back)
+    assert back.frame_time == pytest.approx(1 / 24, rel=1e-9)
+
+
+def test_very_deep_hierarchy_round_trips():
+    """Nothing the reader accepts breaks the writer (no recursion limit in either)."""
+    n = bvh_mod.MAX_JOINTS
+    m = parse_bvh(make_bvh_text(n, parents=[-1] + list(range(n - 1)), frames=2))
+    assert m.skeleton.num_joints == n
+    assert_same_motion(m, parse_bvh(format_bvh(m)))
+    too_many = make_bvh_text(n + 1, parents=[-1] + list(range(n)), frames=1)
+    with pytest.raises(BVHError, match="more than 1024 joints"):
+        parse_bvh(too_many)
+
+
+def test_zero_channel_skeleton_round_trips():
+    text = ("HIERARCHY\nROOT A\n{\n OFFSET 0 0 0\n CHANNELS 0\n JOINT B\n {\n  OFFSET 0 1 0\n  CHANNELS 0\n"
+            "  End Site\n  {\n   OFFSET 0 1 0\n  }\n }\n}\nMOTION\nFrames: 3\nFrame Time: 0.1\n\n\n\n")
+    m = parse_bvh(text)
+    assert m.values.shape == (3, 0)
+    assert_same_motion(m, parse_bvh(format_bvh(m)))
+
+
+# ------------------------------------------------------------------ round trips (real data)
+
+def _naive_values(text: str) -> np.ndarray:
+    """Frame table parsed independently of the library: the lines after 'Frame Time:'."""
+    lines = text.splitlines()
+    k = next(i for i, ln in enumerate(lines) if ln.startswith("Frame Time:"))
+    return np.array([[float(v) for v in ln.split()] for ln in lines[k + 1:] if ln.strip()])
+
+
+def test_real_clips_read_write_read_identity(real_texts, tmp_path):
+    clips = real_texts(20)
+    assert len(clips) == 20
+    for name, text in clips:
+        m = parse_bvh(text, name)
+        sk = m.skeleton
+        assert sk.num_joints == 22 and sk.names[:2] == ["joint_Root", "Hips"]
+        assert all(c == ("Xposition", "Yposition", "Zposition", "Zrotation", "Xrotation", "Yrotation")
+                   for c in sk.channels)
+        assert m.fps == pytest.approx(30.0, rel=1e-4)
+        assert sum(e is not None for e in sk.end_sites) == 5  # head, hands, toes
+        declared = int(re.search(r"Frames:\s*(\d+)", text).group(1))
+        assert m.num_frames == declared
+        np.testing.assert_array_equal(m.values, _naive_values(text))
+        out = tmp_path / "out.bvh"
+        write_bvh(out, m)
+        back = read_bvh(out)
+        assert_same_motion(m, back)
+
+
+# ------------------------------------------------------------------ zip members
+
+def test_read_zip_member(tmp_path):
+    text = make_bvh_text(4, frames=6, seed=13)
+    archive = tmp_path / "archive.zip"
+    with zipfile.ZipFile(archive, "w") as zf:
+        zf.writestr("clips/walk_001.bvh", text)
+        zf.writestr("readme.txt", "not a bvh")
+    name = f"{archive}::clips/walk_001.bvh"
+    m = read_bvh(name)
+    assert m.source == name
+    assert_same_motion(m, parse_bvh(text))
+
+
+def test_read_errors_are_bvh_errors(tmp_path):
+    archive = tmp_path / "archive.zip"
+    with zipfile.ZipFile(archive, "w") as zf:
+        zf.writestr("a.bvh", make_bvh_text(3, frames=2))
+    not_zip = tmp_path / "fake.zip"
+    not_zip.write_text("hello")
+    for name in [f"{archive}::missing.bvh", str(tmp_path / "nope.bvh"), f"{not_zip}::a.bvh",
+                 f"{tmp_path / 'nope.zip'}::a.bvh", str(tmp_path)]:
+        with pytest.raises(BVHError) as e:
+            read_bvh(name)
+        assert e.value.source == name and str(e.value).startswith(name)
+        assert "cannot read file" in str(e.value)
+
+
+# ------------------------------------------------------------------ malformed input
+
+BASE = make_bvh_text(4, frames=5, parents=[-1, 0, 1, 0], end_sites=[2, 3], seed=1)
+BASE_LINES = BASE.splitlines()
+
+
+def line_no(pred, nth: int = 0) -> int:
+    """1-based number of the nth line of BASE matching ``pred`` (a substring or a callable)."""
+    test = pred if callable(pred) else (lambda s: pred in s)
+    return [i + 1 for i, s in enumerate(BASE_LINES) if test(s)][nth]
+
+
+FIRST_FRAME = line_no("Frame Time:") + 1  # frames are lines FIRST_FRAME .. FIRST_FRAME + 4
+
+
+def edit(line: int, new: str | None = None, *, insert: str | None = None) -> str:
+    """BASE with 1-based ``line`` replaced by ``new`` (None deletes it) or ``insert`` added before it."""
+    lines = list(BASE_LINES)
+    if insert is not None:
+        lines.insert(line - 1, insert)
+    elif new is None:
+        del lines[line - 1]
+    else:
+        lines[line - 1] = new
+    return "\n".join(lines) + "\n"
+
+
+def frame_edit(k: int, fn) -> str:
+    """BASE with the values of frame k (0-based) passed through ``fn(list_of_tokens)``."""
+    line = FIRST_FRAME + k
+    return edit(line, " ".join(fn(BASE_LINES[line - 1].split())))
+
+
+def set_value(tokens, i, v):
+    tokens = list(tokens)
+    tokens[i] = v
+    return tokens
+
+
+OFFSET_J1 = line_no("OFFSET", 1)
+CHANNELS_J1 = line_no("CHANNELS", 1)
+LAST_HIER = line_no("MOTION") - 1  # the root's closing brace
+J2_CLOSE = line_no(lambda s: s == "\t\t}")  # J0 > J1 > J2 (End Site), J0 > J3 (End Site)
+J3_LINE = line_no("JOINT J3")
+
+MALFORMED = {
+    # name: (text, expected line, phrase in the message)
+    "truncated-mid-hierarchy": (BASE[: BASE.index(BASE_LINES[OFFSET_J1 - 1]) + 12], OFFSET_J1, "no MOTION"),
+    "truncated-mid-frame": (BASE[: BASE.index(BASE_LINES[FIRST_FRAME + 1]) + 20], FIRST_FRAME + 2,
+                            "frame 3 has"),
+    "truncated-after-frame": ("\n".join(BASE_LINES[: FIRST_FRAME + 1]) + "\n", FIRST_FRAME + 1,
+                              "ends after 2 of the 5 frames"),
+    "truncated-before-frames": ("\n".join(BASE_LINES[: FIRST_FRAME - 1]) + "\n", FIRST_FRAME - 1,
+                                "ends after 0 of the 5 frames"),
+    "truncated-before-frame-time": ("\n".join(BASE_LINES[: FIRST_FRAME - 2]) + "\n", FIRST_FRAME - 1,
+                                    "missing 'Frame Time:'"),
+    "offset-not-a-number": (edit(OFFSET_J1, "\t\tOFFSET 1.0 1.2.3 4.0"), OFFSET_J1, "'1.2.3' is not a number"),
+    "offset-nan": (edit(OFFSET_J1, "\tOFFSET 0 nan 0"), OFFSET_J1, "not a finite number"),
+    "offset-too-few": (edit(OFFSET_J1, "\tOFFSET 0 1"), OFFSET_J1, "OFFSET has 2 values"),
+    "frame-not-a-number": (frame_edit(2, lambda t: set_value(t, 3, "1,5")), FIRST_FRAME + 2, "value 4 of frame 3"),
+    "frame-first-line-not-a-number": (frame_edit(0, lambda t: set_value(t, 0, "abc")), FIRST_FRAME,
+                                      "value 1 of frame 1"),
+    "frame-missing-value-first-line": (frame_edit(0, lambda t: t[:-1]), FIRST_FRAME, "frame 1 has"),
+    "frame-extra-value": (frame_edit(3, lambda t: t + ["1.0"]), FIRST_FRAME + 3, "frame 4 has"),
+    "frame-empty-line-inside": (frame_edit(1, lambda t: []), FIRST_FRAME + 1, "frame 2 has 0 values"),
+    "frame-extra-line": (BASE + BASE_LINES[-1] + "\n", FIRST_FRAME + 5, "more frame lines"),
+    "frame-nan": (frame_edit(4, lambda t: set_value(t, 7, "nan")), FIRST_FRAME + 4, "value 8 is not a finite"),
+    "frame-inf": (frame_edit(1, lambda t: set_value(t, 2, "-inf")), FIRST_FRAME + 1, "value 3 is not a finite"),
+    "brace-missing-inner": (edit(J2_CLOSE), LAST_HIER - 1, "ends inside joint 'J0': missing '}'"),
+    "brace-missing-last": (edit(LAST_HIER), LAST_HIER - 1, "missing '}'"),
+    "brace-extra-at-end": (edit(LAST_HIER + 1, insert="}"), LAST_HIER + 1, "unexpected '}' after the hierarchy"),
+    "brace-extra-inside": (edit(J3_LINE, insert="}"), J3_LINE + 1,
+                           f"unexpected 'JOINT' after the hierarchy: the '}}' on line {J3_LINE} closed the root 'J0'"),
+    "frames-absurd": (edit(FIRST_FRAME - 2, f"Frames: {10**9}"), FIRST_FRAME - 2, "absurd"),
+    "frames-huge-digits": (edit(FIRST_FRAME - 2, "Frames: " + "9" * 5000), FIRST_FRAME - 2, "absurd"),
+    "frames-negative": (edit(FIRST_FRAME - 2, "Frames: -5"), FIRST_FRAME - 2, "not a non-negative integer"),
+    "frames-non-integer": (edit(FIRST_FRAME - 2, "Frames: 5.5"), FIRST_FRAME - 2, "not a non-negative integer"),
+    "frames-unicode-digit": (edit(FIRST_FRAME - 2, "Frames: \u00b2"), FIRST_FRAME - 2, "not a non-negative integer"),
+    "frames-missing": (edit(FIRST_FRAME - 2, "Frame: 5"), FIRST_FRAME - 2, "expected 'Frames:'"),
+    "frame-time-zero": (edit(FIRST_FRAME - 1, "Frame Time: 0"), FIRST_FRAME - 1, "must be positive"),
+    "frame-time-negative": (edit(FIRST_FRAME - 1, "Frame Time: -0.033"), FIRST_FRAME - 1, "must be positive"),
+    "frame-time-nan": (edit(FIRST_FRAME - 1, "Frame Time: nan"), FIRST_FRAME - 1, "must be positive"),
+    "frame-time-text": (edit(FIRST_FRAME - 1, "Frame Time: fast"), FIRST_FRAME - 1, "not a number"),
+    "channel-unknown": (edit(CHANNELS_J1, "\tCHANNELS 3 Zrotation Wrotation Yrotation"), CHANNELS_J1,
+                        "unknown channel 'Wrotation'"),
+    "channel-count-7": (edit(CHANNELS_J1, "\tCHANNELS 7 Xposition Yposition Zposition Zrotation Xrotation "
+                                          "Yrotation Xrotation"), CHANNELS_J1, "channel count must be 0-6, found '7'"),
+    "channel-count-unicode": (edit(CHANNELS_J1, "\tCHANNELS \u00b2 Zrotation Yrotation"), CHANNELS_J1,
+                              "channel count must be 0-6"),
+    "channel-count-huge": (edit(CHANNELS_J1, "\tCHANNELS " + "9" * 5000), CHANNELS_J1, "channel count must be 0-6"),
+    "channel-repeated": (edit(CHANNELS_J1, "\tCHANNELS 3 Zrotation Xrotation Zrotation"), CHANNELS_J1,
+                         "repeated channel 'Zrotation'"),
+    "channel-list-short": (edit(CHANNELS_J1, "\tCHANNELS 3 Zrotation Xrotation"), CHANNELS_J1,
+                           "declares 3 channels for joint 'J1' but lists 2"),
+    "duplicate-joint-name": (edit(line_no("JOINT J3"), "\tJOINT J1"), line_no("JOINT J3"),
+                             "duplicate joint name 'J1'"),
+    "second-end-site": (edit(line_no("End Site", 1), insert="\t\tEnd Site\n\t\t{\n\t\t\tOFFSET 0 1 0\n\t\t}"),
+                        line_no("End Site", 1) + 4, "second End Site in joint 'J3'"),
+    "no-hierarchy-keyword": (edit(1, "HIERARCHIE"), 1, "expected 'HIERARCHY'"),
+    "no-root": (edit(2, "JOINT J0"), 2, "expected 'ROOT'"),
+    "missing-open-brace": (edit(line_no("JOINT J1") + 1, "\t"), line_no("JOINT J1") + 2, "expected '{'"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(MALFORMED))
+def test_malformed_input_names_source_line_and_problem(case):
+    text, line, phrase = MALFORMED[case]
+    assert text != BASE
+    with pytest.raises(BVHError) as info:
+        parse_bvh(text, "bad.bvh")
+    e = info.value
+    assert e.source == "bad.bvh"
+    assert e.line == line, f"{case}: reported line {e.line}, expected {line}: {e}"
+    assert phrase in e.problem, f"{case}: {phrase!r} not in {e.problem!r}"
+    assert str(e).startswith(f"bad.bvh, line {line}: ")
+
+
+def test_base_text_is_valid():
+    """The malformed cases differ from a file that parses (so each case tests one problem)."""
+    m = parse_bvh(BASE, "bad.bvh")
+    assert m.num_frames == 5 and m.skeleton.names == ["J0", "J1", "J2", "J3"]
+    assert [e is not None for e in m.skeleton.end_sites] == [False, False, True, True]
+    # the edit helpers themselves: frame lines are where the tests think they are
+    assert len(BASE_LINES[FIRST_FRAME - 1].split()) == m.skeleton.num_channels
+    assert BASE_LINES[FIRST_FRAME - 2].startswith("Frame Time:")
+    assert BASE_LINES[LAST_HIER - 1] == "}" and BASE_LINES[LAST_HIER] == "MOTION"
+    assert BASE_LINES[J2_CLOSE - 2] == "\t\t\t}" and BASE_LINES[J2_CLOSE] == "\t}"
+
+
+def test_multiple_roots_and_trailing_blank_lines_are_fine():
+    text = make_bvh_text(5, parents=[-1, 0, -1, 2, 2], frames=3, seed=3) + "\n\n  \n"
+    m = parse_bvh(text)
+    assert list(m.skeleton.parents) == [-1, 0, -1, 2, 2]
+    assert m.num_frames == 3
+
+
+# ------------------------------------------------------------------ atomic writes
+
+def _motion() -> Motion:
+    return parse_bvh(make_bvh_text(4, frames=5, seed=14), "m.bvh")
+
+
+def _dir_state(path):
+    return sorted(p.name for p in path.parent.iterdir()), path.read_bytes()
+
+
+def test_write_bvh_with_bad_values_leaves_old_file(tmp_path):
+    target = tmp_path / "out.bvh"
+    write_bvh(target, _motion())
+    before = _dir_state(target)
+    for bad in [np.zeros((5, 3)), np.zeros(7), np.full((5, _motion().values.shape[1]), np.nan)]:
+        m = _motion()
+        m.values = bad
+        with pytest.raises(ValueError, match="m.bvh"):
+            write_bvh(target, m)
+        assert _dir_state(target) == before
+
+
+def test_write_failing_midway_removes_temp_file(tmp_path, monkeypatch):
+    target = tmp_path / "out.bvh"
+    target.write_text("old contents\n")
+    before = _dir_state(target)
+    # text that cannot be encoded: the temporary file is created, then writing it fails
+    monkeypatch.setattr(bvh_mod, "format_bvh", lambda m: "HIERARCHY\n\udc80")
+    with pytest.raises(UnicodeEncodeError):
+        write_bvh(target, _motion())
+    assert _dir_state(target) == before
+
+
+def test_failing_rename_removes_temp_file(tmp_path, monkeypatch):
+    target = tmp_path / "out.bvh"
+    target.write_text("old contents\n")
+    before = _dir_state(target)
+
+    def boom(src, dst):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(os, "replace", boom)
+    with pytest.raises(OSError, match="disk full"):
+        write_bvh(target, _motion())
+    monkeypatch.undo()
+    assert _dir_state(target) == before
+
+
+def test_atomic_path_success_replaces_and_has_normal_permissions(tmp_path):
+    target = tmp_path / "sub" / "out.bvh"
+    write_bvh(target, _motion())
+    write_bvh(target, _motion())  # replacing an existing file works too
+    assert sorted(p.name for p in target.parent.iterdir()) == ["out.bvh"]
+    umask = os.umask(0)
+    os.umask(umask)
+    assert target.stat().st_mode & 0o777 == 0o666 & ~umask
+    assert_same_motion(read_bvh(target), _motion())
+    with pytest.raises(RuntimeError):
+        with atomic_path(target) as tmp:
+            tmp.write_text("partial")
+            raise RuntimeError("crash")
+    assert sorted(p.name for p in target.parent.iterdir()) == ["out.bvh"]
+    assert_same_motion(read_bvh(target), _motion())

@@ -1,0 +1,377 @@
+"""Pose features: exact inverse, scaling, channel names, serialisation, invariances, conditioning."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from dcmm.features import (DROP_RANGE, EULER_ORDERS, ORDER_TIE_DEG, FeatureSpec, SkeletonMismatchError, decode, decode_motion, decode_raw,
+                           encode, encode_motion, encode_raw, fit_spec)
+from dcmm.io.bvh import Motion, parse_bvh
+from dcmm.kinematics import forward_kinematics, motion_to_local, quat_apply, quat_mul, resample_local, \
+    rotation_angle_deg
+from tests.synthetic import make_bvh_text
+
+FPS = 10.0
+ROT_TOL_DEG = 1e-3  # exact-inverse paths (rotation_angle_deg itself resolves ~2e-6 degrees)
+PATH_TOL_CM = 0.5
+
+# A skeleton unlike the shared data: 13 joints, rotation-only joints in ZYX order, a 6-channel root,
+# and two hinges (joints rotating about one axis only: their other Euler channels never move).
+SYN = dict(num_joints=13, channels=3, root_channels=6, orders="ZYX", seed=21, hinge={4: "X", 9: "Z"})
+HINGES = {4: "X", 9: "Z"}
+
+
+def syn_motion(k: int, frames: int = 120, **kw) -> Motion:
+    return parse_bvh(make_bvh_text(frames=frames, motion_seed=k, **{**SYN, **kw}), f"syn_{k}.bvh")
+
+
+def to_clips(motions):
+    return [resample_local(*motion_to_local(m), m.fps, FPS) for m in motions]
+
+
+@pytest.fixture(scope="module")
+def syn():
+    motions = [syn_motion(k) for k in range(8)]
+    clips = to_clips(motions)
+    spec = fit_spec(motions[0].skeleton, motions[0].values[0], clips, FPS)
+    return motions, clips, spec
+
+
+REAL_CLIPS = 40
+
+
+@pytest.fixture(scope="module")
+def real(real_motions):
+    motions = real_motions(REAL_CLIPS)
+    clips = to_clips(motions)
+    spec = fit_spec(motions[0].skeleton, motions[0].values[0], clips, FPS)
+    return motions, clips, spec
+
+
+def root_path(spec, lrot, lpos):
+    return forward_kinematics(spec.skeleton.parents, lrot, lpos)[1][:, spec.root]
+
+
+def round_trip_errors(spec, clips, raw: bool):
+    """Max rotation error (degrees, over every joint and frame) and root path error (file units)."""
+    rot, path = 0.0, 0.0
+    for lr, lp in clips:
+        if raw:
+            feats, start = encode_raw(spec, lr, lp)
+            lr2, lp2 = decode_raw(spec, feats, start)
+        else:
+            feats, start = encode(spec, lr, lp)
+            lr2, lp2 = decode(spec, feats, start)
+        rot = max(rot, float(rotation_angle_deg(lr, lr2).max()))
+        path = max(path, float(np.abs(root_path(spec, lr, lp) - root_path(spec, lr2, lp2)).max()))
+    return rot, path
+
+
+# ------------------------------------------------------------------ exact inverse
+
+def test_spec_shape_on_synthetic(syn):
+    motions, clips, spec = syn
+    sk = motions[0].skeleton
+    assert spec.root == 0 and spec.joints == list(range(1, 13))
+    assert len(spec.keep) == 6 + 3 * 12
+    dropped = [n for n, k in zip(spec.all_names, spec.keep) if not k]
+    want = sorted(f"{sk.names[j]}.{a}" for j, h in HINGES.items() for a in "XYZ" if a != h)
+    assert sorted(dropped) == want
+    assert spec.dim == len(spec.keep) - 4
+
+
+def test_raw_round_trip_synthetic(syn):
+    motions, clips, spec = syn
+    rot, path = round_trip_errors(spec, clips, raw=True)
+    assert rot < ROT_TOL_DEG and path < PATH_TOL_CM
+    # same performer: every joint's world position is reproduced, not just the root's
+    for lr, lp in clips:
+        feats, start = encode_raw(spec, lr, lp)
+        lr2, lp2 = decode_raw(spec, feats, start)
+        g1 = forward_kinematics(spec.skeleton.parents, lr, lp)[1]
+        g2 = forward_kinematics(spec.skeleton.parents, lr2, lp2)[1]
+        assert np.abs(g1 - g2).max() < 1e-6
+
+
+def test_normal_round_trip_synthetic(syn):
+    """Dropped hinge channels are exactly constant here, so the normal path is exact too."""
+    motions, clips, spec = syn
+    rot, path = round_trip_errors(spec, clips, raw=False)
+    assert rot < ROT_TOL_DEG and path < PATH_TOL_CM
+
+
+def test_raw_round_trip_below_a_rotated_static_root():
+    """The moving root hangs below a static, rotated and shifted joint (like joint_Root)."""
+    motions = [parse_bvh(make_bvh_text(8, frames=60, static_root=True, channels=[6, 6, 3, 3, 3, 3, 3, 3],
+                                       orders="ZXY", turn_rate=0.0, seed=5, motion_seed=k)) for k in range(3)]
+    for m in motions:
+        m.values[:, :6] = [10.0, -3.0, 7.0, 20.0, 90.0, -35.0]  # static joint: off the origin, lying down
+    clips = to_clips(motions)
+    spec = fit_spec(motions[0].skeleton, motions[0].values[0], clips, FPS)
+    assert spec.root == 1 and 0 not in spec.joints
+    rot, path = round_trip_errors(spec, clips, raw=True)
+    assert rot < ROT_TOL_DEG and path < PATH_TOL_CM
+    tilts = np.concatenate([encode_raw(spec, lr, lp)[0][:, 4:6] for lr, lp in clips])
+    assert np.degrees(np.abs(tilts)).max() < 30  # R_ref removed the 90-degree lie: tilts stay small
+
+
+def test_raw_round_trip_real(real):
+    motions, clips, spec = real
+    rot, path = round_trip_errors(spec, clips, raw=True)
+    assert rot < ROT_TOL_DEG, f"rotation error {rot} deg"
+    assert path < PATH_TOL_CM, f"root path error {path} cm"
+
+
+def _dropped_deviation_deg(spec, raw):
+    """Per frame and feature joint: summed |value - fill| of its dropped channels, in degrees."""
+    dev = np.abs(raw - spec.fill) * ~spec.keep
+    per_joint = dev[:, 6:].reshape(len(raw), len(spec.joints), 3).sum(-1)
+    return np.degrees(per_joint)
+
+
+def test_normal_round_trip_real_loses_only_dropped_channels(real):
+    """Decoding from normalised features differs from the raw inverse only by the dropped channels:
+    a joint's rotation error is at most the summed deviation of its dropped Euler angles from the
+    constants that replace them (one Euler angle off by d moves the rotation by exactly d)."""
+    motions, clips, spec = real
+    assert spec.rotation == "euler"
+    worst_free, worst = 0.0, 0.0
+    for lr, lp in clips:
+        x, start = encode(spec, lr, lp)
+        lr2, lp2 = decode(spec, x, start)
+        err = rotation_angle_deg(lr, lr2)  # (T, J)
+        bound = np.zeros_like(err)
+        bound[:, spec.joints] = _dropped_deviation_deg(spec, encode_raw(spec, lr, lp)[0])
+        assert np.all(err <= bound + ROT_TOL_DEG)
+        free = bound < 1e-12  # joints with nothing dropped are reproduced exactly
+        worst_free = max(worst_free, float(err[free].max()))
+        worst = max(worst, float(err.max()))
+        path = np.abs(root_path(spec, lr, lp) - root_path(spec, lr2, lp2)).max()
+        assert path < PATH_TOL_CM
+    assert worst_free < ROT_TOL_DEG
+    assert worst < np.degrees(DROP_RANGE["euler"])  # a dropped channel moves less than this
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "the 1-degree drop threshold also drops real (if tiny) motion: LowerArm.Z (~0.07 deg) and, on "
+    "some subsets, LowerLeg_R.X (~0.6 deg), so the normal path is off by up to ~0.6-0.8 deg, not "
+    "conversion noise; strict so that it reports when DROP_RANGE or the fill changes"))
+def test_normal_round_trip_real_within_005_degrees(real):
+    motions, clips, spec = real
+    rot, _ = round_trip_errors(spec, clips, raw=False)
+    assert rot < 0.05
+
+
+# ------------------------------------------------------------------ scaling and names
+
+@pytest.mark.parametrize("which", ["syn", "real"])
+def test_training_features_lie_in_unit_range(which, request):
+    motions, clips, spec = request.getfixturevalue(which)
+    x = np.concatenate([encode(spec, lr, lp)[0] for lr, lp in clips])
+    assert x.shape[1] == spec.dim == len(spec.lo) == len(spec.hi)
+    assert x.min() >= -1 - 1e-9 and x.max() <= 1 + 1e-9
+    np.testing.assert_allclose(x.min(0), -1, atol=1e-9)  # min/max of the training split: both reached
+    np.testing.assert_allclose(x.max(0), 1, atol=1e-9)
+
+
+def test_channels_by_name(syn):
+    motions, clips, spec = syn
+    names = spec.names
+    assert len(names) == spec.dim and len(set(names)) == len(names)
+    assert names[:6] == ["root.vel_x", "root.vel_z", "root.yaw_rate", "root.height", "root.tilt_x", "root.tilt_z"]
+    assert spec.joint_channels("root") == list(range(6))
+    sk = spec.skeleton
+    for j, order in zip(spec.joints, spec.orders):
+        idx = spec.joint_channels(sk.names[j])
+        assert [names[i] for i in idx] == [f"{sk.names[j]}.{a}" for a in order
+                                           if f"{sk.names[j]}.{a}" in names]
+        for i in idx:
+            assert spec.channel(names[i]) == i
+    hinge = sk.names[4]
+    assert [names[i] for i in spec.joint_channels(hinge)] == [f"{hinge}.X"]
+    with pytest.raises(KeyError):
+        spec.channel(f"{hinge}.Y")  # dropped
+    with pytest.raises(KeyError):
+        spec.joint_channels("NoSuchJoint")
+    assert spec.joint_channels(sk.names[0]) == []  # the root's angles live in root.*
+
+    # the channels mean what their names say (the synthetic root walks at 40 units/s along its heading)
+    lr, lp = clips[0]
+    raw = spec.denormalise(encode(spec, lr, lp)[0])
+    world = root_path(spec, lr, lp)
+    np.testing.assert_allclose(raw[:, spec.channel("root.height")], world[:, 1], atol=1e-9)
+    assert np.median(raw[:, spec.channel("root.vel_z")]) == pytest.approx(40.0 / FPS, rel=0.05)
+    assert np.abs(np.median(raw[:, spec.channel("root.vel_x")])) < 0.1 * 40.0 / FPS
+    j = 1
+    want = Rotation.from_quat(lr[:, j]).as_euler(spec.orders[0])
+    got = np.stack([raw[:, spec.channel(f"{sk.names[j]}.{a}")] for a in spec.orders[0]], axis=1)
+    assert rotation_angle_deg(Rotation.from_euler(spec.orders[0], got).as_quat(),
+                              Rotation.from_euler(spec.orders[0], want).as_quat()).max() < ROT_TOL_DEG
+
+
+def test_channel_scale_units(syn):
+    motions, clips, spec = syn
+    scale = spec.channel_scale()
+    i = spec.channel("root.height")
+    assert scale[i] == pytest.approx(0.5 * (spec.hi[i] - spec.lo[i]))
+    k = spec.channel(spec.names[6])  # a joint angle: degrees per unit
+    assert scale[k] == pytest.approx(np.degrees(0.5 * (spec.hi[k] - spec.lo[k])))
+
+
+@pytest.mark.parametrize("which", ["syn", "real"])
+def test_spec_json_round_trip(which, request):
+    motions, clips, spec = request.getfixturevalue(which)
+    back = FeatureSpec.from_dict(json.loads(spec.to_json()))
+    assert back.names == spec.names and back.orders == spec.orders and back.joints == spec.joints
+    for lr, lp in clips[:5]:
+        x, start = encode(spec, lr, lp)
+        x2, start2 = encode(back, lr, lp)
+        np.testing.assert_array_equal(x, x2)
+        np.testing.assert_array_equal(start, start2)
+        d1, d2 = decode(spec, x, start), decode(back, x, start)
+        np.testing.assert_array_equal(d1[0], d2[0])
+        np.testing.assert_array_equal(d1[1], d2[1])
+
+
+# ------------------------------------------------------------------ invariance
+
+def _turn_and_shift(spec, lr, lp, theta, shift):
+    """The clip turned by ``theta`` about world Y and moved by ``shift`` (horizontal)."""
+    prot, ppos = spec.parent_world
+    inv = prot * np.array([-1, -1, -1, 1.0])
+    q = Rotation.from_euler("y", theta).as_quat()
+    r = spec.root
+    grot = quat_mul(prot, lr[:, r])
+    gpos = ppos + quat_apply(prot, lp[:, r])
+    lr2, lp2 = lr.copy(), lp.copy()
+    lr2[:, r] = quat_mul(inv, quat_mul(q, grot))
+    lp2[:, r] = quat_apply(inv, quat_apply(q, gpos) + shift - ppos)
+    return lr2, lp2
+
+
+@pytest.mark.parametrize("which", ["syn", "real"])
+def test_heading_invariance(which, request):
+    motions, clips, spec = request.getfixturevalue(which)
+    theta, shift = np.radians(137.0), np.array([250.0, 0.0, -90.0])
+    for lr, lp in clips[:6]:
+        x, start = encode(spec, lr, lp)
+        lr2, lp2 = _turn_and_shift(spec, lr, lp, theta, shift)
+        x2, start2 = encode(spec, lr2, lp2)
+        np.testing.assert_allclose(x2, x, atol=1e-7)  # every feature channel is unchanged
+        # only the start state moves: position turned and shifted, heading turned
+        c, s = np.cos(theta), np.sin(theta)
+        np.testing.assert_allclose(start2[:2], [c * start[0] + s * start[1] + shift[0],
+                                                -s * start[0] + c * start[1] + shift[2]], atol=1e-9)
+        assert np.cos(start2[2] - start[2] - theta) == pytest.approx(1.0, abs=1e-12)
+        # and decoding the unchanged features from the new start gives the turned clip
+        lr3, lp3 = decode(spec, x, start2)
+        np.testing.assert_allclose(root_path(spec, lr3, lp3), root_path(spec, lr2, lp2), atol=1e-6)
+
+
+# ------------------------------------------------------------------ conditioning (real data)
+
+def _middle_p999(quats, order):
+    return float(np.percentile(np.abs(np.degrees(Rotation.from_quat(quats).as_euler(order)[:, 1])), 99.9))
+
+
+def test_euler_orders_are_well_conditioned_on_real_data(real):
+    motions, clips, spec = real
+    sk = spec.skeleton
+    spine = sk.index("Spine")
+    q = np.concatenate([lr[:, spine] for lr, _ in clips])
+    order = spec.orders[spec.joints.index(spine)]
+    assert _middle_p999(q, "ZXY") > 60  # the file's own order sits near gimbal lock (~90 degrees)
+    assert order != "ZXY" and _middle_p999(q, order) < 20
+    assert spec.diagnostics["joints"]["Spine"]["middle_p999_deg"] == pytest.approx(_middle_p999(q, order), abs=0.5)
+    raw = np.concatenate([encode_raw(spec, lr, lp)[0] for lr, lp in clips])
+    lo, hi = np.percentile(raw[:, 6:], [0.1, 99.9], axis=0)
+    assert np.degrees(hi - lo).max() < 360
+    for j, order in zip(spec.joints, spec.orders):
+        qj = np.concatenate([lr[:, j] for lr, _ in clips])
+        scores = {o: _middle_p999(qj, o) for o in EULER_ORDERS}
+        assert scores[order] <= min(scores.values()) + ORDER_TIE_DEG + 1e-9, sk.names[j]  # the best order
+        # no joint near gimbal lock; the upper arms' best order reaches ~62 degrees, all others < 25
+        assert scores[order] < 75, sk.names[j]
+    for name, ch in spec.diagnostics["channels"].items():
+        if not name.startswith("root.") and ch["after"] is not None:
+            assert ch["after"][1] - ch["after"][0] < 360, name
+
+
+def test_gimbal_prone_synthetic_joint_gets_another_order():
+    """A ZYX joint whose middle (Y) angle hovers around 85 degrees is re-ordered."""
+    motions = [syn_motion(k, frames=90) for k in range(4)]
+    col = motions[0].skeleton.channel_offsets()[2] + 1  # joint 2's Yrotation (ZYX: Z, Y, X)
+    for m in motions:
+        m.values[:, col] = 85.0 + 4.0 * np.sin(np.arange(m.num_frames) / 7.0)
+    clips = to_clips(motions)
+    spec = fit_spec(motions[0].skeleton, motions[0].values[0], clips, FPS)
+    k = spec.joints.index(2)
+    assert spec.diagnostics["joints"][motions[0].skeleton.names[2]]["file_order"] == "ZYX"
+    assert spec.orders[k] != "ZYX"
+    q = np.concatenate([lr[:, 2] for lr, _ in clips])
+    assert _middle_p999(q, "ZYX") > 80 and _middle_p999(q, spec.orders[k]) < 45
+    rot, _ = round_trip_errors(spec, clips, raw=False)
+    assert rot < ROT_TOL_DEG
+
+
+# ------------------------------------------------------------------ 6d, skeleton checks, motions
+
+@pytest.mark.parametrize("which", ["syn", "real"])
+def test_rot6d_round_trip(which, request):
+    motions, clips, _ = request.getfixturevalue(which)
+    spec = fit_spec(motions[0].skeleton, motions[0].values[0], clips, FPS, rotation="6d")
+    assert spec.rotation == "6d" and len(spec.keep) == 6 + 6 * len(spec.joints)
+    assert spec.all_names[6:12] == [f"{spec.skeleton.names[spec.joints[0]]}.r{c}" for c in
+                                    ("00", "10", "20", "01", "11", "21")]
+    rot, path = round_trip_errors(spec, clips, raw=True)
+    assert rot < ROT_TOL_DEG and path < PATH_TOL_CM
+    if which == "syn":  # hinges: the dropped 6d entries are exactly constant
+        rot, path = round_trip_errors(spec, clips, raw=False)
+        assert rot < ROT_TOL_DEG and path < PATH_TOL_CM
+    x = np.concatenate([encode(spec, lr, lp)[0] for lr, lp in clips])
+    assert x.min() >= -1 - 1e-9 and x.max() <= 1 + 1e-9
+    back = FeatureSpec.from_dict(json.loads(spec.to_json()))
+    np.testing.assert_array_equal(encode(back, *clips[0])[0], encode(spec, *clips[0])[0])
+
+
+def test_bad_rotation_kind(syn):
+    motions, clips, _ = syn
+    with pytest.raises(ValueError, match="rotation"):
+        fit_spec(motions[0].skeleton, motions[0].values[0], clips, FPS, rotation="quat")
+
+
+def test_skeleton_mismatch(syn):
+    motions, clips, spec = syn
+    spec.check_skeleton(motions[3].skeleton)  # same layout: fine
+    other_offsets = syn_motion(0)
+    other_offsets.skeleton.offsets = other_offsets.skeleton.offsets * 1.1
+    spec.check_skeleton(other_offsets.skeleton)  # another performer (bone lengths) is fine
+    others = [
+        parse_bvh(make_bvh_text(12, channels=3, orders="ZYX", seed=21)),  # another joint count
+        parse_bvh(make_bvh_text(13, channels=3, orders="ZXY", seed=21)),  # another channel order
+        parse_bvh(make_bvh_text(13, channels=3, orders="ZYX", seed=22)),  # another tree
+    ]
+    renamed = syn_motion(0)
+    renamed.skeleton.names = [n.replace("J1", "K1") for n in renamed.skeleton.names]
+    for m in others + [renamed]:
+        assert m.skeleton.layout_signature() != spec.skeleton.layout_signature()
+        with pytest.raises(SkeletonMismatchError, match="different skeleton"):
+            spec.check_skeleton(m.skeleton)
+        with pytest.raises(SkeletonMismatchError):
+            encode_motion(spec, m)
+
+
+def test_encode_motion_and_decode_motion(syn):
+    motions, clips, spec = syn
+    m = motions[2]
+    x, start = encode_motion(spec, m)  # 30 fps file, features at 10 fps
+    x2, start2 = encode(spec, *clips[2])
+    np.testing.assert_array_equal(x, x2)
+    out = decode_motion(spec, x, start, source="gen.bvh")
+    assert out.fps == pytest.approx(FPS) and out.source == "gen.bvh"
+    assert out.values.shape == (len(x), m.skeleton.num_channels)
+    lr, lp = motion_to_local(out)
+    assert rotation_angle_deg(lr, clips[2][0]).max() < ROT_TOL_DEG
