@@ -74,7 +74,8 @@ def _cmd_sample(a: argparse.Namespace) -> None:
 
     m = load_model(a.model)
     z = sample_latents(a.n, m.latent_dim, a.seed)
-    paths = write_clips(m.spec, generate(m.net, z), a.out, prefix="sample", latents=z.numpy(), fps=a.fps)
+    paths = write_clips(m.spec, generate(m.net, z), a.out, prefix="sample", latents=z.numpy(), fps=a.fps,
+                        cleanup=a.cleanup)
     print(f"wrote {len(paths)} BVH clips and {Path(a.out) / 'index.html'}")
 
 
@@ -119,7 +120,7 @@ def _cmd_keypose(a: argparse.Namespace) -> None:
     m = load_model(a.model)
     keys = [_parse_key(m.spec, k, a.joints) for k in a.key]
     r = search_keys(m.net, m.spec, keys, _search_config(a))
-    write_motion(a.out, m.spec, r.clip, a.fps)
+    write_motion(a.out, m.spec, r.clip, a.fps, a.cleanup)
     latent = Path(a.out).with_suffix(".latent.json")
     save_latent(latent, r.z, error=r.error, keys=[k.label for k in keys])
     if a.json:
@@ -145,7 +146,7 @@ def _cmd_interpolate(a: argparse.Namespace) -> None:
     if not 0.0 <= a.t <= 1.0:
         raise ValueError(f"--t must be in [0, 1], not {a.t}")
     m, z0, z1 = _load_pair(a)
-    write_motion(a.out, m.spec, interpolate(m.net, z0, z1, a.t), a.fps)
+    write_motion(a.out, m.spec, interpolate(m.net, z0, z1, a.t), a.fps, a.cleanup)
     save_latent(Path(a.out).with_suffix(".latent.json"), slerp(z0, z1, a.t))
     print(f"wrote {a.out}")
 
@@ -155,7 +156,7 @@ def _cmd_transition(a: argparse.Namespace) -> None:
     from dcmm.generate import write_motion
 
     m, z0, z1 = _load_pair(a)
-    write_motion(a.out, m.spec, transition(m.net, z0, z1), a.fps)
+    write_motion(a.out, m.spec, transition(m.net, z0, z1), a.fps, a.cleanup)
     print(f"wrote {a.out}")
 
 
@@ -181,8 +182,29 @@ def _cmd_compose(a: argparse.Namespace) -> None:
             raise ValueError(f"{a.timeline}: segment {i} needs 'latent' or 'keys'")
         hold.append(bool(seg.get("hold", False)))
     x = compose(m.net, latents, hold, overlap=int(timeline.get("overlap", 4)))
-    write_motion(a.out, m.spec, x, a.fps)
+    write_motion(a.out, m.spec, x, a.fps, a.cleanup)
     print(f"wrote {a.out}: {len(x)} frames at {m.spec.fps:g} fps from {len(latents)} segments")
+
+
+def _cmd_serve(a: argparse.Namespace) -> None:
+    import ipaddress
+
+    import torch
+    import uvicorn
+
+    from dcmm.server.app import create_app
+
+    try:
+        loopback = a.host == "localhost" or ipaddress.ip_address(a.host).is_loopback
+    except ValueError:
+        loopback = False
+    if not loopback:
+        print(f"dcmm serve: warning: listening on {a.host}, reachable from other machines; the API has no "
+              "authentication", file=sys.stderr)
+    torch.set_num_threads(a.threads)
+    app = create_app(a.model, a.data, allowed_hosts=["127.0.0.1", "localhost"] if loopback else None)
+    print(f"DCMM editor: http://{a.host}:{a.port}/  (API description: /openapi.json)")
+    uvicorn.run(app, host=a.host, port=a.port, log_level="warning")
 
 
 def _add_search_flags(s) -> None:
@@ -202,6 +224,7 @@ def _add_out_flags(s) -> None:
     s.add_argument("--model", default=None, help="model file (default: the shipped model)")
     s.add_argument("--out", required=True, help="BVH file to write")
     s.add_argument("--fps", type=float, default=None, help="export frame rate (e.g. 30 or 60; slerp)")
+    s.add_argument("--cleanup", action="store_true", help="remove foot sliding (contacts + two-bone leg IK)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -252,6 +275,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", required=True, help="output folder")
     s.add_argument("--seed", type=int, default=0, help="random seed (same seed, same clips)")
     s.add_argument("--fps", type=float, default=None, help="export frame rate (e.g. 30 or 60; slerp)")
+    s.add_argument("--cleanup", action="store_true", help="remove foot sliding (contacts + two-bone leg IK)")
     s.set_defaults(fn=_cmd_sample)
 
     s = sub.add_parser("keypose", help="generate a clip that contains the given key poses (CMA-ES)")
@@ -289,6 +313,14 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", default="out/demo", help="output folder")
     s.add_argument("--seed", type=int, default=0, help="random seed")
     s.set_defaults(fn=_cmd_demo)
+
+    s = sub.add_parser("serve", help="the interactive editor (browser page + JSON API) on a local web server")
+    s.add_argument("--model", default=None, help="model file (default: the shipped model)")
+    s.add_argument("--host", default="127.0.0.1", help="address to listen on (default: loopback only)")
+    s.add_argument("--port", type=int, default=8000, help="port (default 8000)")
+    s.add_argument("--data", default=None, help="folder or .zip of BVH clips the editor may open (read in place)")
+    s.add_argument("--threads", type=int, default=1, help="torch threads (leave cores free for other work)")
+    s.set_defaults(fn=_cmd_serve)
     return p
 
 

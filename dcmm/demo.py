@@ -42,12 +42,17 @@ def run_demo(model: str | None, out: str, seed: int = 0) -> list[Path]:
     results.append(("compose_4_segments", long, []))
     print(f"interpolation, transition and a {len(long) / m.spec.fps:.1f} s composed motion")
 
+    from dcmm.evaluate import foot_sliding_fraction
     from dcmm.viewer import write_viewer_page
+
+    clips_out = np.stack([x for _, x, _ in results if len(x) == m.net.cfg.frames])
+    print(f"foot sliding (frames with a skating planted foot): {foot_sliding_fraction(m.spec, clips_out):.3f} raw, "
+          f"{foot_sliding_fraction(m.spec, clips_out, cleanup=True):.3f} after clean-up (written files are cleaned)")
 
     page, paths = [], []
     for name, x, marks in results:
         p = out_dir / f"{name}.bvh"
-        text = write_motion(p, m.spec, x, EXPORT_FPS)
+        text = write_motion(p, m.spec, x, EXPORT_FPS, cleanup=True)
         paths.append(p)
         page.append((name, text, [int(f * EXPORT_FPS / m.spec.fps) for f in marks]))
     write_viewer_page(page, out_dir / "index.html", title="DCMM demo")

@@ -60,8 +60,8 @@ class SearchResult:
     error: float  # objective without the prior
     key_frames: list[int]  # frame where each key landed
     key_errors_deg: list[float]  # per key: mean absolute joint-angle error in degrees over counted channels
-    iterations: int
-    evaluations: int
+    iterations: int  # CMA-ES generations plus Adam steps (refinement or gradient-only search)
+    evaluations: int  # latents sent through the generator
     seconds: float
     history: list[float] = field(default_factory=list)
 
@@ -91,8 +91,10 @@ class KeyObjective:
         D = len(weights)
         T = G.cfg.frames
         for k in keys:
-            if k.pose.shape != (D,):
-                raise ValueError(f"key {k.label!r} has {k.pose.shape[0]} values; the model's poses have {D}")
+            if np.shape(k.pose) != (D,):
+                raise ValueError(f"key {k.label!r} has {np.size(k.pose)} values; the model's poses have {D}")
+            if k.mask is not None and np.shape(k.mask) != (D,):
+                raise ValueError(f"key {k.label!r}: its mask has {np.size(k.mask)} values; the model's poses have {D}")
             if k.frame is not None and not 0 <= k.frame < T:
                 raise ValueError(f"key {k.label!r}: frame {k.frame} is outside the clip (0..{T - 1})")
         self.G, self.N, self.prior = G, G.cfg.latent_dim, prior
@@ -120,7 +122,7 @@ class KeyObjective:
         return err, err + prior, clips, d
 
 
-def _cma_search(obj: KeyObjective, cfg: SearchConfig, rng: np.random.Generator):
+def _cma_search(obj: KeyObjective, cfg: SearchConfig, rng: np.random.Generator, callback=None):
     """K CMA-ES runs whose populations go through the generator as one batch."""
     es = [cma.CMAEvolutionStrategy(rng.standard_normal(obj.N), cfg.sigma,
                                    {"popsize": cfg.popsize, "maxiter": cfg.max_iter, "seed": int(rng.integers(1, 2**31)),
@@ -145,31 +147,44 @@ def _cma_search(obj: KeyObjective, cfg: SearchConfig, rng: np.random.Generator):
             best = (float(err[j]), z[j].numpy().astype(np.float64))
         history.append(best[0])
         it += 1
-        if best[0] < cfg.tol:
+        if best[0] < cfg.tol or (callback is not None and callback(it, best[0])):
             break
     return best[1], it, evals, history
 
 
-def _refine(obj: KeyObjective, z0: np.ndarray, steps: int, lr: float, tol: float):
-    """Adam on z through the differentiable generator (hard min over frames, as the objective)."""
+def _refine(obj: KeyObjective, z0: np.ndarray, steps: int, lr: float, tol: float, callback=None, it0: int = 0):
+    """Adam on z through the differentiable generator (hard min over frames, as the objective).
+
+    ``z0`` (N,) or (B, N): B starts optimised together. Returns the best latent (N,), its error
+    and the number of steps taken (each one evaluation of all B latents).
+    """
     z = torch.tensor(np.atleast_2d(z0), dtype=torch.float32, requires_grad=True)  # (B, N)
     opt = torch.optim.Adam([z], lr=lr)
-    best_err, best_z = math.inf, z0
-    for _ in range(steps):
+    best_err, best_z = math.inf, None
+    taken = 0
+    for taken in range(1, steps + 1):
         err, total, _, _ = obj(z)
-        j = int(torch.argmin(err))
-        if float(err[j]) < best_err:
-            best_err, best_z = float(err[j]), z[j].detach().numpy().astype(np.float64)
-        if best_err < tol:
+        e = err.detach()
+        j = int(torch.argmin(e))
+        if float(e[j]) < best_err:
+            best_err, best_z = float(e[j]), z[j].detach().numpy().astype(np.float64)
+        if best_err < tol or (callback is not None and callback(it0 + taken, best_err)):
             break
         opt.zero_grad()
         total.sum().backward()
         opt.step()
-    return best_z, best_err
+    return best_z, best_err, taken
 
 
-def search_keys(G: torch.nn.Module, spec: FeatureSpec, keys: list[Key], cfg: SearchConfig = SearchConfig()) -> SearchResult:
-    """Find the latent whose clip contains the key poses (paper 4.2, with this module's extensions)."""
+def search_keys(G: torch.nn.Module, spec: FeatureSpec, keys: list[Key], cfg: SearchConfig = SearchConfig(),
+                callback=None) -> SearchResult:
+    """Find the latent whose clip contains the key poses (paper 4.2, with this module's extensions).
+
+    ``callback(iteration, best_error) -> bool``, if given, is called after every CMA-ES generation
+    and Adam step; returning True stops the search early with the best latent found so far.
+    """
+    if cfg.restarts < 1 or (cfg.max_iter < 1 and not cfg.gradient_only):
+        raise ValueError(f"restarts and max_iter must be at least 1 (got {cfg.restarts} and {cfg.max_iter})")
     threads = torch.get_num_threads()
     torch.set_num_threads(cfg.threads)
     t0 = time.perf_counter()
@@ -180,15 +195,16 @@ def search_keys(G: torch.nn.Module, spec: FeatureSpec, keys: list[Key], cfg: Sea
         history: list[float] = []
         if cfg.gradient_only:
             starts = project_latent(torch.tensor(rng.standard_normal((cfg.restarts, obj.N)), dtype=torch.float32))
-            z, _ = _refine(obj, starts.numpy(), cfg.gradient_only, cfg.refine_lr, cfg.tol)
-            it = cfg.gradient_only
+            z, _, it = _refine(obj, starts.numpy(), cfg.gradient_only, cfg.refine_lr, cfg.tol, callback)
+            evals = it * cfg.restarts
         else:
-            z, it, evals, history = _cma_search(obj, cfg, rng)
+            z, it, evals, history = _cma_search(obj, cfg, rng, callback)
             if cfg.refine_steps:
                 with torch.no_grad():
                     before = float(obj(torch.tensor(z[None], dtype=torch.float32))[0])
                 if before >= cfg.tol:
-                    z2, e2 = _refine(obj, z, cfg.refine_steps, cfg.refine_lr, cfg.tol)
+                    z2, e2, steps = _refine(obj, z, cfg.refine_steps, cfg.refine_lr, cfg.tol, callback, it)
+                    it, evals = it + steps, evals + steps
                     if e2 < before:
                         z = z2
         return _result(obj, spec, keys, z, it, evals, time.perf_counter() - t0, history)

@@ -8,25 +8,26 @@ windows (the floor) and per-channel Gaussian noise with the training mean/std (a
 - ``nn_other``: distance of each clip to its nearest other clip of the same set (diversity; mode
   collapse shows as a small figure next to real data's);
 - ``std_ratio``: per-channel standard deviation over the set divided by real data's (1 = matched);
-- ``foot_sliding``: fraction of frames in which a foot in ground contact slides (see
-  :func:`foot_sliding_fraction`).
+- ``foot_sliding``: fraction of frames in which a planted foot skates (see
+  :func:`foot_sliding_fraction`); ``foot_sliding_clean`` after foot-contact clean-up.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import torch
 
 from dcmm.data import MotionDataset
 from dcmm.features import FeatureSpec, decode
-from dcmm.kinematics import end_site_positions, forward_kinematics
+from dcmm.cleanup import CleanupConfig, clean_foot_contacts, sliding_frames
+from dcmm.kinematics import forward_kinematics
 
 
 @dataclass
 class FootConfig:
-    contact_height: float = 5.0  # cm above the floor: a foot (toe or ankle) this low is in contact
-    slide_speed: float = 15.0  # cm/s of horizontal speed above which a contact foot slides
+    slide_speed: float = 15.0  # cm/s: a planted foot moving faster than this is skating
+    contact: CleanupConfig = field(default_factory=CleanupConfig)  # how contacts are detected
 
 
 def nearest_distances(a: np.ndarray, b: np.ndarray, exclude_self: bool = False, chunk: int = 512) -> np.ndarray:
@@ -43,35 +44,30 @@ def nearest_distances(a: np.ndarray, b: np.ndarray, exclude_self: bool = False, 
     return torch.cat(out).numpy()
 
 
-def foot_joints(spec: FeatureSpec) -> list[int]:
-    names = spec.skeleton.names
-    return [j for j, n in enumerate(names) if "toe" in n.lower() or "foot" in n.lower()]
-
-
 def clip_positions(spec: FeatureSpec, x: np.ndarray) -> np.ndarray:
     """(T, J, 3) world joint positions of a normalised clip."""
     lrot, lpos = decode(spec, x)
     return forward_kinematics(spec.skeleton.parents, lrot, lpos)[1]
 
 
-def foot_sliding_fraction(spec: FeatureSpec, clips: np.ndarray, cfg: FootConfig = FootConfig()) -> float:
-    """Fraction of frames (over all clips) in which any foot joint is low and moving horizontally.
+def foot_sliding_fraction(spec: FeatureSpec, clips: np.ndarray, cfg: FootConfig = FootConfig(),
+                          cleanup: bool = False) -> float:
+    """Fraction of frames (over all clips) in which a planted foot skates.
 
-    A foot joint (names containing "foot" or "toe") is in contact when its height is below
-    ``contact_height`` above the clip's floor (its lowest foot height); it slides when its horizontal
-    speed between consecutive frames exceeds ``slide_speed``.
+    A foot is planted where its planted point (ankle, or toe when the heel is lifted) is low and
+    slow (:func:`dcmm.cleanup.detect_contacts`); it skates when that point still moves faster than
+    ``cfg.slide_speed``. ``cleanup``: measure after :func:`dcmm.cleanup.clean_foot_contacts`.
     """
-    feet = foot_joints(spec)
-    if not feet:
-        return float("nan")
     sliding, total = 0, 0
     for x in clips:
-        p = clip_positions(spec, x)[:, feet]  # (T, F, 3)
-        floor = p[..., 1].min()
-        contact = p[:-1, :, 1] < floor + cfg.contact_height  # (T-1, F)
-        speed = np.linalg.norm(np.diff(p[..., [0, 2]], axis=0), axis=-1) * spec.fps  # (T-1, F) cm/s
-        sliding += int((contact & (speed > cfg.slide_speed)).any(axis=1).sum())
-        total += len(contact)
+        lrot, lpos = decode(spec, x)
+        if cleanup:
+            lrot, lpos = clean_foot_contacts(spec.skeleton, lrot, lpos, spec.fps)
+        mask = sliding_frames(spec.skeleton, lrot, lpos, spec.fps, cfg.slide_speed, cfg.contact)
+        if mask.shape[1] == 0:
+            return float("nan")
+        sliding += int(mask.any(axis=1).sum())
+        total += len(mask)
     return sliding / max(total, 1)
 
 
@@ -82,6 +78,7 @@ def _set_stats(name: str, clips: np.ndarray, train: np.ndarray, real: np.ndarray
         "nn_other": float(nearest_distances(clips, clips, exclude_self=True).mean()),
         "std_ratio": float((clips.reshape(-1, clips.shape[-1]).std(0) / real.reshape(-1, real.shape[-1]).std(0)).mean()),
         "foot_sliding": foot_sliding_fraction(spec, clips[:200]) if feet else float("nan"),
+        "foot_sliding_clean": foot_sliding_fraction(spec, clips[:200], cleanup=True) if feet else float("nan"),
     }
 
 
@@ -107,7 +104,8 @@ def quality_report(G: torch.nn.Module, ds: MotionDataset, n: int = 1000, seed: i
 
 
 def format_rows(rows: list[dict]) -> str:
-    head = f"| {'set':22s} | nn_train | nn_other | std_ratio | foot_sliding |\n|---|---|---|---|---|"
-    body = [f"| {r['set']:22s} | {r['nn_train']:8.3f} | {r['nn_other']:8.3f} | {r['std_ratio']:9.3f} | "
-            f"{r['foot_sliding']:12.3f} |" for r in rows]
+    head = (f"| {'set':24s} | nn_train | nn_other | std_ratio | foot_sliding | after clean-up |\n"
+            "|---|---|---|---|---|---|")
+    body = [f"| {r['set']:24s} | {r['nn_train']:8.3f} | {r['nn_other']:8.3f} | {r['std_ratio']:9.3f} | "
+            f"{r['foot_sliding']:12.3f} | {r['foot_sliding_clean']:14.3f} |" for r in rows]
     return "\n".join([head] + body)

@@ -47,13 +47,18 @@ def load_latent(path: str | os.PathLike, latent_dim: int | None = None) -> np.nd
 
 
 def clip_to_motion(spec: FeatureSpec, x: np.ndarray, fps: float | None = None, start=(0.0, 0.0, 0.0),
-                   source: str = "<generated>"):
-    """Decode a normalised clip (T, D) to a BVH motion, optionally resampled to ``fps`` (slerp)."""
+                   source: str = "<generated>", cleanup: bool = False):
+    """Decode a normalised clip (T, D) to a BVH motion, optionally with foot-contact clean-up
+    (:mod:`dcmm.cleanup`, at the model's frame rate) and resampled to ``fps`` (slerp)."""
     from dcmm.features import decode
     from dcmm.io.bvh import Motion
     from dcmm.kinematics import local_to_values, resample_local
 
     lrot, lpos = decode(spec, x, start)
+    if cleanup:
+        from dcmm.cleanup import clean_foot_contacts
+
+        lrot, lpos = clean_foot_contacts(spec.skeleton, lrot, lpos, spec.fps)
     out_fps = fps or spec.fps
     if out_fps != spec.fps:
         lrot, lpos = resample_local(lrot, lpos, spec.fps, out_fps)
@@ -61,22 +66,24 @@ def clip_to_motion(spec: FeatureSpec, x: np.ndarray, fps: float | None = None, s
                   source=source)
 
 
-def write_motion(path: str | os.PathLike, spec: FeatureSpec, x: np.ndarray, fps: float | None = None) -> str:
+def write_motion(path: str | os.PathLike, spec: FeatureSpec, x: np.ndarray, fps: float | None = None,
+                 cleanup: bool = False) -> str:
     """Write a normalised clip as BVH; returns the BVH text."""
-    text = format_bvh(clip_to_motion(spec, x, fps))
+    text = format_bvh(clip_to_motion(spec, x, fps, cleanup=cleanup))
     atomic_write_text(path, text)
     return text
 
 
 def write_clips(spec: FeatureSpec, clips: np.ndarray, out_dir: str | os.PathLike, prefix: str = "clip",
-                latents: np.ndarray | None = None, page: bool = True, fps: float | None = None) -> list[Path]:
+                latents: np.ndarray | None = None, page: bool = True, fps: float | None = None,
+                cleanup: bool = False) -> list[Path]:
     """Decode normalised clips ``(B, T, D)`` to BVH files in ``out_dir`` (+ latents, + viewer page)."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     paths, texts = [], []
     for i, x in enumerate(clips):
         p = out_dir / f"{prefix}_{i:03d}.bvh"
-        text = write_motion(p, spec, x, fps)
+        text = write_motion(p, spec, x, fps, cleanup)
         paths.append(p)
         texts.append((p.stem, text))
         if latents is not None:

@@ -1,0 +1,442 @@
+"""Foot-contact clean-up: pin planted feet with analytic two-bone IK (the paper's main weakness).
+
+The generator estimates the root (velocity, yaw rate) per frame, so feet that should stay planted
+slide. For every detected contact interval this module pins the foot's planted point (the ankle;
+the toe while the heel is lifted) to where it was planted, bends the leg to reach it (hip -> knee
+-> ankle, law of cosines, knee kept in its current bending plane), keeps the foot's world rotation,
+and blends the correction in and out over a few frames. Contacts that barely slide (clean data)
+are left alone.
+
+Shapes follow :mod:`dcmm.kinematics`: ``lrot`` / ``lpos`` are ``(T, J, 4)`` / ``(T, J, 3)`` local
+poses, quaternions scalar-last ``(x, y, z, w)``, world Y up, file units (centimetres in the data).
+Only the local rotations of the upper leg, lower leg and foot joints change; the root does not move.
+"""
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from dcmm.io.bvh import Skeleton
+from dcmm.kinematics import forward_kinematics, quat_apply, quat_mul
+
+EPS = 1e-9  # lengths (cm) below this count as zero
+
+
+class NoLegChainWarning(UserWarning):
+    """The skeleton has no hip > knee > ankle chain ending in a joint named "foot"."""
+
+
+@dataclass
+class CleanupConfig:
+    contact_height: float = 5.0  # cm: a planted point (ankle, or toe when the heel is lifted) at most
+    #                              this far above its floor (its lowest height over the clip, both
+    #                              feet) is low
+    contact_speed: float = 60.0  # cm/s: a low point moving horizontally slower than this is planted
+    #                              (generous: feet that slide are what we want to catch)
+    min_contact: int = 2  # frames: shorter contact runs (flickers) are dropped
+    max_gap: int = 1  # frames: gaps this short between two contact runs are filled
+    min_slide: float = 2.0  # cm: contacts whose planted point strays less than this from its pin are
+    #                         left alone (clean data stays untouched)
+    max_shift: float = float("inf")  # cm: the pin moves a foot at most this far from where it was
+    #                                  (beyond it, a gliding foot is dragged along: no over-stretched leg)
+    blend: int = 3  # frames on each side of a contact interval over which the correction fades out
+    toe_pivot_margin: float = 1.0  # cm: where the ankle is this much higher above its floor than the toe
+    #                              above its own (heel lifted), the toe is the planted point; inf: never
+    pin_height: str = "mean"  # planted point's height in a contact: "mean" (over the interval's
+    #                           frames with that pivot, never below its floor) or "floor" (the
+    #                           lowest height of that point of this foot over the clip)
+
+
+@dataclass
+class LegChain:
+    """Joint indices of one leg; ``toe`` is a toe joint, or -1 when the foot has none."""
+
+    hip: int  # upper leg joint (its translation is the hip position)
+    knee: int  # lower leg joint
+    ankle: int  # foot joint
+    toe: int  # toe joint (child of the ankle named "toe"), -1 if none
+
+
+# --------------------------------------------------------------------------------------------
+# Quaternion helpers
+
+
+def _quat_conj(q: np.ndarray) -> np.ndarray:
+    """Inverse of unit quaternions ``[..., 4]``."""
+    return q * np.array([-1.0, -1.0, -1.0, 1.0])
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    """``v [..., 3]`` scaled to unit length (zero vectors stay zero)."""
+    n = np.linalg.norm(v, axis=-1, keepdims=True)
+    return v / np.maximum(n, EPS)
+
+
+def _axis_angle_quat(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
+    """Quaternions ``[..., 4]`` rotating by ``angle [...]`` about unit ``axis [..., 3]``."""
+    half = 0.5 * angle[..., None]
+    return np.concatenate([axis * np.sin(half), np.cos(half)], axis=-1)
+
+
+def _frames_rotation(e1: np.ndarray, n1: np.ndarray, e2: np.ndarray, n2: np.ndarray) -> np.ndarray:
+    """Quaternions ``[..., 4]`` of the rotation taking orthonormal pair (e1, n1) onto (e2, n2)."""
+    f1 = np.stack([e1, n1, np.cross(e1, n1)], axis=-1)  # [..., 3, 3], columns
+    f2 = np.stack([e2, n2, np.cross(e2, n2)], axis=-1)
+    m = f2 @ np.swapaxes(f1, -1, -2)
+    return Rotation.from_matrix(m.reshape(-1, 3, 3)).as_quat().reshape(e1.shape[:-1] + (4,))
+
+
+def _scale_rotation(q: np.ndarray, w: float) -> np.ndarray:
+    """slerp(identity, q, w) for quaternions ``[..., 4]`` (shortest path)."""
+    rv = Rotation.from_quat(q.reshape(-1, 4)).as_rotvec() * w
+    return Rotation.from_rotvec(rv).as_quat().reshape(q.shape)
+
+
+# --------------------------------------------------------------------------------------------
+# Skeleton: which joints are legs
+
+
+def _children(parents: np.ndarray, j: int) -> list[int]:
+    return [int(c) for c in np.flatnonzero(np.asarray(parents) == j)]
+
+
+def find_leg_chains(skeleton: Skeleton) -> list[LegChain]:
+    """Legs of a skeleton: a joint named "*foot*" (not "*toe*") with a parent and a grandparent
+    (neither named "*foot*", so that legs share no joints).
+
+    Feet that have a child named "*toe*" are preferred; if no foot has one, every "*foot*" joint
+    is taken (its End Site or first child, if any, then plays the toe for contact heights).
+    """
+    names = [n.lower() for n in skeleton.names]
+    par = skeleton.parents
+    feet = [j for j, n in enumerate(names) if "foot" in n and "toe" not in n and par[j] >= 0 and par[par[j]] >= 0
+            and "foot" not in names[par[j]] and "foot" not in names[par[par[j]]]]  # legs must not overlap
+    toe_of = {j: next((c for c in _children(par, j) if "toe" in names[c]), -1) for j in feet}
+    if any(t >= 0 for t in toe_of.values()):
+        feet = [j for j in feet if toe_of[j] >= 0]
+    return [LegChain(hip=int(par[par[j]]), knee=int(par[j]), ankle=j, toe=toe_of[j]) for j in feet]
+
+
+def foot_points(skeleton: Skeleton, chains: list[LegChain], grot: np.ndarray, gpos: np.ndarray):
+    """World ankle and toe positions ``(T, n_feet, 3)`` each.
+
+    The toe is the toe joint, else the ankle's End Site, else its first child, else the ankle itself.
+    """
+    ankle = gpos[:, [c.ankle for c in chains]]
+    toes = []
+    for c in chains:
+        kids = _children(skeleton.parents, c.ankle)
+        if c.toe >= 0:
+            toes.append(gpos[:, c.toe])
+        elif skeleton.end_sites[c.ankle] is not None:
+            toes.append(gpos[:, c.ankle] + quat_apply(grot[:, c.ankle], skeleton.end_sites[c.ankle]))
+        else:
+            toes.append(gpos[:, kids[0] if kids else c.ankle])
+    return ankle, np.stack(toes, axis=1)
+
+
+# --------------------------------------------------------------------------------------------
+# Contact detection
+
+
+def horizontal_speed(p: np.ndarray, fps: float) -> np.ndarray:
+    """(T, ...) horizontal (x, z) speed in units/s of positions ``p (T, ..., 3)``, central differences."""
+    if len(p) < 2:
+        return np.zeros(p.shape[:-1])
+    return np.linalg.norm(np.gradient(p[..., [0, 2]], axis=0), axis=-1) * fps
+
+
+def clean_runs(mask: np.ndarray, min_len: int, max_gap: int) -> np.ndarray:
+    """A 1-D bool mask with gaps of at most ``max_gap`` filled, then runs shorter than ``min_len`` removed."""
+    out = mask.astype(bool).copy()
+    for s, e in intervals(~out):  # gaps, filled only between two runs
+        if s > 0 and e < len(out) - 1 and e - s + 1 <= max_gap:
+            out[s:e + 1] = True
+    for s, e in intervals(out):
+        if e - s + 1 < min_len:
+            out[s:e + 1] = False
+    return out
+
+
+def intervals(mask: np.ndarray) -> list[tuple[int, int]]:
+    """Inclusive ``(start, end)`` frame pairs of the True runs of a 1-D mask."""
+    m = np.concatenate([[False], np.asarray(mask, bool), [False]])
+    d = np.diff(m.astype(int))
+    return list(zip(np.flatnonzero(d == 1).tolist(), (np.flatnonzero(d == -1) - 1).tolist()))
+
+
+def toe_pivots(ankle: np.ndarray, toe: np.ndarray, cfg: CleanupConfig) -> np.ndarray:
+    """(T, n_feet) bool: the toe, not the ankle, is the foot's planted point (heel lifted).
+
+    Heights are taken above each point's floor (its lowest height over the clip, both feet).
+    """
+    rise = (ankle[..., 1] - ankle[..., 1].min()) - (toe[..., 1] - toe[..., 1].min())
+    return rise > cfg.toe_pivot_margin
+
+
+def _contacts_from_points(ankle: np.ndarray, toe: np.ndarray, fps: float, cfg: CleanupConfig) -> np.ndarray:
+    """(T, n_feet) contact mask from world ankle / toe positions ``(T, n_feet, 3)``.
+
+    The foot's planted point (ankle, or toe where :func:`toe_pivots`) must be low and slow.
+    """
+    on_toe = toe_pivots(ankle, toe, cfg)  # (T, n)
+    height = np.where(on_toe, toe[..., 1] - toe[..., 1].min(), ankle[..., 1] - ankle[..., 1].min())
+    speed = np.where(on_toe, horizontal_speed(toe, fps), horizontal_speed(ankle, fps))  # same point both sides
+    raw = (height < cfg.contact_height) & (speed < cfg.contact_speed)
+    return np.stack([clean_runs(raw[:, f], cfg.min_contact, cfg.max_gap) for f in range(raw.shape[1])], axis=1)
+
+
+def detect_contacts(skeleton: Skeleton, lrot: np.ndarray, lpos: np.ndarray, fps: float,
+                    cfg: CleanupConfig = CleanupConfig()) -> np.ndarray:
+    """(T, n_feet) bool: foot f (``find_leg_chains(skeleton)[f]``) is planted at frame t.
+
+    The foot's planted point (its ankle, or its toe where the heel is lifted: :func:`toe_pivots`)
+    is low (within ``contact_height`` of its floor) and slow (horizontal speed below
+    ``contact_speed``); flickers are then removed (:func:`clean_runs`). No legs: a ``(T, 0)`` mask.
+    """
+    chains = find_leg_chains(skeleton)
+    if not chains or not len(lrot):
+        return np.zeros((lrot.shape[0], len(chains)), dtype=bool)
+    grot, gpos = forward_kinematics(skeleton.parents, lrot, lpos)
+    return _contacts_from_points(*foot_points(skeleton, chains, grot, gpos), fps, cfg)
+
+
+def sliding_frames(skeleton: Skeleton, lrot: np.ndarray, lpos: np.ndarray, fps: float, slide_speed: float,
+                   cfg: CleanupConfig = CleanupConfig()) -> np.ndarray:
+    """(T, n_feet) bool: foot f is planted (:func:`detect_contacts`) yet its planted point moves
+    horizontally faster than ``slide_speed`` (units/s): foot skating."""
+    chains = find_leg_chains(skeleton)
+    if not chains or not len(lrot):
+        return np.zeros((lrot.shape[0], len(chains)), dtype=bool)
+    grot, gpos = forward_kinematics(skeleton.parents, lrot, lpos)
+    ankle, toe = foot_points(skeleton, chains, grot, gpos)
+    contact = _contacts_from_points(ankle, toe, fps, cfg)
+    speed = np.where(toe_pivots(ankle, toe, cfg), horizontal_speed(toe, fps), horizontal_speed(ankle, fps))
+    return contact & (speed > slide_speed)
+
+
+# --------------------------------------------------------------------------------------------
+# Two-bone IK
+
+
+def _perpendicular(v: np.ndarray, u: np.ndarray, fallback: np.ndarray) -> np.ndarray:
+    """Unit part of ``v [..., 3]`` perpendicular to unit ``u``; ``fallback`` where that part is ~0."""
+    p = v - np.sum(v * u, axis=-1, keepdims=True) * u
+    scale = np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1.0)
+    small = np.linalg.norm(p, axis=-1, keepdims=True) < 1e-6 * scale  # v (nearly) along u
+    if np.any(small):
+        fb = fallback - np.sum(fallback * u, axis=-1, keepdims=True) * u
+        any_axis = np.where(np.abs(u[..., :1]) < 0.9, np.array([1.0, 0, 0]), np.array([0, 0, 1.0]))
+        fb = np.where(np.linalg.norm(fb, axis=-1, keepdims=True) < 1e-6, np.cross(u, any_axis), fb)
+        p = np.where(small, fb, p)
+    return _unit(p)
+
+
+def knee_direction(a: np.ndarray, b: np.ndarray, c: np.ndarray, bend: np.ndarray) -> np.ndarray:
+    """Unit direction ``[..., 3]`` from the hip-ankle line to the knee (``bend`` where it is straight)."""
+    return _perpendicular(b - a, _unit(c - a), bend)
+
+
+def two_bone_positions(a: np.ndarray, c: np.ndarray, pole: np.ndarray, target: np.ndarray,
+                       l1: np.ndarray, l2: np.ndarray):
+    """New knee, ankle ``[..., 3]`` and bending-plane normal for hip ``a``, ankle ``c``, ``target``.
+
+    Law of cosines for the hip angle; the knee goes the way of ``pole`` (a unit direction, the
+    current knee's, see :func:`knee_direction`) made perpendicular to the hip-target line.
+    Out-of-reach targets give a straight leg pointing at them; too-close ones a fully folded leg.
+    """
+    to_t = target - a
+    d = np.linalg.norm(to_t, axis=-1)  # [...]
+    u = np.where(d[..., None] > EPS, to_t / np.maximum(d, EPS)[..., None], _unit(c - a))
+    d = np.clip(d, np.abs(l1 - l2), l1 + l2)
+    cos_a = np.clip((l1 ** 2 + d ** 2 - l2 ** 2) / np.maximum(2 * l1 * d, EPS), -1.0, 1.0)
+    p = _perpendicular(pole, u, pole)
+    knee = a + l1[..., None] * (cos_a[..., None] * u + np.sqrt(1 - cos_a ** 2)[..., None] * p)
+    return knee, a + d[..., None] * u, _unit(np.cross(u, p))
+
+
+def leg_world_rotations(a, b, c, knee, ankle, n_old, n_new, g_upper, g_lower):
+    """New world rotations ``[..., 4]`` of the upper and lower leg that move (b, c) to (knee, ankle).
+
+    The upper leg turns so that its bone and the bending-plane normal ``n_old`` land on the new
+    ones (no spurious twist); the lower leg then turns about ``n_new`` only (the knee stays a hinge).
+    """
+    r1 = _frames_rotation(_unit(b - a), n_old, _unit(knee - a), n_new)
+    shin = quat_apply(r1, c - b)  # lower leg after r1, in the new plane
+    want = ankle - knee
+    angle = np.arctan2(np.sum(n_new * np.cross(shin, want), axis=-1), np.sum(shin * want, axis=-1))
+    r2 = _axis_angle_quat(n_new, angle)
+    return quat_mul(r1, g_upper), quat_mul(r2, quat_mul(r1, g_lower))
+
+
+def solve_leg_ik(parents: np.ndarray, lrot: np.ndarray, lpos: np.ndarray, chain: LegChain,
+                 target: np.ndarray, bend: np.ndarray | None = None) -> np.ndarray:
+    """Local rotations ``(T, J, 4)`` (a new array) that put the chain's ankle on ``target (T, 3)``.
+
+    Only the upper leg, lower leg and foot rotations change; the foot keeps its world rotation.
+    Bone lengths are the norms of the knee and ankle translations. ``bend (T, 3)``: knee direction
+    for straight legs (default: the foot's forward, i.e. its toe or first child direction).
+    """
+    grot, gpos = forward_kinematics(parents, lrot, lpos)
+    h, k, f = chain.hip, chain.knee, chain.ankle
+    a, b, c = gpos[:, h], gpos[:, k], gpos[:, f]
+    if bend is None:
+        kids = _children(parents, f)
+        tip = gpos[:, kids[0]] if kids else c + quat_apply(grot[:, f], np.array([0.0, 0.0, 1.0]))
+        bend = tip - c
+    l1, l2 = np.linalg.norm(lpos[:, k], axis=-1), np.linalg.norm(lpos[:, f], axis=-1)  # (T,)
+    pole = knee_direction(a, b, c, bend)
+    knee, ankle, n_new = two_bone_positions(a, c, pole, target, l1, l2)
+    n_old = _unit(np.cross(_unit(c - a), pole))
+    g_up, g_lo = leg_world_rotations(a, b, c, knee, ankle, n_old, n_new, grot[:, h], grot[:, k])
+    g_par = grot[:, parents[h]] if parents[h] >= 0 else np.broadcast_to([0.0, 0, 0, 1], g_up.shape)
+    out = lrot.copy()
+    out[:, h] = quat_mul(_quat_conj(g_par), g_up)
+    out[:, k] = quat_mul(_quat_conj(g_up), g_lo)
+    out[:, f] = quat_mul(_quat_conj(g_lo), grot[:, f])
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# Clean-up
+
+
+def _first_pin(ankle: np.ndarray, toe: np.ndarray, pivot: np.ndarray, s: int, e: int, cfg: CleanupConfig) -> np.ndarray:
+    """(3,) ground position of contact ``[s, e]``'s first planted point (toe if ``pivot[s]``, else ankle).
+
+    Horizontal: where it is at ``s``; height: its mean over the contact's frames with the same pivot
+    (``pin_height="mean"``) or its floor, and never below its floor.
+    """
+    point = toe if pivot[s] else ankle  # (T, 3)
+    floor = point[:, 1].min()
+    same = pivot[s:e + 1] == pivot[s]
+    height = point[s:e + 1, 1][same].mean() if cfg.pin_height == "mean" else floor
+    return np.array([point[s, 0], max(height, floor), point[s, 2]])
+
+
+def pinned_targets(ankle: np.ndarray, toe: np.ndarray, pivot: np.ndarray, spans: list[tuple[int, int]],
+                   cfg: CleanupConfig) -> np.ndarray:
+    """(T, 3) ankle target per frame, NaN outside contacts, for one foot (paths ``(T, 3)``).
+
+    The planted point (the ankle, or the toe where ``pivot (T,)`` says the heel is lifted) stays
+    where it was planted: at the contact's start (:func:`_first_pin`), or, when the pivot changes,
+    where the new pivot is at that moment (no jump). The foot keeps its world rotation, so the ankle
+    target is the planted point minus the pivot's offset from the ankle.
+    """
+    target = np.full_like(ankle, np.nan)
+    offset = np.where(pivot[:, None], toe - ankle, 0.0)  # (T, 3) planted point - ankle
+    for s, e in spans:
+        ground = _first_pin(ankle, toe, pivot, s, e, cfg)
+        for t in range(s, e + 1):
+            if t > s and pivot[t] != pivot[t - 1]:  # new pivot: plant it where it is now
+                ground = target[t - 1] + (toe[t - 1] - ankle[t - 1] if pivot[t] else 0.0)
+            target[t] = ground - offset[t]
+    return target
+
+
+def _blend_weight(k: int, blend: int) -> float:
+    """Weight of the correction ``k`` frames outside a contact (1 inside), smoothstep to 0."""
+    x = 1.0 - k / (blend + 1)
+    return x * x * (3 - 2 * x)
+
+
+def _blend_zones(spans: list[tuple[int, int]], T: int, blend: int) -> list[tuple[int, int, float]]:
+    """``(frame, boundary frame, weight)`` for frames just outside each contact (not in another)."""
+    inside = np.zeros(T, bool)
+    for s, e in spans:
+        inside[s:e + 1] = True
+    zones = []
+    for s, e in spans:
+        for k in range(1, blend + 1):
+            for t, edge in ((s - k, s), (e + k, e)):
+                if 0 <= t < T and not inside[t]:
+                    zones.append((t, edge, _blend_weight(k, blend)))
+    return zones
+
+
+def _apply_blends(out: np.ndarray, src: np.ndarray, zones, joints: list[int]) -> None:
+    """Carry each boundary frame's local correction (``out`` vs ``src``) to nearby frames, scaled."""
+    delta = {j: quat_mul(out[:, j], _quat_conj(src[:, j])) for j in joints}  # (T, 4) per joint
+    for t, edge, w in zones:
+        for j in joints:
+            out[t, j] = quat_mul(_scale_rotation(delta[j][edge], w), out[t, j])
+
+
+def _keep_foot_world(parents, out, lpos, frames: np.ndarray, chain: LegChain, g_foot: np.ndarray) -> None:
+    """Re-orient the foot at ``frames`` so that its world rotation is ``g_foot (T, 4)`` again."""
+    g_new = forward_kinematics(parents, out[frames], lpos[frames])[0]
+    out[frames, chain.ankle] = quat_mul(_quat_conj(g_new[:, chain.knee]), g_foot[frames])
+
+
+def _slide(target: np.ndarray, ankle: np.ndarray, s: int, e: int) -> float:
+    """Largest horizontal distance (cm) between the ankle and its pinned target in contact ``[s, e]``."""
+    return float(np.linalg.norm((target[s:e + 1] - ankle[s:e + 1])[:, [0, 2]], axis=-1).max())
+
+
+def leash(target: np.ndarray, ankle: np.ndarray, max_shift: float) -> np.ndarray:
+    """``target (T, 3)`` moved horizontally towards ``ankle`` so that it is at most ``max_shift`` away.
+
+    A foot that glides further than the leash is dragged along instead of stretching the leg.
+    """
+    d = (target - ankle)[:, [0, 2]]  # (T, 2), NaN outside contacts
+    n = np.linalg.norm(d, axis=-1, keepdims=True)
+    scale = np.where(n > max_shift, max_shift / np.maximum(n, EPS), 1.0)
+    out = target.copy()
+    out[:, [0, 2]] = ankle[:, [0, 2]] + d * scale
+    return out
+
+
+def clean_leg(parents, lrot, lpos, chain: LegChain, contact: np.ndarray, ankle: np.ndarray, toe: np.ndarray,
+              pivot: np.ndarray, cfg: CleanupConfig) -> np.ndarray:
+    """Local rotations ``(T, J, 4)`` with one leg pinned during its contact mask ``(T,)``.
+
+    ``ankle``, ``toe``: the foot's world paths ``(T, 3)``; ``pivot (T,)``: the toe is the planted point.
+    """
+    spans = intervals(contact)
+    target = pinned_targets(ankle, toe, pivot, spans, cfg)
+    spans = [(s, e) for s, e in spans if _slide(target, ankle, s, e) >= cfg.min_slide]
+    target = leash(target, ankle, cfg.max_shift)
+    if not spans:
+        return lrot.copy()
+    on = np.zeros(len(lrot), bool)
+    for s, e in spans:
+        on[s:e + 1] = True
+    out = lrot.copy()
+    out[on] = solve_leg_ik(parents, lrot[on], lpos[on], chain, target[on], bend=(toe - ankle)[on])
+    zones = _blend_zones(spans, len(lrot), cfg.blend)
+    _apply_blends(out, lrot, zones, [chain.hip, chain.knee])
+    g_foot = forward_kinematics(parents, lrot, lpos)[0][:, chain.ankle]
+    if zones:
+        _keep_foot_world(parents, out, lpos, np.array(sorted({t for t, _, _ in zones})), chain, g_foot)
+    return out
+
+
+def clean_foot_contacts(skeleton: Skeleton, lrot: np.ndarray, lpos: np.ndarray, fps: float,
+                        cfg: CleanupConfig = CleanupConfig()) -> tuple[np.ndarray, np.ndarray]:
+    """Pin every planted foot (:func:`detect_contacts`) with two-bone IK; new ``(lrot, lpos)`` arrays.
+
+    Within a contact the planted point stays where it was planted (:func:`pinned_targets`); the
+    correction fades out over ``cfg.blend`` frames on both sides. Without legs the input comes
+    back unchanged (copied) and a :class:`NoLegChainWarning` says so.
+    """
+    lrot, lpos = np.asarray(lrot, dtype=np.float64), np.asarray(lpos, dtype=np.float64)
+    chains = find_leg_chains(skeleton)
+    if not len(lrot):
+        return lrot.copy(), lpos.copy()
+    if not chains:
+        warnings.warn("no hip > knee > foot chain found; foot contacts left as they are", NoLegChainWarning,
+                      stacklevel=2)
+        return lrot.copy(), lpos.copy()
+    grot, gpos = forward_kinematics(skeleton.parents, lrot, lpos)
+    ankle, toe = foot_points(skeleton, chains, grot, gpos)
+    contact = _contacts_from_points(ankle, toe, fps, cfg)  # (T, n_feet)
+    pivot = toe_pivots(ankle, toe, cfg)  # (T, n_feet)
+    out = lrot.copy()
+    for f, chain in enumerate(chains):  # legs share no joints: each one edits only its own
+        leg = clean_leg(skeleton.parents, lrot, lpos, chain, contact[:, f], ankle[:, f], toe[:, f], pivot[:, f], cfg)
+        for j in (chain.hip, chain.knee, chain.ankle):
+            out[:, j] = leg[:, j]
+    return out, lpos.copy()

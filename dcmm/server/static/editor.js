@@ -1,0 +1,668 @@
+// DCMM editor page logic (ES module). Talks to the JSON API of dcmm.server.app.
+//
+// State for tests and tooling lives in window.dcmmEditor:
+//   {ready, info, current: {id, kind, label, frames, fps, keyFrames}, frame, playing, advanced,
+//    keys: [{clip_id, clipLabel, frame, target_frame}], results: [summaries], timeline: [ids],
+//    job: {id, status, iteration, max_iter, best_error, result_id}, interp: {a, b, t, requests, resultId},
+//    lastError, errors, setFrame(i), play(), pause(), show(id)}
+import * as THREE from 'three';
+import { BVHLoader } from 'three/addons/loaders/BVHLoader.js';
+import { OrbitControls } from 'three/addons/controls/OrbitControls.js';
+
+const ed = window.dcmmEditor;
+const $ = (id) => document.getElementById(id);
+const FRONT_VIEW = new THREE.Vector3(0.55, 0.35, 1).normalize();
+const Y_AXIS = new THREE.Vector3(0, 1, 0);
+const COLOR = '#ff9f43';
+const KEY_COLOR = '#1dd1a1';
+
+// ------------------------------------------------------------------------------------------ API
+
+function formatDetail(detail) {
+  if (Array.isArray(detail)) {
+    return detail.map((d) => `${(d.loc || []).filter((p) => p !== 'body').join('.')}: ${d.msg}`).join('; ');
+  }
+  return typeof detail === 'string' ? detail : JSON.stringify(detail);
+}
+
+async function api(method, path, body) {
+  const init = { method, headers: {} };
+  if (body instanceof FormData) init.body = body;
+  else if (body !== undefined) { init.body = JSON.stringify(body); init.headers['Content-Type'] = 'application/json'; }
+  const res = await fetch(path, init);
+  const text = await res.text();
+  let data = null;
+  try { data = text ? JSON.parse(text) : null; } catch (e) { data = text; }
+  if (!res.ok) {
+    const msg = data && data.detail !== undefined ? formatDetail(data.detail) : `${res.status} ${res.statusText}`;
+    throw new Error(`${res.status}: ${msg}`);
+  }
+  return data;
+}
+
+async function apiText(path) {
+  const res = await fetch(path);
+  if (!res.ok) throw new Error(`${res.status}: could not fetch ${path}`);
+  return res.text();
+}
+
+function showError(err) {
+  const msg = err && err.message ? err.message : String(err);
+  ed.lastError = msg;
+  ed.errors.push(msg);
+  $('error-text').textContent = msg;
+  $('error').hidden = false;
+}
+
+function clearError() { $('error').hidden = true; }
+
+let busyCount = 0;
+async function busy(fn) {
+  busyCount++;
+  $('busy').hidden = false;
+  try { return await fn(); } catch (err) { showError(err); return undefined; } finally {
+    busyCount--;
+    $('busy').hidden = busyCount === 0;
+  }
+}
+
+// ------------------------------------------------------------------------------------------ 3D view
+
+function parseBvh(text, name) {
+  const problems = [];
+  const original = console.error;
+  console.error = (...args) => { problems.push(args.join(' ')); original.apply(console, args); };
+  let result;
+  try { result = new BVHLoader().parse(text); } finally { console.error = original; }
+  if (problems.length) throw new Error(`${name}: ${problems[0]}`);
+  return result;
+}
+
+function frameTimeOf(text, clip) {
+  const m = /Frame\s+Time\s*:\s*([-+0-9.eE]+)/.exec(text);
+  const t = m ? parseFloat(m[1]) : NaN;
+  if (t > 0) return t;
+  const times = clip.tracks.length ? clip.tracks[0].times : [];
+  return times.length > 1 ? times[1] - times[0] : 0.1;
+}
+
+class MotionView {
+  constructor(canvas) {
+    this.canvas = canvas;
+    this.renderer = new THREE.WebGLRenderer({ canvas, antialias: true, preserveDrawingBuffer: true });
+    this.renderer.setPixelRatio(window.devicePixelRatio || 1);
+    this.scene = new THREE.Scene();
+    this.scene.background = new THREE.Color('#1f2228');
+    this.camera = new THREE.PerspectiveCamera(32, 1, 1, 10000);
+    this.controls = new OrbitControls(this.camera, canvas);
+    this.scene.add(new THREE.HemisphereLight(0xffffff, 0x404048, 1.6));
+    const sun = new THREE.DirectionalLight(0xffffff, 1.8);
+    sun.position.set(1, 2, 1.5);
+    this.scene.add(sun);
+    this.jointMaterial = new THREE.MeshStandardMaterial({ color: COLOR, roughness: 0.55 });
+    this.stickMaterial = new THREE.MeshStandardMaterial({ color: '#d5d9de', roughness: 0.7 });
+    this.entry = null;
+    this.grid = null;
+    this.resize();
+    new ResizeObserver(() => { this.resize(); this.render(); }).observe(canvas);
+  }
+
+  resize() {
+    const w = Math.max(1, this.canvas.clientWidth);
+    const h = Math.max(1, this.canvas.clientHeight);
+    this.renderer.setSize(w, h, false);
+    this.camera.aspect = w / h;
+    this.camera.updateProjectionMatrix();
+  }
+
+  clear() {
+    if (!this.entry) return;
+    this.scene.remove(this.entry.group);
+    for (const s of this.entry.sticks) this.scene.remove(s);
+    this.entry = null;
+  }
+
+  /** Show a BVH text; returns {frames, frameTime}. keepView: leave the camera where it is. */
+  load(text, name, keepView = false) {
+    const { skeleton, clip } = parseBvh(text, name);
+    const frames = clip.tracks.length ? clip.tracks[0].times.length : 0;
+    if (!frames) throw new Error(`${name} has no frames`);
+    this.clear();
+    const root = skeleton.bones[0];
+    const group = new THREE.Group();
+    group.add(root);
+    this.scene.add(group);
+    const byName = new Map(skeleton.bones.map((b) => [b.name, b]));
+    const channels = clip.tracks.map((track) => {
+      const { nodeName, propertyName } = THREE.PropertyBinding.parseTrackName(track.name);
+      return { target: byName.get(nodeName)[propertyName], size: track.getValueSize(), values: track.values };
+    });
+    // A root whose one child bone translates relative to it (a reference joint at the origin above
+    // the hips) is not a body part: no sphere, no stick to the body, not counted for framing.
+    const detached = detachedRoot(skeleton, clip);
+    const bodyBones = skeleton.bones.filter((b) => !detached || b !== root);
+    const entry = { skeleton, root, group, frames, channels, bodyBones, frameTime: frameTimeOf(text, clip), sticks: [] };
+    this.entry = entry;
+    this.applyFrame(0);
+    // size from the first pose, then spheres and sticks scaled to it
+    const box = this.poseBox(new THREE.Box3());
+    const size = box.getSize(new THREE.Vector3());
+    entry.size = size.y > 1e-6 ? size.y : Math.max(size.x, size.z, 1);
+    const joint = new THREE.SphereGeometry(0.024 * entry.size, 14, 10);
+    const end = new THREE.SphereGeometry(0.016 * entry.size, 10, 8);
+    const stick = new THREE.CylinderGeometry(1, 1, 1, 8).translate(0, 0.5, 0);
+    for (const bone of bodyBones) {
+      bone.add(new THREE.Mesh(bone.name === 'ENDSITE' ? end : joint, this.jointMaterial));
+      if (bone.parent && bone.parent.isBone && !(detached && bone.parent === root)) {
+        const mesh = new THREE.Mesh(stick, this.stickMaterial);
+        mesh.userData = { child: bone, parent: bone.parent, radius: 0.011 * entry.size };
+        this.scene.add(mesh);
+        entry.sticks.push(mesh);
+      }
+    }
+    if (!keepView || !this.framed) {
+      const swept = new THREE.Box3();
+      const step = Math.max(1, Math.floor(frames / 60));
+      for (let f = 0; f < frames; f += step) { this.applyFrame(f); this.poseBox(swept); }
+      this.applyFrame(frames - 1);
+      this.poseBox(swept);
+      this.frameCamera(swept, entry.size);
+      this.framed = true;
+    }
+    this.applyFrame(0);
+    return { frames, frameTime: entry.frameTime };
+  }
+
+  poseBox(box) {
+    const p = new THREE.Vector3();
+    for (const bone of this.entry.bodyBones) box.expandByPoint(bone.getWorldPosition(p));
+    return box;
+  }
+
+  frameCamera(box, figure) {
+    const center = box.getCenter(new THREE.Vector3());
+    const radius = Math.max(box.getSize(new THREE.Vector3()).length() / 2, figure * 0.6);
+    const fov = THREE.MathUtils.degToRad(this.camera.fov);
+    const fit = Math.min(fov, 2 * Math.atan(Math.tan(fov / 2) * this.camera.aspect));
+    const distance = (radius / Math.sin(fit / 2)) * 0.85;
+    this.camera.position.copy(center).addScaledVector(FRONT_VIEW, distance);
+    this.camera.near = distance / 100;
+    this.camera.far = distance * 100;
+    this.camera.updateProjectionMatrix();
+    this.controls.target.copy(center);
+    this.controls.update();
+    if (this.grid) this.scene.remove(this.grid);
+    const extent = Math.max(box.max.x - box.min.x, box.max.z - box.min.z, 2.5 * figure) * 1.6;
+    const cell = niceStep(extent / 10);
+    const div = Math.max(4, Math.ceil(extent / cell / 2) * 2);
+    this.grid = new THREE.GridHelper(div * cell, div, 0x6b717c, 0x3d424b);
+    this.grid.position.set(Math.round(center.x / cell) * cell, Math.min(0, box.min.y), Math.round(center.z / cell) * cell);
+    this.scene.add(this.grid);
+  }
+
+  applyFrame(frame) {
+    const e = this.entry;
+    if (!e) return;
+    const k = Math.max(0, Math.min(e.frames - 1, frame));
+    for (const ch of e.channels) ch.target.fromArray(ch.values, k * ch.size);
+    e.group.updateMatrixWorld(true);
+  }
+
+  setHighlight(on) { this.jointMaterial.color.set(on ? KEY_COLOR : COLOR); }
+
+  render() {
+    if (this.entry) {
+      const a = new THREE.Vector3();
+      const b = new THREE.Vector3();
+      for (const mesh of this.entry.sticks) {
+        const { child, parent, radius } = mesh.userData;
+        parent.getWorldPosition(a);
+        child.getWorldPosition(b);
+        const len = b.sub(a).length();
+        mesh.visible = len > 1e-6;
+        if (!mesh.visible) continue;
+        mesh.position.copy(a);
+        mesh.quaternion.setFromUnitVectors(Y_AXIS, b.divideScalar(len));
+        mesh.scale.set(radius, len, radius);
+      }
+    }
+    this.renderer.render(this.scene, this.camera);
+  }
+}
+
+function detachedRoot(skeleton, clip) {
+  const root = skeleton.bones[0];
+  const children = root.children.filter((c) => c.isBone);
+  if (children.length !== 1) return false;
+  const track = clip.tracks.find((t) => t.name === `${children[0].name}.position`);
+  if (!track) return false;
+  const v = track.values;
+  for (let i = 3; i < v.length; i++) if (Math.abs(v[i] - v[i % 3]) > 1e-3) return true;
+  return false;
+}
+
+function niceStep(x) {
+  const p = Math.pow(10, Math.floor(Math.log10(Math.max(x, 1e-9))));
+  for (const m of [1, 2, 5, 10]) if (m * p >= x) return m * p;
+  return 10 * p;
+}
+
+// ------------------------------------------------------------------------------------------ state
+
+Object.assign(ed, {
+  info: null, current: null, frame: 0, playing: false, advanced: 0, keys: [], results: [], timeline: [],
+  job: null, interp: { a: null, b: null, t: 0, requests: 0, resultId: null },
+});
+let view = null;
+let clock = { time: 0, last: performance.now() };
+
+function resultById(id) { return ed.results.find((r) => r.id === id); }
+
+function upsertResult(summary) {
+  const i = ed.results.findIndex((r) => r.id === summary.id);
+  if (i >= 0) ed.results[i] = summary; else ed.results.push(summary);
+  renderResults();
+}
+
+// ------------------------------------------------------------------------------------------ showing
+
+/** Show an item (clip or result) in the viewer. bvh: its text if already at hand. */
+async function show(summary, bvh, { keepView = false, remember = true } = {}) {
+  const text = bvh !== undefined ? bvh : await apiText(`/api/results/${encodeURIComponent(summary.id)}/bvh`);
+  const { frames, frameTime } = view.load(text, summary.label, keepView);
+  ed.current = { id: summary.id, kind: summary.kind, label: summary.label, frames, fps: 1 / frameTime,
+                 frameTime, keyFrames: summary.key_frames || [], hasLatent: summary.has_latent };
+  if (remember && summary.kind !== 'interpolate') ed.lastShown = summary.id;
+  $('empty-hint').hidden = true;
+  $('current-kind').textContent = summary.kind;
+  $('current-kind').className = `badge ${summary.kind}`;
+  $('current-label').textContent = summary.label;
+  const meta = summary.meta || {};
+  const bits = [`${frames} frames @ ${(1 / frameTime).toFixed(0)} fps`];
+  if (meta.error !== undefined && meta.error !== null) bits.push(`error ${meta.error.toFixed(3)}`);
+  if (meta.key_errors_deg) bits.push(`key errors ${meta.key_errors_deg.map((e) => (e ?? 0).toFixed(1)).join(', ')}\u00b0`);
+  $('current-meta').textContent = bits.join(' \u00b7 ');
+  const slider = $('frame-slider');
+  slider.max = String(frames - 1);
+  clock.time = 0;
+  setFrameInternal(0);
+  renderMarkers();
+  updateDownload();
+  renderResults();
+  $('cleanup').disabled = false;
+  setPlaying(true);
+}
+
+function setFrameInternal(f) {
+  if (!ed.current) return;
+  const frame = Math.max(0, Math.min(ed.current.frames - 1, f));
+  if (frame !== ed.frame) ed.advanced++;
+  ed.frame = frame;
+  view.applyFrame(frame);
+  $('frame-slider').value = String(frame);
+  $('frame-counter').textContent = `Frame ${frame} / ${ed.current.frames - 1} \u00b7 ${(frame * ed.current.frameTime).toFixed(2)} s`;
+  const isKey = ed.current.keyFrames.includes(frame);
+  const isMark = ed.keys.some((k) => k.clip_id === ed.current.id && k.frame === frame);
+  $('key-badge').hidden = !(isKey || isMark);
+  $('key-badge').textContent = isKey ? 'KEY POSE' : 'MARKED';
+  view.setHighlight(isKey || isMark);
+  $('mark-key').textContent = `Mark frame ${frame} as key`;
+}
+
+function setPlaying(on) {
+  ed.playing = Boolean(on) && ed.current !== null && ed.current.frames > 1;
+  $('play').innerHTML = ed.playing ? '&#10074;&#10074;' : '&#9654;';
+  $('play').setAttribute('aria-label', ed.playing ? 'pause' : 'play');
+  clock.last = performance.now();
+  clock.time = ed.frame * (ed.current ? ed.current.frameTime : 0.1);
+}
+
+function renderMarkers() {
+  const layer = $('markers');
+  layer.textContent = '';
+  if (!ed.current) return;
+  const last = Math.max(1, ed.current.frames - 1);
+  const add = (f, cls, title) => {
+    const m = document.createElement('div');
+    m.className = `marker ${cls}`;
+    m.style.left = `${(100 * f) / last}%`;
+    m.title = title;
+    layer.appendChild(m);
+  };
+  for (const f of ed.current.keyFrames) add(f, 'key', `key pose landed at frame ${f}`);
+  for (const k of ed.keys) if (k.clip_id === ed.current.id) add(k.frame, 'mark', `marked key at frame ${k.frame}`);
+}
+
+function tick(now) {
+  const dt = Math.min((now - clock.last) / 1000, 0.1);
+  clock.last = now;
+  if (ed.playing && ed.current) {
+    const c = ed.current;
+    clock.time += dt;
+    if (clock.time > c.frames * c.frameTime) clock.time = 0;   // loop (holding the last frame one step)
+    setFrameInternal(Math.min(c.frames - 1, Math.floor(clock.time / c.frameTime + 1e-6)));
+  }
+  view.render();
+  requestAnimationFrame(tick);
+}
+
+function updateDownload() {
+  const a = $('download');
+  if (!ed.current) { a.removeAttribute('href'); return; }
+  const fps = $('export-fps').value;
+  a.href = `/api/results/${encodeURIComponent(ed.current.id)}/bvh${fps ? `?fps=${fps}` : ''}`;
+}
+
+// ------------------------------------------------------------------------------------------ lists
+
+function el(tag, props = {}, children = []) {
+  const e = document.createElement(tag);
+  for (const [k, v] of Object.entries(props)) {
+    if (k === 'class') e.className = v;
+    else if (k === 'text') e.textContent = v;
+    else if (k.startsWith('on')) e.addEventListener(k.slice(2), v);
+    else e.setAttribute(k, v);
+  }
+  for (const c of children) e.appendChild(typeof c === 'string' ? document.createTextNode(c) : c);
+  return e;
+}
+
+function renderKeys() {
+  const list = $('keys');
+  list.textContent = '';
+  ed.keys.forEach((k, i) => {
+    const target = el('input', { type: 'number', min: '0', max: String((ed.info ? ed.info.frames : 30) - 1),
+                                 placeholder: 'any', title: 'pin to this frame of the result (blank: any frame)',
+                                 'aria-label': `key ${i + 1} target frame` });
+    if (k.target_frame !== null && k.target_frame !== undefined) target.value = String(k.target_frame);
+    target.addEventListener('change', () => {
+      k.target_frame = target.value === '' ? null : Math.max(0, Math.round(Number(target.value)));
+    });
+    list.appendChild(el('li', { class: 'key-item' }, [
+      el('span', { class: 'name', title: `${k.clipLabel}, frame ${k.frame}` }, [
+        el('b', { text: `${i + 1}. frame ${k.frame}` }), el('span', { class: 'small', text: ` ${k.clipLabel}` })]),
+      el('span', { class: 'small', text: 'at' }), target,
+      el('button', { type: 'button', class: 'remove-key', title: 'remove this key', 'aria-label': `remove key ${i + 1}`,
+                     text: '\u00d7', onclick: () => { ed.keys.splice(i, 1); renderKeys(); renderMarkers(); setFrameInternal(ed.frame); } }),
+    ]));
+  });
+  $('keys-empty').hidden = ed.keys.length > 0;
+  $('run-search').disabled = ed.keys.length === 0 || (ed.job && ['queued', 'running'].includes(ed.job.status));
+}
+
+function renderResults() {
+  const list = $('results');
+  list.textContent = '';
+  for (const r of ed.results) {
+    const row = el('li', { class: `result-item${ed.current && ed.current.id === r.id ? ' current' : ''}`, 'data-id': r.id,
+                          onclick: () => busy(() => show(r)) }, [
+      el('span', { class: `badge ${r.kind}`, text: r.kind }),
+      el('span', { class: 'name', title: r.label, text: r.label }),
+      el('span', { class: 'small', text: `${r.frames}f` }),
+    ]);
+    if (r.has_latent) {
+      row.appendChild(el('button', { type: 'button', class: 'add-timeline', title: 'add to the timeline', text: '+',
+                                     onclick: (ev) => { ev.stopPropagation(); ed.timeline.push(r.id); renderTimeline(); } }));
+    }
+    list.appendChild(row);
+  }
+  $('results-empty').hidden = ed.results.length > 0;
+  fillInterpSelects();
+}
+
+function fillInterpSelects() {
+  const latent = ed.results.filter((r) => r.has_latent);
+  for (const [id, which] of [['interp-a', 'a'], ['interp-b', 'b']]) {
+    const sel = $(id);
+    const keep = ed.interp[which];
+    sel.textContent = '';
+    for (const r of latent) sel.appendChild(el('option', { value: r.id, text: r.label }));
+    const other = which === 'b' ? ed.interp.a : null;
+    if (keep && latent.some((r) => r.id === keep) && !(keep === other && latent.length > 1)) sel.value = keep;
+    else if (latent.length) {
+      const pick = which === 'a' ? latent[Math.max(0, latent.length - 2)]
+        : latent.filter((r) => r.id !== other).pop() || latent[latent.length - 1];
+      sel.value = pick.id;
+    }
+    ed.interp[which] = sel.value || null;
+  }
+  const ok = ed.interp.a && ed.interp.b;
+  $('interp-t').disabled = !ok;
+  $('interp-keep').disabled = !ok;
+  $('transition').disabled = !ok;
+}
+
+function renderTimeline() {
+  const list = $('timeline');
+  list.textContent = '';
+  ed.timeline.forEach((id, i) => {
+    const r = resultById(id);
+    list.appendChild(el('li', { class: 'timeline-item' }, [
+      el('span', { class: 'name', text: `${i + 1}. ${r ? r.label : id}` }),
+      el('button', { type: 'button', title: 'remove', text: '\u00d7',
+                     onclick: () => { ed.timeline.splice(i, 1); renderTimeline(); } }),
+    ]));
+  });
+  $('timeline-empty').hidden = ed.timeline.length > 0;
+  $('compose').disabled = ed.timeline.length === 0;
+}
+
+// ------------------------------------------------------------------------------------------ actions
+
+async function openClip(clip) {
+  upsertResult(clip);
+  await show(clip, clip.bvh);
+}
+
+async function uploadFile(file) {
+  const form = new FormData();
+  form.append('file', file, file.name);
+  const clip = await api('POST', '/api/clips', form);
+  await openClip(clip);
+}
+
+async function loadDataList() {
+  const q = $('data-filter').value.trim();
+  const data = await api('GET', `/api/data/clips?limit=500${q ? `&q=${encodeURIComponent(q)}` : ''}`);
+  const sel = $('data-list');
+  sel.textContent = '';
+  for (const c of data.clips) {
+    const short = c.path.split(/::|\//).pop();
+    sel.appendChild(el('option', { value: c.path, text: short, title: `${c.path} (${Math.round(c.size / 1024)} KiB)` }));
+  }
+  $('data-count').textContent = `${data.clips.length} of ${data.total} clips`;
+}
+
+function markKey() {
+  if (!ed.current) throw new Error('open or sample a clip first');
+  if (ed.info && ed.keys.length >= ed.info.limits.max_keys) throw new Error(`at most ${ed.info.limits.max_keys} keys`);
+  if (ed.keys.some((k) => k.clip_id === ed.current.id && k.frame === ed.frame)) return;
+  setPlaying(false);
+  ed.keys.push({ clip_id: ed.current.id, clipLabel: ed.current.label, frame: ed.frame, target_frame: null });
+  renderKeys();
+  renderMarkers();
+  setFrameInternal(ed.frame);
+}
+
+let pollTimer = null;
+async function runSearch() {
+  if (!ed.keys.length) throw new Error('mark at least one key pose first');
+  const body = {
+    keys: ed.keys.map((k) => ({ clip_id: k.clip_id, frame: k.frame,
+                                ...(k.target_frame !== null && k.target_frame !== undefined ? { target_frame: k.target_frame } : {}) })),
+    max_iter: Number($('max-iter').value) || 200,
+    restarts: Number($('restarts').value) || 1,
+    seed: Number($('search-seed').value) || 0,
+  };
+  const job = await api('POST', '/api/keypose', body);
+  setJob(job);
+  pollJob(job.id);
+}
+
+function setJob(job) {
+  ed.job = job;
+  const running = ['queued', 'running'].includes(job.status);
+  $('cancel-search').disabled = !running;
+  $('run-search').disabled = running || ed.keys.length === 0;
+  $('progress-bar').style.width = `${Math.min(100, (100 * job.iteration) / Math.max(1, job.max_iter))}%`;
+  const err = job.best_error === null || job.best_error === undefined ? '\u2013' : job.best_error.toFixed(4);
+  let text = `${job.status} \u00b7 iteration ${job.iteration} / ${job.max_iter} \u00b7 best error ${err}`;
+  if (job.status === 'done') { text += ` \u00b7 ${job.stop_reason}`; $('progress-bar').style.width = '100%'; }
+  if (job.status === 'failed') text = `failed: ${job.error}`;
+  $('job-text').textContent = text;
+}
+
+function pollJob(id) {
+  clearTimeout(pollTimer);
+  pollTimer = setTimeout(() => busyless(async () => {
+    const job = await api('GET', `/api/jobs/${encodeURIComponent(id)}`);
+    setJob(job);
+    if (['queued', 'running'].includes(job.status)) { pollJob(id); return; }
+    if (job.status === 'done' && job.result_id) {
+      const r = await api('GET', `/api/results/${encodeURIComponent(job.result_id)}`);
+      upsertResult(r);
+      await show(r);
+    } else if (job.status === 'failed') {
+      throw new Error(`search failed: ${job.error}`);
+    }
+  }), 200);
+}
+
+async function busyless(fn) { try { await fn(); } catch (err) { showError(err); } }
+
+async function cancelSearch() {
+  if (!ed.job) return;
+  setJob(await api('POST', `/api/jobs/${encodeURIComponent(ed.job.id)}/cancel`));
+}
+
+async function sample() {
+  const n = Math.max(1, Math.min(16, Number($('sample-n').value) || 4));
+  const seed = Math.max(0, Number($('sample-seed').value) || 0);
+  const data = await api('POST', '/api/sample', { n, seed });
+  for (const r of data.results) upsertResult(r);
+  $('sample-seed').value = String(seed + 1);
+  await show(data.results[0]);
+}
+
+// Interpolation slider: debounced; at most one request in flight, the latest position wins.
+let interpTimer = null;
+let interpBusy = false;
+let interpQueued = false;
+function interpChanged() {
+  ed.interp.t = Number($('interp-t').value);
+  $('interp-value').textContent = ed.interp.t.toFixed(2);
+  clearTimeout(interpTimer);
+  interpTimer = setTimeout(interpRequest, 120);
+}
+
+async function interpRequest() {
+  if (interpBusy) { interpQueued = true; return; }
+  if (!ed.interp.a || !ed.interp.b) return;
+  interpBusy = true;
+  try {
+    const r = await api('POST', '/api/interpolate', { a: ed.interp.a, b: ed.interp.b, t: ed.interp.t });
+    ed.interp.requests++;
+    ed.interp.resultId = r.id;
+    ed.interp.shownT = r.meta.t;
+    await show(r, r.bvh, { keepView: true });
+  } catch (err) { showError(err); } finally {
+    interpBusy = false;
+    if (interpQueued) { interpQueued = false; interpRequest(); }
+  }
+}
+
+async function keepInterp() {
+  const r = await api('POST', '/api/interpolate', { a: ed.interp.a, b: ed.interp.b, t: ed.interp.t, keep: true });
+  upsertResult(r);
+  await show(r, r.bvh);
+}
+
+async function makeTransition() {
+  const r = await api('POST', '/api/transition', { a: ed.interp.a, b: ed.interp.b });
+  upsertResult(r);
+  await show(r);
+}
+
+async function composeTimeline() {
+  const r = await api('POST', '/api/compose', { segments: ed.timeline, hold: $('timeline-hold').checked });
+  upsertResult(r);
+  await show(r);
+}
+
+async function cleanupCurrent() {
+  if (!ed.current) return;
+  const r = await api('POST', `/api/results/${encodeURIComponent(ed.current.id)}/cleanup`);
+  upsertResult(r);
+  await show(r);
+}
+
+// ------------------------------------------------------------------------------------------ wiring
+
+function wire() {
+  $('error-close').addEventListener('click', clearError);
+  $('upload').addEventListener('change', (ev) => {
+    const file = ev.target.files[0];
+    if (file) busy(() => uploadFile(file)).finally(() => { ev.target.value = ''; });
+  });
+  $('data-open').addEventListener('click', () => {
+    const path = $('data-list').value;
+    if (!path) { showError(new Error('pick a clip from the list')); return; }
+    busy(async () => openClip(await api('POST', '/api/data/open', { path })));
+  });
+  $('data-list').addEventListener('dblclick', () => $('data-open').click());
+  let filterTimer = null;
+  $('data-filter').addEventListener('input', () => { clearTimeout(filterTimer); filterTimer = setTimeout(() => busy(loadDataList), 250); });
+  $('sample').addEventListener('click', () => busy(sample));
+  $('mark-key').addEventListener('click', () => { try { markKey(); } catch (err) { showError(err); } });
+  $('run-search').addEventListener('click', () => busy(runSearch));
+  $('cancel-search').addEventListener('click', () => busy(cancelSearch));
+  $('play').addEventListener('click', () => setPlaying(!ed.playing));
+  $('frame-slider').addEventListener('input', () => { setPlaying(false); setFrameInternal(Number($('frame-slider').value)); });
+  $('export-fps').addEventListener('change', updateDownload);
+  $('interp-a').addEventListener('change', () => { ed.interp.a = $('interp-a').value; });
+  $('interp-b').addEventListener('change', () => { ed.interp.b = $('interp-b').value; });
+  $('interp-t').addEventListener('input', interpChanged);
+  $('interp-keep').addEventListener('click', () => busy(keepInterp));
+  $('transition').addEventListener('click', () => busy(makeTransition));
+  $('compose').addEventListener('click', () => busy(composeTimeline));
+  $('cleanup').addEventListener('click', () => busy(cleanupCurrent));
+  window.addEventListener('keydown', (ev) => {
+    if (ev.target instanceof HTMLInputElement && ev.target.type !== 'range') return;
+    if (!ed.current) return;
+    if (ev.key === ' ') { ev.preventDefault(); setPlaying(!ed.playing); }
+    else if (ev.key === 'ArrowRight') { setPlaying(false); setFrameInternal(ed.frame + 1); }
+    else if (ev.key === 'ArrowLeft') { setPlaying(false); setFrameInternal(ed.frame - 1); }
+    else if (ev.key === 'k') { try { markKey(); } catch (err) { showError(err); } }
+  });
+}
+
+async function main() {
+  view = new MotionView($('canvas'));
+  wire();
+  const info = await api('GET', '/api/info');
+  ed.info = info;
+  $('model-facts').textContent = `${info.model} \u00b7 latent ${info.latent_dim} \u00b7 ${info.frames} frames @ ${info.fps} fps`
+    + ` \u00b7 ${info.joint_names.length} joints`;
+  $('max-iter').max = String(info.limits.max_iter);
+  $('cleanup').hidden = !info.cleanup;
+  $('cleanup').disabled = true;
+  if (info.data_root) {
+    $('data-block').hidden = false;
+    await loadDataList().catch(showError);
+  }
+  const session = await api('GET', '/api/results');
+  ed.results = session.results;
+  renderResults();
+  renderKeys();
+  renderTimeline();
+  Object.assign(ed, {
+    setFrame: (i) => { setPlaying(false); setFrameInternal(Math.round(Number(i)) || 0); return ed.frame; },
+    play: () => setPlaying(true),
+    pause: () => setPlaying(false),
+    show: (id) => busy(async () => { const r = resultById(id) || await api('GET', `/api/results/${encodeURIComponent(id)}`); await show(r); }),
+  });
+  ed.ready = true;
+  requestAnimationFrame(tick);
+}
+
+main().catch((err) => { showError(err); });

@@ -1,0 +1,238 @@
+"""The editor page end to end in headless Chromium against a real server on loopback.
+
+Upload a BVH, mark two keys, run a (small) key-pose search, watch the result play, drag the
+interpolation slider between two results, build a transition and a timeline, download a BVH and
+parse it. Every request the page makes must go to the test server (three.js is served from the
+vendored files). Screenshots go to the test's tmp folder; with ``DCMM_UPDATE_DOCS=1`` the final
+one also replaces ``docs/editor.png``.
+
+Needs ``/usr/bin/chromium`` (Debian package) and Playwright for Python; its own browser downloads
+are never used. Skipped with a reason when either is missing.
+"""
+from __future__ import annotations
+
+import contextlib
+import os
+import shutil
+import socket
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+CHROMIUM = "/usr/bin/chromium"
+CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                 "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+TIMEOUT_MS = 90_000
+DOCS_PNG = Path(__file__).resolve().parents[1] / "docs" / "editor.png"
+
+if not os.path.exists(CHROMIUM):
+    pytest.skip(f"{CHROMIUM} not found: browser tests need the Debian chromium package", allow_module_level=True)
+sync_api = pytest.importorskip("playwright.sync_api", reason="Playwright for Python is not installed")
+pytest.importorskip("fastapi")
+pytest.importorskip("uvicorn")
+
+
+@contextlib.contextmanager
+def live_server(app):
+    """uvicorn on a free loopback port in a background thread; yields the base URL."""
+    import uvicorn
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
+    thread = threading.Thread(target=server.run, daemon=True)
+    thread.start()
+    t0 = time.monotonic()
+    while not server.started:
+        if time.monotonic() - t0 > 30 or not thread.is_alive():
+            raise RuntimeError("uvicorn did not start")
+        time.sleep(0.02)
+    try:
+        yield f"http://127.0.0.1:{port}"
+    finally:
+        server.should_exit = True
+        thread.join(10)
+
+
+@pytest.fixture(scope="module")
+def model():
+    from dcmm.modelfile import load_model
+
+    return load_model(None)
+
+
+@pytest.fixture(scope="module")
+def server(model):
+    from dcmm.modelfile import DEFAULT_MODEL
+    from dcmm.server.app import create_app
+
+    with live_server(create_app(DEFAULT_MODEL, model=model)) as url:
+        yield url
+
+
+@pytest.fixture
+def upload_file(model, tmp_path):
+    """A BVH with the model's skeleton: a sampled clip written at 30 fps by write_motion."""
+    from dcmm.generate import generate, sample_latents, write_motion
+
+    x = generate(model.net, sample_latents(1, model.latent_dim, 7))[0]
+    path = tmp_path / "walk_sample.bvh"
+    write_motion(path, model.spec, x, fps=30)
+    return path
+
+
+@pytest.fixture
+def page(server):
+    with sync_api.sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS, headless=True)
+        context = browser.new_context(viewport={"width": 1440, "height": 900}, accept_downloads=True)
+        pg = context.new_page()
+        pg.set_default_timeout(TIMEOUT_MS)
+        pg.remote_requests = []
+        pg.console_errors = []
+
+        def route(r):
+            if r.request.url.startswith((server, "data:", "blob:")):
+                r.continue_()
+            else:
+                pg.remote_requests.append(r.request.url)
+                r.abort()
+
+        pg.route("**/*", route)
+        pg.on("console", lambda m: pg.console_errors.append(m.text) if m.type == "error" else None)
+        pg.on("pageerror", lambda e: pg.console_errors.append(str(e)))
+        pg.goto(server + "/")
+        pg.wait_for_function("window.dcmmEditor.ready === true || window.dcmmEditor.lastError !== null")
+        yield pg
+        context.close()
+        browser.close()
+
+
+def state(page, expr: str):
+    return page.evaluate(f"window.dcmmEditor.{expr}")
+
+
+def wait_for(page, js: str):
+    """Wait until ``js`` (over ``ed = window.dcmmEditor``) is true; fail early on a page error."""
+    page.wait_for_function(f"(() => {{ const ed = window.dcmmEditor; if (ed.lastError) return true; return {js}; }})()")
+    assert state(page, "lastError") is None, state(page, "lastError")
+
+
+def test_editor_end_to_end(page, server, upload_file, tmp_path):
+    from dcmm.io.bvh import parse_bvh
+
+    assert state(page, "ready") is True and state(page, "lastError") is None
+    assert "latent 50" in page.text_content("#model-facts")
+
+    # open: upload a BVH
+    page.set_input_files("#upload", str(upload_file))
+    wait_for(page, "ed.current !== null && ed.current.kind === 'clip'")
+    frames = state(page, "current.frames")
+    assert frames == 88 or 85 <= frames <= 90  # 30 frames at 10 fps, written at 30 fps
+    assert page.locator("#results li").count() == 1
+
+    # scrub with the slider and mark two key poses
+    page.locator("#frame-slider").fill("15")
+    assert state(page, "frame") == 15
+    page.click("#mark-key")
+    page.locator("#frame-slider").fill("60")
+    assert state(page, "frame") == 60 and "60" in page.text_content("#frame-counter")
+    page.click("#mark-key")
+    assert page.locator("#keys li").count() == 2
+    assert [k["frame"] for k in state(page, "keys")] == [15, 60]
+    assert page.locator("#markers .marker.mark").count() == 2
+    page.screenshot(path=str(tmp_path / "1-keys.png"))
+
+    # search with live progress
+    page.fill("#max-iter", "25")
+    page.click("#run-search")
+    wait_for(page, "ed.job !== null")
+    wait_for(page, "ed.job.status === 'done' && ed.current.kind === 'keypose'")
+    assert "done" in page.text_content("#job-text") and "iteration 25 / 25" in page.text_content("#job-text")
+    key_frames = state(page, "current.keyFrames")
+    assert len(key_frames) == 2 and state(page, "current.frames") == 30
+    assert page.locator("#markers .marker.key").count() == len(set(key_frames))
+
+    # the result plays: the frame counter advances
+    assert state(page, "playing") is True
+    before, text_before = state(page, "advanced"), page.text_content("#frame-counter")
+    page.wait_for_timeout(1200)
+    assert state(page, "advanced") > before + 3
+    assert page.text_content("#frame-counter") != text_before
+    page.screenshot(path=str(tmp_path / "2-result.png"))
+
+    # a key frame of the result is highlighted
+    page.evaluate(f"window.dcmmEditor.setFrame({key_frames[0]})")
+    assert page.is_visible("#key-badge") and page.text_content("#key-badge") == "KEY POSE"
+
+    # two more results (samples), then the interpolation slider between two of them
+    page.fill("#sample-n", "2")
+    page.click("#sample")
+    wait_for(page, "ed.results.filter((r) => r.has_latent).length >= 3")
+    results = state(page, "results")
+    keypose_id = next(r["id"] for r in results if r["kind"] == "keypose")
+    sample_ids = [r["id"] for r in results if r["kind"] == "sample"]
+    page.select_option("#interp-a", keypose_id)
+    page.select_option("#interp-b", sample_ids[0])
+    page.locator("#interp-t").fill("0.5")
+    wait_for(page, "ed.interp.requests >= 1 && ed.interp.shownT === 0.5 && ed.current.kind === 'interpolate'")
+    first = state(page, "interp.resultId")
+    page.locator("#interp-t").fill("0.8")
+    wait_for(page, "ed.interp.shownT === 0.8")
+    assert state(page, "interp.resultId") != first and page.text_content("#interp-value") == "0.80"
+    page.screenshot(path=str(tmp_path / "3-interpolate.png"))
+    page.click("#interp-keep")
+    wait_for(page, "ed.results.some((r) => r.kind === 'interpolate')")
+
+    # a transition A -> B and a timeline of two results
+    page.click("#transition")
+    wait_for(page, "ed.current.kind === 'transition'")
+    page.click(f"#results li[data-id='{keypose_id}'] .add-timeline")
+    page.click(f"#results li[data-id='{sample_ids[1]}'] .add-timeline")
+    assert page.locator("#timeline li").count() == 2
+    page.check("#timeline-hold")
+    page.click("#compose")
+    wait_for(page, "ed.current.kind === 'compose'")
+    assert state(page, "current.frames") > 60
+
+    # download the key-pose result at 30 fps and parse it
+    page.click(f"#results li[data-id='{keypose_id}']")
+    wait_for(page, f"ed.current.id === '{keypose_id}'")
+    page.select_option("#export-fps", "30")
+    with page.expect_download() as dl:
+        page.click("#download")
+    path = tmp_path / "download.bvh"
+    dl.value.save_as(path)
+    motion = parse_bvh(path.read_text(), str(path))
+    assert abs(motion.fps - 30) < 1e-6 and 85 <= motion.num_frames <= 90
+
+    # final state for the docs: the result paused on its first key pose
+    page.evaluate(f"window.dcmmEditor.setFrame({key_frames[0]})")
+    page.wait_for_timeout(300)
+    shot = tmp_path / "editor.png"
+    page.screenshot(path=str(shot))
+    if os.environ.get("DCMM_UPDATE_DOCS") == "1":
+        DOCS_PNG.parent.mkdir(exist_ok=True)
+        shutil.copyfile(shot, DOCS_PNG)
+
+    assert state(page, "lastError") is None
+    assert page.remote_requests == [], page.remote_requests
+    assert page.console_errors == [], page.console_errors
+
+
+def test_editor_shows_api_errors(page, tmp_path):
+    """A bad upload shows the server's message (and the page stays usable)."""
+    bad = tmp_path / "broken.bvh"
+    bad.write_text("HIERARCHY\nROOT Hips\n{\n  OFFSET 0 0\n")
+    page.set_input_files("#upload", str(bad))
+    page.wait_for_function("window.dcmmEditor.lastError !== null")
+    msg = state(page, "lastError")
+    assert msg.startswith("422") and "broken.bvh" in msg
+    assert page.is_visible("#error") and "broken.bvh" in page.text_content("#error-text")
+    page.click("#error-close")
+    assert not page.is_visible("#error")
+    page.click("#sample")
+    page.wait_for_function("window.dcmmEditor.current !== null && window.dcmmEditor.current.kind === 'sample'")
