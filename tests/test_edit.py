@@ -1,0 +1,368 @@
+"""Editing in the latent space: slerp, interpolation, transition, key-pose search, compose, CLI.
+
+Everything runs on a tiny random generator (8-dim latent, a few channels per stage) over the tiny
+synthetic dataset's feature layout; keys are frames of G(z_true), so a perfect solution exists.
+"""
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from dcmm.edit import (Key, KeyObjective, SearchConfig, channel_weights, compose, crossfade_concat, interpolate,
+                       search_keys, slerp, transition)
+from dcmm.features import decode
+from dcmm.generate import sample_latents, save_latent, write_motion
+from dcmm.models import Generator, GeneratorConfig
+from tests.tinydata import tiny_dataset
+
+N, T = 8, 30
+FAST = dict(popsize=8, max_iter=40)  # small CMA-ES budget: enough to beat random latents clearly
+
+
+@pytest.fixture(scope="module")
+def spec(tmp_path_factory):
+    return tiny_dataset(tmp_path_factory.mktemp("tiny")).spec
+
+
+@pytest.fixture(scope="module")
+def G(spec):
+    torch.manual_seed(0)
+    return Generator(GeneratorConfig(latent_dim=N, frames=T, pose_dim=spec.dim, widths=(16, 16, 8, 8, 8))).eval()
+
+
+def gen(G, z) -> np.ndarray:
+    """(T, D) clip of one latent, or (B, T, D) of several."""
+    z = np.asarray(z, float)
+    with torch.no_grad():
+        x = G(torch.tensor(np.atleast_2d(z), dtype=torch.float32)).numpy().astype(np.float64)
+    return x[0] if z.ndim == 1 else x
+
+
+def latent(seed: int) -> np.ndarray:
+    return sample_latents(1, N, seed)[0].numpy().astype(np.float64)
+
+
+@pytest.fixture(scope="module")
+def z_true():
+    return latent(3)
+
+
+@pytest.fixture(scope="module")
+def clip_true(G, z_true):
+    return gen(G, z_true)
+
+
+def random_error(G, spec, keys, n: int = 32) -> float:
+    """Median objective of random latents: what a search must beat."""
+    obj = KeyObjective(G, keys, channel_weights(spec, "normalised"), prior=0.0)
+    with torch.no_grad():
+        err = obj(sample_latents(n, N, seed=123))[0]
+    return float(err.median())
+
+
+# ---- slerp --------------------------------------------------------------------------------------
+
+
+def _angle(a, b):
+    """Angle between two vectors, accurate near 0 and pi (acos is not)."""
+    a, b = a / np.linalg.norm(a), b / np.linalg.norm(b)
+    return 2 * math.atan2(np.linalg.norm(a - b), np.linalg.norm(a + b))
+
+
+def test_slerp_ends_norm_and_midpoint():
+    rng = np.random.default_rng(0)
+    z0, z1 = rng.standard_normal(N), rng.standard_normal(N)
+    z1 *= np.linalg.norm(z0) / np.linalg.norm(z1)  # equal norms
+    np.testing.assert_allclose(slerp(z0, z1, 0.0), z0, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(slerp(z0, z1, 1.0), z1, rtol=0, atol=1e-12)
+    s = np.linspace(0, 1, 11)
+    path = slerp(z0, z1, s)
+    np.testing.assert_allclose(np.linalg.norm(path, axis=1), np.linalg.norm(z0), rtol=1e-12)
+    mid = slerp(z0, z1, 0.5)
+    theta = _angle(z0, z1)
+    assert _angle(z0, mid) == pytest.approx(theta / 2, abs=1e-10)
+    assert _angle(mid, z1) == pytest.approx(theta / 2, abs=1e-10)
+    # the angle grows linearly in s (constant speed along the great circle)
+    np.testing.assert_allclose([_angle(z0, p) for p in path], s * theta, atol=1e-9)
+
+
+def test_slerp_nearly_parallel_is_linear():
+    rng = np.random.default_rng(1)
+    z0 = rng.standard_normal(N)
+    z1 = z0 + 1e-9 * rng.standard_normal(N)
+    s = np.linspace(0, 1, 7)
+    path = slerp(z0, z1, s)
+    assert np.isfinite(path).all()
+    np.testing.assert_allclose(path, (1 - s[:, None]) * z0 + s[:, None] * z1, rtol=0, atol=1e-12)
+
+
+def test_slerp_opposite_latents_stay_on_the_sphere():
+    z0 = np.random.default_rng(2).standard_normal(N)
+    z1 = -z0
+    s = np.linspace(0, 1, 21)
+    path = slerp(z0, z1, s)
+    assert np.isfinite(path).all()
+    np.testing.assert_allclose(path[0], z0, atol=1e-12)
+    np.testing.assert_allclose(path[-1], z1, atol=1e-12)
+    np.testing.assert_allclose(np.linalg.norm(path, axis=1), np.linalg.norm(z0), rtol=1e-9)
+    # a continuous path: no step longer than a few times the even spacing pi |z| / 20
+    steps = np.linalg.norm(np.diff(path, axis=0), axis=1)
+    assert steps.max() < 2 * math.pi * np.linalg.norm(z0) / 20
+
+
+def test_slerp_vectorised_equals_scalar():
+    rng = np.random.default_rng(3)
+    s = np.array([0.0, 0.1, 0.37, 0.5, 0.8, 1.0])
+    for z0, z1 in [(rng.standard_normal(N), rng.standard_normal(N)), (np.ones(N), -np.ones(N))]:
+        vec = slerp(z0, z1, s)
+        assert vec.shape == (len(s), N)
+        np.testing.assert_allclose(vec, np.stack([slerp(z0, z1, float(x)) for x in s]), rtol=0, atol=1e-12)
+        assert slerp(z0, z1, 0.3).shape == (N,)
+
+
+# ---- interpolation and transition ---------------------------------------------------------------
+
+
+def test_interpolate_ends(G):
+    z0, z1 = latent(10), latent(11)
+    np.testing.assert_allclose(interpolate(G, z0, z1, 0.0), gen(G, z0), atol=1e-6)
+    np.testing.assert_allclose(interpolate(G, z0, z1, 1.0), gen(G, z1), atol=1e-6)
+    assert not np.allclose(interpolate(G, z0, z1, 0.5), gen(G, z0), atol=1e-3)
+
+
+def test_transition_frames(G):
+    z0, z1 = latent(10), latent(11)
+    x = transition(G, z0, z1)
+    assert x.shape == (T, G.cfg.pose_dim)
+    np.testing.assert_allclose(x[0], gen(G, z0)[0], atol=1e-5)
+    np.testing.assert_allclose(x[-1], gen(G, z1)[T - 1], atol=1e-5)
+    t = 12  # any frame t is frame t of the clip at s = t / (T - 1)
+    np.testing.assert_allclose(x[t], gen(G, slerp(z0, z1, t / (T - 1)))[t], atol=1e-5)
+
+
+# ---- key-pose search ----------------------------------------------------------------------------
+
+
+def test_search_beats_random_and_lands_timed_keys(G, spec, clip_true):
+    keys = [Key(pose=clip_true[5]), Key(pose=clip_true[20], frame=20), Key(pose=clip_true[10], frame=25)]
+    r = search_keys(G, spec, keys, SearchConfig(**FAST))
+    start = random_error(G, spec, keys)
+    assert r.error < r.history[0] and r.error < 0.5 * start, (r.error, r.history[0], start)
+    assert r.key_frames[1:] == [20, 25]  # timed keys land where they were asked to, even frame 25
+    assert r.iterations == len(r.history) <= FAST["max_iter"]
+    # the reported error is the objective of the returned latent
+    obj = KeyObjective(G, keys, channel_weights(spec, "normalised"), prior=0.0)
+    with torch.no_grad():
+        assert float(obj(torch.tensor(r.z[None], dtype=torch.float32))[0]) == pytest.approx(r.error, rel=1e-4)
+    assert np.linalg.norm(r.z) == pytest.approx(math.sqrt(N))
+    np.testing.assert_allclose(r.clip, gen(G, r.z), atol=1e-5)
+
+
+def test_search_stops_at_the_tolerance(G, spec, clip_true):
+    r = search_keys(G, spec, [Key(pose=clip_true[7])], SearchConfig(popsize=8, max_iter=150, tol=0.1, restarts=2))
+    assert r.error < 0.1  # a perfect solution exists, and one key in 8 dimensions is easy
+    assert r.iterations < 150 and r.evaluations == r.iterations * 8 * 2  # stopped early, at the tolerance
+    assert (np.diff(r.history) <= 0).all() and r.history[-1] == pytest.approx(r.error, rel=1e-5)
+
+
+def test_search_is_reproducible(G, spec, clip_true):
+    keys = [Key(pose=clip_true[4]), Key(pose=clip_true[22])]
+    a, b = (search_keys(G, spec, keys, SearchConfig(seed=7, **FAST)) for _ in range(2))
+    assert np.array_equal(a.z, b.z) and a.error == b.error and a.history == b.history
+    c = search_keys(G, spec, keys, SearchConfig(seed=8, **FAST))
+    assert not np.array_equal(a.z, c.z)
+
+
+def test_partial_keys_ignore_masked_out_channels(G, spec, clip_true):
+    mask = np.zeros(spec.dim)
+    legs = [i for j in ("UpperLeg_L", "LowerLeg_L", "UpperLeg_R") for i in spec.joint_channels(j)]
+    mask[legs] = 1.0
+    pose = clip_true[12].copy()
+    other = pose.copy()
+    other[mask == 0] = np.random.default_rng(0).uniform(-1, 1, int((mask == 0).sum()))
+    cfg = SearchConfig(seed=1, **FAST)
+    a = search_keys(G, spec, [Key(pose=pose, mask=mask)], cfg)
+    b = search_keys(G, spec, [Key(pose=other, mask=mask)], cfg)
+    assert np.array_equal(a.z, b.z) and a.error == b.error and a.key_errors_deg == b.key_errors_deg
+    # ... while a counted channel does change the search
+    moved = pose.copy()
+    moved[legs[0]] = -pose[legs[0]]
+    c = search_keys(G, spec, [Key(pose=moved, mask=mask)], cfg)
+    assert not np.array_equal(a.z, c.z)
+    # the error only counts the masked channels
+    d = np.abs(a.clip[a.key_frames[0]] - pose)
+    assert a.error == pytest.approx(np.sqrt((d[legs] ** 2).sum()), rel=1e-4, abs=1e-6)
+
+
+def test_restarts_evaluate_k_populations_per_iteration(G, spec, clip_true):
+    keys = [Key(pose=clip_true[3]), Key(pose=clip_true[17])]
+    r = search_keys(G, spec, keys, SearchConfig(popsize=6, max_iter=15, tol=0.0, restarts=3))
+    assert r.iterations == 15
+    assert r.evaluations == 15 * 6 * 3
+    one = search_keys(G, spec, keys, SearchConfig(popsize=6, max_iter=15, tol=0.0))
+    assert one.evaluations == 15 * 6
+
+
+def test_refinement_never_makes_it_worse(G, spec, clip_true):
+    keys = [Key(pose=clip_true[2]), Key(pose=clip_true[14]), Key(pose=clip_true[27])]
+    for seed in (0, 1):
+        plain = search_keys(G, spec, keys, SearchConfig(popsize=6, max_iter=10, seed=seed))
+        refined = search_keys(G, spec, keys, SearchConfig(popsize=6, max_iter=10, seed=seed, refine_steps=30))
+        assert refined.error <= plain.error + 1e-6
+        assert refined.iterations <= plain.iterations + 30
+    g = search_keys(G, spec, keys, SearchConfig(gradient_only=40, restarts=3, seed=0))
+    assert np.isfinite(g.error) and g.error < random_error(G, spec, keys)
+    assert g.iterations <= 40 and g.evaluations == 3 * g.iterations
+
+
+def test_degrees_weighting_reports_consistent_errors(G, spec, clip_true):
+    keys = [Key(pose=clip_true[6]), Key(pose=clip_true[19], frame=19)]
+    r = search_keys(G, spec, keys, SearchConfig(weighting="degrees", **FAST))
+    scale = spec.channel_scale()
+    angle = np.array([spec.is_angle(n) for n in spec.names])
+    assert angle.sum() > 0 and (~angle).sum() > 0
+    errs, rms = [], []
+    for k, f in zip(keys, r.key_frames):
+        d = np.abs(r.clip[f] - k.pose) * scale  # degrees (angles) or raw units
+        errs.append(d[angle].mean())
+        rms.append(np.sqrt(np.mean(d ** 2)))
+    np.testing.assert_allclose(r.key_errors_deg, errs, rtol=1e-5)
+    assert r.error == pytest.approx(sum(rms), rel=1e-4)  # "degrees": the objective is an RMS per key
+    assert len(r.key_errors_deg) == 2 and r.key_frames[1] == 19
+
+
+def test_bad_keys_are_rejected(G, spec, clip_true):
+    good = clip_true[0]
+    with pytest.raises(ValueError, match=f"has {spec.dim - 1} values; the model's poses have {spec.dim}"):
+        search_keys(G, spec, [Key(pose=good[:-1], label="short")])
+    with pytest.raises(ValueError, match=r"frame 30 is outside the clip \(0\.\.29\)"):
+        search_keys(G, spec, [Key(pose=good, frame=T)])
+    with pytest.raises(ValueError, match="outside the clip"):
+        search_keys(G, spec, [Key(pose=good, frame=-1)])
+    with pytest.raises(ValueError, match="at least one key"):
+        search_keys(G, spec, [])
+    with pytest.raises(ValueError, match="mask has 3 values"):
+        search_keys(G, spec, [Key(pose=good, mask=np.ones(3))])
+    with pytest.raises(ValueError, match="weighting must be"):
+        search_keys(G, spec, [Key(pose=good)], SearchConfig(weighting="cm"))
+
+
+# ---- compose ------------------------------------------------------------------------------------
+
+
+def compose_length(n: int, hold: list[bool], overlap: int) -> int:
+    """n - 1 transitions plus the held clips, T frames each; every seam shares ``overlap`` frames."""
+    parts = n - 1 + sum(hold)
+    return parts * T - (parts - 1) * overlap
+
+
+def test_compose_lengths(G):
+    zs = [latent(20 + i) for i in range(4)]
+    assert len(compose(G, zs[:3])) == compose_length(3, [False] * 3, 4) == 56
+    for hold, overlap in [([True, False, True], 4), ([False, True, False, False], 6), ([False] * 4, 0)]:
+        x = compose(G, zs[:len(hold)], hold, overlap=overlap)
+        assert x.shape == (compose_length(len(hold), hold, overlap), G.cfg.pose_dim), (hold, overlap)
+    np.testing.assert_allclose(compose(G, zs[:1]), gen(G, zs[0]), atol=1e-6)
+    np.testing.assert_allclose(compose(G, zs[:1], [True]), gen(G, zs[0]), atol=1e-6)
+    with pytest.raises(ValueError, match="at least one segment"):
+        compose(G, [])
+
+
+def test_crossfade_blends_between_the_parts():
+    a, b = np.zeros((10, 3)), np.ones((8, 3))
+    x = crossfade_concat([a, b], 4)
+    assert len(x) == 10 + 8 - 4
+    assert (x[:6] == 0).all() and (x[10:] == 1).all()
+    seam = x[6:10, 0]
+    assert (seam > 0).all() and (seam < 1).all() and (np.diff(seam) > 0).all()  # no overshoot, monotone
+    np.testing.assert_array_equal(crossfade_concat([a, b], 0), np.concatenate([a, b]))
+    assert len(crossfade_concat([a[:2], b], 4)) == 2 + 8 - 2  # the overlap never exceeds a part
+
+
+def _root_steps(spec, x: np.ndarray) -> np.ndarray:
+    """Frame-to-frame horizontal root displacement of a decoded clip (the tiny skeleton's root has no parent)."""
+    _, lpos = decode(spec, x)
+    return np.linalg.norm(np.diff(lpos[:, spec.root][:, [0, 2]], axis=0), axis=1)
+
+
+def test_compose_root_path_has_no_jump(G, spec):
+    zs = [latent(30 + i) for i in range(3)]
+    hold = [True, False, True]
+    parts = [gen(G, zs[0]), transition(G, zs[0], zs[1]), transition(G, zs[1], zs[2]), gen(G, zs[2])]
+    x = compose(G, zs, hold, overlap=4)
+    np.testing.assert_allclose(x, crossfade_concat(parts, 4), atol=1e-6)
+    # Each part's largest step, counting its last frame's velocity (which a seam also plays).
+    inside = max(_root_steps(spec, np.concatenate([p, p[-1:]])).max() for p in parts)
+    steps = _root_steps(spec, x)
+    assert steps.max() <= inside * (1 + 1e-6) + 1e-9
+    # Concatenating the decoded parts (absolute positions, each from the origin) would jump.
+    naive = np.concatenate([decode(spec, p)[1][:, spec.root][:, [0, 2]] for p in parts])
+    assert np.linalg.norm(np.diff(naive, axis=0), axis=1).max() > inside
+
+
+# ---- command line -------------------------------------------------------------------------------
+
+
+def _cli(*args):
+    r = subprocess.run([sys.executable, "-m", "dcmm.cli", *map(str, args)], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    return r
+
+
+def _read_bvh(path):
+    from dcmm.io.bvh import read_bvh
+
+    return read_bvh(path)
+
+
+def test_cli_end_to_end(G, spec, clip_true, tmp_path, capsys):
+    from dcmm.modelfile import save_model
+
+    model = tmp_path / "m.safetensors"
+    save_model(model, "dcmm", G, spec, {"steps": 0})
+    clip = tmp_path / "clip.bvh"
+    write_motion(clip, spec, clip_true)
+    assert _read_bvh(clip).num_frames == T
+
+    out = tmp_path / "key.bvh"
+    r = _cli("keypose", "--model", model, "--key", f"{clip}:3", "--key", f"{clip}:9@4", "--json",
+             "--max-iter", 30, "--out", out)
+    rep = json.loads(r.stdout)
+    assert {"error", "key_frames", "key_errors_deg", "iterations", "seconds", "bvh", "latent"} <= rep.keys()
+    assert len(rep["key_frames"]) == len(rep["key_errors_deg"]) == 2 and rep["key_frames"][1] == 4
+    assert 1 <= rep["iterations"] <= 30 and rep["seconds"] > 0 and np.isfinite(rep["error"])
+    latent_a = tmp_path / "key.latent.json"
+    assert out.exists() and latent_a.exists() and rep["latent"] == str(latent_a)
+    assert _read_bvh(out).num_frames == T
+    assert len(json.loads(latent_a.read_text())["z"]) == N
+
+    latent_b = tmp_path / "b.latent.json"
+    save_latent(latent_b, latent(5))
+    for cmd, extra in (("interpolate", ["--t", "0.5"]), ("transition", [])):
+        dst = tmp_path / f"{cmd}.bvh"
+        _cli(cmd, latent_a, latent_b, *extra, "--model", model, "--fps", 30, "--out", dst)
+        m = _read_bvh(dst)
+        assert m.frame_time == pytest.approx(1 / 30, rel=1e-4)
+        assert 3 * (T - 1) <= m.num_frames <= 3 * T  # 3 s resampled from 10 to 30 fps
+    assert (tmp_path / "interpolate.latent.json").exists()
+
+    timeline = tmp_path / "timeline.json"
+    timeline.write_text(json.dumps({"overlap": 4, "segments": [
+        {"latent": latent_a.name}, {"keys": [f"{clip.name}:12"], "hold": True}, {"latent": latent_b.name}]}))
+    dst = tmp_path / "long.bvh"
+    r = _cli("compose", timeline, "--model", model, "--max-iter", 20, "--out", dst)
+    frames = compose_length(3, [False, True, False], 4)
+    assert f"{frames} frames" in r.stdout
+    assert _read_bvh(dst).num_frames == frames
+
+    from dcmm.cli import main  # the error path, in-process (a subprocess costs seconds of imports)
+
+    assert main(["keypose", "--model", str(model), "--key", f"{clip}:3@30", "--out", str(tmp_path / "bad.bvh")]) == 2
+    assert "frame 30 is outside the clip" in capsys.readouterr().err
+    assert not (tmp_path / "bad.bvh").exists()
