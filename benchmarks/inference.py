@@ -51,7 +51,7 @@ def main() -> None:
             ox = timed(lambda: run_onnx(sess, z), a.reps)
             rows.append({"batch": b, "torch_ms_median": float(np.median(pt)), "onnx_ms_median": float(np.median(ox)),
                          "speedup": float(np.median(pt) / np.median(ox))})
-    print(f"| batch | PyTorch ms | onnxruntime ms | onnx speed-up |\n|---|---|---|---|")
+    print("| batch | PyTorch ms | onnxruntime ms | onnx speed-up |\n|---|---|---|---|")
     for r in rows:
         print(f"| {r['batch']} | {r['torch_ms_median']:.3f} | {r['onnx_ms_median']:.3f} | {r['speedup']:.2f}x |")
     atomic_write_text(a.out, json.dumps({"threads": a.threads, "rows": rows}, indent=1))

@@ -113,7 +113,6 @@ def resample_local(lrot: np.ndarray, lpos: np.ndarray, src_fps: float, dst_fps: 
     any other ratio interpolates: slerp for rotations, linear for translations.
     """
     F = lrot.shape[0]
-    ratio = src_fps / dst_fps
     k = integer_ratio(src_fps, dst_fps)
     if k:
         return lrot[phase::k], lpos[phase::k]

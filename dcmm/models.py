@@ -11,7 +11,7 @@ blind to |z|, so we decide it explicitly: z is projected onto the sphere of radi
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 
 import torch
 import torch.nn as nn

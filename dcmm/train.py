@@ -21,7 +21,7 @@ from safetensors.torch import save_file
 from tqdm import tqdm
 
 from dcmm.data import MotionDataset
-from dcmm.io.files import atomic_path, atomic_write_text
+from dcmm.io.files import atomic_path
 from dcmm.modelfile import save_model
 from dcmm.models import Discriminator, DiscriminatorConfig, Generator, GeneratorConfig, config_to_dict
 

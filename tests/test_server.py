@@ -7,10 +7,8 @@ All tests use the shipped model with small search budgets (max_iter 20 or so).
 from __future__ import annotations
 
 import atexit
-import contextlib
 import functools
 import shutil
-import socket
 import tempfile
 import threading
 import time
@@ -34,6 +32,7 @@ from dcmm.generate import clip_to_motion, generate, sample_latents  # noqa: E402
 from dcmm.io.bvh import format_bvh, parse_bvh  # noqa: E402
 from dcmm.modelfile import DEFAULT_MODEL, load_model  # noqa: E402
 from dcmm.server.app import create_app  # noqa: E402
+from tests.livesrv import live_server  # noqa: E402
 from tests.synthetic import make_bvh_text  # noqa: E402
 
 pytestmark = pytest.mark.filterwarnings("ignore:Using `httpx` with `starlette.testclient`")
@@ -507,27 +506,6 @@ def test_job_queue_limit_429(model):
 # ---------------------------------------------------------------- responsiveness (a real server)
 
 
-@contextlib.contextmanager
-def live_server(app):
-    """uvicorn on a free loopback port in a background thread; yields the base URL."""
-    import uvicorn
-
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
-    thread = threading.Thread(target=server.run, daemon=True)
-    thread.start()
-    t0 = time.monotonic()
-    while not server.started:
-        if time.monotonic() - t0 > 30 or not thread.is_alive():
-            raise RuntimeError("uvicorn did not start")
-        time.sleep(0.02)
-    try:
-        yield f"http://127.0.0.1:{port}"
-    finally:
-        server.should_exit = True
-        thread.join(10)
 
 
 def test_server_stays_responsive_during_search(model):
