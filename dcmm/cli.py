@@ -105,6 +105,23 @@ def _parse_key(spec, text: str, joints: list[str] | None):
     return key_from_motion(spec, read_bvh(path), frame_i, joints, target_i)
 
 
+def _parse_position_key(text: str):
+    """``JOINT:FRAME:X,Y,Z`` (FRAME may be ``*`` for any frame), cm in the generated clip's frame."""
+    import numpy as np
+
+    from dcmm.edit import Key
+
+    try:
+        joint, frame, xyz = text.split(":")
+        pos = np.array([float(v) for v in xyz.split(",")])
+        target = None if frame == "*" else int(frame)
+    except ValueError:
+        raise ValueError(f"--pos {text!r}: write JOINT:FRAME:X,Y,Z, e.g. Hand_R:12:30,150,20") from None
+    if pos.shape != (3,):
+        raise ValueError(f"--pos {text!r}: the position needs 3 values")
+    return Key(pose=None, frame=target, joint=joint, position=pos, label=f"{joint}@{frame}")
+
+
 def _search_config(a):
     from dcmm.edit import SearchConfig
 
@@ -118,7 +135,9 @@ def _cmd_keypose(a: argparse.Namespace) -> None:
     from dcmm.modelfile import load_model
 
     m = load_model(a.model)
-    keys = [_parse_key(m.spec, k, a.joints) for k in a.key]
+    keys = [_parse_key(m.spec, k, a.joints) for k in a.key or []] + [_parse_position_key(p) for p in a.pos or []]
+    if not keys:
+        raise ValueError("give at least one --key or --pos")
     r = search_keys(m.net, m.spec, keys, _search_config(a))
     write_motion(a.out, m.spec, r.clip, a.fps, a.cleanup)
     latent = Path(a.out).with_suffix(".latent.json")
@@ -127,8 +146,9 @@ def _cmd_keypose(a: argparse.Namespace) -> None:
         print(json.dumps(r.to_json() | {"bvh": str(a.out), "latent": str(latent)}))
     else:
         print(f"error {r.error:.4f} after {r.iterations} iterations ({r.seconds:.2f} s); wrote {a.out} and {latent}")
-        for k, f, e in zip(keys, r.key_frames, r.key_errors_deg):
-            print(f"  key {k.label}: landed at frame {f}, mean joint-angle error {e:.2f} deg")
+        for k, f, e, cm in zip(keys, r.key_frames, r.key_errors_deg, r.key_errors_cm):
+            err = f"{cm:.1f} cm from the target" if k.pose is None else f"mean joint-angle error {e:.2f} deg"
+            print(f"  key {k.label}: landed at frame {f}, {err}")
 
 
 def _load_pair(a):
@@ -279,8 +299,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(fn=_cmd_sample)
 
     s = sub.add_parser("keypose", help="generate a clip that contains the given key poses (CMA-ES)")
-    s.add_argument("--key", action="append", required=True,
+    s.add_argument("--key", action="append", default=None,
                    help="CLIP.bvh:FRAME (any frame), CLIP.bvh:FRAME@TARGET (timed) or a pose .json; repeat")
+    s.add_argument("--pos", action="append", default=None,
+                   help="joint-position key JOINT:FRAME:X,Y,Z in cm (FRAME '*' = any), clip frame; repeat")
     s.add_argument("--joints", nargs="+", default=None, help="partial keys: only these joints count ('root' too)")
     s.add_argument("--json", action="store_true", help="print the report as JSON")
     _add_out_flags(s)

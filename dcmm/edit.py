@@ -29,12 +29,16 @@ from dcmm.models import project_latent
 
 @dataclass
 class Key:
-    """One key pose: a normalised pose vector, the channels that count, and an optional frame."""
+    """One key: a pose (normalised pose vector, channels that count) or a joint position, and an
+    optional frame. A joint-position key has ``pose=None``, ``joint`` and ``position`` (cm, in the
+    generated clip's own frame: root starting at x = z = 0 facing heading 0)."""
 
-    pose: np.ndarray  # (D,) normalised pose vector
+    pose: np.ndarray | None  # (D,) normalised pose vector; None for a joint-position key
     mask: np.ndarray | None = None  # (D,) 0/1 or weights: partial keys; None = all channels
     frame: int | None = None  # timed key: must appear at this frame of the clip; None = any frame
     label: str = ""
+    joint: str | None = None  # joint-position key: the joint's name
+    position: np.ndarray | None = None  # joint-position key: target world position (3,)
 
 
 @dataclass
@@ -49,6 +53,7 @@ class SearchConfig:
     gradient_only: int = 0  # > 0: skip CMA-ES, run this many Adam steps from K random starts
     weighting: str = "normalised"  # "normalised" (paper) or "degrees"
     prior: float = 1e-3  # weight of (|z| - sqrt(N))^2
+    position_weight: float = 0.05  # objective units per cm of a joint-position key (20 cm ~ 1)
     seed: int = 0
     threads: int = 1  # torch threads during the search (default threading measured 5x slower)
 
@@ -59,7 +64,8 @@ class SearchResult:
     clip: np.ndarray  # (T, D) normalised
     error: float  # objective without the prior
     key_frames: list[int]  # frame where each key landed
-    key_errors_deg: list[float]  # per key: mean absolute joint-angle error in degrees over counted channels
+    key_errors_deg: list[float]  # per pose key: mean absolute joint-angle error in degrees (NaN: position key)
+    key_errors_cm: list[float]  # per joint-position key: distance to the target in cm (NaN: pose key)
     iterations: int  # CMA-ES generations plus Adam steps (refinement or gradient-only search)
     evaluations: int  # latents sent through the generator
     seconds: float
@@ -67,6 +73,7 @@ class SearchResult:
 
     def to_json(self) -> dict:
         return {"error": self.error, "key_frames": self.key_frames, "key_errors_deg": self.key_errors_deg,
+                "key_errors_cm": self.key_errors_cm,
                 "iterations": self.iterations, "evaluations": self.evaluations, "seconds": self.seconds,
                 "latent_norm": float(np.linalg.norm(self.z))}
 
@@ -85,22 +92,40 @@ def channel_weights(spec: FeatureSpec, weighting: str) -> np.ndarray:
 class KeyObjective:
     """Batched objective over latents: sum_k min_f || W m_k (G_f(z) - P_k) || (+ prior)."""
 
-    def __init__(self, G: torch.nn.Module, keys: list[Key], weights: np.ndarray, prior: float):
+    def __init__(self, G: torch.nn.Module, keys: list[Key], weights: np.ndarray, prior: float,
+                 spec: FeatureSpec | None = None, position_weight: float = 0.05):
         if not keys:
             raise ValueError("give at least one key pose")
         D = len(weights)
         T = G.cfg.frames
         for k in keys:
-            if np.shape(k.pose) != (D,):
+            if k.pose is None:
+                if k.joint is None or np.shape(k.position) != (3,):
+                    raise ValueError(f"key {k.label!r}: a joint-position key needs a joint and an (x, y, z) position")
+                if spec is not None:
+                    spec.skeleton.index(k.joint)  # KeyError naming the joints if unknown
+            elif np.shape(k.pose) != (D,):
                 raise ValueError(f"key {k.label!r} has {np.size(k.pose)} values; the model's poses have {D}")
             if k.mask is not None and np.shape(k.mask) != (D,):
                 raise ValueError(f"key {k.label!r}: its mask has {np.size(k.mask)} values; the model's poses have {D}")
             if k.frame is not None and not 0 <= k.frame < T:
                 raise ValueError(f"key {k.label!r}: frame {k.frame} is outside the clip (0..{T - 1})")
         self.G, self.N, self.prior = G, G.cfg.latent_dim, prior
-        self.P = torch.tensor(np.stack([k.pose for k in keys]), dtype=torch.float32)  # (K, D)
-        masks = np.stack([np.ones(D) if k.mask is None else k.mask for k in keys])
-        self.W = torch.tensor(masks * weights, dtype=torch.float32)  # (K, D)
+        self.pose_keys = [i for i, k in enumerate(keys) if k.pose is not None]
+        self.pos_keys = [i for i, k in enumerate(keys) if k.pose is None]
+        poses = [keys[i].pose for i in self.pose_keys] or [np.zeros(D)]
+        self.P = torch.tensor(np.stack(poses), dtype=torch.float32)  # (Kp, D)
+        masks = np.stack([np.ones(D) if keys[i].mask is None else keys[i].mask for i in self.pose_keys] or [np.ones(D)])
+        self.W = torch.tensor(masks * weights, dtype=torch.float32)  # (Kp, D)
+        if self.pos_keys:
+            if spec is None:
+                raise ValueError("joint-position keys need the model's feature spec")
+            from dcmm.features_torch import PositionDecoder
+
+            self.decoder = PositionDecoder(spec)
+            self.pos_joints = [spec.skeleton.index(keys[i].joint) for i in self.pos_keys]
+            self.targets = torch.tensor(np.stack([keys[i].position for i in self.pos_keys]), dtype=torch.float32)
+            self.position_weight = position_weight
         self.timed = [k.frame for k in keys]
         self.frame_mask = torch.zeros(len(keys), T)  # (K, T): +inf where a timed key may not land
         for i, f in enumerate(self.timed):
@@ -109,9 +134,17 @@ class KeyObjective:
                 self.frame_mask[i, f] = 0.0
 
     def distances(self, clips: torch.Tensor) -> torch.Tensor:
-        """(B, K, T) weighted distance of every frame to every key."""
-        diff = clips[:, None, :, :] - self.P[None, :, None, :]  # (B, K, T, D)
-        return (diff * self.W[None, :, None, :]).pow(2).sum(-1).clamp_min(1e-12).sqrt() + self.frame_mask
+        """(B, K, T) weighted distance of every frame to every key (poses, then joint positions)."""
+        B, T, _ = clips.shape
+        d = clips.new_zeros(B, len(self.timed), T)
+        if self.pose_keys:
+            diff = clips[:, None, :, :] - self.P[None, :, None, :]  # (B, Kp, T, D)
+            d[:, self.pose_keys] = (diff * self.W[None, :, None, :]).pow(2).sum(-1).clamp_min(1e-12).sqrt()
+        if self.pos_keys:
+            pos = self.decoder(clips)[:, :, self.pos_joints]  # (B, T, Kq, 3)
+            dist = (pos - self.targets[None, None]).pow(2).sum(-1).clamp_min(1e-12).sqrt()  # (B, T, Kq)
+            d[:, self.pos_keys] = self.position_weight * dist.transpose(1, 2)
+        return d + self.frame_mask
 
     def __call__(self, z: torch.Tensor, soft: float = 0.0):
         clips = self.G(z)  # (B, T, D)
@@ -190,7 +223,7 @@ def search_keys(G: torch.nn.Module, spec: FeatureSpec, keys: list[Key], cfg: Sea
     t0 = time.perf_counter()
     try:
         rng = np.random.default_rng(cfg.seed)
-        obj = KeyObjective(G, keys, channel_weights(spec, cfg.weighting), cfg.prior)
+        obj = KeyObjective(G, keys, channel_weights(spec, cfg.weighting), cfg.prior, spec, cfg.position_weight)
         it = evals = 0
         history: list[float] = []
         if cfg.gradient_only:
@@ -219,14 +252,19 @@ def _result(obj, spec, keys, z, it, evals, seconds, history) -> SearchResult:
     frames = d[0].argmin(-1).tolist()
     clip = clips[0].numpy()
     deg = spec.channel_scale()
-    key_deg = []
-    for k, f in zip(keys, frames):
+    key_deg, key_cm = [], []
+    for i, (k, f) in enumerate(zip(keys, frames)):
+        if k.pose is None:  # joint-position key: d holds position_weight * cm
+            key_deg.append(float("nan"))
+            key_cm.append(float(d[0, i, f]) / obj.position_weight)
+            continue
         m = np.ones(spec.dim, bool) if k.mask is None else k.mask > 0
         m &= np.array([spec.is_angle(n) for n in spec.names])
         key_deg.append(float(np.mean(np.abs(clip[f] - k.pose)[m] * deg[m])) if m.any() else 0.0)
+        key_cm.append(float("nan"))
     zp = project_latent(zt)[0].numpy().astype(np.float64)
     return SearchResult(z=zp, clip=clip, error=float(err[0]), key_frames=frames, key_errors_deg=key_deg,
-                        iterations=it, evaluations=evals, seconds=seconds, history=history)
+                        key_errors_cm=key_cm, iterations=it, evaluations=evals, seconds=seconds, history=history)
 
 
 def key_from_motion(spec: FeatureSpec, motion, frame: int, joints: list[str] | None = None,

@@ -366,3 +366,33 @@ def test_cli_end_to_end(G, spec, clip_true, tmp_path, capsys):
     assert main(["keypose", "--model", str(model), "--key", f"{clip}:3@30", "--out", str(tmp_path / "bad.bvh")]) == 2
     assert "frame 30 is outside the clip" in capsys.readouterr().err
     assert not (tmp_path / "bad.bvh").exists()
+
+
+def test_position_decoder_matches_numpy_fk(tmp_path):
+    from dcmm.evaluate import clip_positions
+    from dcmm.features_torch import PositionDecoder
+    from tests.tinydata import tiny_dataset
+    ds = tiny_dataset(tmp_path)
+    x = ds.windows(ds.window_indices("train")[:3])
+    pos = PositionDecoder(ds.spec)(torch.tensor(x)).numpy()
+    for i in range(3):
+        assert np.abs(pos[i] - clip_positions(ds.spec, x[i])).max() < 1e-3
+
+
+def test_joint_position_key_search(tmp_path):
+    from dcmm.edit import search_keys
+    from dcmm.features_torch import PositionDecoder
+    from dcmm.models import Generator, GeneratorConfig
+    from tests.tinydata import tiny_dataset
+    ds = tiny_dataset(tmp_path)
+    torch.manual_seed(0)
+    G = Generator(GeneratorConfig(latent_dim=8, pose_dim=ds.spec.dim, widths=(16, 16, 8, 8, 8))).eval()
+    z_true = torch.randn(1, 8)
+    with torch.no_grad():
+        target = PositionDecoder(ds.spec)(G(z_true))[0, 12, ds.spec.skeleton.index("Head")].numpy()
+    key = Key(pose=None, frame=12, joint="Head", position=target, label="head")
+    r = search_keys(G, ds.spec, [key], SearchConfig(max_iter=150, tol=0.05, seed=1))
+    assert r.key_frames == [12]
+    assert r.key_errors_cm[0] < 5.0 and np.isnan(r.key_errors_deg[0])
+    with pytest.raises(KeyError, match="no joint"):
+        search_keys(G, ds.spec, [Key(pose=None, joint="Tail", position=target)], SearchConfig(max_iter=2))

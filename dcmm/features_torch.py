@@ -1,0 +1,89 @@
+"""Differentiable decoding of normalised pose vectors to world joint positions (PyTorch).
+
+The same mapping as :func:`dcmm.features.decode` followed by forward kinematics, written with
+rotation matrices so that joint-position keys can be searched with CMA-ES batches and refined by
+gradient through the generator. Positions are in the clip's own frame: the root starts at (0, 0)
+horizontally with heading 0, as :func:`dcmm.features.decode` does by default.
+"""
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from dcmm.features import FeatureSpec
+from dcmm.io.bvh import Motion
+from dcmm.kinematics import motion_to_local
+from scipy.spatial.transform import Rotation
+
+
+def _axis_matrix(axis: str, angle: torch.Tensor) -> torch.Tensor:
+    """[..., 3, 3] rotation matrices about X, Y or Z."""
+    c, s = torch.cos(angle), torch.sin(angle)
+    o, z = torch.ones_like(angle), torch.zeros_like(angle)
+    rows = {"X": [o, z, z, z, c, -s, z, s, c], "Y": [c, z, s, z, o, z, -s, z, c], "Z": [c, -s, z, s, c, z, z, z, o]}[axis]
+    return torch.stack(rows, dim=-1).reshape(angle.shape + (3, 3))
+
+
+def euler_matrix(order: str, angles: torch.Tensor) -> torch.Tensor:
+    """Intrinsic Euler angles ``[..., 3]`` (radians) in ``order`` -> ``[..., 3, 3]`` (R = R_a R_b R_c)."""
+    m = _axis_matrix(order[0], angles[..., 0])
+    for k in (1, 2):
+        m = m @ _axis_matrix(order[k], angles[..., k])
+    return m
+
+
+class PositionDecoder(torch.nn.Module):
+    """x (B, T, D) normalised -> (B, T, J, 3) world joint positions (joints under the root)."""
+
+    def __init__(self, spec: FeatureSpec):
+        super().__init__()
+        self.spec = spec
+        f = lambda a: torch.tensor(np.asarray(a), dtype=torch.float32)  # noqa: E731
+        self.register_buffer("lo", f(spec.lo))
+        self.register_buffer("hi", f(spec.hi))
+        self.register_buffer("fill", f(spec.fill))
+        self.register_buffer("keep", torch.tensor(spec.keep))
+        self.register_buffer("root_ref", f(Rotation.from_quat(spec.root_ref).as_matrix()))
+        lrot, lpos = motion_to_local(Motion(spec.skeleton, 1.0, spec.reference_values[None]))
+        self.register_buffer("static_rot", f(Rotation.from_quat(lrot[0]).as_matrix()))  # (J, 3, 3)
+        self.register_buffer("static_pos", f(lpos[0]))  # (J, 3)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        spec = self.spec
+        B, T, _ = x.shape
+        raw = self.fill.expand(B, T, -1).clone()
+        raw[..., self.keep] = (x + 1) * 0.5 * (self.hi - self.lo) + self.lo  # (B, T, D_all)
+        # Root: yaw_{t+1} = yaw_t + rate_t ; p_{t+1} = p_t + R_y(yaw_t) v_t (see features.decode_raw)
+        yaw = torch.cumsum(raw[..., 2], dim=1) - raw[..., 2]  # (B, T) exclusive cumsum, start 0
+        vx, vz = raw[..., 0], raw[..., 1]
+        dx = torch.cos(yaw) * vx + torch.sin(yaw) * vz
+        dz = -torch.sin(yaw) * vx + torch.cos(yaw) * vz
+        px, pz = torch.cumsum(dx, 1) - dx, torch.cumsum(dz, 1) - dz
+        root_pos = torch.stack([px, raw[..., 3], pz], dim=-1)  # (B, T, 3)
+        tilt = torch.stack([yaw, raw[..., 4], raw[..., 5]], dim=-1)
+        root_rot = euler_matrix("YXZ", tilt) @ self.root_ref  # (B, T, 3, 3) world rotation of the root
+        width = 6 if spec.rotation == "6d" else 3
+        seg = raw[..., 6:].reshape(B, T, len(spec.joints), width)
+        J = spec.skeleton.num_joints
+        grot: list = [None] * J
+        gpos: list = [None] * J
+        grot[spec.root], gpos[spec.root] = root_rot, root_pos
+        local = {j: self._local_rotation(seg[..., k, :], k) for k, j in enumerate(spec.joints)}
+        for j in range(J):  # parents come before children
+            p = int(spec.skeleton.parents[j])
+            if j == spec.root or p < 0 or grot[p] is None:
+                continue
+            lr = local.get(j, self.static_rot[j])
+            gpos[j] = gpos[p] + (grot[p] @ self.static_pos[j].unsqueeze(-1)).squeeze(-1)
+            grot[j] = grot[p] @ lr
+        zero = torch.zeros_like(root_pos)
+        return torch.stack([g if g is not None else zero for g in gpos], dim=2)  # (B, T, J, 3)
+
+    def _local_rotation(self, seg: torch.Tensor, k: int) -> torch.Tensor:
+        if self.spec.rotation == "6d":
+            a, b = seg[..., :3], seg[..., 3:]
+            xa = a / a.norm(dim=-1, keepdim=True)
+            yb = b - (xa * b).sum(-1, keepdim=True) * xa
+            yb = yb / yb.norm(dim=-1, keepdim=True)
+            return torch.stack([xa, yb, torch.cross(xa, yb, dim=-1)], dim=-1)
+        return euler_matrix(self.spec.orders[k], seg)
