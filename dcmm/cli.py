@@ -73,6 +73,8 @@ def _cmd_sample(a: argparse.Namespace) -> None:
     from dcmm.modelfile import load_model
 
     m = load_model(a.model)
+    if m.kind != "dcmm":
+        raise ValueError(f"{a.model}: sampling needs a DCMM generator; a {m.kind} model has no latent prior")
     z = sample_latents(a.n, m.latent_dim, a.seed)
     paths = write_clips(m.spec, generate(m.net, z), a.out, prefix="sample", latents=z.numpy(), fps=a.fps,
                         cleanup=a.cleanup)
@@ -126,7 +128,8 @@ def _search_config(a):
     from dcmm.edit import SearchConfig
 
     return SearchConfig(popsize=a.popsize, sigma=a.sigma, max_iter=a.max_iter, tol=a.tol, restarts=a.restarts,
-                        refine_steps=a.refine, weighting=a.weighting, prior=a.prior, seed=a.seed)
+                        refine_steps=a.refine, weighting=a.weighting, prior=a.prior, seed=a.seed,
+                        diagonal=a.diagonal)
 
 
 def _cmd_keypose(a: argparse.Namespace) -> None:
@@ -138,7 +141,7 @@ def _cmd_keypose(a: argparse.Namespace) -> None:
     keys = [_parse_key(m.spec, k, a.joints) for k in a.key or []] + [_parse_position_key(p) for p in a.pos or []]
     if not keys:
         raise ValueError("give at least one --key or --pos")
-    r = search_keys(m.net, m.spec, keys, _search_config(a))
+    r = search_keys(m.generator, m.spec, keys, _search_config(a))
     write_motion(a.out, m.spec, r.clip, a.fps, a.cleanup)
     latent = Path(a.out).with_suffix(".latent.json")
     save_latent(latent, r.z, error=r.error, keys=[k.label for k in keys])
@@ -166,7 +169,7 @@ def _cmd_interpolate(a: argparse.Namespace) -> None:
     if not 0.0 <= a.t <= 1.0:
         raise ValueError(f"--t must be in [0, 1], not {a.t}")
     m, z0, z1 = _load_pair(a)
-    write_motion(a.out, m.spec, interpolate(m.net, z0, z1, a.t), a.fps, a.cleanup)
+    write_motion(a.out, m.spec, interpolate(m.generator, z0, z1, a.t), a.fps, a.cleanup)
     save_latent(Path(a.out).with_suffix(".latent.json"), slerp(z0, z1, a.t))
     print(f"wrote {a.out}")
 
@@ -176,7 +179,7 @@ def _cmd_transition(a: argparse.Namespace) -> None:
     from dcmm.generate import write_motion
 
     m, z0, z1 = _load_pair(a)
-    write_motion(a.out, m.spec, transition(m.net, z0, z1), a.fps, a.cleanup)
+    write_motion(a.out, m.spec, transition(m.generator, z0, z1), a.fps, a.cleanup)
     print(f"wrote {a.out}")
 
 
@@ -195,13 +198,13 @@ def _cmd_compose(a: argparse.Namespace) -> None:
         elif "keys" in seg:
             keys = [_parse_key(m.spec, str(base / k) if not Path(k).is_absolute() else k, seg.get("joints"))
                     for k in seg["keys"]]
-            r = search_keys(m.net, m.spec, keys, _search_config(a) if "seed" not in seg else
+            r = search_keys(m.generator, m.spec, keys, _search_config(a) if "seed" not in seg else
                             _search_config(argparse.Namespace(**{**vars(a), "seed": seg["seed"]})))
             latents.append(r.z)
         else:
             raise ValueError(f"{a.timeline}: segment {i} needs 'latent' or 'keys'")
         hold.append(bool(seg.get("hold", False)))
-    x = compose(m.net, latents, hold, overlap=int(timeline.get("overlap", 4)))
+    x = compose(m.generator, latents, hold, overlap=int(timeline.get("overlap", 4)))
     write_motion(a.out, m.spec, x, a.fps, a.cleanup)
     print(f"wrote {a.out}: {len(x)} frames at {m.spec.fps:g} fps from {len(latents)} segments")
 
@@ -238,6 +241,7 @@ def _add_search_flags(s) -> None:
     s.add_argument("--weighting", choices=["normalised", "degrees"], default="normalised",
                    help="objective in the [-1, 1] feature space (paper) or as RMS degrees")
     s.add_argument("--prior", type=float, default=1e-3, help="weight of (|z| - sqrt(N))^2")
+    s.add_argument("--diagonal", action="store_true", help="diagonal-covariance CMA-ES (for the 3840-dim baseline)")
 
 
 def _add_out_flags(s) -> None:

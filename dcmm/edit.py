@@ -51,6 +51,7 @@ class SearchConfig:
     refine_steps: int = 0  # Adam steps of gradient refinement on z after CMA-ES (0 = off)
     refine_lr: float = 0.02
     gradient_only: int = 0  # > 0: skip CMA-ES, run this many Adam steps from K random starts
+    diagonal: bool = False  # CMA-ES with a diagonal covariance (scales to the 3840-dim baseline code)
     weighting: str = "normalised"  # "normalised" (paper) or "degrees"
     prior: float = 1e-3  # weight of (|z| - sqrt(N))^2
     position_weight: float = 0.05  # objective units per cm of a joint-position key (20 cm ~ 1)
@@ -159,7 +160,7 @@ def _cma_search(obj: KeyObjective, cfg: SearchConfig, rng: np.random.Generator, 
     """K CMA-ES runs whose populations go through the generator as one batch."""
     es = [cma.CMAEvolutionStrategy(rng.standard_normal(obj.N), cfg.sigma,
                                    {"popsize": cfg.popsize, "maxiter": cfg.max_iter, "seed": int(rng.integers(1, 2**31)),
-                                    "verbose": -9, "CMA_diagonal": False})
+                                    "verbose": -9, "CMA_diagonal": cfg.diagonal})
           for _ in range(cfg.restarts)]
     best = (math.inf, None)
     history, it, evals = [], 0, 0
@@ -262,7 +263,8 @@ def _result(obj, spec, keys, z, it, evals, seconds, history) -> SearchResult:
         m &= np.array([spec.is_angle(n) for n in spec.names])
         key_deg.append(float(np.mean(np.abs(clip[f] - k.pose)[m] * deg[m])) if m.any() else 0.0)
         key_cm.append(float("nan"))
-    zp = project_latent(zt)[0].numpy().astype(np.float64)
+    # DCMM latents live on the sphere |z| = sqrt(N); other decoders (Motion Manifold codes) do not.
+    zp = (project_latent(zt) if getattr(obj.G, "spherical", True) else zt)[0].numpy().astype(np.float64)
     return SearchResult(z=zp, clip=clip, error=float(err[0]), key_frames=frames, key_errors_deg=key_deg,
                         key_errors_cm=key_cm, iterations=it, evaluations=evals, seconds=seconds, history=history)
 

@@ -14,7 +14,7 @@ from safetensors.torch import save_file
 
 from dcmm.features import FeatureSpec
 from dcmm.io.files import atomic_path
-from dcmm.models import (Generator, GeneratorConfig, MotionManifold, MotionManifoldConfig, config_from_dict,
+from dcmm.models import (Generator, ManifoldDecoder, GeneratorConfig, MotionManifold, MotionManifoldConfig, config_from_dict,
                          config_to_dict)
 
 FORMAT = "dcmm-model/1"
@@ -32,6 +32,11 @@ class LoadedModel:
     net: torch.nn.Module
     spec: FeatureSpec
     info: dict = field(default_factory=dict)  # training facts: steps, data, settings
+
+    @property
+    def generator(self) -> torch.nn.Module:
+        """latent (B, N) -> clip (B, T, D): the DCMM generator, or the baseline's decoder."""
+        return self.net if self.kind == "dcmm" else ManifoldDecoder(self.net)
 
     @property
     def latent_dim(self) -> int:

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass
+from types import SimpleNamespace
 
 import torch
 import torch.nn as nn
@@ -171,6 +172,22 @@ class MotionManifold(nn.Module):
 
     def l1_penalty(self) -> torch.Tensor:
         return self.cfg.l1 * torch.cat([p.abs().flatten() for n, p in self.named_parameters() if "weight" in n]).mean()
+
+
+class ManifoldDecoder(torch.nn.Module):
+    """The autoencoder's decoder seen as a generator: code (B, H * T/2) -> clip (B, T, D)."""
+
+    spherical = False  # codes are searched as they are (no projection onto a sphere)
+
+    def __init__(self, mm: MotionManifold):
+        super().__init__()
+        self.mm = mm.eval()
+        H, L = mm.code_shape
+        self.cfg = SimpleNamespace(latent_dim=H * L, frames=mm.cfg.frames, pose_dim=mm.cfg.pose_dim)
+
+    def forward(self, code: torch.Tensor) -> torch.Tensor:
+        H, L = self.mm.code_shape
+        return self.mm.decode(code.reshape(-1, H, L))  # (B, T, D)
 
 
 def config_to_dict(cfg) -> dict:

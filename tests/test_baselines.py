@@ -1,0 +1,28 @@
+"""Motion Manifold baseline: training lowers the reconstruction error; its code is searchable."""
+import numpy as np
+import torch
+
+from dcmm.baselines import MMTrainConfig, train_motion_manifold
+from dcmm.models import ManifoldDecoder
+from dcmm.edit import Key, SearchConfig, search_keys
+from dcmm.modelfile import load_model
+from tests.tinydata import tiny_dataset
+
+
+def test_train_and_search(tmp_path):
+    ds = tiny_dataset(tmp_path)
+    x = torch.from_numpy(ds.windows(ds.window_indices("train")[:32]))
+    cfg = MMTrainConfig(steps=60, batch=16, log_every=10, ckpt_every=30)
+    net = train_motion_manifold(ds, tmp_path / "mm", cfg, progress=False)
+    m = load_model(tmp_path / "mm" / "model.safetensors")
+    assert m.kind == "motion-manifold" and m.latent_dim == 256 * 15
+    with torch.no_grad():
+        fresh = torch.nn.functional.mse_loss(type(net)(net.cfg).eval()(x), x)
+        trained = torch.nn.functional.mse_loss(m.net(x), x)
+    assert trained < fresh
+    dec = ManifoldDecoder(m.net)
+    key = Key(pose=x[0, 10].numpy(), label="k")
+    r = search_keys(dec, m.spec, [key], SearchConfig(max_iter=20, diagonal=True, prior=0.0))
+    assert r.z.shape == (3840,) and np.isfinite(r.error)
+    with torch.no_grad():
+        assert np.allclose(dec(torch.tensor(r.z[None], dtype=torch.float32))[0].numpy(), r.clip, atol=1e-5)
