@@ -184,29 +184,37 @@ def _cmd_transition(a: argparse.Namespace) -> None:
 
 
 def _cmd_compose(a: argparse.Namespace) -> None:
-    from dcmm.edit import compose, search_keys
+    from dcmm.edit import Segment, compose, compose_continuous, search_keys
     from dcmm.generate import load_latent, write_motion
     from dcmm.modelfile import load_model
 
     m = load_model(a.model)
     timeline = json.loads(Path(a.timeline).read_text())
     base = Path(a.timeline).parent
-    latents, hold = [], []
+    mode = timeline.get("mode", "continuous")
+    if mode not in ("continuous", "transitions"):
+        raise ValueError(f"{a.timeline}: mode must be 'continuous' or 'transitions', not {mode!r}")
+    segments, hold = [], []
     for i, seg in enumerate(timeline.get("segments", [])):
         if "latent" in seg:
-            latents.append(load_latent(base / seg["latent"], m.latent_dim))
+            segments.append(Segment(z=load_latent(base / seg["latent"], m.latent_dim)))
         elif "keys" in seg:
             keys = [_parse_key(m.spec, str(base / k) if not Path(k).is_absolute() else k, seg.get("joints"))
                     for k in seg["keys"]]
-            r = search_keys(m.generator, m.spec, keys, _search_config(a) if "seed" not in seg else
-                            _search_config(argparse.Namespace(**{**vars(a), "seed": seg["seed"]})))
-            latents.append(r.z)
+            segments.append(Segment(keys=keys))
         else:
             raise ValueError(f"{a.timeline}: segment {i} needs 'latent' or 'keys'")
         hold.append(bool(seg.get("hold", False)))
-    x = compose(m.generator, latents, hold, overlap=int(timeline.get("overlap", 4)))
+    overlap = int(timeline.get("overlap", 4))
+    cfg = _search_config(a)
+    if mode == "continuous":
+        x, seams = compose_continuous(m.generator, m.spec, segments, overlap, cfg)
+        print(f"seam continuity errors: {', '.join(f'{e:.3f}' for e in seams) or 'none'}")
+    else:  # the paper's transitions between segment latents, seams crossfaded
+        latents = [s.z if s.z is not None else search_keys(m.generator, m.spec, s.keys, cfg).z for s in segments]
+        x = compose(m.generator, latents, hold, overlap=overlap)
     write_motion(a.out, m.spec, x, a.fps, a.cleanup)
-    print(f"wrote {a.out}: {len(x)} frames at {m.spec.fps:g} fps from {len(latents)} segments")
+    print(f"wrote {a.out}: {len(x)} frames at {m.spec.fps:g} fps from {len(segments)} segments ({mode})")
 
 
 def _cmd_serve(a: argparse.Namespace) -> None:

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import cma
 import numpy as np
@@ -390,3 +390,44 @@ def compose(G: torch.nn.Module, latents: list[np.ndarray], hold: list[bool] | No
     if hold[-1]:
         parts.append(clips[-1])
     return crossfade_concat(parts, overlap)
+
+
+@dataclass
+class Segment:
+    """One segment of a continuous timeline: a latent to reach, or key poses to contain."""
+
+    z: np.ndarray | None = None  # (N,) latent: the segment's clip is reached through a transition
+    keys: list[Key] = field(default_factory=list)  # key poses the segment's 3-second clip must contain
+
+
+def continuity_keys(tail: np.ndarray) -> list[Key]:
+    """Timed keys pinning frames 0..k-1 of a new clip to the last k frames ``tail`` (k, D)."""
+    return [Key(pose=p, frame=f, label=f"continuity {f}") for f, p in enumerate(tail)]
+
+
+def compose_continuous(G: torch.nn.Module, spec: FeatureSpec, segments: list[Segment], overlap: int = 4,
+                       cfg: SearchConfig = SearchConfig(max_iter=300, restarts=2)) -> tuple[np.ndarray, list[float]]:
+    """A long clip whose segments follow each other with no jump back in time.
+
+    The first segment plays its whole clip. Each later segment starts with a search for a latent whose
+    first ``overlap`` frames repeat the motion's last ``overlap`` frames (timed continuity keys):
+    - a key segment adds its own keys to that search, so its clip both continues the motion and
+      contains the keys;
+    - a latent segment is reached by the paper's transition from the continuing latent to its z.
+    The new clip's frames replace the overlap with a crossfade. Returns the clip and the continuity
+    error of each seam (the search objective's continuity part, normalised units).
+    """
+    if not segments:
+        raise ValueError("a timeline needs at least one segment")
+    first = segments[0]
+    z0 = first.z if first.z is not None else search_keys(G, spec, first.keys, cfg).z
+    with torch.no_grad():
+        out = G(torch.tensor(z0[None], dtype=torch.float32))[0].numpy()
+    seam_errors = []
+    for i, seg in enumerate(segments[1:], start=1):
+        cont = continuity_keys(out[-overlap:])
+        r = search_keys(G, spec, cont + (seg.keys if seg.z is None else []), replace(cfg, seed=cfg.seed + i))
+        seam_errors.append(float(sum(np.linalg.norm(r.clip[f] - k.pose) for f, k in enumerate(cont))))
+        nxt = r.clip if seg.z is None else transition(G, r.z, seg.z)
+        out = crossfade_concat([out, nxt], overlap)
+    return out, seam_errors

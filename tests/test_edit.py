@@ -396,3 +396,23 @@ def test_joint_position_key_search(tmp_path):
     assert r.key_errors_cm[0] < 5.0 and np.isnan(r.key_errors_deg[0])
     with pytest.raises(KeyError, match="no joint"):
         search_keys(G, ds.spec, [Key(pose=None, joint="Tail", position=target)], SearchConfig(max_iter=2))
+
+
+def test_compose_continuous_length_and_start(tmp_path):
+    from dcmm.edit import Segment, compose_continuous
+    from dcmm.models import Generator, GeneratorConfig
+    from tests.tinydata import tiny_dataset
+    ds = tiny_dataset(tmp_path)
+    torch.manual_seed(0)
+    G = Generator(GeneratorConfig(latent_dim=8, pose_dim=ds.spec.dim, widths=(16, 16, 8, 8, 8))).eval()
+    zs = [np.random.default_rng(i).standard_normal(8) for i in range(3)]
+    with torch.no_grad():
+        clip0 = G(torch.tensor(zs[0][None], dtype=torch.float32))[0].numpy()
+    key = Key(pose=clip0[5], label="k")
+    segs = [Segment(z=zs[0]), Segment(keys=[key]), Segment(z=zs[2])]
+    x, seams = compose_continuous(G, ds.spec, segs, overlap=4, cfg=SearchConfig(max_iter=15, seed=0))
+    assert x.shape == (30 + 2 * (30 - 4), ds.spec.dim)
+    assert np.allclose(x[:26], clip0[:26])  # the first segment plays untouched up to the first overlap
+    assert len(seams) == 2 and all(np.isfinite(seams))
+    with pytest.raises(ValueError, match="at least one segment"):
+        compose_continuous(G, ds.spec, [])
