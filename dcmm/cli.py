@@ -129,7 +129,7 @@ def _search_config(a):
 
     return SearchConfig(popsize=a.popsize, sigma=a.sigma, max_iter=a.max_iter, tol=a.tol, restarts=a.restarts,
                         refine_steps=a.refine, weighting=a.weighting, prior=a.prior, seed=a.seed,
-                        diagonal=a.diagonal)
+                        diagonal=a.diagonal, patience=a.patience)
 
 
 def _cmd_keypose(a: argparse.Namespace) -> None:
@@ -249,6 +249,8 @@ def _add_search_flags(s) -> None:
     s.add_argument("--weighting", choices=["normalised", "degrees"], default="normalised",
                    help="objective in the [-1, 1] feature space (paper) or as RMS degrees")
     s.add_argument("--prior", type=float, default=1e-3, help="weight of (|z| - sqrt(N))^2")
+    s.add_argument("--patience", type=int, default=0,
+                   help="stop when the error improved < 1%% over this many iterations (0 = paper: tol or max-iter)")
     s.add_argument("--diagonal", action="store_true", help="diagonal-covariance CMA-ES (for the 3840-dim baseline)")
 
 

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dcmm.edit import Key, SearchConfig, compose, interpolate, search_keys, transition
+from dcmm.edit import Key, SearchConfig, Segment, compose_continuous, interpolate, search_keys, transition
 from dcmm.generate import generate, sample_latents, save_latent, write_motion
 from dcmm.modelfile import load_model
 
@@ -38,9 +38,11 @@ def run_demo(model: str | None, out: str, seed: int = 0) -> list[Path]:
 
     results.append(("interpolate_0_1_t0.5", interpolate(m.net, z[0], z[1], 0.5), []))
     results.append(("transition_0_to_1", transition(m.net, z[0], z[1]), []))
-    long = compose(m.net, [z[0], z[1], r.z, z[2]])
+    segments = [Segment(z=z[0]), Segment(z=z[1]), Segment(keys=keys), Segment(z=z[2])]
+    long, seams = compose_continuous(m.net, m.spec, segments, cfg=SearchConfig(max_iter=200, restarts=2, seed=seed))
     results.append(("compose_4_segments", long, []))
-    print(f"interpolation, transition and a {len(long) / m.spec.fps:.1f} s composed motion")
+    print(f"interpolation, transition and a {len(long) / m.spec.fps:.1f} s continuous composed motion "
+          f"(seam errors {', '.join(f'{e:.2f}' for e in seams)})")
 
     from dcmm.evaluate import foot_sliding_fraction
     from dcmm.viewer import write_viewer_page

@@ -46,6 +46,8 @@ class SearchConfig:
     popsize: int = 10  # CMA-ES population (paper: 10)
     sigma: float = 1.0  # initial step size (paper: 1.0)
     max_iter: int = 1000  # iteration cap (paper: 1000)
+    patience: int = 0  # > 0: stop when the best error improved < min_improvement over this many iterations
+    min_improvement: float = 0.01  # relative improvement that counts as progress (with patience)
     tol: float = 0.01  # stop once the objective falls below this (paper: about 0.01)
     restarts: int = 1  # K independent CMA-ES runs evaluated as one batch; the best wins
     refine_steps: int = 0  # Adam steps of gradient refinement on z after CMA-ES (0 = off)
@@ -181,9 +183,17 @@ def _cma_search(obj: KeyObjective, cfg: SearchConfig, rng: np.random.Generator, 
             best = (float(err[j]), z[j].numpy().astype(np.float64))
         history.append(best[0])
         it += 1
-        if best[0] < cfg.tol or (callback is not None and callback(it, best[0])):
+        if best[0] < cfg.tol or (callback is not None and callback(it, best[0])) or _stagnated(history, cfg):
             break
     return best[1], it, evals, history
+
+
+def _stagnated(history: list[float], cfg: SearchConfig) -> bool:
+    """True once the best error improved by less than ``min_improvement`` (relative) over the last
+    ``patience`` iterations: the search has converged even though the tolerance was not reached."""
+    if not cfg.patience or len(history) <= cfg.patience:
+        return False
+    return history[-1] > (1.0 - cfg.min_improvement) * history[-1 - cfg.patience]
 
 
 def _refine(obj: KeyObjective, z0: np.ndarray, steps: int, lr: float, tol: float, callback=None, it0: int = 0):
