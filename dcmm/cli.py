@@ -54,6 +54,25 @@ def _cmd_train(a: argparse.Namespace) -> None:
     print(f"model: {Path(a.out) / 'model.safetensors'}")
 
 
+def _cmd_evaluate(a: argparse.Namespace) -> None:
+    import torch
+
+    from dcmm.data import MotionDataset
+    from dcmm.evaluate import format_rows, quality_report, write_report
+    from dcmm.modelfile import load_model
+
+    torch.set_num_threads(a.threads)
+    m = load_model(a.model)
+    if m.kind != "dcmm":
+        raise ValueError(f"{a.model}: evaluate samples a DCMM generator; a {m.kind} model has no latent prior")
+    ds = MotionDataset.load(a.data)
+    m.spec.check_skeleton(ds.spec.skeleton, a.data)
+    rows = quality_report(m.net, ds, n=a.n, seed=a.seed, train_subsample=a.train_subsample)
+    write_report(rows, a.out, m.info, a.n)
+    print(format_rows(rows))
+    print(f"wrote {a.out}/report.md, metrics.json, metrics.png")
+
+
 def _cmd_export_onnx(a: argparse.Namespace) -> None:
     from dcmm.export import export_onnx
     from dcmm.modelfile import load_model
@@ -338,6 +357,16 @@ def build_parser() -> argparse.ArgumentParser:
     _add_out_flags(s)
     _add_search_flags(s)
     s.set_defaults(fn=_cmd_compose)
+
+    s = sub.add_parser("evaluate", help="quality figures of a model against real test windows and baselines")
+    s.add_argument("--model", default=None, help="model file (default: the shipped model)")
+    s.add_argument("--data", required=True, help="dataset file from `dcmm prepare` (its test split is the floor)")
+    s.add_argument("--out", required=True, help="folder for report.md, metrics.json and plots")
+    s.add_argument("--n", type=int, default=1000, help="clips per set")
+    s.add_argument("--seed", type=int, default=0, help="random seed")
+    s.add_argument("--train-subsample", type=int, default=1, help="use every k-th training window as reference")
+    s.add_argument("--threads", type=int, default=1, help="torch threads")
+    s.set_defaults(fn=_cmd_evaluate)
 
     s = sub.add_parser("export-onnx", help="the generator as ONNX (dynamic batch) plus its decoding spec JSON")
     s.add_argument("--model", default=None, help="model file (default: the shipped model)")

@@ -71,12 +71,22 @@ def foot_sliding_fraction(spec: FeatureSpec, clips: np.ndarray, cfg: FootConfig 
     return sliding / max(total, 1)
 
 
+def coverage(clips: np.ndarray, real: np.ndarray) -> float:
+    """Fraction of reference windows ``real`` with a clip nearer than the reference set's own median
+    nearest-neighbour distance (another sample of real windows scores about 0.5)."""
+    threshold = np.median(nearest_distances(real, real, exclude_self=True))
+    return float((nearest_distances(real, clips) < threshold).mean())
+
+
 def _set_stats(name: str, clips: np.ndarray, train: np.ndarray, real: np.ndarray, spec: FeatureSpec, feet: bool) -> dict:
     return {
         "set": name,
         "nn_train": float(nearest_distances(clips, train).mean()),
         "nn_other": float(nearest_distances(clips, clips, exclude_self=True).mean()),
         "std_ratio": float((clips.reshape(-1, clips.shape[-1]).std(0) / real.reshape(-1, real.shape[-1]).std(0)).mean()),
+        "velocity": float(np.abs(np.diff(clips, axis=1)).mean()),  # mean |x_{t+1} - x_t|
+        "acceleration": float(np.abs(np.diff(clips, n=2, axis=1)).mean()),  # mean |x_{t+2} - 2 x_{t+1} + x_t|
+        "coverage": coverage(clips, real),
         "foot_sliding": foot_sliding_fraction(spec, clips[:200]) if feet else float("nan"),
         "foot_sliding_clean": foot_sliding_fraction(spec, clips[:200], cleanup=True) if feet else float("nan"),
     }
@@ -93,19 +103,54 @@ def quality_report(G: torch.nn.Module, ds: MotionDataset, n: int = 1000, seed: i
 
     rng = np.random.default_rng(seed)
     train = ds.windows(ds.window_indices("train")[::train_subsample])
-    test_ids = ds.window_indices("test")
-    test = ds.windows(rng.choice(test_ids, min(n, len(test_ids)), replace=False))
+    test_ids = rng.permutation(ds.window_indices("test"))
+    k = min(n, len(test_ids) // 2)
+    if k < 2:
+        raise ValueError(f"the dataset's test split has {len(test_ids)} windows; evaluation needs at least 4")
+    test = ds.windows(np.sort(test_ids[:k]))  # the "real test windows" row: the floor
+    ref = ds.windows(np.sort(test_ids[k:2 * k]))  # disjoint real windows: reference for std and coverage
     fake = generate(G, sample_latents(n, G.cfg.latent_dim, seed))
     flat = train.reshape(-1, train.shape[-1])
     noise = (rng.standard_normal((n,) + train.shape[1:]) * flat.std(0) + flat.mean(0)).astype(np.float32)
     sets = {"generated": fake, "real test windows": test, "gaussian noise": np.clip(noise, -1, 1)}
     sets |= extra or {}
-    return [_set_stats(k, v, train, test, ds.spec, feet=k != "gaussian noise") for k, v in sets.items()]
+    return [_set_stats(k, v, train, ref, ds.spec, feet=k != "gaussian noise") for k, v in sets.items()]
 
 
 def format_rows(rows: list[dict]) -> str:
-    head = (f"| {'set':24s} | nn_train | nn_other | std_ratio | foot_sliding | after clean-up |\n"
-            "|---|---|---|---|---|---|")
+    head = (f"| {'set':24s} | nn_train | nn_other | std_ratio | coverage | velocity | accel | foot_sliding | "
+            "after clean-up |\n|---|---|---|---|---|---|---|---|---|")
     body = [f"| {r['set']:24s} | {r['nn_train']:8.3f} | {r['nn_other']:8.3f} | {r['std_ratio']:9.3f} | "
-            f"{r['foot_sliding']:12.3f} | {r['foot_sliding_clean']:14.3f} |" for r in rows]
+            f"{r['coverage']:8.3f} | {r['velocity']:8.4f} | {r['acceleration']:6.4f} | {r['foot_sliding']:12.3f} | "
+            f"{r['foot_sliding_clean']:14.3f} |" for r in rows]
     return "\n".join([head] + body)
+
+
+def write_report(rows: list[dict], out: str, model_info: dict, n: int) -> None:
+    """report.md, metrics.json and a plot of the per-set figures into ``out``."""
+    import json
+    from pathlib import Path
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from dcmm.io.files import atomic_path, atomic_write_text
+
+    out_dir = Path(out)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(out_dir / "metrics.json", json.dumps({"rows": rows, "model": model_info, "n": n}, indent=1))
+    keys = ["nn_train", "nn_other", "std_ratio", "coverage", "foot_sliding"]
+    fig, axes = plt.subplots(1, len(keys), figsize=(3 * len(keys), 3.2))
+    for ax, k in zip(axes, keys):
+        ax.bar(range(len(rows)), [r[k] for r in rows], color=["C0", "C1", "C2", "C3"][: len(rows)])
+        ax.set_title(k)
+        ax.set_xticks(range(len(rows)), [r["set"][:12] for r in rows], rotation=45, ha="right", fontsize=7)
+    fig.tight_layout()
+    with atomic_path(out_dir / "metrics.png") as tmp:
+        fig.savefig(tmp, format="png", dpi=100)
+    plt.close(fig)
+    text = (f"# DCMM evaluation\n\nModel: {model_info.get('steps', '?')} training steps; {n} clips per set.\n\n"
+            + format_rows(rows) + "\n\n" + __doc__.split("\n\n", 1)[1] + "\n![metrics](metrics.png)\n")
+    atomic_write_text(out_dir / "report.md", text)
