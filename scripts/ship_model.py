@@ -87,15 +87,22 @@ Attribution: Kobayashi et al., "Motion Capture Dataset for Practical Use of AI-b
 Stylization", arXiv:2306.08861, 2023 (Bandai Namco Research Inc.).
 
 ## Quality evidence
-Normalised feature space, whole windows (30 x {ds.spec.dim}); {len(rows)} sets of 1000 clips; nearest
-training window searched over all {s['windows_train']} train windows; foot sliding on 200 clips
-(a foot within 5 cm of the clip's floor moving faster than 15 cm/s).
+Normalised feature space, whole windows (30 x {ds.spec.dim}); {len(rows)} sets of {rows[0].get('n', 1000)} clips;
+nearest training window searched over all {s['windows_train']} train windows; coverage and std against a
+disjoint sample of real test windows; foot sliding on 200 clips: frames in which a planted foot
+(ankle or toe low and slow, `dcmm.cleanup.detect_contacts`) still moves faster than 15 cm/s, before and
+after the clean-up.
 
 {format_rows(rows)}
 
 Reading: `nn_train` of generated clips near the test windows' figure means realistic but not copied;
 `nn_other` next to real data's shows diversity (lower = partial mode collapse); `std_ratio` = 1
-means the per-channel spread matches real data.
+means the per-channel spread matches real data; `coverage` is the fraction of real windows that have a
+generated clip nearer than real windows' own median nearest-neighbour distance (real: about 0.5);
+`velocity`/`accel` are mean absolute first and second frame differences (jitter shows in accel).
+
+Same figures for a throwaway prototype (0.7M-parameter G, 31,600 steps, EMA): nn_train 6.0 vs 2.4 for
+test windows, nn_other 1.1 vs 3.7, std ratio 0.46 (raw G 0.72).
 
 Regenerate: `python scripts/ship_model.py --run runs/dcmm-bandai --data data/bandai.safetensors`.
 """
