@@ -160,7 +160,14 @@ def _cmd_keypose(a: argparse.Namespace) -> None:
     keys = [_parse_key(m.spec, k, a.joints) for k in a.key or []] + [_parse_position_key(p) for p in a.pos or []]
     if not keys:
         raise ValueError("give at least one --key or --pos")
-    r = search_keys(m.generator, m.spec, keys, _search_config(a))
+    G = m.generator
+    if a.backend == "onnx":
+        from dcmm.export import OnnxGenerator
+
+        if a.refine:
+            raise ValueError("--backend onnx has no gradients: drop --refine or use --backend torch")
+        G = OnnxGenerator(m)
+    r = search_keys(G, m.spec, keys, _search_config(a))
     write_motion(a.out, m.spec, r.clip, a.fps, a.cleanup)
     latent = Path(a.out).with_suffix(".latent.json")
     save_latent(latent, r.z, error=r.error, keys=[k.label for k in keys])
@@ -337,6 +344,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--pos", action="append", default=None,
                    help="joint-position key JOINT:FRAME:X,Y,Z in cm (FRAME '*' = any), clip frame; repeat")
     s.add_argument("--joints", nargs="+", default=None, help="partial keys: only these joints count ('root' too)")
+    s.add_argument("--backend", choices=["torch", "onnx"], default="torch",
+                   help="run the generator in PyTorch or onnxruntime during CMA-ES (see benchmarks/inference.py)")
     s.add_argument("--json", action="store_true", help="print the report as JSON")
     _add_out_flags(s)
     _add_search_flags(s)

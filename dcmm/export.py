@@ -49,3 +49,24 @@ def onnx_session(path: str | os.PathLike, threads: int = 1):
 
 def run_onnx(session, z: np.ndarray) -> np.ndarray:
     return session.run(["motion"], {"z": np.asarray(z, dtype=np.float32)})[0]
+
+
+class OnnxGenerator:
+    """An exported generator run by onnxruntime, callable like the PyTorch one for search:
+    latents (B, N) tensor -> clips (B, T, D) tensor. No gradients (CMA-ES only)."""
+
+    spherical = True
+
+    def __init__(self, model: LoadedModel, path: str | os.PathLike | None = None, threads: int = 1):
+        import tempfile
+
+        self.cfg = model.net.cfg
+        if path is None:
+            self._tmp = tempfile.TemporaryDirectory()
+            path = export_onnx(model, Path(self._tmp.name) / "generator.onnx")
+        self.session = onnx_session(path, threads)
+
+    def __call__(self, z: torch.Tensor) -> torch.Tensor:
+        if z.requires_grad:
+            raise ValueError("the onnxruntime generator has no gradients: use the PyTorch backend for refinement")
+        return torch.from_numpy(run_onnx(self.session, z.detach().numpy()))
