@@ -36,6 +36,7 @@ def main() -> None:
     p.add_argument("--run", default=str(ROOT / "runs/dcmm-bandai"))
     p.add_argument("--data", required=True, help="the dataset file the run was trained on")
     p.add_argument("--n", type=int, default=1000, help="samples for the quality figures")
+    p.add_argument("--hardware", default=None, help="what trained it, for the card (default: this CPU)")
     a = p.parse_args()
     torch.set_num_threads(1)
     run = Path(a.run)
@@ -51,19 +52,27 @@ def main() -> None:
     print(format_rows(rows), f"\n({time.time() - t:.0f} s)")
 
     info = dict(m.info)
-    info |= {"wall_hours": round(wall_hours(run / "train.log"), 2), "hardware": f"{platform.processor() or platform.machine()}, "
-             f"{torch.get_num_threads()} torch thread(s), CPU", "quality": rows, "licence": "CC BY-NC 4.0",
+    info |= {"wall_hours": round(wall_hours(run / "train.log"), 2), "hardware": a.hardware or cpu_name(),
+             "quality": rows, "licence": "CC BY-NC 4.0",
              "data": "Bandai-Namco-Research-Motiondataset-2 (Kobayashi et al. 2023, arXiv:2306.08861)"}
     save_model(DEFAULT_MODEL, "dcmm", m.net, m.spec, info)
     ck = ROOT / "checkpoints" / run.name
     ck.mkdir(parents=True, exist_ok=True)
     shutil.copy(run / "checkpoint.safetensors", ck / "checkpoint.safetensors")
     shutil.copy(run / "train.log", ck / "train.log")
-    write_card(info, rows, ds)
+    write_card(info, rows, ds, a.n)
     print(f"shipped {DEFAULT_MODEL} ({DEFAULT_MODEL.stat().st_size / 1e6:.1f} MB) at step {info['steps']}")
 
 
-def write_card(info: dict, rows: list[dict], ds: MotionDataset) -> None:
+def cpu_name() -> str:
+    try:
+        line = next(x for x in Path("/proc/cpuinfo").read_text().splitlines() if x.startswith("model name"))
+        return f"{line.split(':', 1)[1].strip()} CPU"
+    except (OSError, StopIteration):
+        return f"{platform.machine()} CPU"
+
+
+def write_card(info: dict, rows: list[dict], ds: MotionDataset, n: int) -> None:
     tc = info["train_config"]
     s = info["data_summary"]
     card = f"""# DCMM default model: `dcmm-bandai-10fps.safetensors`
@@ -87,7 +96,7 @@ Attribution: Kobayashi et al., "Motion Capture Dataset for Practical Use of AI-b
 Stylization", arXiv:2306.08861, 2023 (Bandai Namco Research Inc.).
 
 ## Quality evidence
-Normalised feature space, whole windows (30 x {ds.spec.dim}); {len(rows)} sets of {rows[0].get('n', 1000)} clips;
+Normalised feature space, whole windows (30 x {ds.spec.dim}); {len(rows)} sets of {n} clips;
 nearest training window searched over all {s['windows_train']} train windows; coverage and std against a
 disjoint sample of real test windows; foot sliding on 200 clips: frames in which a planted foot
 (ankle or toe low and slow, `dcmm.cleanup.detect_contacts`) still moves faster than 15 cm/s, before and
