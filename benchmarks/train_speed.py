@@ -1,5 +1,5 @@
 """Training speed: steps/s for the paper's SN loss and WGAN-GP, fp32 and bf16 autocast, on CPU
-(and CUDA when present), with the time per 1M generator steps next to the paper's GTX 1080 figures
+(training has no device option yet), with the time per 1M generator steps next to the paper's GTX 1080 figures
 (17 h for SN, 67 h for WGAN-GP). Uses the default network widths (TrainConfig) on random windows of
 the right shape, so no dataset is needed. Prints a table and writes JSON.
 

@@ -19,6 +19,7 @@ import torch
 from tqdm import tqdm
 
 from dcmm.data import MotionDataset
+from dcmm.io.files import atomic_write_text
 from dcmm.modelfile import save_model
 from dcmm.models import MotionManifold, MotionManifoldConfig
 from dcmm.train import WindowSampler
@@ -45,7 +46,9 @@ def train_motion_manifold(ds: MotionDataset, out: str | os.PathLike, cfg: MMTrai
     gen = torch.Generator().manual_seed(cfg.seed)
     step = 0
     model_path = out / "model.safetensors"
-    if resume and model_path.exists():
+    if resume and not model_path.exists():
+        raise FileNotFoundError(f"--resume: no model at {model_path}")
+    if resume:
         from dcmm.modelfile import load_model
 
         net.load_state_dict(load_model(model_path).net.state_dict())
@@ -77,5 +80,5 @@ def _save(net: MotionManifold, ds: MotionDataset, out: Path, step: int, cfg: MMT
     was = net.training
     net.eval()
     save_model(out / "model.safetensors", "motion-manifold", net, ds.spec, {"steps": step, "train_config": asdict(cfg)})
-    (out / "state.json").write_text(json.dumps({"step": step}))
+    atomic_write_text(out / "state.json", json.dumps({"step": step}))
     net.train(was)

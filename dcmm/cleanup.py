@@ -348,13 +348,14 @@ def _blend_zones(spans: list[tuple[int, int]], T: int, blend: int) -> list[tuple
     inside = np.zeros(T, bool)
     for s, e in spans:
         inside[s:e + 1] = True
-    zones = []
+    nearest: dict[int, tuple[int, float]] = {}  # frame -> (edge, weight) of its nearest contact edge
     for s, e in spans:
         for k in range(1, blend + 1):
             for t, edge in ((s - k, s), (e + k, e)):
-                if 0 <= t < T and not inside[t]:
-                    zones.append((t, edge, _blend_weight(k, blend)))
-    return zones
+                w = _blend_weight(k, blend)
+                if 0 <= t < T and not inside[t] and w > nearest.get(t, (0, 0.0))[1]:
+                    nearest[t] = (edge, w)  # between two close contacts only the nearer one applies
+    return [(t, edge, w) for t, (edge, w) in sorted(nearest.items())]
 
 
 def _apply_blends(out: np.ndarray, src: np.ndarray, zones, joints: list[int]) -> None:

@@ -37,7 +37,10 @@ def _cmd_train(a: argparse.Namespace) -> None:
     if a.model == "motion-manifold":
         from dcmm.baselines import MMTrainConfig, train_motion_manifold
 
-        train_motion_manifold(ds, a.out, MMTrainConfig(steps=a.steps or 20_000, seed=a.seed), resume=a.resume)
+        mm = MMTrainConfig(steps=a.steps or 20_000, batch=a.batch, seed=a.seed, ckpt_every=a.ckpt_every)
+        if a.dry_run:
+            mm.steps, mm.ckpt_every, mm.log_every = 4, 2, 1
+        train_motion_manifold(ds, a.out, mm, resume=a.resume)
         return
     ckpt = Path(a.out) / "checkpoint.safetensors"
     if a.resume and ckpt.exists():
@@ -109,11 +112,10 @@ def _parse_key(spec, text: str, joints: list[str] | None):
 
     if text.endswith(".json"):
         d = json.loads(Path(text).read_text())
-        mask = None
-        if d.get("joints") or joints:
-            mask = np.zeros(spec.dim)
-            for j in d.get("joints") or joints:
-                mask[spec.joint_channels(j)] = 1.0
+        if "pose" not in d:
+            raise ValueError(f"{text}: a pose JSON needs a 'pose' list of {spec.dim} normalised values")
+        wanted = d.get("joints") or joints
+        mask = spec.joint_mask(wanted) if wanted else None
         return Key(pose=np.asarray(d["pose"], float), mask=mask, frame=d.get("frame"), label=text)
     path, _, rest = text.rpartition(":")
     if not path:
@@ -233,6 +235,8 @@ def _cmd_compose(a: argparse.Namespace) -> None:
         hold.append(bool(seg.get("hold", False)))
     overlap = int(timeline.get("overlap", 4))
     cfg = _search_config(a)
+    if mode == "continuous" and any(hold):
+        raise ValueError(f"{a.timeline}: 'hold' applies to mode 'transitions' (continuous segments always play through)")
     if mode == "continuous":
         x, seams = compose_continuous(m.generator, m.spec, segments, overlap, cfg)
         print(f"seam continuity errors: {', '.join(f'{e:.3f}' for e in seams) or 'none'}")
@@ -240,7 +244,7 @@ def _cmd_compose(a: argparse.Namespace) -> None:
         latents = [s.z if s.z is not None else search_keys(m.generator, m.spec, s.keys, cfg).z for s in segments]
         x = compose(m.generator, latents, hold, overlap=overlap)
     write_motion(a.out, m.spec, x, a.fps, a.cleanup)
-    print(f"wrote {a.out}: {len(x)} frames at {m.spec.fps:g} fps from {len(segments)} segments ({mode})")
+    print(f"wrote {a.out}: {len(x)} frames ({len(x) / m.spec.fps:.1f} s) from {len(segments)} segments ({mode})")
 
 
 def _cmd_serve(a: argparse.Namespace) -> None:
@@ -402,11 +406,12 @@ def main(argv: list[str] | None = None) -> int:
     from dcmm.features import SkeletonMismatchError
     from dcmm.io.bvh import BVHError
     from dcmm.modelfile import ModelFileError
+    from dcmm.train import TrainingDiverged
 
     args = build_parser().parse_args(argv)
     try:
         args.fn(args)
-    except (BVHError, ModelFileError, SkeletonMismatchError, FileNotFoundError, ValueError) as e:
+    except (BVHError, ModelFileError, SkeletonMismatchError, TrainingDiverged, OSError, ValueError, KeyError) as e:
         print(f"dcmm {args.command}: error: {e}", file=sys.stderr)
         return 2
     return 0

@@ -203,7 +203,10 @@ def prepare(sources: list[str | os.PathLike], cfg: PrepareConfig = PrepareConfig
     seqs = [(i, p, lr, lp) for i, (_, _, ph) in enumerate(loaded) for p, lr, lp in ph]  # (file, phase, lrot, lpos)
     if spec is None:
         train_clips = [(lr, lp) for i, p, lr, lp in seqs if not test[i] and p == 0 and len(lr) >= 2]
-        ref = next(m for (n, m), t in zip(motions, test) if not t)
+        ref = next((m for (n, m), t in zip(motions, test) if not t), None)
+        if ref is None:
+            raise ValueError(f"all {len(motions)} file(s) fell in the test split (every {cfg.test_every}th file "
+                             "goes to test): give more files, or reuse a fitted representation")
         spec = fit_spec(ref.skeleton, ref.values[0], train_clips, cfg.fps, cfg.rotation)
     else:
         spec.check_skeleton(motions[0][1].skeleton, names[0])

@@ -19,6 +19,8 @@ EXPORT_FPS = 30.0  # what animation tools expect; generation runs at the model's
 
 def run_demo(model: str | None, out: str, seed: int = 0) -> list[Path]:
     m = load_model(model)
+    if m.kind != "dcmm":
+        raise ValueError(f"{model}: the demo samples a DCMM generator, not a {m.kind} model")
     out_dir = Path(out)
     out_dir.mkdir(parents=True, exist_ok=True)
     print(f"model: {model or 'shipped default'} ({m.info.get('steps', '?')} training steps, "

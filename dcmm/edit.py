@@ -105,8 +105,8 @@ class KeyObjective:
             if k.pose is None:
                 if k.joint is None or np.shape(k.position) != (3,):
                     raise ValueError(f"key {k.label!r}: a joint-position key needs a joint and an (x, y, z) position")
-                if spec is not None:
-                    spec.skeleton.index(k.joint)  # KeyError naming the joints if unknown
+                if spec is not None and k.joint not in spec.skeleton.names:
+                    raise ValueError(f"key {k.label!r}: no joint {k.joint!r}; joints are {spec.skeleton.names}")
             elif np.shape(k.pose) != (D,):
                 raise ValueError(f"key {k.label!r} has {np.size(k.pose)} values; the model's poses have {D}")
             if k.mask is not None and np.shape(k.mask) != (D,):
@@ -300,11 +300,7 @@ def key_from_motion(spec: FeatureSpec, motion, frame: int, joints: list[str] | N
         idx, phase = int(round(frame * spec.fps / motion.fps)), 0
     lr, lp = resample_local(lrot, lpos, motion.fps, spec.fps, phase=phase)
     x, _ = encode(spec, lr, lp)
-    mask = None
-    if joints:
-        mask = np.zeros(spec.dim)
-        for j in joints:
-            mask[spec.joint_channels(j)] = 1.0
+    mask = spec.joint_mask(joints) if joints else None
     return Key(pose=x[min(idx, len(x) - 1)], mask=mask, frame=target_frame, label=f"{motion.source}:{frame}")
 
 
@@ -429,6 +425,8 @@ def compose_continuous(G: torch.nn.Module, spec: FeatureSpec, segments: list[Seg
     """
     if not segments:
         raise ValueError("a timeline needs at least one segment")
+    if not 1 <= overlap < G.cfg.frames:
+        raise ValueError(f"overlap must be between 1 and {G.cfg.frames - 1} frames, not {overlap}")
     first = segments[0]
     z0 = first.z if first.z is not None else search_keys(G, spec, first.keys, cfg).z
     with torch.no_grad():

@@ -84,12 +84,27 @@ class FeatureSpec:
             raise KeyError(f"no feature channel {name!r}") from None
 
     def joint_channels(self, joint: str) -> list[int]:
-        """Indices (into kept channels) of a joint's channels; ``root`` for the root segment."""
+        """Indices (into kept channels) of a joint's channels; ``root`` (or the root joint's own
+        name, e.g. ``Hips``) for the root segment."""
+        if joint == self.skeleton.names[self.root]:
+            joint = "root"
         prefix = f"{joint}."
         idx = [i for i, n in enumerate(self.names) if n.startswith(prefix)]
         if not idx and joint != "root" and joint not in self.skeleton.names:
             raise KeyError(f"no joint {joint!r}; joints are {self.skeleton.names}")
         return idx
+
+    def joint_mask(self, joints: list[str]) -> np.ndarray:
+        """(D,) 0/1 mask of the channels of ``joints`` (a partial key); ValueError if it selects none."""
+        mask = np.zeros(self.dim)
+        for j in joints:
+            try:
+                mask[self.joint_channels(j)] = 1.0
+            except KeyError as e:
+                raise ValueError(str(e).strip("'\"")) from None
+        if not mask.any():
+            raise ValueError(f"joints {list(joints)} have no channels the model uses (their channels never move)")
+        return mask
 
     @functools.cached_property
     def parent_world(self) -> tuple[np.ndarray, np.ndarray]:

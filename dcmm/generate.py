@@ -1,6 +1,6 @@
 """Sampling from a trained generator and writing clips (BVH, latents, viewer page).
 
-Latent files are JSON: ``{"z": [...], "model_latent_dim": N}`` so that a result can be edited later
+Latent files are JSON: ``{"z": [...], "latent_dim": N}`` so that a result can be edited later
 (interpolated, used in a transition, refined).
 """
 from __future__ import annotations

@@ -60,14 +60,16 @@ class PixelNorm(nn.Module):
 class Generator(nn.Module):
     """z (B, N) -> motion (B, T, D) in [-1, 1] through 6 stages (paper section 3.1).
 
-    With the defaults (N = 50, T = 30, D = 62):
+    With the defaults (N = 50, T = 30, D = 62, widths 128/128/96/96/64, kernel 3):
       z            (B, 50)       -> project onto |z| = sqrt(50), view as (B, 50, 1)
-      stage 1      (B, 256, 4)   ConvTranspose1d(50, 256, kernel 4): expands time and channels
-      stage 2      (B, 256, 8)   linear upsample to 8, Conv1d(256, 256, 5)
-      stage 3      (B, 128, 15)  linear upsample to 15, Conv1d(256, 128, 5)   (channel step 1)
-      stage 4      (B, 128, 30)  linear upsample to 30, Conv1d(128, 128, 5)
-      stage 5      (B, 64, 30)   Conv1d(128, 64, 5)                           (channel step 2)
-      stage 6      (B, 62, 30)   Conv1d(64, 62, 5), tanh; returned as (B, 30, 62)
+      stage 1      (B, 128, 4)   ConvTranspose1d(50, 128, kernel 4): expands time and channels
+      stage 2      (B, 128, 8)   linear upsample to 8, Conv1d(128, 128, 3)
+      stage 3      (B, 96, 15)   linear upsample to 15, Conv1d(128, 96, 3)    (channel step 1)
+      stage 4      (B, 96, 30)   linear upsample to 30, Conv1d(96, 96, 3)
+      stage 5      (B, 64, 30)   Conv1d(96, 64, 3)                            (channel step 2)
+      stage 6      (B, 62, 30)   Conv1d(64, 62, 3), tanh; returned as (B, 30, 62)
+    (170k parameters; the 686k-parameter 256/256/128/128/64, kernel 5 variant trains at 4.5 steps/s
+    on one core of the project's CPU against 9.0: see benchmarks/train_speed.py and the README.)
     LeakyReLU and pixel norm follow every stage but the last. Linear upsampling plus convolution
     instead of transposed convolutions avoids checkerboard artefacts.
     """

@@ -56,6 +56,9 @@ class TrainConfig:
             raise ValueError(f"loss must be 'sn' or 'wgan-gp', not {self.loss!r}")
         c.betas = tuple(self.betas) if self.betas else ((0.0, 0.9) if wgan else (0.5, 0.999))
         c.d_steps = self.d_steps or (5 if wgan else 1)
+        for name in ("steps", "batch", "log_every", "ckpt_every"):
+            if getattr(c, name) < 1:
+                raise ValueError(f"{name} must be at least 1, not {getattr(c, name)}")
         return c
 
 
@@ -221,12 +224,13 @@ class WindowSampler:
 
 
 def init_distributed() -> bool:
-    """Join the process group when launched by torchrun (NCCL on GPUs, gloo on CPU)."""
+    """Join the process group when launched by torchrun (gloo: training runs on CPU)."""
     import torch.distributed as dist
 
     if int(os.environ.get("WORLD_SIZE", "1")) <= 1 or dist.is_initialized():
         return dist.is_available() and dist.is_initialized()
-    dist.init_process_group(backend="nccl" if torch.cuda.is_available() else "gloo")
+    # Training runs on the CPU (no device option yet), so gloo everywhere; NCCL needs CUDA tensors.
+    dist.init_process_group(backend="gloo")
     return True
 
 
@@ -245,7 +249,6 @@ def train(ds: MotionDataset, out: str | os.PathLike, cfg: TrainConfig, resume: b
     rank, world = _dist()
     if cfg.batch % world:
         raise ValueError(f"batch {cfg.batch} does not split evenly over {world} ranks")
-    torch.set_flush_denormal(True)  # denormals made steps crawl on this CPU
     st = build_state(cfg, ds.spec.dim, ds.config.window, rank)
     ckpt = out / "checkpoint.safetensors"
     layout = {"skeleton": list(ds.spec.skeleton.names), "channels": ds.spec.names}
@@ -276,6 +279,7 @@ def train(ds: MotionDataset, out: str | os.PathLike, cfg: TrainConfig, resume: b
 
     bar = tqdm(total=cfg.steps, initial=st.step, desc=f"train {cfg.loss}", disable=not progress or rank, unit="step")
     t0, s0 = time.time(), st.step
+    torch.set_flush_denormal(True)  # denormals made steps crawl on this CPU; undone in `finally`
     try:
         while st.step < cfg.steps:
             ld, lg = train_step(st, cfg, sampler, G, D)
@@ -306,6 +310,7 @@ def train(ds: MotionDataset, out: str | os.PathLike, cfg: TrainConfig, resume: b
         bar.close()
         if log:
             log.close()
+        torch.set_flush_denormal(False)  # process-wide CPU state: give it back (hypothesis etc. need it)
     return st
 
 

@@ -20,6 +20,7 @@ import torch
 from dcmm.data import MotionDataset
 from dcmm.evaluate import format_rows, quality_report
 from dcmm.generate import generate, sample_latents
+from dcmm.io.files import atomic_path, atomic_write_text
 from dcmm.modelfile import DEFAULT_MODEL, load_model, save_model
 from dcmm.train import build_state, checkpoint_config, load_checkpoint
 
@@ -58,8 +59,9 @@ def main() -> None:
     save_model(DEFAULT_MODEL, "dcmm", m.net, m.spec, info)
     ck = ROOT / "checkpoints" / run.name
     ck.mkdir(parents=True, exist_ok=True)
-    shutil.copy(run / "checkpoint.safetensors", ck / "checkpoint.safetensors")
-    shutil.copy(run / "train.log", ck / "train.log")
+    for name in ("checkpoint.safetensors", "train.log"):
+        with atomic_path(ck / name) as tmp:
+            shutil.copy(run / name, tmp)
     write_card(info, rows, ds, a.n)
     print(f"shipped {DEFAULT_MODEL} ({DEFAULT_MODEL.stat().st_size / 1e6:.1f} MB) at step {info['steps']}")
 
@@ -115,7 +117,7 @@ test windows, nn_other 1.1 vs 3.7, std ratio 0.46 (raw G 0.72).
 
 Regenerate: `python scripts/ship_model.py --run runs/dcmm-bandai --data data/bandai.safetensors`.
 """
-    (DEFAULT_MODEL.parent / "MODEL_CARD.md").write_text(card)
+    atomic_write_text(DEFAULT_MODEL.parent / "MODEL_CARD.md", card)
 
 
 if __name__ == "__main__":

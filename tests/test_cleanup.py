@@ -274,3 +274,11 @@ def test_pinned_targets_hand_over_from_ankle_to_toe_without_a_jump():
     assert np.allclose(target[1:5], [1.0, 8.0, 0.0])  # ankle planted where the contact began
     planted_toe = target[5:] + (toe - ankle)[5:]  # toe planted where it was at the hand-over
     assert np.allclose(planted_toe, planted_toe[0]) and np.allclose(planted_toe[0], target[4] + (toe - ankle)[4])
+
+
+def test_blend_zones_take_one_correction_per_frame():
+    from dcmm.cleanup import _blend_zones
+    zones = _blend_zones([(0, 4), (8, 12)], T=20, blend=3)  # a 3-frame gap between two contacts
+    frames = [t for t, _, _ in zones]
+    assert len(frames) == len(set(frames))  # never two corrections stacked on one frame
+    assert all(0 < w < 1 for _, _, w in zones)

@@ -353,13 +353,17 @@ def test_cli_end_to_end(G, spec, clip_true, tmp_path, capsys):
     assert (tmp_path / "interpolate.latent.json").exists()
 
     timeline = tmp_path / "timeline.json"
-    timeline.write_text(json.dumps({"overlap": 4, "segments": [
-        {"latent": latent_a.name}, {"keys": [f"{clip.name}:12"], "hold": True}, {"latent": latent_b.name}]}))
+    segments = [{"latent": latent_a.name}, {"keys": [f"{clip.name}:12"], "hold": True}, {"latent": latent_b.name}]
+    timeline.write_text(json.dumps({"mode": "transitions", "overlap": 4, "segments": segments}))
     dst = tmp_path / "long.bvh"
     r = _cli("compose", timeline, "--model", model, "--max-iter", 20, "--out", dst)
     frames = compose_length(3, [False, True, False], 4)
-    assert f"{frames} frames" in r.stdout
+    assert f"{frames} frames" in r.stdout and "(transitions)" in r.stdout
     assert _read_bvh(dst).num_frames == frames
+    segments[1].pop("hold")
+    timeline.write_text(json.dumps({"overlap": 4, "segments": segments}))  # default mode: continuous
+    r = _cli("compose", timeline, "--model", model, "--max-iter", 20, "--out", dst)
+    assert f"{T + 2 * (T - 4)} frames" in r.stdout and "(continuous)" in r.stdout
 
     from dcmm.cli import main  # the error path, in-process (a subprocess costs seconds of imports)
 
@@ -394,7 +398,7 @@ def test_joint_position_key_search(tmp_path):
     r = search_keys(G, ds.spec, [key], SearchConfig(max_iter=150, tol=0.05, seed=1))
     assert r.key_frames == [12]
     assert r.key_errors_cm[0] < 5.0 and np.isnan(r.key_errors_deg[0])
-    with pytest.raises(KeyError, match="no joint"):
+    with pytest.raises(ValueError, match="no joint"):
         search_keys(G, ds.spec, [Key(pose=None, joint="Tail", position=target)], SearchConfig(max_iter=2))
 
 
@@ -416,3 +420,25 @@ def test_compose_continuous_length_and_start(tmp_path):
     assert len(seams) == 2 and all(np.isfinite(seams))
     with pytest.raises(ValueError, match="at least one segment"):
         compose_continuous(G, ds.spec, [])
+
+
+def test_partial_key_masks_name_the_root_and_refuse_empty(tmp_path):
+    from tests.tinydata import tiny_dataset
+    ds = tiny_dataset(tmp_path)
+    root_name = ds.spec.skeleton.names[ds.spec.root]
+    assert np.array_equal(ds.spec.joint_mask([root_name]), ds.spec.joint_mask(["root"]))
+    assert ds.spec.joint_mask([root_name]).sum() == 6
+    with pytest.raises(ValueError, match="no joint"):
+        ds.spec.joint_mask(["Tail"])
+
+
+def test_compose_continuous_rejects_bad_overlap(tmp_path):
+    from dcmm.edit import Segment, compose_continuous
+    from dcmm.models import Generator, GeneratorConfig
+    from tests.tinydata import tiny_dataset
+    ds = tiny_dataset(tmp_path)
+    G = Generator(GeneratorConfig(latent_dim=8, pose_dim=ds.spec.dim, widths=(16, 16, 8, 8, 8))).eval()
+    segs = [Segment(z=np.ones(8)), Segment(z=-np.ones(8))]
+    for bad in (0, 30):
+        with pytest.raises(ValueError, match="overlap"):
+            compose_continuous(G, ds.spec, segs, overlap=bad)
