@@ -196,7 +196,7 @@ def test_channels_by_name(syn):
         spec.channel(f"{hinge}.Y")  # dropped
     with pytest.raises(KeyError):
         spec.joint_channels("NoSuchJoint")
-    assert spec.joint_channels(sk.names[0]) == []  # the root's angles live in root.*
+    assert spec.joint_channels(sk.names[spec.root]) == list(range(6))  # the root joint names the root segment
 
     # the channels mean what their names say (the synthetic root walks at 40 units/s along its heading)
     lr, lp = clips[0]
