@@ -20,7 +20,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from dcmm.io.bvh import Skeleton
-from dcmm.kinematics import forward_kinematics, quat_apply, quat_mul
+from dcmm.kinematics import forward_kinematics, quat_apply, quat_inv, quat_mul
 
 EPS = 1e-9  # lengths (cm) below this count as zero
 
@@ -62,11 +62,6 @@ class LegChain:
 
 # --------------------------------------------------------------------------------------------
 # Quaternion helpers
-
-
-def _quat_conj(q: np.ndarray) -> np.ndarray:
-    """Inverse of unit quaternions ``[..., 4]``."""
-    return q * np.array([-1.0, -1.0, -1.0, 1.0])
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
@@ -294,9 +289,9 @@ def solve_leg_ik(parents: np.ndarray, lrot: np.ndarray, lpos: np.ndarray, chain:
     g_up, g_lo = leg_world_rotations(a, b, c, knee, ankle, n_old, n_new, grot[:, h], grot[:, k])
     g_par = grot[:, parents[h]] if parents[h] >= 0 else np.broadcast_to([0.0, 0, 0, 1], g_up.shape)
     out = lrot.copy()
-    out[:, h] = quat_mul(_quat_conj(g_par), g_up)
-    out[:, k] = quat_mul(_quat_conj(g_up), g_lo)
-    out[:, f] = quat_mul(_quat_conj(g_lo), grot[:, f])
+    out[:, h] = quat_mul(quat_inv(g_par), g_up)
+    out[:, k] = quat_mul(quat_inv(g_up), g_lo)
+    out[:, f] = quat_mul(quat_inv(g_lo), grot[:, f])
     return out
 
 
@@ -360,7 +355,7 @@ def _blend_zones(spans: list[tuple[int, int]], T: int, blend: int) -> list[tuple
 
 def _apply_blends(out: np.ndarray, src: np.ndarray, zones, joints: list[int]) -> None:
     """Carry each boundary frame's local correction (``out`` vs ``src``) to nearby frames, scaled."""
-    delta = {j: quat_mul(out[:, j], _quat_conj(src[:, j])) for j in joints}  # (T, 4) per joint
+    delta = {j: quat_mul(out[:, j], quat_inv(src[:, j])) for j in joints}  # (T, 4) per joint
     for t, edge, w in zones:
         for j in joints:
             out[t, j] = quat_mul(_scale_rotation(delta[j][edge], w), out[t, j])
@@ -369,7 +364,7 @@ def _apply_blends(out: np.ndarray, src: np.ndarray, zones, joints: list[int]) ->
 def _keep_foot_world(parents, out, lpos, frames: np.ndarray, chain: LegChain, g_foot: np.ndarray) -> None:
     """Re-orient the foot at ``frames`` so that its world rotation is ``g_foot (T, 4)`` again."""
     g_new = forward_kinematics(parents, out[frames], lpos[frames])[0]
-    out[frames, chain.ankle] = quat_mul(_quat_conj(g_new[:, chain.knee]), g_foot[frames])
+    out[frames, chain.ankle] = quat_mul(quat_inv(g_new[:, chain.knee]), g_foot[frames])
 
 
 def _slide(target: np.ndarray, ankle: np.ndarray, s: int, e: int) -> float:

@@ -26,7 +26,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from dcmm.io.bvh import Motion, Skeleton
-from dcmm.kinematics import local_to_values, motion_to_local, quat_apply, quat_mul
+from dcmm.kinematics import local_to_values, motion_to_local, quat_apply, quat_inv, quat_mul
 
 ROOT_CHANNELS = ("vel_x", "vel_z", "yaw_rate", "height", "tilt_x", "tilt_z")
 EULER_ORDERS = ("XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX")
@@ -216,10 +216,6 @@ def _parent_world(skeleton: Skeleton, reference_values: np.ndarray, root: int):
     return grot, gpos
 
 
-def _quat_inv(q: np.ndarray) -> np.ndarray:
-    return q * np.array([-1.0, -1.0, -1.0, 1.0])
-
-
 def _root_world(spec: FeatureSpec, lrot: np.ndarray, lpos: np.ndarray):
     prot, ppos = spec.parent_world
     r = spec.root
@@ -254,7 +250,7 @@ def fit_spec(skeleton: Skeleton, reference_values: np.ndarray, clips: list[tuple
                        fill=np.zeros(0), lo=np.zeros(0), hi=np.zeros(0))
 
     # R_ref turns the root's mean local "up" direction onto world Y, so tilts stay small.
-    up = np.concatenate([quat_apply(_quat_inv(_root_world(spec, lr, lp)[0]), np.array([0, 1.0, 0]))
+    up = np.concatenate([quat_apply(quat_inv(_root_world(spec, lr, lp)[0]), np.array([0, 1.0, 0]))
                          for lr, lp in clips]).mean(axis=0)
     spec.root_ref = Rotation.align_vectors([[0, 1.0, 0]], [up / np.linalg.norm(up)])[0].as_quat()
 
@@ -306,7 +302,7 @@ def encode_raw(spec: FeatureSpec, lrot: np.ndarray, lpos: np.ndarray) -> tuple[n
     """Raw (unscaled, all channels) features ``(T, D_all)`` and the start ``(x, z, yaw)``."""
     T = lrot.shape[0]
     grot, gpos = _root_world(spec, lrot, lpos)
-    rel = quat_mul(grot, _quat_inv(spec.root_ref))
+    rel = quat_mul(grot, quat_inv(spec.root_ref))
     yaw, tilt_x, tilt_z = Rotation.from_quat(rel).as_euler("YXZ").T
     yaw = np.unwrap(yaw)
     d = np.diff(gpos, axis=0)  # (T-1, 3) root displacement between frames
@@ -375,8 +371,8 @@ def decode_raw(spec: FeatureSpec, raw: np.ndarray, start=(0.0, 0.0, 0.0)) -> tup
     rel = Rotation.from_euler("YXZ", np.stack([yaw, raw[:, 4], raw[:, 5]], axis=1)).as_quat()
     grot = quat_mul(rel, spec.root_ref)
     prot, ppos = spec.parent_world
-    lrot[:, spec.root] = quat_mul(_quat_inv(prot), grot)
-    lpos[:, spec.root] = quat_apply(_quat_inv(prot), gpos - ppos)
+    lrot[:, spec.root] = quat_mul(quat_inv(prot), grot)
+    lpos[:, spec.root] = quat_apply(quat_inv(prot), gpos - ppos)
     seg = raw[:, 6:].reshape(T, len(spec.joints), -1)  # (T, J', 3 or 6)
     if spec.rotation == "6d":
         lrot[:, spec.joints] = _rot6d_to_quat(seg)

@@ -76,6 +76,11 @@ def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     ], axis=-1)
 
 
+def quat_inv(q: np.ndarray) -> np.ndarray:
+    """Inverse (conjugate) of unit scalar-last quaternions ``[..., 4]``."""
+    return q * np.array([-1.0, -1.0, -1.0, 1.0])
+
+
 def quat_apply(q: np.ndarray, v: np.ndarray) -> np.ndarray:
     """Rotate vectors ``v [..., 3]`` by quaternions ``q [..., 4]``."""
     xyz, w = q[..., :3], q[..., 3:]

@@ -24,11 +24,12 @@ import html
 import json
 import os
 import re
-import tempfile
 from collections.abc import Iterable, Sequence
 from importlib import resources
 from pathlib import Path
 from typing import Union
+
+from dcmm.io.files import atomic_write_text
 
 __all__ = ["render_viewer_html", "write_viewer_page", "write_viewer_page_from_files"]
 
@@ -108,18 +109,6 @@ def render_viewer_html(clips: Sequence[Clip], title: str = "DCMM") -> str:
     return pattern.sub(lambda m: values[m.group(0)], page)
 
 
-def _write_atomically(path: Path, text: str) -> None:
-    fd, tmp_name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as handle:
-            handle.write(text)
-        os.chmod(tmp_name, 0o644)  # mkstemp makes 0600 files; a page is meant to be shared
-        os.replace(tmp_name, path)
-    except BaseException:
-        os.unlink(tmp_name)
-        raise
-
-
 def write_viewer_page(clips: Sequence[Clip], out_path: str | os.PathLike, title: str = "DCMM") -> Path:
     """Write a self-contained HTML page playing ``clips`` side by side.
 
@@ -131,7 +120,7 @@ def write_viewer_page(clips: Sequence[Clip], out_path: str | os.PathLike, title:
     path = Path(out_path)
     page = render_viewer_html(clips, title=title)
     path.parent.mkdir(parents=True, exist_ok=True)
-    _write_atomically(path, page)
+    atomic_write_text(path, page)
     return path
 
 
