@@ -2,8 +2,9 @@
 
 The autoencoder (:class:`dcmm.models.MotionManifold`) is trained on the same windows and features as
 DCMM with the published loss, mean squared reconstruction error + 0.01 mean |W|. Their setting was
-Adam lr 1e-5, batch 1, 100 epochs; on a CPU we use batch 64 and lr 1e-3 (``MMTrainConfig``), which
-reaches a comparable reconstruction error in minutes. Its 3840-dim hidden code (256 channels x 15
+Adam lr 1e-5, batch 1, 100 epochs; on a CPU we use batch 16, lr 1e-3 and 6,000 updates
+(``MMTrainConfig``): its width-25 convolutions make an update of 64 windows cost 0.34 s on one core
+(batch 16: 0.08 s), so the run takes minutes, not days. Its 3840-dim hidden code (256 channels x 15
 frames for a 30-frame window) is searched for key poses with the same CMA-ES code as DCMM through
 :class:`ManifoldDecoder`, which looks like a generator: code (B, 3840) -> clip (B, T, D).
 """
@@ -27,8 +28,8 @@ from dcmm.train import WindowSampler
 
 @dataclass
 class MMTrainConfig:
-    steps: int = 20_000  # minibatch updates
-    batch: int = 64  # windows per update (the published model used 1)
+    steps: int = 6_000  # minibatch updates (about 96k windows; the loss has flattened by then)
+    batch: int = 16  # windows per update (the published model used 1); 12 updates/s on one core
     lr: float = 1e-3  # Adam learning rate (published: 1e-5 with batch 1)
     seed: int = 0
     log_every: int = 100

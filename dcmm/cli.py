@@ -37,10 +37,21 @@ def _cmd_train(a: argparse.Namespace) -> None:
     if a.model == "motion-manifold":
         from dcmm.baselines import MMTrainConfig, train_motion_manifold
 
-        mm = MMTrainConfig(steps=a.steps or 20_000, batch=a.batch, seed=a.seed, ckpt_every=a.ckpt_every)
+        mm = MMTrainConfig(seed=a.seed, ckpt_every=a.ckpt_every)
+        mm.steps, mm.batch = a.steps or mm.steps, a.batch or mm.batch
         if a.dry_run:
             mm.steps, mm.ckpt_every, mm.log_every = 4, 2, 1
         train_motion_manifold(ds, a.out, mm, resume=a.resume)
+        return
+    if a.model == "motion-encoder":
+        from dcmm.encoder import EncoderTrainConfig, train_motion_encoder
+
+        ec = EncoderTrainConfig(seed=a.seed)
+        ec.steps, ec.batch = a.steps or ec.steps, a.batch or ec.batch
+        if a.dry_run:
+            ec.steps, ec.log_every = 4, 1
+        train_motion_encoder(ds, a.out, ec)  # minutes: no checkpoints, a rerun starts over
+        print(f"model: {Path(a.out) / 'model.safetensors'}")
         return
     ckpt = Path(a.out) / "checkpoint.safetensors"
     if a.resume and ckpt.exists():
@@ -48,7 +59,7 @@ def _cmd_train(a: argparse.Namespace) -> None:
         if a.steps:
             cfg.steps = a.steps
     else:
-        cfg = TrainConfig(loss=a.loss, steps=a.steps or 100_000, batch=a.batch, lr=a.lr, seed=a.seed,
+        cfg = TrainConfig(loss=a.loss, steps=a.steps or 100_000, batch=a.batch or 64, lr=a.lr, seed=a.seed,
                           bf16=a.bf16, ema=a.ema, ckpt_every=a.ckpt_every, preview_every=a.preview_every,
                           r1_weight=a.r1)
     if a.dry_run:
@@ -61,19 +72,35 @@ def _cmd_evaluate(a: argparse.Namespace) -> None:
     import torch
 
     from dcmm.data import MotionDataset
-    from dcmm.evaluate import format_rows, quality_report, write_report
-    from dcmm.modelfile import load_model
+    from dcmm.evaluate import EvalConfig, format_report, run_evaluation, write_report
+    from dcmm.modelfile import load_model, load_companion
 
     torch.set_num_threads(a.threads)
     m = load_model(a.model)
-    if m.kind != "dcmm":
-        raise ValueError(f"{a.model}: evaluate samples a DCMM generator; a {m.kind} model has no latent prior")
+    if m.kind == "motion-encoder":
+        raise ValueError(f"{a.model}: a motion encoder (evaluation features) does not generate motion")
     ds = MotionDataset.load(a.data)
-    m.spec.check_skeleton(ds.spec.skeleton, a.data)
-    rows = quality_report(m.net, ds, n=a.n, seed=a.seed, train_subsample=a.train_subsample)
-    write_report(rows, a.out, m.info, a.n)
-    print(format_rows(rows))
-    print(f"wrote {a.out}/report.md, metrics.json, metrics.png")
+    m.spec.check_layout(ds.spec, a.data)
+    cfg = EvalConfig(n=a.n, seed=a.seed, train_subsample=a.train_subsample, keypose_queries=a.queries,
+                     inbetween_windows=a.inbetween_windows)
+    if a.quick:
+        cfg.birthday_sizes, cfg.birthday_trials, cfg.keypose_max_iter, cfg.transitions = (10, 20), 4, 20, 8
+        cfg.world_clips = 20
+    encoder = load_companion(a.encoder, "motion-encoder", ds.spec)
+    if encoder is None:
+        from dcmm.encoder import EncoderTrainConfig, train_motion_encoder
+        from dcmm.modelfile import load_model as _load
+
+        print("no motion encoder for this dataset's layout: training one on its train split")
+        steps = 20 if a.quick else EncoderTrainConfig.steps
+        train_motion_encoder(ds, Path(a.out) / "encoder", EncoderTrainConfig(steps=steps))
+        encoder = _load(Path(a.out) / "encoder" / "model.safetensors")
+    baseline = None if a.no_baseline else load_companion(a.baseline, "motion-manifold", ds.spec)
+    res = run_evaluation(m, ds, cfg, encoder=encoder, baseline=baseline)
+    res["command"] = "dcmm " + " ".join(sys.argv[1:]) if sys.argv and sys.argv[0].endswith("dcmm") else None
+    write_report(res, a.out)
+    print(format_report(res).split("## What the figures mean")[0])
+    print(f"wrote {a.out}/report.md, metrics.json, quality.png, support.png, inbetween.png")
 
 
 def _cmd_export_onnx(a: argparse.Namespace) -> None:
@@ -316,11 +343,12 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("train", help="train a DCMM GAN (or the Motion Manifold baseline) on a prepared dataset")
     s.add_argument("--data", required=True, help="dataset file from `dcmm prepare`")
     s.add_argument("--out", required=True, help="run folder (checkpoint, model, log, previews)")
-    s.add_argument("--model", choices=["dcmm", "motion-manifold"], default="dcmm", help="what to train")
+    s.add_argument("--model", choices=["dcmm", "motion-manifold", "motion-encoder"], default="dcmm",
+                   help="what to train: the GAN, the Motion Manifold baseline, or the evaluation's feature encoder")
     s.add_argument("--loss", choices=["sn", "wgan-gp"], default="sn",
                    help="sn: paper's loss, 1 D step per G step; wgan-gp: 5 D steps, gradient penalty")
-    s.add_argument("--steps", type=int, default=None, help="generator steps (default 100000)")
-    s.add_argument("--batch", type=int, default=64, help="minibatch size (paper: 64)")
+    s.add_argument("--steps", type=int, default=None, help="generator steps (default 100000; motion-manifold: 6000 updates)")
+    s.add_argument("--batch", type=int, default=None, help="minibatch size (DCMM default and paper: 64; motion-manifold: 16)")
     s.add_argument("--lr", type=float, default=1e-4, help="Adam learning rate (paper: 1e-4)")
     s.add_argument("--seed", type=int, default=0, help="random seed")
     s.add_argument("--bf16", action="store_true", help="bf16 autocast (fast with AMX or CUDA, slow on AVX2)")
@@ -377,7 +405,16 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", required=True, help="folder for report.md, metrics.json and plots")
     s.add_argument("--n", type=int, default=1000, help="clips per set")
     s.add_argument("--seed", type=int, default=0, help="random seed")
-    s.add_argument("--train-subsample", type=int, default=1, help="use every k-th training window as reference")
+    s.add_argument("--train-subsample", type=int, default=10,
+                   help="every k-th training window is the reference (dense windows overlap; 1 = all)")
+    s.add_argument("--queries", type=int, default=10, help="key-pose queries per number of keys (1 and 3)")
+    s.add_argument("--inbetween-windows", type=int, default=12, help="test windows per in-betweening gap")
+    s.add_argument("--encoder", default=None,
+                   help="motion-encoder model for the Frechet distance (default: the shipped one; trained on the "
+                        "dataset when its layout differs)")
+    s.add_argument("--baseline", default=None, help="Motion Manifold model for the baseline rows (default: shipped)")
+    s.add_argument("--no-baseline", action="store_true", help="leave out the Motion Manifold rows")
+    s.add_argument("--quick", action="store_true", help="small budgets everywhere (smoke test, not for reporting)")
     s.add_argument("--threads", type=int, default=1, help="torch threads")
     s.set_defaults(fn=_cmd_evaluate)
 

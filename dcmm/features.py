@@ -165,6 +165,20 @@ class FeatureSpec:
                 f"the model expects {len(mine)} joints {mine[:4]}...; retarget the motion or use a model "
                 "trained on this skeleton")
 
+    def same_layout(self, other: "FeatureSpec") -> bool:
+        """Same skeleton, channels and scaling: normalised vectors of one mean the same in the other."""
+        return (self.skeleton.layout_signature() == other.skeleton.layout_signature() and self.names == other.names
+                and np.allclose(self.lo, other.lo) and np.allclose(self.hi, other.hi))
+
+    def check_layout(self, other: "FeatureSpec", what: str = "dataset") -> None:
+        """Raise :class:`SkeletonMismatchError` unless ``other`` (e.g. a dataset's spec) has this
+        spec's skeleton, channels and scaling."""
+        self.check_skeleton(other.skeleton, what)
+        if not self.same_layout(other):
+            raise SkeletonMismatchError(
+                f"{what}: same skeleton, but its feature channels or scaling differ from the model's "
+                f"({other.dim} vs {self.dim} channels); prepare the data with the model's settings or use its dataset")
+
 
 # --------------------------------------------------------------------------------------------
 # Fitting the representation on training data

@@ -14,12 +14,14 @@ from safetensors.torch import save_file
 
 from dcmm.features import FeatureSpec
 from dcmm.io.files import atomic_path
-from dcmm.models import (Generator, ManifoldDecoder, GeneratorConfig, MotionManifold, MotionManifoldConfig, config_from_dict,
-                         config_to_dict)
+from dcmm.models import (Generator, ManifoldDecoder, GeneratorConfig, MotionEncoder, MotionEncoderConfig, MotionManifold,
+                         MotionManifoldConfig, config_from_dict, config_to_dict)
 
 FORMAT = "dcmm-model/1"
 PRETRAINED_DIR = Path(__file__).parent / "pretrained"
 DEFAULT_MODEL = PRETRAINED_DIR / "dcmm-bandai-10fps.safetensors"
+DEFAULT_BASELINE = PRETRAINED_DIR / "motion-manifold-bandai-10fps.safetensors"  # Holden et al. 2016, our training
+DEFAULT_ENCODER = PRETRAINED_DIR / "motion-encoder-bandai-10fps.safetensors"  # evaluation features
 
 
 class ModelFileError(ValueError):
@@ -28,7 +30,7 @@ class ModelFileError(ValueError):
 
 @dataclass
 class LoadedModel:
-    kind: str  # "dcmm" (generator) or "motion-manifold"
+    kind: str  # "dcmm" (generator), "motion-manifold" (baseline) or "motion-encoder" (evaluation features)
     net: torch.nn.Module
     spec: FeatureSpec
     info: dict = field(default_factory=dict)  # training facts: steps, data, settings
@@ -36,6 +38,8 @@ class LoadedModel:
     @property
     def generator(self) -> torch.nn.Module:
         """latent (B, N) -> clip (B, T, D): the DCMM generator, or the baseline's decoder."""
+        if self.kind == "motion-encoder":
+            raise ModelFileError("this model file is a motion encoder (evaluation features), not a generator")
         return self.net if self.kind == "dcmm" else ManifoldDecoder(self.net)
 
     @property
@@ -75,6 +79,8 @@ def load_model(path: str | os.PathLike | None = None) -> LoadedModel:
         net = Generator(config_from_dict(GeneratorConfig, meta["config"]))
     elif meta["kind"] == "motion-manifold":
         net = MotionManifold(config_from_dict(MotionManifoldConfig, meta["config"]))
+    elif meta["kind"] == "motion-encoder":
+        net = MotionEncoder(config_from_dict(MotionEncoderConfig, meta["config"]))
     else:
         raise ModelFileError(f"{path}: unknown model kind {meta['kind']!r}")
     try:
@@ -85,3 +91,19 @@ def load_model(path: str | os.PathLike | None = None) -> LoadedModel:
         raise ModelFileError(f"{path}: weights do not match the stored config ({e})") from e
     net.eval()
     return LoadedModel(kind=meta["kind"], net=net, spec=FeatureSpec.from_dict(meta["spec"]), info=meta["info"])
+
+
+def load_companion(path: str | os.PathLike | None, kind: str, spec: FeatureSpec) -> LoadedModel | None:
+    """A model of ``kind`` for data with ``spec``: the given file (which must match: else an error),
+    or the shipped one of that kind when it matches ``spec``'s layout (else None)."""
+    if path is not None:
+        m = load_model(path)
+        if m.kind != kind:
+            raise ModelFileError(f"{path}: a {m.kind} model, not a {kind} model")
+        m.spec.check_layout(spec, f"{path}")
+        return m
+    default = {"motion-manifold": DEFAULT_BASELINE, "motion-encoder": DEFAULT_ENCODER}[kind]
+    if not default.exists():
+        return None
+    m = load_model(default)
+    return m if m.spec.same_layout(spec) else None

@@ -176,6 +176,54 @@ class MotionManifold(nn.Module):
         return self.cfg.l1 * torch.cat([p.abs().flatten() for n, p in self.named_parameters() if "weight" in n]).mean()
 
 
+@dataclass
+class MotionEncoderConfig:
+    """The evaluation suite's feature extractor (never the model being judged)."""
+
+    frames: int = 30
+    pose_dim: int = 62
+    width: int = 128
+    embed: int = 64  # feature size used for the Frechet distance
+    n_content: int = 10  # classes of the two heads (the dataset's content and style labels)
+    n_style: int = 7
+    slope: float = 0.2
+
+
+class MotionEncoder(nn.Module):
+    """A small motion classifier whose penultimate layer is the feature space of the Frechet
+    distance, as FID uses an image classifier's and motion work an action classifier's.
+
+      x            (B, T, D)   -> (B, D, T)
+      conv 1       (B, 128, T)     Conv1d(D, 128, 5), LeakyReLU
+      conv 2       (B, 128, T/2)   Conv1d(128, 128, 4, stride 2), LeakyReLU
+      conv 3       (B, 128, T/4)   Conv1d(128, 128, 4, stride 2), LeakyReLU
+      pool         (B, 128)        mean over time
+      embed        (B, 64)         Linear, the features (``features``)
+      heads        (B, 10), (B, 7) content and style logits after LeakyReLU
+    """
+
+    def __init__(self, cfg: MotionEncoderConfig):
+        super().__init__()
+        self.cfg = cfg
+        w = cfg.width
+        self.convs = nn.ModuleList([nn.Conv1d(cfg.pose_dim, w, 5, padding=2),
+                                    nn.Conv1d(w, w, 4, stride=2, padding=1),
+                                    nn.Conv1d(w, w, 4, stride=2, padding=1)])
+        self.embed = nn.Linear(w, cfg.embed)
+        self.content = nn.Linear(cfg.embed, cfg.n_content)
+        self.style = nn.Linear(cfg.embed, cfg.n_style)
+
+    def features(self, x: torch.Tensor) -> torch.Tensor:  # (B, T, D) -> (B, embed)
+        h = x.transpose(1, 2)
+        for conv in self.convs:
+            h = F.leaky_relu(conv(h), self.cfg.slope)
+        return self.embed(h.mean(dim=-1))
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        h = F.leaky_relu(self.features(x), self.cfg.slope)
+        return self.content(h), self.style(h)
+
+
 class ManifoldDecoder(torch.nn.Module):
     """The autoencoder's decoder seen as a generator: code (B, H * T/2) -> clip (B, T, D)."""
 

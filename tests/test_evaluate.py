@@ -4,6 +4,7 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 import torch
 
 from dcmm.evaluate import coverage, foot_sliding_fraction, nearest_distances
@@ -35,16 +36,87 @@ def test_real_clips_slide_less_than_shuffled(tmp_path):
     assert foot_sliding_fraction(ds.spec, x) <= foot_sliding_fraction(ds.spec, noisy)
 
 
-def test_cli_evaluate(tmp_path):
-    ds = tiny_dataset(tmp_path)
-    ds.save(tmp_path / "ds.safetensors")
+def _tiny_model(tmp_path, ds):
     torch.manual_seed(0)
     G = Generator(GeneratorConfig(latent_dim=8, pose_dim=ds.spec.dim, widths=(16, 16, 8, 8, 8)))
     save_model(tmp_path / "m.safetensors", "dcmm", G, ds.spec, {"steps": 0})
+    return G
+
+
+def test_cli_evaluate(tmp_path):
+    ds = tiny_dataset(tmp_path)
+    ds.save(tmp_path / "ds.safetensors")
+    _tiny_model(tmp_path, ds)
     r = subprocess.run([sys.executable, "-m", "dcmm.cli", "evaluate", "--model", str(tmp_path / "m.safetensors"),
-                        "--data", str(tmp_path / "ds.safetensors"), "--out", str(tmp_path / "ev"), "--n", "20"],
+                        "--data", str(tmp_path / "ds.safetensors"), "--out", str(tmp_path / "ev"), "--n", "20",
+                        "--quick", "--queries", "2", "--inbetween-windows", "2", "--train-subsample", "1"],
                        capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
-    rows = json.loads((tmp_path / "ev" / "metrics.json").read_text())["rows"]
-    assert [row["set"] for row in rows] == ["generated", "real test windows", "gaussian noise"]
-    assert (tmp_path / "ev" / "report.md").read_text().count("|") > 20 and (tmp_path / "ev" / "metrics.png").exists()
+    res = json.loads((tmp_path / "ev" / "metrics.json").read_text())
+    assert [row["set"] for row in res["rows"]] == ["generated", "real test windows", "gaussian noise"]
+    assert all(np.isfinite(row["fd"]) for row in res["rows"])  # an encoder was trained for this layout
+    assert (tmp_path / "ev" / "encoder" / "model.safetensors").exists()
+    real = res["rows"][1]
+    assert real["fd"] < res["rows"][2]["fd"]  # real windows are nearer real windows than noise is
+    methods = {s["method"] for s in res["keypose"]["summary"]}
+    assert methods == {"dcmm", "retrieval"}
+    gaps = res["inbetween"]["gaps"]
+    assert set(gaps) == {"5", "10", "15", "29"} and set(gaps["5"]["scores"]) == {"dcmm", "slerp", "zero-velocity"}
+    assert gaps["29"]["key_frames"] == [0, 29]
+    assert set(res["transition"]["rows"]) == {"dcmm transition", "linear crossfade", "source clips"}
+    report = (tmp_path / "ev" / "report.md").read_text()
+    for title in ("Sample quality", "Support", "Key-pose search", "In-betweening", "Transitions"):
+        assert f"## {title}" in report
+    for png in ("quality.png", "support.png", "inbetween.png"):
+        assert (tmp_path / "ev" / png).stat().st_size > 1000
+    assert "DCMM evaluation" in r.stdout
+
+
+def test_evaluate_refuses_other_layouts_and_encoders(tmp_path):
+    from dcmm.features import SkeletonMismatchError
+    from dcmm.modelfile import ModelFileError, load_companion, load_model
+
+    ds = tiny_dataset(tmp_path)
+    _tiny_model(tmp_path, ds)
+    with pytest.raises(ModelFileError, match="not a motion-encoder"):
+        load_companion(tmp_path / "m.safetensors", "motion-encoder", ds.spec)
+    other = tiny_dataset(tmp_path / "b", n=6)
+    other.spec.hi = other.spec.hi + 1.0  # same skeleton, other scaling
+    with pytest.raises(SkeletonMismatchError, match="scaling"):
+        load_model(tmp_path / "m.safetensors").spec.check_layout(other.spec)
+
+
+def test_slerp_inbetween_reproduces_real_linear_motion(tmp_path):
+    """On a window whose root moves in a straight line at constant speed, SLERP's root is exact."""
+    from dcmm import metrics
+
+    root = np.stack([np.linspace(0, 29, 30), np.full(30, 90.0), np.zeros(30)], axis=1)
+    lrot = np.tile([0.0, 0.0, 0.0, 1.0], (30, 3, 1))
+    _, p = metrics.slerp_inbetween(lrot, root, [0, 10, 29])
+    assert np.allclose(p, root)
+
+
+def test_shift_threshold_and_support_pool(tmp_path):
+    from dcmm.evaluate import birthday_test, real_support_pool, shift_threshold
+
+    ds = tiny_dataset(tmp_path, source_stride=1)  # dense windows: every frame and phase
+    tau = shift_threshold(ds)
+    assert tau > 0
+    pool = real_support_pool(ds)
+    a = ds.arrays
+    assert 0 < len(pool) <= len(ds.window_indices("test")) // 10  # one phase, one window a second
+    # a pool of one clip repeated has duplicates at every size; distinct real windows have few
+    twins = np.repeat(pool[:1], 40, axis=0)
+    res = birthday_test({"twins": twins}, tau, (4, 8), trials=3)
+    assert res["sets"]["twins"]["rates"] == {"4": 1.0, "8": 1.0} and res["sets"]["twins"]["support"] == 16
+    assert a["win_offset"].max() > 0
+
+
+def test_transition_section_ends_match_sources(tmp_path):
+    from dcmm.evaluate import transition_section
+
+    ds = tiny_dataset(tmp_path)
+    G = _tiny_model(tmp_path, ds)
+    tr = transition_section(G, ds.spec, n=4, seed=0, world=4)
+    for row in tr["rows"].values():
+        assert 0.0 <= row["foot_sliding"] <= 1.0 and row["peak_acceleration"] > 0
