@@ -173,11 +173,13 @@ def _parse_position_key(text: str):
 
 
 def _search_config(a):
-    from dcmm.edit import SearchConfig
+    """The chosen method's settings, with every flag the user gave on top."""
+    from dcmm.edit import method_config
 
-    return SearchConfig(popsize=a.popsize, sigma=a.sigma, max_iter=a.max_iter, tol=a.tol, restarts=a.restarts,
-                        refine_steps=a.refine, weighting=a.weighting, prior=a.prior, seed=a.seed,
-                        diagonal=a.diagonal, patience=a.patience)
+    given = dict(popsize=a.popsize, sigma=a.sigma, max_iter=a.max_iter, tol=a.tol, restarts=a.restarts,
+                 refine_steps=a.refine, weighting=a.weighting, prior=a.prior, patience=a.patience,
+                 screen=a.screen, gradient_only=a.grad_steps, diagonal=a.diagonal or None)
+    return method_config(a.method, seed=a.seed, **{k: v for k, v in given.items() if v is not None})
 
 
 def _cmd_keypose(a: argparse.Namespace) -> None:
@@ -190,20 +192,23 @@ def _cmd_keypose(a: argparse.Namespace) -> None:
     if not keys:
         raise ValueError("give at least one --key or --pos")
     G = m.generator
+    cfg = _search_config(a)
     if a.backend == "onnx":
         from dcmm.export import OnnxGenerator
 
-        if a.refine:
-            raise ValueError("--backend onnx has no gradients: drop --refine or use --backend torch")
+        if cfg.refine_steps or cfg.gradient_only:
+            raise ValueError(f"--backend onnx has no gradients and method {a.method!r} uses them: choose "
+                             "--method paper or restarts (without --refine), or use --backend torch")
         G = OnnxGenerator(m)
-    r = search_keys(G, m.spec, keys, _search_config(a))
+    r = search_keys(G, m.spec, keys, cfg)
     write_motion(a.out, m.spec, r.clip, a.fps, a.cleanup)
     latent = Path(a.out).with_suffix(".latent.json")
     save_latent(latent, r.z, error=r.error, keys=[k.label for k in keys])
     if a.json:
-        print(json.dumps(r.to_json() | {"bvh": str(a.out), "latent": str(latent)}))
+        print(json.dumps(r.to_json() | {"method": a.method, "bvh": str(a.out), "latent": str(latent)}))
     else:
-        print(f"error {r.error:.4f} after {r.iterations} iterations ({r.seconds:.2f} s); wrote {a.out} and {latent}")
+        print(f"error {r.error:.4f} after {r.iterations} iterations ({r.seconds:.2f} s, method {a.method}); "
+              f"wrote {a.out} and {latent}")
         for k, f, e, cm in zip(keys, r.key_frames, r.key_errors_deg, r.key_errors_cm):
             err = f"{cm:.1f} cm from the target" if k.pose is None else f"mean joint-angle error {e:.2f} deg"
             print(f"  key {k.label}: landed at frame {f}, {err}")
@@ -296,17 +301,25 @@ def _cmd_serve(a: argparse.Namespace) -> None:
 
 
 def _add_search_flags(s) -> None:
+    from dcmm.edit import DEFAULT_METHOD, METHODS
+
     s.add_argument("--seed", type=int, default=0, help="random seed (same seed, same result)")
-    s.add_argument("--popsize", type=int, default=10, help="CMA-ES population (paper: 10)")
-    s.add_argument("--sigma", type=float, default=1.0, help="CMA-ES initial step size (paper: 1.0)")
-    s.add_argument("--max-iter", type=int, default=1000, help="iteration cap (paper: 1000)")
-    s.add_argument("--tol", type=float, default=0.01, help="stop below this objective (paper: 0.01)")
-    s.add_argument("--restarts", type=int, default=1, help="batched CMA-ES restarts; the best wins")
-    s.add_argument("--refine", type=int, default=0, help="gradient refinement steps after CMA-ES")
-    s.add_argument("--weighting", choices=["normalised", "degrees"], default="normalised",
-                   help="objective in the [-1, 1] feature space (paper) or as RMS degrees")
-    s.add_argument("--prior", type=float, default=1e-3, help="weight of (|z| - sqrt(N))^2")
-    s.add_argument("--patience", type=int, default=0,
+    s.add_argument("--method", choices=sorted(METHODS), default=DEFAULT_METHOD,
+                   help="search method: fast = best of 512 random latents, then Adam from the 4 best (default; "
+                        "measured in benchmarks/keypose.py); paper = one CMA-ES run; restarts, refine, gradient. "
+                        "The flags below override the method's settings")
+    s.add_argument("--popsize", type=int, default=None, help="CMA-ES population (paper: 10)")
+    s.add_argument("--sigma", type=float, default=None, help="CMA-ES initial step size (paper: 1.0)")
+    s.add_argument("--max-iter", type=int, default=None, help="CMA-ES iteration cap (paper: 1000)")
+    s.add_argument("--tol", type=float, default=None, help="stop below this objective (paper: 0.01)")
+    s.add_argument("--restarts", type=int, default=None, help="batched CMA-ES runs or Adam starts; the best wins")
+    s.add_argument("--refine", type=int, default=None, help="gradient refinement steps after CMA-ES")
+    s.add_argument("--screen", type=int, default=None, help="random latents screened for the starts (0 = off)")
+    s.add_argument("--grad-steps", type=int, default=None, help="> 0: Adam steps instead of CMA-ES")
+    s.add_argument("--weighting", choices=["normalised", "degrees"], default=None,
+                   help="objective in the [-1, 1] feature space (paper, default) or as RMS degrees")
+    s.add_argument("--prior", type=float, default=None, help="weight of (|z| - sqrt(N))^2 (default 1e-3)")
+    s.add_argument("--patience", type=int, default=None,
                    help="stop when the error improved < 1%% over this many iterations (0 = paper: tol or max-iter)")
     s.add_argument("--diagonal", action="store_true", help="diagonal-covariance CMA-ES (for the 3840-dim baseline)")
 

@@ -45,14 +45,15 @@ class Key:
 class SearchConfig:
     popsize: int = 10  # CMA-ES population (paper: 10)
     sigma: float = 1.0  # initial step size (paper: 1.0)
-    max_iter: int = 1000  # iteration cap (paper: 1000)
+    max_iter: int = 1000  # iteration cap (paper: 1000): CMA-ES generations, or Adam steps with gradient_only
     patience: int = 0  # > 0: stop when the best error improved < min_improvement over this many iterations
     min_improvement: float = 0.01  # relative improvement that counts as progress (with patience)
     tol: float = 0.01  # stop once the objective falls below this (paper: about 0.01)
     restarts: int = 1  # K independent CMA-ES runs evaluated as one batch; the best wins
     refine_steps: int = 0  # Adam steps of gradient refinement on z after CMA-ES (0 = off)
     refine_lr: float = 0.02
-    gradient_only: int = 0  # > 0: skip CMA-ES, run this many Adam steps from K random starts
+    gradient_only: int = 0  # > 0: skip CMA-ES, run this many Adam steps from K starts
+    screen: int = 0  # > 0: draw this many random latents as one batch; the K best are the starts
     diagonal: bool = False  # CMA-ES with a diagonal covariance (scales to the 3840-dim baseline code)
     weighting: str = "normalised"  # "normalised" (paper) or "degrees"
     prior: float = 1e-3  # weight of (|z| - sqrt(N))^2
@@ -79,6 +80,25 @@ class SearchResult:
                 "key_errors_cm": self.key_errors_cm,
                 "iterations": self.iterations, "evaluations": self.evaluations, "seconds": self.seconds,
                 "latent_norm": float(np.linalg.norm(self.z))}
+
+
+# Named search methods (benchmarks/keypose.py measures each; README has the table). "fast" is the
+# default: it met the keys better than the paper's single CMA-ES run in under half its time.
+METHODS: dict[str, dict] = {
+    "fast": dict(screen=512, gradient_only=100, restarts=4, refine_lr=0.05),  # screened starts + Adam
+    "paper": dict(),  # one CMA-ES run: population 10, sigma 1, up to 1000 iterations
+    "restarts": dict(restarts=4),  # 4 CMA-ES runs, one generator batch per generation
+    "refine": dict(refine_steps=100),  # CMA-ES, then 100 Adam steps
+    "gradient": dict(gradient_only=300, restarts=4),  # Adam alone from 4 random starts
+}
+DEFAULT_METHOD = "fast"
+
+
+def method_config(method: str = DEFAULT_METHOD, **overrides) -> "SearchConfig":
+    """The SearchConfig of a named method, with explicit settings on top."""
+    if method not in METHODS:
+        raise ValueError(f"unknown search method {method!r}; choose from {sorted(METHODS)}")
+    return SearchConfig(**(METHODS[method] | overrides))
 
 
 def channel_weights(spec: FeatureSpec, weighting: str) -> np.ndarray:
@@ -158,14 +178,28 @@ class KeyObjective:
         return err, err + prior, clips, d
 
 
+def _screen(obj: KeyObjective, cfg: SearchConfig, rng: np.random.Generator) -> np.ndarray:
+    """(K, N) starting latents: the K best of ``cfg.screen`` random latents (one batch), or K
+    random latents when screening is off."""
+    z = torch.tensor(rng.standard_normal((max(cfg.screen, cfg.restarts), obj.N)), dtype=torch.float32)
+    if getattr(obj.G, "spherical", True):  # DCMM latents live on the sphere; baseline codes do not
+        z = project_latent(z)
+    if cfg.screen:
+        with torch.no_grad():
+            total = obj(z)[1]
+        z = z[torch.argsort(total)[:cfg.restarts]]
+    return z[:cfg.restarts].numpy().astype(np.float64)
+
+
 def _cma_search(obj: KeyObjective, cfg: SearchConfig, rng: np.random.Generator, callback=None):
     """K CMA-ES runs whose populations go through the generator as one batch."""
-    es = [cma.CMAEvolutionStrategy(rng.standard_normal(obj.N), cfg.sigma,
+    starts = _screen(obj, cfg, rng) if cfg.screen else [rng.standard_normal(obj.N) for _ in range(cfg.restarts)]
+    es = [cma.CMAEvolutionStrategy(x0, cfg.sigma,
                                    {"popsize": cfg.popsize, "maxiter": cfg.max_iter, "seed": int(rng.integers(1, 2**31)),
                                     "verbose": -9, "CMA_diagonal": cfg.diagonal})
-          for _ in range(cfg.restarts)]
+          for x0 in starts]
     best = (math.inf, None)
-    history, it, evals = [], 0, 0
+    history, it, evals = [], 0, cfg.screen
     while it < cfg.max_iter:
         live = [e for e in es if not e.stop()]
         if not live:
@@ -206,17 +240,24 @@ def _refine(obj: KeyObjective, z0: np.ndarray, steps: int, lr: float, tol: float
     opt = torch.optim.Adam([z], lr=lr)
     best_err, best_z = math.inf, None
     taken = 0
-    for taken in range(1, steps + 1):
-        err, total, _, _ = obj(z)
-        e = err.detach()
-        j = int(torch.argmin(e))
-        if float(e[j]) < best_err:
-            best_err, best_z = float(e[j]), z[j].detach().numpy().astype(np.float64)
-        if best_err < tol or (callback is not None and callback(it0 + taken, best_err)):
-            break
-        opt.zero_grad()
-        total.sum().backward()
-        opt.step()
+    params = [p for p in obj.G.parameters() if p.requires_grad] if isinstance(obj.G, torch.nn.Module) else []
+    for p in params:  # gradients w.r.t. z only: skipping weight gradients makes a step ~30 % cheaper
+        p.requires_grad_(False)
+    try:
+        for taken in range(1, steps + 1):
+            err, total, _, _ = obj(z)
+            e = err.detach()
+            j = int(torch.argmin(e))
+            if float(e[j]) < best_err:
+                best_err, best_z = float(e[j]), z[j].detach().numpy().astype(np.float64)
+            if best_err < tol or (callback is not None and callback(it0 + taken, best_err)):
+                break
+            opt.zero_grad()
+            total.sum().backward()
+            opt.step()
+    finally:
+        for p in params:
+            p.requires_grad_(True)
     return best_z, best_err, taken
 
 
@@ -238,9 +279,9 @@ def search_keys(G: torch.nn.Module, spec: FeatureSpec, keys: list[Key], cfg: Sea
         it = evals = 0
         history: list[float] = []
         if cfg.gradient_only:
-            starts = project_latent(torch.tensor(rng.standard_normal((cfg.restarts, obj.N)), dtype=torch.float32))
-            z, _, it = _refine(obj, starts.numpy(), cfg.gradient_only, cfg.refine_lr, cfg.tol, callback)
-            evals = it * cfg.restarts
+            steps = min(cfg.gradient_only, cfg.max_iter)
+            z, _, it = _refine(obj, _screen(obj, cfg, rng), steps, cfg.refine_lr, cfg.tol, callback)
+            evals = it * cfg.restarts + cfg.screen
         else:
             z, it, evals, history = _cma_search(obj, cfg, rng, callback)
             if cfg.refine_steps:

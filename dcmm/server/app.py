@@ -87,12 +87,15 @@ class KeySpec(_Strict):
 class KeyposeRequest(_Strict):
     keys: list[KeySpec] = Field(min_length=1, max_length=MAX_KEYS)
     seed: int = Field(0, ge=0, le=SEED_MAX)
-    max_iter: int = Field(300, ge=1, le=MAX_ITER, description="CMA-ES generations")
-    restarts: int = Field(1, ge=1, le=MAX_RESTARTS, description="batched CMA-ES runs; the best wins")
-    popsize: int = Field(10, ge=4, le=64, description="CMA-ES population")
-    sigma: float = Field(1.0, gt=0.0, le=10.0, allow_inf_nan=False, description="initial step size")
+    method: Literal["fast", "paper", "restarts", "refine", "gradient"] = Field(
+        "fast", description="fast: best of 512 random latents, then Adam from the 4 best; paper: one CMA-ES run; "
+                            "the fields below override the method's settings")
+    max_iter: int = Field(300, ge=1, le=MAX_ITER, description="CMA-ES generations (or Adam steps)")
+    restarts: int | None = Field(None, ge=1, le=MAX_RESTARTS, description="batched CMA-ES runs or Adam starts")
+    popsize: int | None = Field(None, ge=4, le=64, description="CMA-ES population (paper: 10)")
+    sigma: float | None = Field(None, gt=0.0, le=10.0, allow_inf_nan=False, description="initial step size (paper: 1)")
     tol: float = Field(0.01, ge=0.0, le=100.0, allow_inf_nan=False, description="stop below this error")
-    refine_steps: int = Field(0, ge=0, le=500, description="Adam refinement steps after CMA-ES")
+    refine_steps: int | None = Field(None, ge=0, le=500, description="Adam refinement steps after CMA-ES")
     weighting: Literal["normalised", "degrees"] = "normalised"
     prior: float = Field(1e-3, ge=0.0, le=10.0, allow_inf_nan=False)
 
@@ -442,7 +445,8 @@ def create_app(model_path: str | os.PathLike | None = None, data_root: str | os.
     searches run at once, up to ``max_pending_jobs`` wait. ``allowed_hosts``: accepted Host headers
     (``dcmm serve`` passes the loopback names when it listens on loopback, against DNS rebinding).
     """
-    from dcmm.edit import Key, SearchConfig, compose, interpolate, key_from_motion, search_keys, slerp, transition
+    from dcmm.edit import (Key, SearchConfig, compose, interpolate, key_from_motion, method_config, search_keys, slerp,
+                           transition)
     from dcmm.generate import clip_to_motion, generate, sample_latents
     from dcmm.modelfile import DEFAULT_MODEL, load_model
 
@@ -699,9 +703,9 @@ def create_app(model_path: str | os.PathLike | None = None, data_root: str | os.
         if req.max_iter > max_iter_limit:
             raise HTTPException(422, f"max_iter {req.max_iter} is over this server's limit of {max_iter_limit}")
         keys = [make_key(i, k) for i, k in enumerate(req.keys)]
-        cfg = SearchConfig(popsize=req.popsize, sigma=req.sigma, max_iter=req.max_iter, tol=req.tol,
-                           restarts=req.restarts, refine_steps=req.refine_steps, weighting=req.weighting,
-                           prior=req.prior, seed=req.seed, threads=1)
+        given = dict(popsize=req.popsize, sigma=req.sigma, restarts=req.restarts, refine_steps=req.refine_steps)
+        cfg = method_config(req.method, max_iter=req.max_iter, tol=req.tol, weighting=req.weighting, prior=req.prior,
+                            seed=req.seed, threads=1, **{k: v for k, v in given.items() if v is not None})
         job = Job(id=_new_id("j"), max_iter=req.max_iter, time_limit=job_time_limit_s)
         with jobs_lock:
             if sum(j.active for j in jobs.values()) >= max_pending_jobs:

@@ -490,10 +490,11 @@ async function runSearch() {
   const body = {
     keys: ed.keys.map((k) => ({ clip_id: k.clip_id, frame: k.frame,
                                 ...(k.target_frame !== null && k.target_frame !== undefined ? { target_frame: k.target_frame } : {}) })),
+    method: $('method').value || 'fast',
     max_iter: Number($('max-iter').value) || 200,
-    restarts: Number($('restarts').value) || 1,
     seed: Number($('search-seed').value) || 0,
   };
+  if ($('restarts').value) body.restarts = Number($('restarts').value);  // empty: the method's own
   const job = await api('POST', '/api/keypose', body);
   setJob(job);
   pollJob(job.id);
