@@ -49,6 +49,24 @@ def methods(max_iter: int) -> dict[str, dict]:
             for name in ("paper", "restarts", "refine", "gradient", "fast")}
 
 
+def mixed_queries(ds: MotionDataset, n: int, seed: int, start: int = 0) -> list[dict]:
+    """Queries of 3 keys, one random frame from each of 3 test windows of 3 different files, in
+    increasing frame order: a combination that no single recorded window holds."""
+    rng = np.random.default_rng(seed)
+    test = ds.window_indices("test")
+    file_of = ds.arrays["seq_file"][ds.arrays["win_seq"]]
+    out = []
+    for q in range(n):
+        ws: list[int] = []
+        while len(ws) < 3:
+            w = int(rng.choice(test))
+            if all(file_of[w] != file_of[v] for v in ws):
+                ws.append(w)
+        frames = sorted(int(f) for f in rng.choice(ds.config.window, 3, replace=False))
+        out.append({"query": start + q, "window": ws[0], "windows": ws, "frames": frames, "n_keys": "3 mixed"})
+    return out
+
+
 def format_table(summary: dict, real: dict) -> str:
     head = ("| method | keys | n | ok@tol | <=1 deg | <=2 deg | s median | s p90 | iters median | iters p90 "
             "| evals median | error | key err deg | realism (nn train) |")
@@ -73,6 +91,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0, help="seed of the queries and of the searches")
     p.add_argument("--max-iter", type=int, default=1000, help="CMA-ES iteration cap (paper: 1000)")
     p.add_argument("--methods", nargs="+", default=None, help="subset of methods to run (default: all)")
+    p.add_argument("--mixed", type=int, default=0,
+                   help="extra queries whose 3 keys come from 3 different test files (no window holds them all)")
     a = p.parse_args(argv)
 
     m = load_model(a.model)
@@ -90,6 +110,9 @@ def main(argv: list[str] | None = None) -> int:
     reference = ds.windows(train_ids[::10])  # realism reference set (dense windows overlap heavily)
     retrieval = Retrieval(ds, channel_weights(spec, "normalised")) if "retrieval" in names else None
     queries = keypose_queries(ds, a.queries, a.seed)
+    for q in queries:
+        q["windows"] = [q["window"]] * q["n_keys"]
+    queries += mixed_queries(ds, a.mixed, a.seed + 1, start=len(queries))
     real_nn = nearest_distances(ds.windows(np.array([q["window"] for q in queries])), reference)
     print(f"{len(queries)} queries, model {a.model or 'shipped'} ({m.info.get('steps')} steps), "
           f"{len(train_ids)} train windows; methods {names}", file=sys.stderr)
@@ -97,9 +120,8 @@ def main(argv: list[str] | None = None) -> int:
     records = []
     t_start = time.perf_counter()
     for q in queries:
-        window = ds.windows(np.array([q["window"]]))[0].astype(np.float64)
-        poses = window[q["frames"]]
-        keys = [Key(pose=pp, label=f"w{q['window']}:{f}") for pp, f in zip(poses, q["frames"])]
+        poses = np.stack([ds.windows(np.array([w]))[0][f] for w, f in zip(q["windows"], q["frames"])]).astype(np.float64)
+        keys = [Key(pose=pp, label=f"w{w}:{f}") for pp, w, f in zip(poses, q["windows"], q["frames"])]
         for name in names:
             if name == "retrieval":
                 w, err, frames, sec = retrieval.search(poses)
@@ -119,7 +141,7 @@ def main(argv: list[str] | None = None) -> int:
 
     summary = {}
     for name in names:
-        for k in sorted({q["n_keys"] for q in queries}):
+        for k in dict.fromkeys(q["n_keys"] for q in queries):
             rows = [r for r in records if r["method"] == name and r["n_keys"] == k]
             summary[(name, k)] = summarise_search(rows, tol)
     real = {"mean": float(real_nn.mean()), "median": float(np.median(real_nn))}

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dcmm.edit import Key, SearchConfig, Segment, compose_continuous, interpolate, search_keys, transition
+from dcmm.edit import Key, Segment, method_config, compose_continuous, interpolate, search_keys, transition
 from dcmm.generate import generate, sample_latents, save_latent, write_motion
 from dcmm.modelfile import load_model
 
@@ -32,7 +32,7 @@ def run_demo(model: str | None, out: str, seed: int = 0) -> list[Path]:
     # Key poses: three frames of sample 2, searched from scratch (paper 4.2).
     frames = (4, 15, 26)
     keys = [Key(pose=clips[2][f], label=f"sample_2:{f}") for f in frames]
-    r = search_keys(m.net, m.spec, keys, SearchConfig(seed=seed, restarts=2))
+    r = search_keys(m.net, m.spec, keys, method_config(seed=seed))  # the default method
     print(f"keypose: 3 keys from sample_2 frames {frames} -> error {r.error:.3f}, landed at {r.key_frames}, "
           f"mean joint-angle error {np.mean(r.key_errors_deg):.2f} deg, {r.iterations} iterations, {r.seconds:.1f} s")
     results.append(("keypose", r.clip, r.key_frames))
@@ -41,7 +41,7 @@ def run_demo(model: str | None, out: str, seed: int = 0) -> list[Path]:
     results.append(("interpolate_0_1_t0.5", interpolate(m.net, z[0], z[1], 0.5), []))
     results.append(("transition_0_to_1", transition(m.net, z[0], z[1]), []))
     segments = [Segment(z=z[0]), Segment(z=z[1]), Segment(keys=keys), Segment(z=z[2])]
-    long, seams = compose_continuous(m.net, m.spec, segments, cfg=SearchConfig(max_iter=200, restarts=2, seed=seed))
+    long, seams = compose_continuous(m.net, m.spec, segments, cfg=method_config(seed=seed))
     results.append(("compose_4_segments", long, []))
     print(f"interpolation, transition and a {len(long) / m.spec.fps:.1f} s continuous composed motion "
           f"(seam errors {', '.join(f'{e:.2f}' for e in seams)})")

@@ -133,7 +133,10 @@ class KeyObjective:
                 raise ValueError(f"key {k.label!r}: its mask has {np.size(k.mask)} values; the model's poses have {D}")
             if k.frame is not None and not 0 <= k.frame < T:
                 raise ValueError(f"key {k.label!r}: frame {k.frame} is outside the clip (0..{T - 1})")
-        self.G, self.N, self.prior = G, G.cfg.latent_dim, prior
+        # The prior keeps z near DCMM's latent sphere; codes of other decoders (the Motion Manifold
+        # baseline) have no sphere, so it does not apply to them.
+        self.G, self.N = G, G.cfg.latent_dim
+        self.prior = prior if getattr(G, "spherical", True) else 0.0
         self.pose_keys = [i for i, k in enumerate(keys) if k.pose is not None]
         self.pos_keys = [i for i, k in enumerate(keys) if k.pose is None]
         poses = [keys[i].pose for i in self.pose_keys] or [np.zeros(D)]
@@ -453,7 +456,7 @@ def continuity_keys(tail: np.ndarray) -> list[Key]:
 
 
 def compose_continuous(G: torch.nn.Module, spec: FeatureSpec, segments: list[Segment], overlap: int = 4,
-                       cfg: SearchConfig = SearchConfig(max_iter=300, restarts=2)) -> tuple[np.ndarray, list[float]]:
+                       cfg: SearchConfig | None = None) -> tuple[np.ndarray, list[float]]:
     """A long clip whose segments follow each other with no jump back in time.
 
     The first segment plays its whole clip. Each later segment starts with a search for a latent whose
@@ -466,6 +469,7 @@ def compose_continuous(G: torch.nn.Module, spec: FeatureSpec, segments: list[Seg
     """
     if not segments:
         raise ValueError("a timeline needs at least one segment")
+    cfg = cfg or method_config()
     if not 1 <= overlap < G.cfg.frames:
         raise ValueError(f"overlap must be between 1 and {G.cfg.frames - 1} frames, not {overlap}")
     first = segments[0]

@@ -442,3 +442,56 @@ def test_compose_continuous_rejects_bad_overlap(tmp_path):
     for bad in (0, 30):
         with pytest.raises(ValueError, match="overlap"):
             compose_continuous(G, ds.spec, segs, overlap=bad)
+
+
+def test_screening_starts_from_the_best_random_latent(G, spec, clip_true):
+    """With one Adam step the result is the best of the screened latents, computed here by hand."""
+    from dcmm.models import project_latent
+
+    keys = [Key(pose=clip_true[4]), Key(pose=clip_true[21])]
+    cfg = SearchConfig(screen=64, restarts=1, gradient_only=1, seed=5, prior=0.0)
+    r = search_keys(G, spec, keys, cfg)
+    obj = KeyObjective(G, keys, channel_weights(spec, "normalised"), prior=0.0)
+    z = project_latent(torch.tensor(np.random.default_rng(5).standard_normal((64, N)), dtype=torch.float32))
+    with torch.no_grad():
+        err = obj(z)[0].numpy()
+    assert r.error == pytest.approx(float(err.min()), rel=1e-5)
+    assert r.evaluations == 64 + 1
+    unscreened = search_keys(G, spec, keys, SearchConfig(restarts=1, gradient_only=1, seed=5, prior=0.0))
+    assert unscreened.error >= r.error  # its single start is the first of the same 64 draws
+
+
+def test_named_methods_and_the_fast_default(G, spec, clip_true):
+    from dcmm.edit import DEFAULT_METHOD, METHODS, method_config
+
+    assert DEFAULT_METHOD == "fast" and set(METHODS) >= {"fast", "paper", "restarts", "refine", "gradient"}
+    paper = method_config("paper")
+    assert (paper.popsize, paper.sigma, paper.max_iter, paper.tol) == (10, 1.0, 1000, 0.01)  # the paper's settings
+    assert method_config("paper", max_iter=7).max_iter == 7
+    with pytest.raises(ValueError, match="unknown search method"):
+        method_config("nope")
+    keys = [Key(pose=clip_true[3]), Key(pose=clip_true[15]), Key(pose=clip_true[26])]
+    a, b = (search_keys(G, spec, keys, method_config(seed=2)) for _ in range(2))
+    assert np.array_equal(a.z, b.z) and a.error == b.error  # same seed, same result
+    assert a.error < 0.5 * random_error(G, spec, keys)
+    assert a.iterations <= METHODS["fast"]["gradient_only"]
+    capped = search_keys(G, spec, keys, method_config(seed=2, max_iter=5))
+    assert capped.iterations <= 5  # max_iter caps Adam steps too
+    assert all(p.requires_grad for p in G.parameters())  # refinement gives the weights back as they were
+
+
+def test_prior_only_applies_on_the_latent_sphere(G, spec, clip_true):
+    class Codes(torch.nn.Module):  # a decoder whose codes have no sphere (like the Motion Manifold's)
+        spherical = False
+
+        def __init__(self):
+            super().__init__()
+            self.cfg = G.cfg
+
+        def forward(self, z):
+            return G(z)
+
+    keys = [Key(pose=clip_true[3])]
+    w = channel_weights(spec, "normalised")
+    assert KeyObjective(Codes(), keys, w, prior=5.0).prior == 0.0
+    assert KeyObjective(G, keys, w, prior=5.0).prior == 5.0

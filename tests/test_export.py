@@ -57,3 +57,18 @@ def test_onnx_backend_search_matches_torch(model_file):
     assert r_o.iterations == r_t.iterations and abs(r_o.error - r_t.error) < 1e-3
     with pytest.raises(ValueError, match="no gradients"):
         search_keys(OnnxGenerator(m), m.spec, [Key(pose=target)], SearchConfig(gradient_only=2))
+
+
+def test_cli_onnx_backend_needs_a_gradient_free_method(model_file, tmp_path, capsys):
+    from dcmm.cli import main
+    from dcmm.generate import write_motion
+
+    m = load_model(model_file)
+    with torch.no_grad():
+        clip = m.net(torch.randn(1, 12))[0].numpy()
+    write_motion(tmp_path / "k.bvh", m.spec, clip)
+    args = ["keypose", "--model", str(model_file), "--key", f"{tmp_path / 'k.bvh'}:6", "--backend", "onnx"]
+    assert main(args + ["--out", str(tmp_path / "a.bvh")]) == 2  # the default method uses gradients
+    assert "--method paper" in capsys.readouterr().err and not (tmp_path / "a.bvh").exists()
+    assert main(args + ["--method", "paper", "--max-iter", "5", "--out", str(tmp_path / "b.bvh")]) == 0
+    assert "method paper" in capsys.readouterr().out and (tmp_path / "b.bvh").exists()
