@@ -21,7 +21,7 @@ Sample quality (one row per set):
 - ``foot_sliding``: fraction of frames in which a planted foot skates (:func:`foot_sliding_fraction`);
   ``foot_sliding_clean`` after foot-contact clean-up.
 Support (birthday paradox, Arora et al. 2018): duplicate rate against batch size, a near-duplicate
-being a pair nearer than the median distance between a real window and itself one frame later.
+being a pair nearer than the median distance between a real window and the same motion 1/30 s later.
 Key-pose search, in-betweening (LAFAN1 scores) and transition quality: see their functions.
 """
 from __future__ import annotations
@@ -224,18 +224,28 @@ def quality_report(G: torch.nn.Module, ds: MotionDataset, n: int = 1000, seed: i
 
 
 def shift_threshold(ds: MotionDataset, pairs: int = 500, seed: int = 0) -> float:
-    """Median distance between a real test window and the same sequence one frame later: two
-    windows nearer than this are near-duplicates (the same motion, 0.1 s apart at 10 fps)."""
+    """Median distance between a real test window and the same motion one SOURCE frame later (1/30 s
+    for the shared data, whose dense windows hold every 30 fps phase): two windows nearer than this
+    are near-duplicates, visually the same motion. Without such pairs (data that was not prepared
+    densely), one frame later at the model's rate."""
     a = ds.arrays
     test = ds.window_indices("test")
-    idx = ds.frame_index(test)  # (W, T)
-    seq = a["win_seq"][test]
-    ok = idx[:, -1] + 1 < a["seq_start"][seq] + a["seq_len"][seq]  # the shifted window stays in its sequence
-    if not ok.any():
-        raise ValueError("no test window has a frame after it; cannot calibrate the duplicate threshold")
+    file_of = a["seq_file"][a["win_seq"][test]]
+    start = a["win_source_frame"][test]
+    where = {(int(f), int(s)): int(w) for f, s, w in zip(file_of, start, test)}
+    pairs_src = [(w, where[(f, s + 1)]) for (f, s), w in where.items() if (f, s + 1) in where]
     rng = np.random.default_rng(seed)
-    rows = idx[ok][rng.choice(int(ok.sum()), min(pairs, int(ok.sum())), replace=False)]
-    x, y = ds.frames[rows], ds.frames[rows + 1]
+    if pairs_src:
+        pick = [pairs_src[i] for i in rng.choice(len(pairs_src), min(pairs, len(pairs_src)), replace=False)]
+        x, y = ds.windows(np.array([p[0] for p in pick])), ds.windows(np.array([p[1] for p in pick]))
+    else:
+        idx = ds.frame_index(test)  # (W, T)
+        seq = a["win_seq"][test]
+        ok = idx[:, -1] + 1 < a["seq_start"][seq] + a["seq_len"][seq]  # the shifted window stays in its sequence
+        if not ok.any():
+            raise ValueError("no test window has a frame after it; cannot calibrate the duplicate threshold")
+        rows = idx[ok][rng.choice(int(ok.sum()), min(pairs, int(ok.sum())), replace=False)]
+        x, y = ds.frames[rows], ds.frames[rows + 1]
     return float(np.median(np.linalg.norm((x - y).reshape(len(x), -1), axis=1)))
 
 
@@ -311,20 +321,20 @@ def summarise_search(rows: list[dict], tol: float) -> dict:
     }
 
 
-def search_config_for(kind: str, **overrides):
-    """The search settings used for a model kind: DCMM's default method; the Motion Manifold's
-    3840-dim code with the diagonal CMA-ES variant that scales, and no sphere prior."""
-    from dcmm.edit import SearchConfig
+def search_config_for(kind: str, method: str | None = None, **overrides):
+    """The search settings used for a model kind: DCMM's default method (or ``method``); the Motion
+    Manifold's 3840-dim code with the diagonal CMA-ES variant that scales (its prior is off anyway)."""
+    from dcmm.edit import DEFAULT_METHOD, method_config
 
-    base = SearchConfig() if kind == "dcmm" else SearchConfig(diagonal=True, prior=0.0)
-    for k, v in overrides.items():
-        setattr(base, k, v)
-    return base
+    if kind == "dcmm":
+        return method_config(method or DEFAULT_METHOD, **overrides)
+    return method_config("paper", diagonal=True, **overrides)
 
 
 def keypose_section(models: dict[str, tuple], ds: MotionDataset, queries: list[dict], reference: np.ndarray,
                     max_iter: int, seed: int, progress: bool = True, retrieval: bool = True) -> dict:
-    """Search every query with every model (``name -> (generator, kind)``) and with retrieval."""
+    """Search every query with every model (``name -> (generator, kind, method or None)``) and with
+    retrieval. Searches are capped at ``max_iter`` CMA-ES generations or Adam steps."""
     from dcmm.edit import Key, channel_weights, search_keys
     from dcmm.retrieval import Retrieval
 
@@ -335,8 +345,9 @@ def keypose_section(models: dict[str, tuple], ds: MotionDataset, queries: list[d
         window = ds.windows(np.array([q["window"]]))[0].astype(np.float64)
         poses = window[q["frames"]]
         keys = [Key(pose=p, label=f"w{q['window']}:{f}") for p, f in zip(poses, q["frames"])]
-        for name, (G, kind) in models.items():
-            r = search_keys(G, spec, keys, search_config_for(kind, max_iter=max_iter, seed=seed * 100_003 + q["query"]))
+        for name, (G, kind, method) in models.items():
+            r = search_keys(G, spec, keys, search_config_for(kind, method, seed=seed * 100_003 + q["query"],
+                                                             max_iter=max_iter))
             rec = r.to_json()
             rec["realism"] = float(nearest_distances(r.clip[None], reference)[0])
             records.append({"method": name, **q, **rec})
@@ -417,8 +428,8 @@ def inbetween_section(G: torch.nn.Module | None, kind: str, ds: MotionDataset, c
             if G is not None:
                 keys = [Key(pose=x[f], frame=f, label=f"key {f}") for f in keyf]
                 keys += [Key(pose=None, joint=root, position=p[f, spec.root], frame=f, label=f"root {f}") for f in keyf]
-                r = search_keys(G, spec, keys, search_config_for(kind, max_iter=cfg.keypose_max_iter,
-                                                                 seed=cfg.seed * 1000 + gap * 100 + i))
+                r = search_keys(G, spec, keys, search_config_for(kind, seed=cfg.seed * 1000 + gap * 100 + i,
+                                                                 max_iter=cfg.keypose_max_iter))
                 seconds.append(r.seconds)
                 dq, dp = clip_globals(spec, r.clip)
                 res[own][0].append(dq[fill])
@@ -505,9 +516,12 @@ def run_evaluation(m, ds: MotionDataset, cfg: EvalConfig = EvalConfig(), encoder
     log(f"birthday test: {timings['birthday']:.0f} s")
 
     t = time.perf_counter()
-    models = {"dcmm" if m.kind == "dcmm" else m.kind: (m.generator, m.kind)}
+    if m.kind == "dcmm":
+        models = {"dcmm (fast, default)": (m.generator, "dcmm", "fast"), "dcmm (paper CMA-ES)": (m.generator, "dcmm", "paper")}
+    else:
+        models = {m.kind: (m.generator, m.kind, None)}
     if baseline is not None and m.kind != "motion-manifold":
-        models["motion manifold"] = (baseline.generator, "motion-manifold")
+        models["motion manifold (diagonal CMA-ES)"] = (baseline.generator, "motion-manifold", None)
     queries = keypose_queries(ds, cfg.keypose_queries, cfg.seed)
     keypose = keypose_section(models, ds, queries, train, cfg.keypose_max_iter, cfg.seed, progress)
     timings["keypose"] = time.perf_counter() - t
@@ -549,8 +563,8 @@ def format_rows(rows: list[dict]) -> str:
 
 def format_birthday(b: dict) -> str:
     sizes = b["sizes"]
-    lines = [f"Near-duplicate threshold {b['threshold']:.3f} (median distance of a real window to itself one "
-             "frame later).\n", "| set | " + " | ".join(f"s={s}" for s in sizes) + " | support estimate |",
+    lines = [f"Near-duplicate threshold {b['threshold']:.3f} (median distance of a real window to the same "
+             "motion one source frame later).\n", "| set | " + " | ".join(f"s={s}" for s in sizes) + " | support estimate |",
              "|---|" + "---|" * (len(sizes) + 1)]
     for name, r in b["sets"].items():
         rates = [_fmt(r["rates"].get(str(s)), ".2f") for s in sizes]
@@ -631,7 +645,9 @@ def _plots(res: dict, out: Path) -> None:
     fig, axes = plt.subplots(1, len(keys), figsize=(3 * len(keys), 3.4))
     for ax, k in zip(np.atleast_1d(axes), keys):
         ax.bar(range(len(rows)), [np.nan_to_num(r[k]) for r in rows], color=[f"C{i}" for i in range(len(rows))])
-        ax.set_title(k)
+        ax.set_title(k + (" (log scale)" if k == "fd" else ""))
+        if k == "fd":
+            ax.set_yscale("log")
         ax.set_xticks(range(len(rows)), [r["set"][:14] for r in rows], rotation=45, ha="right", fontsize=7)
     save(fig, "quality.png")
 
@@ -642,6 +658,8 @@ def _plots(res: dict, out: Path) -> None:
         ax.plot(s, list(r["rates"].values()), marker="o", label=name)
     ax.axhline(0.5, color="grey", lw=0.8, ls="--")
     ax.set_xscale("log")
+    ax.set_xticks(b["sizes"], [str(s) for s in b["sizes"]])
+    ax.minorticks_off()
     ax.set_xlabel("batch size s")
     ax.set_ylabel("P(near-duplicate in batch)")
     ax.legend(fontsize=7)

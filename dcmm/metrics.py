@@ -110,8 +110,12 @@ def npss(gt: np.ndarray, pred: np.ndarray) -> float:
     pred_power = np.real(np.fft.fft(pred, axis=1)) ** 2
     gt_total = gt_power.sum(axis=1)  # (B, F)
     pred_total = pred_power.sum(axis=1)
-    gt_cdf = np.cumsum(gt_power / gt_total[:, None, :], axis=1)
-    pred_cdf = np.cumsum(pred_power / pred_total[:, None, :], axis=1)
+    # A feature that is 0 throughout (e.g. a quaternion component of a joint that never turns) has no
+    # spectrum; it carries zero weight in the average, so it is left out instead of giving 0/0.
+    gt_cdf = np.cumsum(np.divide(gt_power, gt_total[:, None, :], out=np.zeros_like(gt_power),
+                                 where=gt_total[:, None, :] > 0), axis=1)
+    pred_cdf = np.cumsum(np.divide(pred_power, pred_total[:, None, :], out=np.zeros_like(pred_power),
+                                   where=pred_total[:, None, :] > 0), axis=1)
     emd = np.abs(pred_cdf - gt_cdf).sum(axis=1)  # (B, F): L1 between cumulative spectra
     return float(np.average(emd, weights=gt_total))
 

@@ -120,3 +120,12 @@ def test_remove_quat_discontinuities():
     q[0, 2] *= -1
     out = metrics.remove_quat_discontinuities(q)
     assert np.allclose(out, np.tile(_q([1, 0, 0], 10), (1, 4, 1, 1)))
+
+
+def test_npss_ignores_features_without_power():
+    t = np.arange(16)
+    x = np.stack([np.cos(2 * np.pi * t / 16) + 2.0, np.zeros(16)], axis=-1)[None]  # 2nd feature: always 0
+    assert metrics.npss(x, x) == 0.0
+    y = x.copy()
+    y[0, :, 0] = np.cos(2 * np.pi * 3 * t / 16) + 2.0
+    assert np.isfinite(metrics.npss(x, y)) and metrics.npss(x, y) > 0
