@@ -209,15 +209,18 @@ def _real_sets(ds: MotionDataset, n: int, seed: int, train_subsample: int):
 
 
 def quality_report(G: torch.nn.Module, ds: MotionDataset, n: int = 1000, seed: int = 0, train_subsample: int = 10,
-                   extra: dict[str, np.ndarray] | None = None, world_clips: int = 200) -> list[dict]:
-    """Rows of quality figures (no Frechet distance) for generated clips, real test windows and
-    Gaussian noise (and ``extra`` sets), as in the model card."""
+                   extra: dict[str, np.ndarray] | None = None, world_clips: int = 200, encoder=None) -> list[dict]:
+    """Rows of quality figures for generated clips, real test windows and Gaussian noise (and
+    ``extra`` sets), as in the model card; the Frechet distance only with a loaded ``encoder``."""
+    from dcmm.encoder import embed
     from dcmm.generate import generate, sample_latents
 
     train, test, ref, noise = _real_sets(ds, n, seed, train_subsample)
     sets = {"generated": generate(G, sample_latents(n, G.cfg.latent_dim, seed)), "real test windows": test,
             "gaussian noise": noise} | (extra or {})
-    return [_set_stats(k, v, train, ref, ds.spec, world_clips) for k, v in sets.items()]
+    features = (lambda x: embed(encoder.net, x)) if encoder is not None else None  # noqa: E731
+    real_features = features(ref) if features else None
+    return [_set_stats(k, v, train, ref, ds.spec, world_clips, features, real_features) for k, v in sets.items()]
 
 
 # ---- support: the birthday paradox test --------------------------------------------------------

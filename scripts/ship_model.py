@@ -21,7 +21,7 @@ from dcmm.data import MotionDataset
 from dcmm.evaluate import format_rows, quality_report
 from dcmm.generate import generate, sample_latents
 from dcmm.io.files import atomic_path, atomic_write_text
-from dcmm.modelfile import DEFAULT_MODEL, load_model, save_model
+from dcmm.modelfile import DEFAULT_MODEL, load_companion, load_model, save_model
 from dcmm.train import build_state, checkpoint_config, load_checkpoint
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -49,7 +49,8 @@ def main() -> None:
     st.G.eval()
     t = time.time()
     raw = generate(st.G, sample_latents(a.n, st.G.cfg.latent_dim, 0))
-    rows = quality_report(m.net, ds, n=a.n, train_subsample=1, extra={"generated (raw, no EMA)": raw})
+    encoder = load_companion(None, "motion-encoder", ds.spec)  # the shipped evaluation encoder, if it fits
+    rows = quality_report(m.net, ds, n=a.n, train_subsample=1, extra={"generated (raw, no EMA)": raw}, encoder=encoder)
     print(format_rows(rows), f"\n({time.time() - t:.0f} s)")
 
     info = dict(m.info)
@@ -106,11 +107,16 @@ after the clean-up.
 
 {format_rows(rows)}
 
-Reading: `nn_train` of generated clips near the test windows' figure means realistic but not copied;
-`nn_other` next to real data's shows diversity (lower = partial mode collapse); `std_ratio` = 1
-means the per-channel spread matches real data; `coverage` is the fraction of real windows that have a
-generated clip nearer than real windows' own median nearest-neighbour distance (real: about 0.5);
-`velocity`/`accel` are mean absolute first and second frame differences (jitter shows in accel).
+Reading: `FD` is the Frechet distance to real test windows in the features of the independent motion
+classifier ([its card](MOTION_ENCODER_CARD.md); the real row compares two disjoint real samples);
+`nn_train` of generated clips near the test windows' figure means realistic but not copied;
+`nn_other` and `diversity` (mean pairwise distance) next to real data's show diversity (lower =
+partial mode collapse); `std_ratio` = 1 means the per-channel spread matches real data; `coverage` is
+the fraction of real windows that have a generated clip nearer than real windows' own median
+nearest-neighbour distance (real: about 0.5); `accel` is the mean absolute second frame difference
+(jitter), joint speed and jerk are world-space means over joints. The full suite (support test,
+key-pose search, in-betweening, transitions) is `dcmm evaluate`; which training setting bought what
+is measured by `benchmarks/ablation.py` (README).
 
 Same figures for a throwaway prototype (0.7M-parameter G, 31,600 steps, EMA): nn_train 6.0 vs 2.4 for
 test windows, nn_other 1.1 vs 3.7, std ratio 0.46 (raw G 0.72).
