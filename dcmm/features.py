@@ -404,10 +404,3 @@ def decode(spec: FeatureSpec, x: np.ndarray, start=(0.0, 0.0, 0.0)) -> tuple[np.
     raw = np.broadcast_to(spec.fill, (x.shape[0], spec.fill.shape[0])).copy()
     raw[:, spec.keep] = spec.denormalise(x)
     return decode_raw(spec, raw, start)
-
-
-def decode_motion(spec: FeatureSpec, x: np.ndarray, start=(0.0, 0.0, 0.0), source: str = "<generated>") -> Motion:
-    """A BVH motion with the reference hierarchy from normalised pose vectors ``(T, D)``."""
-    lrot, lpos = decode(spec, x, start)
-    values = local_to_values(spec.skeleton, lrot, lpos)
-    return Motion(skeleton=spec.skeleton, frame_time=1.0 / spec.fps, values=values, source=source)

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from dcmm.features import (DROP_RANGE, EULER_ORDERS, ORDER_TIE_DEG, FeatureSpec, SkeletonMismatchError, decode, decode_motion, decode_raw,
+from dcmm.features import (DROP_RANGE, EULER_ORDERS, ORDER_TIE_DEG, FeatureSpec, SkeletonMismatchError, decode, decode_raw,
                            encode, encode_motion, encode_raw, fit_spec)
 from dcmm.io.bvh import Motion, parse_bvh
 from dcmm.kinematics import forward_kinematics, motion_to_local, quat_apply, quat_mul, resample_local, \
@@ -364,13 +364,15 @@ def test_skeleton_mismatch(syn):
             encode_motion(spec, m)
 
 
-def test_encode_motion_and_decode_motion(syn):
+def test_encode_motion_and_clip_to_motion(syn):
     motions, clips, spec = syn
     m = motions[2]
     x, start = encode_motion(spec, m)  # 30 fps file, features at 10 fps
     x2, start2 = encode(spec, *clips[2])
     np.testing.assert_array_equal(x, x2)
-    out = decode_motion(spec, x, start, source="gen.bvh")
+    from dcmm.generate import clip_to_motion
+
+    out = clip_to_motion(spec, x, start=start, source="gen.bvh")
     assert out.fps == pytest.approx(FPS) and out.source == "gen.bvh"
     assert out.values.shape == (len(x), m.skeleton.num_channels)
     lr, lp = motion_to_local(out)

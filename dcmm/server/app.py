@@ -793,21 +793,19 @@ def create_app(model_path: str | os.PathLike | None = None, data_root: str | os.
         @app.post("/api/results/{item_id}/cleanup", response_model=ItemSummary, tags=["edit"])
         def cleanup(item_id: str):
             """A copy with planted feet pinned (foot-contact clean-up with two-bone IK); it has no latent."""
-            from dcmm.features import decode
+            from dcmm.generate import clip_to_motion
             from dcmm.kinematics import local_to_values, motion_to_local
 
             item = store.get(item_id)
-            if item.x is not None:
-                lrot, lpos = decode(spec, item.x)
-                fps, sk = spec.fps, spec.skeleton
-            else:
-                lrot, lpos = motion_to_local(item.motion)
-                fps, sk = item.motion.fps, item.motion.skeleton
             with warnings.catch_warnings(record=True) as caught:
                 warnings.simplefilter("always")
-                lrot2, lpos2 = clean_foot_contacts(sk, lrot, lpos, fps)
-            motion = Motion(skeleton=sk, frame_time=1.0 / fps, values=local_to_values(sk, lrot2, lpos2),
-                            source=f"{item.label} (clean)")
+                if item.x is not None:  # a generated clip: the same decoding + clean-up as the CLI's --cleanup
+                    motion = clip_to_motion(spec, item.x, source=f"{item.label} (clean)", cleanup=True)
+                else:  # an uploaded motion, at its own frame rate
+                    sk, fps = item.motion.skeleton, item.motion.fps
+                    lrot, lpos = clean_foot_contacts(sk, *motion_to_local(item.motion), fps)
+                    motion = Motion(skeleton=sk, frame_time=1.0 / fps, values=local_to_values(sk, lrot, lpos),
+                                    source=f"{item.label} (clean)")
             new = store.add(Item(id=_new_id("r"), kind="cleanup", label=f"{item.label} (clean)", motion=motion,
                                  key_frames=list(item.key_frames), parents=[item.id],
                                  meta={"warnings": [str(w.message) for w in caught]}))
