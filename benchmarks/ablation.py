@@ -6,6 +6,7 @@ and measures the quality figures of dcmm.evaluate on each run's EMA and raw gene
   shipped        the default TrainConfig (SN discriminator with minibatch std, EMA 0.999)
   no-mbstd       the discriminator without the minibatch standard-deviation feature
   r1             plus an R1 penalty (weight 1) on real data
+Steps/s are as measured in each run: compare them only between runs that shared the CPU alike.
   wide           the prototype's wider generator: widths 256/256/128/128/64, kernel 5
 
     python benchmarks/ablation.py --data dataset.safetensors --steps 6000 [--variants shipped no-mbstd]
@@ -63,7 +64,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--merge", nargs="+", default=None, help="merge result files of earlier runs instead")
     a = p.parse_args(argv)
     if a.merge:
-        rows = [r for f in a.merge for r in json.loads(Path(f).read_text())["rows"]]
+        rows, seen = [], set()
+        for f in a.merge:  # every run ends with the same real-data row: keep one
+            for r in json.loads(Path(f).read_text())["rows"]:
+                if (r["variant"], r["set"]) not in seen:
+                    seen.add((r["variant"], r["set"]))
+                    rows.append(r)
+        rows.sort(key=lambda r: r["variant"] == "real test windows")
         print(table(rows))
         atomic_write_text(a.out, json.dumps({"rows": rows, "merged": a.merge, "table": table(rows)}, indent=1))
         return 0
