@@ -89,15 +89,13 @@ def _cmd_evaluate(a: argparse.Namespace) -> None:
     encoder = load_companion(a.encoder, "motion-encoder", ds.spec)
     if encoder is None:
         from dcmm.encoder import EncoderTrainConfig, train_motion_encoder
-        from dcmm.modelfile import load_model as _load
 
         print("no motion encoder for this dataset's layout: training one on its train split")
         steps = 20 if a.quick else EncoderTrainConfig.steps
         train_motion_encoder(ds, Path(a.out) / "encoder", EncoderTrainConfig(steps=steps))
-        encoder = _load(Path(a.out) / "encoder" / "model.safetensors")
+        encoder = load_model(Path(a.out) / "encoder" / "model.safetensors")
     baseline = None if a.no_baseline else load_companion(a.baseline, "motion-manifold", ds.spec)
     res = run_evaluation(m, ds, cfg, encoder=encoder, baseline=baseline)
-    res["command"] = "dcmm " + " ".join(sys.argv[1:]) if sys.argv and sys.argv[0].endswith("dcmm") else None
     write_report(res, a.out)
     print(format_report(res).split("## What the figures mean")[0])
     print(f"wrote {a.out}/report.md, metrics.json, quality.png, support.png, inbetween.png")

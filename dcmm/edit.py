@@ -300,22 +300,27 @@ def search_keys(G: torch.nn.Module, spec: FeatureSpec, keys: list[Key], cfg: Sea
         torch.set_num_threads(threads)
 
 
+def pose_error_deg(spec: FeatureSpec, pose: np.ndarray, target: np.ndarray, mask: np.ndarray | None = None) -> float:
+    """Mean absolute joint-angle difference in degrees between two normalised poses (D,), over the
+    angle channels that ``mask`` counts (all when None); 0 when it counts none."""
+    m = np.ones(spec.dim, bool) if mask is None else np.asarray(mask) > 0
+    m &= np.array([spec.is_angle(n) for n in spec.names])
+    return float(np.mean(np.abs(pose - target)[m] * spec.channel_scale()[m])) if m.any() else 0.0
+
+
 def _result(obj, spec, keys, z, it, evals, seconds, history) -> SearchResult:
     zt = torch.tensor(z[None], dtype=torch.float32)
     with torch.no_grad():
         err, _, clips, d = obj(zt)
     frames = d[0].argmin(-1).tolist()
     clip = clips[0].numpy()
-    deg = spec.channel_scale()
     key_deg, key_cm = [], []
     for i, (k, f) in enumerate(zip(keys, frames)):
         if k.pose is None:  # joint-position key: d holds position_weight * cm
             key_deg.append(float("nan"))
             key_cm.append(float(d[0, i, f]) / obj.position_weight)
             continue
-        m = np.ones(spec.dim, bool) if k.mask is None else k.mask > 0
-        m &= np.array([spec.is_angle(n) for n in spec.names])
-        key_deg.append(float(np.mean(np.abs(clip[f] - k.pose)[m] * deg[m])) if m.any() else 0.0)
+        key_deg.append(pose_error_deg(spec, clip[f], k.pose, k.mask))
         key_cm.append(float("nan"))
     # DCMM latents live on the sphere |z| = sqrt(N); other decoders (Motion Manifold codes) do not.
     zp = (project_latent(zt) if getattr(obj.G, "spherical", True) else zt)[0].numpy().astype(np.float64)

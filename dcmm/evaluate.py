@@ -82,8 +82,7 @@ def nearest_distances(a: np.ndarray, b: np.ndarray, exclude_self: bool = False, 
 
 def clip_positions(spec: FeatureSpec, x: np.ndarray) -> np.ndarray:
     """(T, J, 3) world joint positions of a normalised clip."""
-    lrot, lpos = decode(spec, x)
-    return forward_kinematics(spec.skeleton.parents, lrot, lpos)[1]
+    return clip_globals(spec, x)[1]
 
 
 def clip_globals(spec: FeatureSpec, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -296,10 +295,10 @@ def keypose_queries(ds: MotionDataset, n: int, seed: int, keys: tuple[int, ...] 
 
 
 def key_errors_deg(spec: FeatureSpec, clip: np.ndarray, poses: np.ndarray, frames: list[int]) -> list[float]:
-    """Per key: mean over angle channels of |difference| in degrees (as dcmm.edit does)."""
-    scale = spec.channel_scale()
-    angle = np.array([spec.is_angle(n) for n in spec.names])
-    return [float(np.mean(np.abs(clip[f] - p)[angle] * scale[angle])) for p, f in zip(poses, frames)]
+    """Per key: mean over angle channels of |difference| in degrees (as search results report it)."""
+    from dcmm.edit import pose_error_deg
+
+    return [pose_error_deg(spec, clip[f], p) for p, f in zip(poses, frames)]
 
 
 def summarise_search(rows: list[dict], tol: float) -> dict:
