@@ -6,12 +6,14 @@ land at any frame of the generated clip. Methods (dcmm.edit.search_keys):
   restarts   4 CMA-ES runs evaluated as one generator batch, the best wins
   refine     CMA-ES, then 100 Adam steps of gradient refinement on z
   gradient   Adam alone from 4 random latents, 300 steps
-  fast       512 random latents screened in one batch, then 100 Adam steps from the 4 best (default)
+  fast       512 random latents screened in one batch, then 100 Adam steps from the 4 best
+  precise    fast with 60 Adam steps on z, then 60 Adam steps on a stage-4 detail code (dcmm.edit)
   retrieval  no generator: the TRAIN window minimising the same objective (exhaustive)
 Per method and number of keys: success rate at the objective tolerance, success at a mean joint-angle
 error of at most 1 and 2 degrees, time and iterations (median, 90th percentile), mean objective, mean
 key error in degrees, and realism: the distance (whole window, normalised features) of the result to
-its nearest training window (every 10th), next to the same figure for the query windows themselves.
+its nearest training window (every 10th), and smoothness: the clip's peak joint acceleration (cm/s^2,
+world space) and mean jerk (cm/s^3), each next to the same figure for the query windows themselves.
 
     python benchmarks/keypose.py --data dataset.safetensors [--model model.safetensors] [--queries 100]
 """
@@ -35,7 +37,8 @@ torch.set_num_threads(1)
 
 from dcmm.data import MotionDataset  # noqa: E402
 from dcmm.edit import METHODS, Key, SearchConfig, channel_weights, search_keys  # noqa: E402
-from dcmm.evaluate import key_errors_deg, keypose_queries, nearest_distances, summarise_search  # noqa: E402
+from dcmm.evaluate import (joint_motion_stats, key_errors_deg, keypose_queries, nearest_distances,  # noqa: E402
+                           summarise_search)
 from dcmm.io.files import atomic_write_text  # noqa: E402
 from dcmm.modelfile import load_model  # noqa: E402
 from dcmm.retrieval import Retrieval  # noqa: E402
@@ -46,7 +49,7 @@ DEFAULT_OUT = Path(__file__).parent / "results" / "keypose.json"
 def methods(max_iter: int) -> dict[str, dict]:
     """SearchConfig settings per method (dcmm.edit.METHODS, CMA-ES capped at ``max_iter``; seed added per query)."""
     return {name: METHODS[name] | ({"max_iter": max_iter} if not METHODS[name].get("gradient_only") else {})
-            for name in ("paper", "restarts", "refine", "gradient", "fast")}
+            for name in ("paper", "restarts", "refine", "gradient", "fast", "precise")}
 
 
 def mixed_queries(ds: MotionDataset, n: int, seed: int, start: int = 0) -> list[dict]:
@@ -69,16 +72,17 @@ def mixed_queries(ds: MotionDataset, n: int, seed: int, start: int = 0) -> list[
 
 def format_table(summary: dict, real: dict) -> str:
     head = ("| method | keys | n | ok@tol | <=1 deg | <=2 deg | s median | s p90 | iters median | iters p90 "
-            "| evals median | error | key err deg | realism (nn train) |")
-    lines = [head, "|" + "---|" * 14]
+            "| evals median | error | key err deg | realism (nn train) | peak accel cm/s^2 | jerk cm/s^3 |")
+    lines = [head, "|" + "---|" * 16]
     for (name, k), s in summary.items():
         lines.append(f"| {name} | {k} | {s['n']} | {s['success_tol']:.0%} | {s['success_1deg']:.0%} | "
                      f"{s['success_2deg']:.0%} | {s['seconds_median']:.2f} | {s['seconds_p90']:.2f} | "
                      f"{s['iterations_median']:.0f} | {s['iterations_p90']:.0f} | {s['evaluations_median']:.0f} | "
                      f"{s['error_mean']:.3f} | "
-                     f"{s['key_error_deg_mean']:.2f} | {s['realism_mean']:.2f} |")
-    lines.append(f"\nrealism of the query windows themselves (real test motion): {real['mean']:.2f} "
-                 f"(median {real['median']:.2f})")
+                     f"{s['key_error_deg_mean']:.2f} | {s['realism_mean']:.2f} | {s['peak_accel_mean']:.0f} | "
+                     f"{s['jerk_mean']:.0f} |")
+    lines.append(f"\nthe query windows themselves (real test motion): realism {real['mean']:.2f} "
+                 f"(median {real['median']:.2f}), peak accel {real['peak_accel']:.0f}, jerk {real['jerk']:.0f}")
     return "\n".join(lines)
 
 
@@ -113,7 +117,9 @@ def main(argv: list[str] | None = None) -> int:
     for q in queries:
         q["windows"] = [q["window"]] * q["n_keys"]
     queries += mixed_queries(ds, a.mixed, a.seed + 1, start=len(queries))
-    real_nn = nearest_distances(ds.windows(np.array([q["window"] for q in queries])), reference)
+    query_windows = ds.windows(np.array([q["window"] for q in queries]))
+    real_nn = nearest_distances(query_windows, reference)
+    _, real_jerk, real_peak = joint_motion_stats(spec, query_windows)
     print(f"{len(queries)} queries, model {a.model or 'shipped'} ({m.info.get('steps')} steps), "
           f"{len(train_ids)} train windows; methods {names}", file=sys.stderr)
 
@@ -133,6 +139,7 @@ def main(argv: list[str] | None = None) -> int:
                 clip = r.clip
                 rec = r.to_json()
             rec["realism"] = float(nearest_distances(clip[None], reference)[0])
+            _, rec["jerk"], rec["peak_accel"] = joint_motion_stats(spec, clip[None])
             records.append({"method": name, **q, **rec})
         done = [r for r in records if r["query"] == q["query"]]
         print(f"query {q['query'] + 1}/{len(queries)} ({q['n_keys']} keys, {time.perf_counter() - t_start:.0f} s): "
@@ -144,7 +151,8 @@ def main(argv: list[str] | None = None) -> int:
         for k in dict.fromkeys(q["n_keys"] for q in queries):
             rows = [r for r in records if r["method"] == name and r["n_keys"] == k]
             summary[(name, k)] = summarise_search(rows, tol)
-    real = {"mean": float(real_nn.mean()), "median": float(np.median(real_nn))}
+    real = {"mean": float(real_nn.mean()), "median": float(np.median(real_nn)), "jerk": real_jerk,
+            "peak_accel": real_peak}
     print(format_table(summary, real))
     result = {
         "command": " ".join(sys.argv),

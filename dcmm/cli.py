@@ -176,7 +176,8 @@ def _search_config(a):
 
     given = dict(popsize=a.popsize, sigma=a.sigma, max_iter=a.max_iter, tol=a.tol, restarts=a.restarts,
                  refine_steps=a.refine, weighting=a.weighting, prior=a.prior, patience=a.patience,
-                 screen=a.screen, gradient_only=a.grad_steps, diagonal=a.diagonal or None)
+                 screen=a.screen, gradient_only=a.grad_steps, diagonal=a.diagonal or None,
+                 detail_steps=a.detail_steps, detail_weight=a.detail_weight)
     return method_config(a.method, seed=a.seed, **{k: v for k, v in given.items() if v is not None})
 
 
@@ -194,14 +195,14 @@ def _cmd_keypose(a: argparse.Namespace) -> None:
     if a.backend == "onnx":
         from dcmm.export import OnnxGenerator
 
-        if cfg.refine_steps or cfg.gradient_only:
+        if cfg.refine_steps or cfg.gradient_only or cfg.detail_steps:
             raise ValueError(f"--backend onnx has no gradients and method {a.method!r} uses them: choose "
                              "--method paper or restarts (without --refine), or use --backend torch")
         G = OnnxGenerator(m)
     r = search_keys(G, m.spec, keys, cfg)
     write_motion(a.out, m.spec, r.clip, a.fps, a.cleanup)
     latent = Path(a.out).with_suffix(".latent.json")
-    save_latent(latent, r.z, error=r.error, keys=[k.label for k in keys])
+    save_latent(latent, r.z, r.detail, error=r.error, keys=[k.label for k in keys])
     if a.json:
         print(json.dumps(r.to_json() | {"method": a.method, "bvh": str(a.out), "latent": str(latent)}))
     else:
@@ -212,23 +213,29 @@ def _cmd_keypose(a: argparse.Namespace) -> None:
             print(f"  key {k.label}: landed at frame {f}, {err}")
 
 
+def _load_code(m, path):
+    """(z, detail code or None) of a latent file, checked against the model."""
+    from dcmm.generate import load_code
+
+    return load_code(path, m.latent_dim, getattr(m.generator, "detail_shape", None))
+
+
 def _load_pair(a):
-    from dcmm.generate import load_latent
     from dcmm.modelfile import load_model
 
     m = load_model(a.model)
-    return m, load_latent(a.a, m.latent_dim), load_latent(a.b, m.latent_dim)
+    return m, _load_code(m, a.a), _load_code(m, a.b)
 
 
 def _cmd_interpolate(a: argparse.Namespace) -> None:
-    from dcmm.edit import interpolate, slerp
+    from dcmm.edit import interpolate, lerp_details, slerp
     from dcmm.generate import save_latent, write_motion
 
     if not 0.0 <= a.t <= 1.0:
         raise ValueError(f"--t must be in [0, 1], not {a.t}")
-    m, z0, z1 = _load_pair(a)
-    write_motion(a.out, m.spec, interpolate(m.generator, z0, z1, a.t), a.fps, a.cleanup)
-    save_latent(Path(a.out).with_suffix(".latent.json"), slerp(z0, z1, a.t))
+    m, (z0, d0), (z1, d1) = _load_pair(a)
+    write_motion(a.out, m.spec, interpolate(m.generator, z0, z1, a.t, d0, d1), a.fps, a.cleanup)
+    save_latent(Path(a.out).with_suffix(".latent.json"), slerp(z0, z1, a.t), lerp_details(m.generator, d0, d1, a.t))
     print(f"wrote {a.out}")
 
 
@@ -236,14 +243,14 @@ def _cmd_transition(a: argparse.Namespace) -> None:
     from dcmm.edit import transition
     from dcmm.generate import write_motion
 
-    m, z0, z1 = _load_pair(a)
-    write_motion(a.out, m.spec, transition(m.generator, z0, z1), a.fps, a.cleanup)
+    m, (z0, d0), (z1, d1) = _load_pair(a)
+    write_motion(a.out, m.spec, transition(m.generator, z0, z1, d0, d1), a.fps, a.cleanup)
     print(f"wrote {a.out}")
 
 
 def _cmd_compose(a: argparse.Namespace) -> None:
     from dcmm.edit import Segment, compose, compose_continuous, search_keys
-    from dcmm.generate import load_latent, write_motion
+    from dcmm.generate import write_motion
     from dcmm.modelfile import load_model
 
     m = load_model(a.model)
@@ -255,7 +262,8 @@ def _cmd_compose(a: argparse.Namespace) -> None:
     segments, hold = [], []
     for i, seg in enumerate(timeline.get("segments", [])):
         if "latent" in seg:
-            segments.append(Segment(z=load_latent(base / seg["latent"], m.latent_dim)))
+            z, detail = _load_code(m, base / seg["latent"])
+            segments.append(Segment(z=z, detail=detail))
         elif "keys" in seg:
             keys = [_parse_key(m.spec, str(base / k) if not Path(k).is_absolute() else k, seg.get("joints"))
                     for k in seg["keys"]]
@@ -271,8 +279,8 @@ def _cmd_compose(a: argparse.Namespace) -> None:
         x, seams = compose_continuous(m.generator, m.spec, segments, overlap, cfg)
         print(f"seam continuity errors: {', '.join(f'{e:.3f}' for e in seams) or 'none'}")
     else:  # the paper's transitions between segment latents, seams crossfaded
-        latents = [s.z if s.z is not None else search_keys(m.generator, m.spec, s.keys, cfg).z for s in segments]
-        x = compose(m.generator, latents, hold, overlap=overlap)
+        found = [s if s.z is not None else search_keys(m.generator, m.spec, s.keys, cfg) for s in segments]
+        x = compose(m.generator, [f.z for f in found], hold, overlap=overlap, details=[f.detail for f in found])
     write_motion(a.out, m.spec, x, a.fps, a.cleanup)
     print(f"wrote {a.out}: {len(x)} frames ({len(x) / m.spec.fps:.1f} s) from {len(segments)} segments ({mode})")
 
@@ -303,8 +311,9 @@ def _add_search_flags(s) -> None:
 
     s.add_argument("--seed", type=int, default=0, help="random seed (same seed, same result)")
     s.add_argument("--method", choices=sorted(METHODS), default=DEFAULT_METHOD,
-                   help="search method: fast = best of 512 random latents, then Adam from the 4 best (default; "
-                        "measured in benchmarks/keypose.py); paper = one CMA-ES run; restarts, refine, gradient. "
+                   help="search method: precise = best of 512 random latents, Adam on z from the 4 best, then Adam "
+                        "on the generator's detail code (default; measured in benchmarks/keypose.py); fast = the "
+                        "same without the detail code; paper = one CMA-ES run; restarts, refine, gradient. "
                         "The flags below override the method's settings")
     s.add_argument("--popsize", type=int, default=None, help="CMA-ES population (paper: 10)")
     s.add_argument("--sigma", type=float, default=None, help="CMA-ES initial step size (paper: 1.0)")
@@ -314,6 +323,10 @@ def _add_search_flags(s) -> None:
     s.add_argument("--refine", type=int, default=None, help="gradient refinement steps after CMA-ES")
     s.add_argument("--screen", type=int, default=None, help="random latents screened for the starts (0 = off)")
     s.add_argument("--grad-steps", type=int, default=None, help="> 0: Adam steps instead of CMA-ES")
+    s.add_argument("--detail-steps", type=int, default=None,
+                   help="Adam steps on the generator's stage-4 detail code after z is found (0 = off)")
+    s.add_argument("--detail-weight", type=float, default=None,
+                   help="weight of the detail code's mean square (default 200; larger stays closer to G(z))")
     s.add_argument("--weighting", choices=["normalised", "degrees"], default=None,
                    help="objective in the [-1, 1] feature space (paper, default) or as RMS degrees")
     s.add_argument("--prior", type=float, default=None, help="weight of (|z| - sqrt(N))^2 (default 1e-3)")

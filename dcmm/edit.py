@@ -7,8 +7,13 @@ searched with CMA-ES (Hansen & Ostermeier 1996, the ``cma`` package). ``W`` weig
 ``weighting="degrees"`` scales each channel by its degrees per normalised unit, so that the error is
 an RMS joint-angle error in degrees, the same for a channel that moves 3 degrees or 240.
 Beyond the paper: timed keys (key k at frame f_k), partial keys (a channel mask), batched restarts
-(K CMA-ES runs evaluated as one generator batch), gradient refinement of z, and a prior term
-``prior * (|z| - sqrt(N))^2`` that keeps z near the sphere where the generator was trained.
+(K CMA-ES runs evaluated as one generator batch), gradient refinement of z, a prior term
+``prior * (|z| - sqrt(N))^2`` that keeps z near the sphere where the generator was trained, and
+detail refinement: with z found, Adam on an offset ``d`` of the generator's stage-4 feature map
+(``Generator.forward(z, detail=d)``), minimising the objective plus ``detail_weight * mean(d^2)``.
+The 50-dim latent fixes the motion; the detail code (96 x 30 with the defaults) lets the last two
+stages meet the keys more closely than any z can, and the penalty keeps it small (the README and
+benchmarks/keypose.py measure key error, realism and smoothness with and without it).
 
 Interpolation and transition (paper 4.3): spherical interpolation of latents,
     z(s) = sin((1 - s) theta) / sin(theta) z0 + sin(s theta) / sin(theta) z1,  s = (t - 1) / (T - 1).
@@ -45,7 +50,7 @@ class Key:
 class SearchConfig:
     popsize: int = 10  # CMA-ES population (paper: 10)
     sigma: float = 1.0  # initial step size (paper: 1.0)
-    max_iter: int = 1000  # iteration cap (paper: 1000): CMA-ES generations, or Adam steps with gradient_only
+    max_iter: int = 1000  # iteration cap (paper: 1000): CMA-ES generations, Adam steps with gradient_only, detail steps
     patience: int = 0  # > 0: stop when the best error improved < min_improvement over this many iterations
     min_improvement: float = 0.01  # relative improvement that counts as progress (with patience)
     tol: float = 0.01  # stop once the objective falls below this (paper: about 0.01)
@@ -53,6 +58,10 @@ class SearchConfig:
     refine_steps: int = 0  # Adam steps of gradient refinement on z after CMA-ES (0 = off)
     refine_lr: float = 0.02
     gradient_only: int = 0  # > 0: skip CMA-ES, run this many Adam steps from K starts
+    detail_steps: int = 0  # > 0: Adam steps on a stage-4 detail code after z is found (0 = off)
+    detail_weight: float = 200.0  # weight of mean(detail^2): larger keeps the result closer to G(z)
+    detail_lr: float = 0.05
+    detail_accel: float = 100.0  # weight of mean((accel(G(z, d)) - accel(G(z)))^2): keeps the edit as smooth as G(z)
     screen: int = 0  # > 0: draw this many random latents as one batch; the K best are the starts
     diagonal: bool = False  # CMA-ES with a diagonal covariance (scales to the 3840-dim baseline code)
     weighting: str = "normalised"  # "normalised" (paper) or "degrees"
@@ -60,6 +69,14 @@ class SearchConfig:
     position_weight: float = 0.05  # objective units per cm of a joint-position key (20 cm ~ 1)
     seed: int = 0
     threads: int = 1  # torch threads during the search (default threading measured 5x slower)
+
+
+    @property
+    def budget(self) -> int:
+        """The most iterations a search with these settings reports (CMA-ES generations or Adam steps
+        on z, then refinement and detail steps)."""
+        first = min(self.gradient_only, self.max_iter) if self.gradient_only else self.max_iter + self.refine_steps
+        return first + min(self.detail_steps, self.max_iter)
 
 
 @dataclass
@@ -74,24 +91,28 @@ class SearchResult:
     evaluations: int  # latents sent through the generator
     seconds: float
     history: list[float] = field(default_factory=list)
+    detail: np.ndarray | None = None  # (C, T) stage-4 detail code (detail refinement), else None
 
     def to_json(self) -> dict:
         return {"error": self.error, "key_frames": self.key_frames, "key_errors_deg": self.key_errors_deg,
                 "key_errors_cm": self.key_errors_cm,
                 "iterations": self.iterations, "evaluations": self.evaluations, "seconds": self.seconds,
-                "latent_norm": float(np.linalg.norm(self.z))}
+                "latent_norm": float(np.linalg.norm(self.z)),
+                "detail_rms": None if self.detail is None else float(np.sqrt(np.mean(self.detail ** 2)))}
 
 
-# Named search methods (benchmarks/keypose.py measures each; README has the table). "fast" is the
-# default: it met the keys better than the paper's single CMA-ES run in under half its time.
+# Named search methods (benchmarks/keypose.py measures each; README has the table). "precise" is the
+# default: in under a second it meets keys closer than retrieval from the training set, with realism
+# and smoothness of "fast" (which met them better than the paper's single CMA-ES run in 1/7 its time).
 METHODS: dict[str, dict] = {
     "fast": dict(screen=512, gradient_only=100, restarts=4, refine_lr=0.05),  # screened starts + Adam
     "paper": dict(),  # one CMA-ES run: population 10, sigma 1, up to 1000 iterations
     "restarts": dict(restarts=4),  # 4 CMA-ES runs, one generator batch per generation
     "refine": dict(refine_steps=100),  # CMA-ES, then 100 Adam steps
     "gradient": dict(gradient_only=300, restarts=4),  # Adam alone from 4 random starts
+    "precise": dict(screen=512, gradient_only=60, restarts=4, refine_lr=0.05, detail_steps=60),  # fast + detail
 }
-DEFAULT_METHOD = "fast"
+DEFAULT_METHOD = "precise"
 
 
 def method_config(method: str = DEFAULT_METHOD, **overrides) -> "SearchConfig":
@@ -172,8 +193,8 @@ class KeyObjective:
             d[:, self.pos_keys] = self.position_weight * dist.transpose(1, 2)
         return d + self.frame_mask
 
-    def __call__(self, z: torch.Tensor, soft: float = 0.0):
-        clips = self.G(z)  # (B, T, D)
+    def __call__(self, z: torch.Tensor, soft: float = 0.0, detail: torch.Tensor | None = None):
+        clips = self.G(z) if detail is None else self.G(z, detail=detail)  # (B, T, D)
         d = self.distances(clips)
         per_key = -soft * torch.logsumexp(-d / soft, dim=-1) if soft else d.min(dim=-1).values  # (B, K)
         err = per_key.sum(-1)  # (B,)
@@ -264,6 +285,42 @@ def _refine(obj: KeyObjective, z0: np.ndarray, steps: int, lr: float, tol: float
     return best_z, best_err, taken
 
 
+def _refine_detail(obj: KeyObjective, z: np.ndarray, cfg: SearchConfig, callback=None, it0: int = 0):
+    """Adam on a detail code d (C, T) for the fixed latent ``z``: the objective of G(z, detail=d)
+    plus ``detail_weight * mean(d^2)`` plus ``detail_accel`` times the mean squared change of the
+    clip's frame-to-frame acceleration against G(z) (so that meeting a key does not add a jolt).
+    Returns the best code by that whole loss, its key objective and the steps taken."""
+    G = obj.G
+    if not hasattr(G, "detail_shape"):
+        raise ValueError("detail refinement needs the DCMM generator in PyTorch (this decoder has no detail code)")
+    zt = torch.tensor(z[None], dtype=torch.float32)
+    d = torch.zeros(1, *G.detail_shape, requires_grad=True)
+    opt = torch.optim.Adam([d], lr=cfg.detail_lr)
+    with torch.no_grad():
+        acc0 = torch.diff(G(zt), n=2, dim=1)
+    best_loss, best_err, best_d, taken = math.inf, math.inf, None, 0
+    params = [p for p in G.parameters() if p.requires_grad]
+    for p in params:
+        p.requires_grad_(False)
+    try:
+        for taken in range(1, min(cfg.detail_steps, cfg.max_iter) + 1):
+            err, _, clips, _ = obj(zt, detail=d)
+            loss = err[0] + cfg.detail_weight * d.pow(2).mean()
+            if cfg.detail_accel:
+                loss = loss + cfg.detail_accel * (torch.diff(clips, n=2, dim=1) - acc0).pow(2).mean()
+            if float(loss.detach()) < best_loss:  # the best by the whole objective, penalties included
+                best_loss, best_err, best_d = float(loss.detach()), float(err[0].detach()), d.detach()[0].numpy().copy()
+            if best_err < cfg.tol or (callback is not None and callback(it0 + taken, best_err)):
+                break
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+    finally:
+        for p in params:
+            p.requires_grad_(True)
+    return best_d, best_err, taken
+
+
 def search_keys(G: torch.nn.Module, spec: FeatureSpec, keys: list[Key], cfg: SearchConfig = SearchConfig(),
                 callback=None) -> SearchResult:
     """Find the latent whose clip contains the key poses (paper 4.2, with this module's extensions).
@@ -295,7 +352,11 @@ def search_keys(G: torch.nn.Module, spec: FeatureSpec, keys: list[Key], cfg: Sea
                     it, evals = it + steps, evals + steps
                     if e2 < before:
                         z = z2
-        return _result(obj, spec, keys, z, it, evals, time.perf_counter() - t0, history)
+        detail = None
+        if cfg.detail_steps:
+            detail, _, steps = _refine_detail(obj, z, cfg, callback, it)
+            it, evals = it + steps, evals + steps
+        return _result(obj, spec, keys, z, it, evals, time.perf_counter() - t0, history, detail)
     finally:
         torch.set_num_threads(threads)
 
@@ -308,10 +369,10 @@ def pose_error_deg(spec: FeatureSpec, pose: np.ndarray, target: np.ndarray, mask
     return float(np.mean(np.abs(pose - target)[m] * spec.channel_scale()[m])) if m.any() else 0.0
 
 
-def _result(obj, spec, keys, z, it, evals, seconds, history) -> SearchResult:
+def _result(obj, spec, keys, z, it, evals, seconds, history, detail=None) -> SearchResult:
     zt = torch.tensor(z[None], dtype=torch.float32)
     with torch.no_grad():
-        err, _, clips, d = obj(zt)
+        err, _, clips, d = obj(zt, detail=None if detail is None else torch.tensor(detail[None]))
     frames = d[0].argmin(-1).tolist()
     clip = clips[0].numpy()
     key_deg, key_cm = [], []
@@ -325,7 +386,8 @@ def _result(obj, spec, keys, z, it, evals, seconds, history) -> SearchResult:
     # DCMM latents live on the sphere |z| = sqrt(N); other decoders (Motion Manifold codes) do not.
     zp = (project_latent(zt) if getattr(obj.G, "spherical", True) else zt)[0].numpy().astype(np.float64)
     return SearchResult(z=zp, clip=clip, error=float(err[0]), key_frames=frames, key_errors_deg=key_deg,
-                        key_errors_cm=key_cm, iterations=it, evaluations=evals, seconds=seconds, history=history)
+                        key_errors_cm=key_cm, iterations=it, evaluations=evals, seconds=seconds, history=history,
+                        detail=detail)
 
 
 def key_from_motion(spec: FeatureSpec, motion, frame: int, joints: list[str] | None = None,
@@ -387,18 +449,41 @@ def _orthogonal(z: np.ndarray) -> np.ndarray:
 
 
 @torch.no_grad()
-def interpolate(G: torch.nn.Module, z0: np.ndarray, z1: np.ndarray, s: float) -> np.ndarray:
-    """Whole clip G(z(s)) for one 0 <= s <= 1 (paper: 0 < t_c < T)."""
-    return G(torch.tensor(slerp(z0, z1, s)[None], dtype=torch.float32))[0].numpy()
+def decode(G: torch.nn.Module, z: np.ndarray, detail: np.ndarray | None = None) -> np.ndarray:
+    """Clips G(z, detail) for latents (B, N) and detail codes (B, C, T) or None: (B, T, D)."""
+    zt = torch.tensor(np.atleast_2d(z), dtype=torch.float32)
+    if detail is None:
+        return G(zt).numpy()
+    return G(zt, detail=torch.tensor(np.asarray(detail), dtype=torch.float32)).numpy()
 
 
-@torch.no_grad()
-def transition(G: torch.nn.Module, z0: np.ndarray, z1: np.ndarray) -> np.ndarray:
-    """Transition clip (T, D): frame t is frame t of G(z(s_t)), s_t = (t - 1) / (T - 1)."""
+def lerp_details(G: torch.nn.Module, d0: np.ndarray | None, d1: np.ndarray | None, s) -> np.ndarray | None:
+    """Detail codes along an interpolation: (1 - s) d0 + s d1 for scalar or (S,) ``s``, a missing
+    code counting as zero; None when neither end has one (the clips are then plain G(z))."""
+    if d0 is None and d1 is None:
+        return None
+    zero = np.zeros(G.detail_shape)
+    d0, d1 = (zero if d0 is None else np.asarray(d0)), (zero if d1 is None else np.asarray(d1))
+    s_arr = np.asarray(s, float)[..., None, None]
+    return (1 - s_arr) * d0 + s_arr * d1
+
+
+def interpolate(G: torch.nn.Module, z0: np.ndarray, z1: np.ndarray, s: float,
+                d0: np.ndarray | None = None, d1: np.ndarray | None = None) -> np.ndarray:
+    """Whole clip G(z(s)) for one 0 <= s <= 1 (paper: 0 < t_c < T). Detail codes of the ends, if
+    any (results of a detail-refined key-pose search), are interpolated linearly alongside."""
+    d = lerp_details(G, d0, d1, s)
+    return decode(G, slerp(z0, z1, s), None if d is None else d[None])[0]
+
+
+def transition(G: torch.nn.Module, z0: np.ndarray, z1: np.ndarray,
+               d0: np.ndarray | None = None, d1: np.ndarray | None = None) -> np.ndarray:
+    """Transition clip (T, D): frame t is frame t of G(z(s_t)), s_t = (t - 1) / (T - 1) (detail
+    codes, if any, interpolated linearly with the same s_t)."""
     T = G.cfg.frames
-    zs = slerp(z0, z1, np.linspace(0.0, 1.0, T))  # (T, N)
-    clips = G(torch.tensor(zs, dtype=torch.float32))  # (T, T, D): clip of every z(s_t)
-    return clips[torch.arange(T), torch.arange(T)].numpy()  # frame t of clip t
+    s = np.linspace(0.0, 1.0, T)
+    clips = decode(G, slerp(z0, z1, s), lerp_details(G, d0, d1, s))  # (T, T, D): clip of every z(s_t)
+    return clips[np.arange(T), np.arange(T)]  # frame t of clip t
 
 
 # ---- long motions -------------------------------------------------------------------------------
@@ -423,25 +508,26 @@ def crossfade_concat(parts: list[np.ndarray], overlap: int) -> np.ndarray:
 
 
 def compose(G: torch.nn.Module, latents: list[np.ndarray], hold: list[bool] | None = None,
-            overlap: int = 4) -> np.ndarray:
+            overlap: int = 4, details: list[np.ndarray | None] | None = None) -> np.ndarray:
     """One long clip through segment latents z_1..z_n: the paper's transition between each pair.
 
     Each consecutive pair contributes ``transition(z_i, z_{i+1})`` (T frames, starting like z_i's
     clip and ending like z_{i+1}'s); ``hold[i]`` also plays segment i's whole clip before its
     outgoing transition. Seams are crossfaded over ``overlap`` frames. A single segment gives its clip.
+    ``details[i]``: segment i's detail code (or None).
     """
     if not latents:
         raise ValueError("a timeline needs at least one segment")
     hold = hold or [False] * len(latents)
-    with torch.no_grad():
-        clips = G(torch.tensor(np.stack(latents), dtype=torch.float32)).numpy()
+    details = details or [None] * len(latents)
+    clips = [decode(G, z, None if d is None else d[None])[0] for z, d in zip(latents, details)]
     if len(latents) == 1:
         return clips[0]
     parts = []
     for i in range(len(latents) - 1):
         if hold[i]:
             parts.append(clips[i])
-        parts.append(transition(G, latents[i], latents[i + 1]))
+        parts.append(transition(G, latents[i], latents[i + 1], details[i], details[i + 1]))
     if hold[-1]:
         parts.append(clips[-1])
     return crossfade_concat(parts, overlap)
@@ -452,6 +538,7 @@ class Segment:
     """One segment of a continuous timeline: a latent to reach, or key poses to contain."""
 
     z: np.ndarray | None = None  # (N,) latent: the segment's clip is reached through a transition
+    detail: np.ndarray | None = None  # (C, T) the latent's detail code, if it has one
     keys: list[Key] = field(default_factory=list)  # key poses the segment's 3-second clip must contain
 
 
@@ -478,14 +565,15 @@ def compose_continuous(G: torch.nn.Module, spec: FeatureSpec, segments: list[Seg
     if not 1 <= overlap < G.cfg.frames:
         raise ValueError(f"overlap must be between 1 and {G.cfg.frames - 1} frames, not {overlap}")
     first = segments[0]
-    z0 = first.z if first.z is not None else search_keys(G, spec, first.keys, cfg).z
-    with torch.no_grad():
-        out = G(torch.tensor(z0[None], dtype=torch.float32))[0].numpy()
+    if first.z is not None:
+        out = decode(G, first.z, None if first.detail is None else first.detail[None])[0]
+    else:
+        out = search_keys(G, spec, first.keys, cfg).clip
     seam_errors = []
     for i, seg in enumerate(segments[1:], start=1):
         cont = continuity_keys(out[-overlap:])
         r = search_keys(G, spec, cont + (seg.keys if seg.z is None else []), replace(cfg, seed=cfg.seed + i))
         seam_errors.append(float(sum(np.linalg.norm(r.clip[f] - k.pose) for f, k in enumerate(cont))))
-        nxt = r.clip if seg.z is None else transition(G, r.z, seg.z)
+        nxt = r.clip if seg.z is None else transition(G, r.z, seg.z, r.detail, seg.detail)
         out = crossfade_concat([out, nxt], overlap)
     return out, seam_errors

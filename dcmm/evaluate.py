@@ -319,7 +319,8 @@ def summarise_search(rows: list[dict], tol: float) -> dict:
         "error_mean": float(err.mean()),
         "key_error_deg_mean": float(deg.mean()),
         "key_error_deg_median": float(np.median(deg)),
-        "realism_mean": float(np.mean([r["realism"] for r in rows])) if "realism" in rows[0] else float("nan"),
+        **{f"{k}_mean": float(np.mean([r[k] for r in rows])) if k in rows[0] else float("nan")
+           for k in ("realism", "peak_accel", "jerk")},
     }
 
 
@@ -519,7 +520,11 @@ def run_evaluation(m, ds: MotionDataset, cfg: EvalConfig = EvalConfig(), encoder
 
     t = time.perf_counter()
     if m.kind == "dcmm":
-        models = {"dcmm (fast, default)": (m.generator, "dcmm", "fast"), "dcmm (paper CMA-ES)": (m.generator, "dcmm", "paper")}
+        from dcmm.edit import DEFAULT_METHOD
+
+        models = {f"dcmm ({DEFAULT_METHOD}, default)": (m.generator, "dcmm", DEFAULT_METHOD),
+                  "dcmm (fast, no detail code)": (m.generator, "dcmm", "fast"),
+                  "dcmm (paper CMA-ES)": (m.generator, "dcmm", "paper")}
     else:
         models = {m.kind: (m.generator, m.kind, None)}
     if baseline is not None and m.kind != "motion-manifold":

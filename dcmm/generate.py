@@ -1,7 +1,9 @@
 """Sampling from a trained generator and writing clips (BVH, latents, viewer page).
 
 Latent files are JSON: ``{"z": [...], "latent_dim": N}`` so that a result can be edited later
-(interpolated, used in a transition, refined).
+(interpolated, used in a transition, refined). A key-pose result with detail refinement also holds
+``"detail"``: its (C, T) stage-4 detail code (``dcmm.models.Generator.forward``), which the editing
+commands carry along with z.
 """
 from __future__ import annotations
 
@@ -30,20 +32,32 @@ def generate(G: torch.nn.Module, z: torch.Tensor) -> np.ndarray:
     return G(torch.as_tensor(z, dtype=torch.float32)).numpy()
 
 
-def save_latent(path: str | os.PathLike, z: np.ndarray, **info) -> None:
+def save_latent(path: str | os.PathLike, z: np.ndarray, detail: np.ndarray | None = None, **info) -> None:
     z = np.asarray(z, dtype=np.float64).reshape(-1)
+    if detail is not None:
+        info["detail"] = np.round(np.asarray(detail, dtype=np.float64), 7).tolist()
     atomic_write_text(path, json.dumps({"z": z.tolist(), "latent_dim": len(z), **info}, indent=1))
 
 
-def load_latent(path: str | os.PathLike, latent_dim: int | None = None) -> np.ndarray:
+def load_code(path: str | os.PathLike, latent_dim: int | None = None,
+              detail_shape: tuple[int, int] | None = None) -> tuple[np.ndarray, np.ndarray | None]:
+    """(z, detail code or None) from a latent file, checked against the model's sizes."""
     try:
         d = json.loads(Path(path).read_text())
         z = np.asarray(d["z"], dtype=np.float64)
-    except (OSError, ValueError, KeyError, TypeError) as e:
+        detail = None if d.get("detail") is None else np.asarray(d["detail"], dtype=np.float64)
+    except (OSError, ValueError, KeyError, TypeError, AttributeError) as e:
         raise ValueError(f"{path}: not a DCMM latent file ({e}); write one with `dcmm sample` or `dcmm keypose`") from e
     if latent_dim is not None and z.shape != (latent_dim,):
         raise ValueError(f"{path}: latent has {z.size} values but the model's latent space has {latent_dim}")
-    return z
+    if detail is not None and detail_shape is not None and detail.shape != tuple(detail_shape):
+        raise ValueError(f"{path}: detail code has shape {detail.shape} but the model's is {tuple(detail_shape)}")
+    return z, detail
+
+
+def load_latent(path: str | os.PathLike, latent_dim: int | None = None) -> np.ndarray:
+    """The latent z of a latent file (without its detail code)."""
+    return load_code(path, latent_dim)[0]
 
 
 def clip_to_motion(spec: FeatureSpec, x: np.ndarray, fps: float | None = None, start=(0.0, 0.0, 0.0),

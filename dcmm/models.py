@@ -84,10 +84,22 @@ class Generator(nn.Module):
         self.convs = nn.ModuleList(nn.Conv1d(i, o, k, padding=k // 2) for i, o in zip(ins, outs))
         self.norm = PixelNorm()
 
-    def forward(self, z: torch.Tensor) -> torch.Tensor:
+    DETAIL_STAGE = 4  # the stage whose output feature map a detail code offsets
+
+    @property
+    def detail_shape(self) -> tuple[int, int]:
+        """(C, T) of a detail code: the stage-4 feature map, (96, 30) with the defaults."""
+        return self.cfg.widths[self.DETAIL_STAGE - 1], self.lengths[self.DETAIL_STAGE - 1]
+
+    def forward(self, z: torch.Tensor, detail: torch.Tensor | None = None) -> torch.Tensor:
+        """Clips for latents ``z`` (B, N); ``detail`` (B, C, T) or (C, T), if given, is added to
+        the stage-4 feature map (then pixel-normalised again): the extra freedom of a key-pose
+        search's detail refinement (``dcmm.edit``), decoded by the last two stages."""
         x = project_latent(z).unsqueeze(-1)  # (B, N, 1)
         x = self.norm(F.leaky_relu(self.stage1(x), self.cfg.slope))  # (B, w0, T1)
         for s, conv in enumerate(self.convs):  # stages 2..6
+            if detail is not None and s + 1 == self.DETAIL_STAGE:
+                x = self.norm(x + detail)
             length = self.lengths[s + 1]
             if x.shape[-1] != length:
                 x = F.interpolate(x, size=length, mode="linear", align_corners=False)  # (B, C, T_s)

@@ -336,11 +336,12 @@ def test_cli_end_to_end(G, spec, clip_true, tmp_path, capsys):
     rep = json.loads(r.stdout)
     assert {"error", "key_frames", "key_errors_deg", "iterations", "seconds", "bvh", "latent"} <= rep.keys()
     assert len(rep["key_frames"]) == len(rep["key_errors_deg"]) == 2 and rep["key_frames"][1] == 4
-    assert 1 <= rep["iterations"] <= 30 and rep["seconds"] > 0 and np.isfinite(rep["error"])
+    assert 1 <= rep["iterations"] <= 2 * 30 and rep["seconds"] > 0 and np.isfinite(rep["error"])  # z, then detail
     latent_a = tmp_path / "key.latent.json"
     assert out.exists() and latent_a.exists() and rep["latent"] == str(latent_a)
     assert _read_bvh(out).num_frames == T
-    assert len(json.loads(latent_a.read_text())["z"]) == N
+    saved = json.loads(latent_a.read_text())
+    assert len(saved["z"]) == N and np.shape(saved["detail"]) == G.detail_shape  # the default method's detail code
 
     latent_b = tmp_path / "b.latent.json"
     save_latent(latent_b, latent(5))
@@ -461,10 +462,11 @@ def test_screening_starts_from_the_best_random_latent(G, spec, clip_true):
     assert unscreened.error >= r.error  # its single start is the first of the same 64 draws
 
 
-def test_named_methods_and_the_fast_default(G, spec, clip_true):
+def test_named_methods_and_the_precise_default(G, spec, clip_true):
     from dcmm.edit import DEFAULT_METHOD, METHODS, method_config
 
-    assert DEFAULT_METHOD == "fast" and set(METHODS) >= {"fast", "paper", "restarts", "refine", "gradient"}
+    assert DEFAULT_METHOD == "precise"
+    assert set(METHODS) >= {"precise", "fast", "paper", "restarts", "refine", "gradient"}
     paper = method_config("paper")
     assert (paper.popsize, paper.sigma, paper.max_iter, paper.tol) == (10, 1.0, 1000, 0.01)  # the paper's settings
     assert method_config("paper", max_iter=7).max_iter == 7
@@ -474,9 +476,11 @@ def test_named_methods_and_the_fast_default(G, spec, clip_true):
     a, b = (search_keys(G, spec, keys, method_config(seed=2)) for _ in range(2))
     assert np.array_equal(a.z, b.z) and a.error == b.error  # same seed, same result
     assert a.error < 0.5 * random_error(G, spec, keys)
-    assert a.iterations <= METHODS["fast"]["gradient_only"]
-    capped = search_keys(G, spec, keys, method_config(seed=2, max_iter=5))
+    assert a.iterations <= METHODS["precise"]["gradient_only"] + METHODS["precise"]["detail_steps"]
+    capped = search_keys(G, spec, keys, method_config("fast", seed=2, max_iter=5))
     assert capped.iterations <= 5  # max_iter caps Adam steps too
+    capped = search_keys(G, spec, keys, method_config(seed=2, max_iter=5))
+    assert capped.iterations <= 10  # ... and the detail steps
     assert all(p.requires_grad for p in G.parameters())  # refinement gives the weights back as they were
 
 
@@ -495,3 +499,86 @@ def test_prior_only_applies_on_the_latent_sphere(G, spec, clip_true):
     w = channel_weights(spec, "normalised")
     assert KeyObjective(Codes(), keys, w, prior=5.0).prior == 0.0
     assert KeyObjective(G, keys, w, prior=5.0).prior == 5.0
+
+
+# ---- detail refinement --------------------------------------------------------------------------
+
+
+def test_zero_detail_code_is_the_plain_generator(G):
+    z = torch.tensor(np.stack([latent(1), latent(2)]), dtype=torch.float32)
+    C, L = G.detail_shape
+    assert (C, L) == (G.cfg.widths[3], T)  # the stage-4 feature map
+    with torch.no_grad():
+        np.testing.assert_allclose(G(z, detail=torch.zeros(2, C, L)).numpy(), G(z).numpy(), atol=1e-6)
+        moved = G(z, detail=torch.full((C, L), 0.5)).numpy()  # one code broadcast over the batch
+        assert not np.allclose(moved, G(z).numpy(), atol=1e-3)
+
+
+def test_detail_refinement_meets_keys_closer_and_its_clip_is_reproducible(G, spec):
+    from dcmm.edit import decode
+
+    other = gen(G, latent(21))  # keys from another latent's clip and timed elsewhere: no z meets them exactly
+    keys = [Key(pose=other[3], frame=20), Key(pose=other[25], frame=6)]
+    base = dict(screen=64, gradient_only=30, restarts=2, refine_lr=0.05, seed=4, prior=0.0)
+    plain = search_keys(G, spec, keys, SearchConfig(**base))
+    fine = search_keys(G, spec, keys, SearchConfig(**base, detail_steps=40))
+    assert plain.detail is None and fine.detail.shape == G.detail_shape
+    np.testing.assert_array_equal(fine.z, plain.z)  # the detail code refines the same latent
+    assert fine.error < 0.9 * plain.error
+    assert fine.iterations == plain.iterations + 40 == SearchConfig(**base, detail_steps=40).budget
+    assert SearchConfig(max_iter=50, refine_steps=7, detail_steps=60).budget == 50 + 7 + 50
+    np.testing.assert_allclose(decode(G, fine.z, fine.detail[None])[0], fine.clip, atol=1e-5)
+    tight = search_keys(G, spec, keys, SearchConfig(**base, detail_steps=40, detail_weight=1e5))
+    rms = lambda d: float(np.sqrt(np.mean(d ** 2)))  # noqa: E731
+    assert rms(tight.detail) < 0.5 * rms(fine.detail)  # the penalty keeps the code small
+    assert fine.error <= tight.error
+    assert fine.to_json()["detail_rms"] == pytest.approx(rms(fine.detail))
+
+
+def test_detail_refinement_needs_a_detail_code(G, spec, clip_true):
+    class Codes(torch.nn.Module):  # a decoder without a detail code (like the Motion Manifold's)
+        spherical = False
+
+        def __init__(self):
+            super().__init__()
+            self.cfg = G.cfg
+
+        def forward(self, z):
+            return G(z)
+
+    with pytest.raises(ValueError, match="detail"):
+        search_keys(Codes(), spec, [Key(pose=clip_true[3])], SearchConfig(gradient_only=2, detail_steps=2))
+
+
+def test_edits_carry_detail_codes(G):
+    from dcmm.edit import decode, lerp_details
+
+    z0, z1 = latent(10), latent(11)
+    d0 = np.random.default_rng(0).normal(0.0, 0.3, G.detail_shape)
+    end0 = decode(G, z0, d0[None])[0]
+    np.testing.assert_allclose(interpolate(G, z0, z1, 0.0, d0, None), end0, atol=1e-6)
+    np.testing.assert_allclose(interpolate(G, z0, z1, 1.0, d0, None), gen(G, z1), atol=1e-6)
+    x = transition(G, z0, z1, d0, None)
+    np.testing.assert_allclose(x[0], end0[0], atol=1e-5)  # starts like G(z0, d0) ...
+    np.testing.assert_allclose(x[-1], gen(G, z1)[T - 1], atol=1e-5)  # ... and ends like G(z1)
+    np.testing.assert_allclose(lerp_details(G, d0, None, 0.25), 0.75 * d0)
+    assert lerp_details(G, None, None, 0.5) is None
+    assert lerp_details(G, d0, d0, np.linspace(0, 1, 5)).shape == (5, *G.detail_shape)
+    long = compose(G, [z0, z1], [True, False], overlap=4, details=[d0, None])
+    np.testing.assert_allclose(long[:T - 4], end0[:T - 4], atol=1e-5)  # the held first segment is G(z0, d0)
+
+
+def test_latent_files_keep_the_detail_code(G, tmp_path):
+    from dcmm.generate import load_code, load_latent
+
+    d = np.random.default_rng(1).normal(0.0, 0.3, G.detail_shape)
+    path = tmp_path / "a.latent.json"
+    save_latent(path, latent(1), d, error=0.5)
+    z, back = load_code(path, N, G.detail_shape)
+    np.testing.assert_allclose(z, latent(1))
+    np.testing.assert_allclose(back, d, atol=1e-6)
+    np.testing.assert_allclose(load_latent(path, N), latent(1))
+    with pytest.raises(ValueError, match="detail code has shape"):
+        load_code(path, N, (3, 4))
+    save_latent(path, latent(1))
+    assert load_code(path, N, G.detail_shape)[1] is None

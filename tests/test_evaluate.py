@@ -59,7 +59,7 @@ def test_cli_evaluate(tmp_path):
     real = res["rows"][1]
     assert real["fd"] < res["rows"][2]["fd"]  # real windows are nearer real windows than noise is
     methods = {s["method"] for s in res["keypose"]["summary"]}
-    assert methods == {"dcmm (fast, default)", "dcmm (paper CMA-ES)", "retrieval"}
+    assert methods == {"dcmm (precise, default)", "dcmm (fast, no detail code)", "dcmm (paper CMA-ES)", "retrieval"}
     assert all(np.isfinite(g["scores"][m]["npss"]) for g in res["inbetween"]["gaps"].values() for m in g["scores"])
     gaps = res["inbetween"]["gaps"]
     assert set(gaps) == {"5", "10", "15", "29"} and set(gaps["5"]["scores"]) == {"dcmm", "slerp", "zero-velocity"}

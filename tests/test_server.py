@@ -373,12 +373,17 @@ def test_keypose_job(client, samples, uploaded):
     r = client.post("/api/keypose", json={"keys": keys, "seed": 1, **FAST})
     assert r.status_code == 202, r.text
     job = r.json()
-    assert job["status"] in ("queued", "running") and job["max_iter"] == 20
+    assert job["status"] in ("queued", "running") and job["max_iter"] == 40  # 20 steps on z + 20 on the detail code
     s = wait_job(client, job["id"])
     assert s["status"] == "done", s
-    assert s["iteration"] == 20 and s["best_error"] > 0 and s["stop_reason"] == "max_iter"
+    # the default method: 20 Adam steps on z, then 20 on the detail code
+    assert s["iteration"] == 40 and s["best_error"] > 0 and s["stop_reason"] == "max_iter"
     res = client.get(f"/api/results/{s['result_id']}").json()
     assert res["kind"] == "keypose" and res["frames"] == 30 and len(res["latent"]) == 50
+    assert np.shape(res["detail"]) == (96, 30)
+    start = client.post("/api/interpolate", json={"a": s["result_id"], "b": samples[0], "t": 0.0}).json()
+    same = parse_bvh(client.get(f"/api/results/{s['result_id']}/bvh").text).values
+    assert np.allclose(parse_bvh(start["bvh"]).values, same, atol=1e-3)  # edits carry the detail code
     assert len(res["key_frames"]) == 3 and res["key_frames"][1] == 20  # the timed key lands on its frame
     assert set(res["parents"]) == {samples[0], samples[1], uploaded["id"]}
     assert res["meta"]["error"] == pytest.approx(s["best_error"])

@@ -87,10 +87,11 @@ class KeySpec(_Strict):
 class KeyposeRequest(_Strict):
     keys: list[KeySpec] = Field(min_length=1, max_length=MAX_KEYS)
     seed: int = Field(0, ge=0, le=SEED_MAX)
-    method: Literal["fast", "paper", "restarts", "refine", "gradient"] = Field(
-        "fast", description="fast: best of 512 random latents, then Adam from the 4 best; paper: one CMA-ES run; "
-                            "the fields below override the method's settings")
-    max_iter: int = Field(300, ge=1, le=MAX_ITER, description="CMA-ES generations (or Adam steps)")
+    method: Literal["precise", "fast", "paper", "restarts", "refine", "gradient"] = Field(
+        "precise", description="precise: best of 512 random latents, Adam on z from the 4 best, then Adam on the "
+                               "generator's detail code; fast: the same without the detail code; paper: one "
+                               "CMA-ES run; the fields below override the method's settings")
+    max_iter: int = Field(300, ge=1, le=MAX_ITER, description="CMA-ES generations (or Adam steps), and detail steps")
     restarts: int | None = Field(None, ge=1, le=MAX_RESTARTS, description="batched CMA-ES runs or Adam starts")
     popsize: int | None = Field(None, ge=4, le=64, description="CMA-ES population (paper: 10)")
     sigma: float | None = Field(None, gt=0.0, le=10.0, allow_inf_nan=False, description="initial step size (paper: 1)")
@@ -139,6 +140,7 @@ class ItemSummary(BaseModel):
 
 class ItemDetail(ItemSummary):
     latent: list[float] | None = None
+    detail: list[list[float]] | None = Field(None, description="detail code (C x T) of a detail-refined key-pose result")
 
 
 class ClipResponse(ItemSummary):
@@ -172,7 +174,8 @@ class JobStatus(BaseModel):
     id: str
     status: Literal["queued", "running", "done", "cancelled", "failed"]
     iteration: int
-    max_iter: int
+    max_iter: int = Field(description="the most iterations this search reports: CMA-ES generations or Adam steps "
+                                      "on z, then refinement and detail steps")
     best_error: float | None
     elapsed_s: float
     result_id: str | None
@@ -203,7 +206,8 @@ class Item:
     label: str
     x: np.ndarray | None = None  # (T, D) normalised clip at the model's rate
     motion: Motion | None = None  # a BVH motion (uploaded, opened, cleaned)
-    z: np.ndarray | None = None  # (N,) latent, where the clip is G(z)
+    z: np.ndarray | None = None  # (N,) latent, where the clip is G(z) (or G(z, detail))
+    detail: np.ndarray | None = None  # (C, T) detail code of a detail-refined key-pose result
     key_frames: list[int] = field(default_factory=list)
     parents: list[str] = field(default_factory=list)
     meta: dict = field(default_factory=dict)
@@ -445,8 +449,8 @@ def create_app(model_path: str | os.PathLike | None = None, data_root: str | os.
     searches run at once, up to ``max_pending_jobs`` wait. ``allowed_hosts``: accepted Host headers
     (``dcmm serve`` passes the loopback names when it listens on loopback, against DNS rebinding).
     """
-    from dcmm.edit import (Key, SearchConfig, compose, interpolate, key_from_motion, method_config, search_keys, slerp,
-                           transition)
+    from dcmm.edit import (Key, SearchConfig, compose, interpolate, key_from_motion, lerp_details, method_config,
+                           search_keys, slerp, transition)
     from dcmm.generate import clip_to_motion, generate, sample_latents
     from dcmm.modelfile import DEFAULT_MODEL, load_model
 
@@ -527,13 +531,14 @@ def create_app(model_path: str | os.PathLike | None = None, data_root: str | os.
         return format_bvh(Motion(skeleton=sk, frame_time=1.0 / fps, values=local_to_values(sk, lrot, lpos),
                                  source=item.label))
 
-    def latent_of(item_id: str, what: str) -> np.ndarray:
+    def latent_of(item_id: str, what: str) -> tuple[np.ndarray, np.ndarray | None]:
+        """(z, detail code or None) of an item."""
         item = store.get(item_id)
         if item.z is None:
             raise HTTPException(422, f"{what} {item_id!r} ({item.kind}) has no latent: only samples, key-pose "
                                      "results and kept interpolations can be interpolated or joined; run a "
                                      "key-pose search on a clip to get one")
-        return item.z
+        return item.z, item.detail
 
     def joint_mask(joints: list[str] | None) -> np.ndarray | None:
         if not joints:
@@ -606,7 +611,7 @@ def create_app(model_path: str | os.PathLike | None = None, data_root: str | os.
             return
         job.stop_reason = job.stop_reason or ("converged" if r.error < cfg.tol else "max_iter")
         item = generated("keypose", f"keypose {len(keys)} key{'s' if len(keys) != 1 else ''} seed {cfg.seed}",
-                         r.clip, r.z, key_frames=[int(f) for f in r.key_frames], parents=parents,
+                         r.clip, r.z, detail=r.detail, key_frames=[int(f) for f in r.key_frames], parents=parents,
                          meta={"error": _finite(r.error), "key_errors_deg": [_finite(e) for e in r.key_errors_deg],
                                "iterations": r.iterations, "evaluations": r.evaluations,
                                "seconds": r.seconds, "stop_reason": job.stop_reason,
@@ -706,7 +711,7 @@ def create_app(model_path: str | os.PathLike | None = None, data_root: str | os.
         given = dict(popsize=req.popsize, sigma=req.sigma, restarts=req.restarts, refine_steps=req.refine_steps)
         cfg = method_config(req.method, max_iter=req.max_iter, tol=req.tol, weighting=req.weighting, prior=req.prior,
                             seed=req.seed, threads=1, **{k: v for k, v in given.items() if v is not None})
-        job = Job(id=_new_id("j"), max_iter=req.max_iter, time_limit=job_time_limit_s)
+        job = Job(id=_new_id("j"), max_iter=cfg.budget, time_limit=job_time_limit_s)
         with jobs_lock:
             if sum(j.active for j in jobs.values()) >= max_pending_jobs:
                 raise HTTPException(429, f"{max_pending_jobs} searches are already waiting or running; "
@@ -747,16 +752,17 @@ def create_app(model_path: str | os.PathLike | None = None, data_root: str | os.
     @app.post("/api/interpolate", response_model=InterpolateResponse, tags=["edit"])
     def interpolate_(req: InterpolateRequest):
         """The clip of the latent ``slerp(a, b, t)``; includes its BVH (the slider preview needs no second call)."""
-        za, zb = latent_of(req.a, "a"), latent_of(req.b, "b")
-        item = generated("interpolate", f"interp {req.t:.2f}", interpolate(G, za, zb, req.t), slerp(za, zb, req.t),
+        (za, da), (zb, db) = latent_of(req.a, "a"), latent_of(req.b, "b")
+        item = generated("interpolate", f"interp {req.t:.2f}", interpolate(G, za, zb, req.t, da, db),
+                         slerp(za, zb, req.t), detail=lerp_details(G, da, db, req.t),
                          scratch=not req.keep, parents=[req.a, req.b], meta={"t": req.t})
         return summary(item) | {"bvh": bvh_of(item)}
 
     @app.post("/api/transition", response_model=ItemSummary, tags=["edit"])
     def transition_(req: TransitionRequest):
         """A transition clip that starts like ``a`` and ends like ``b`` (paper 4.3)."""
-        za, zb = latent_of(req.a, "a"), latent_of(req.b, "b")
-        return summary(generated("transition", "transition", transition(G, za, zb), parents=[req.a, req.b]))
+        (za, da), (zb, db) = latent_of(req.a, "a"), latent_of(req.b, "b")
+        return summary(generated("transition", "transition", transition(G, za, zb, da, db), parents=[req.a, req.b]))
 
     @app.post("/api/compose", response_model=ItemSummary, tags=["edit"])
     def compose_(req: ComposeRequest):
@@ -765,8 +771,9 @@ def create_app(model_path: str | os.PathLike | None = None, data_root: str | os.
         if isinstance(hold, list) and len(hold) != len(req.segments):
             raise HTTPException(422, f"hold has {len(hold)} flags for {len(req.segments)} segments")
         hold_list = hold if isinstance(hold, list) else [bool(hold)] * len(req.segments)
-        latents = [latent_of(s, f"segment {i}") for i, s in enumerate(req.segments)]
-        x = compose(G, latents, hold_list, overlap=req.overlap)
+        codes = [latent_of(s, f"segment {i}") for i, s in enumerate(req.segments)]
+        latents = [z for z, _ in codes]
+        x = compose(G, latents, hold_list, overlap=req.overlap, details=[d for _, d in codes])
         return summary(generated("compose", f"timeline of {len(latents)}", x, parents=list(req.segments),
                                  meta={"hold": hold_list, "overlap": req.overlap}))
 
@@ -776,7 +783,8 @@ def create_app(model_path: str | os.PathLike | None = None, data_root: str | os.
     async def result(item_id: str):
         """A clip or result: its latent (where it has one), frame count, rate, key frames."""
         item = store.get(item_id)
-        return summary(item) | {"latent": None if item.z is None else [float(v) for v in item.z]}
+        return summary(item) | {"latent": None if item.z is None else [float(v) for v in item.z],
+                                "detail": None if item.detail is None else item.detail.tolist()}
 
     @app.get("/api/results/{item_id}/bvh", tags=["results"], response_class=Response,
              responses={200: {"content": {"text/plain": {}}, "description": "BVH file"}})

@@ -490,7 +490,7 @@ async function runSearch() {
   const body = {
     keys: ed.keys.map((k) => ({ clip_id: k.clip_id, frame: k.frame,
                                 ...(k.target_frame !== null && k.target_frame !== undefined ? { target_frame: k.target_frame } : {}) })),
-    method: $('method').value || 'fast',
+    method: $('method').value || 'precise',
     max_iter: Number($('max-iter').value) || 200,
     seed: Number($('search-seed').value) || 0,
   };
