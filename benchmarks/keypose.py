@@ -16,6 +16,7 @@ its nearest training window (every 10th), and smoothness: the clip's peak joint 
 world space) and mean jerk (cm/s^3), each next to the same figure for the query windows themselves.
 
     python benchmarks/keypose.py --data dataset.safetensors [--model model.safetensors] [--queries 100]
+        [--methods precise fast retrieval] [--set detail_weight=1000 --label w1000]
 """
 from __future__ import annotations
 
@@ -95,6 +96,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0, help="seed of the queries and of the searches")
     p.add_argument("--max-iter", type=int, default=1000, help="CMA-ES iteration cap (paper: 1000)")
     p.add_argument("--methods", nargs="+", default=None, help="subset of methods to run (default: all)")
+    p.add_argument("--set", nargs="+", default=[], metavar="FIELD=VALUE",
+                   help="SearchConfig fields set for every searched method (an ablation), e.g. detail_accel=0")
+    p.add_argument("--label", default="", help="suffix of the method names in the table (with --set)")
     p.add_argument("--mixed", type=int, default=0,
                    help="extra queries whose 3 keys come from 3 different test files (no window holds them all)")
     a = p.parse_args(argv)
@@ -105,6 +109,14 @@ def main(argv: list[str] | None = None) -> int:
     G, spec = m.net, m.spec
     tol = SearchConfig().tol
     todo = methods(a.max_iter)
+    overrides = {}
+    for item in a.set:
+        field_name, _, value = item.partition("=")
+        if not hasattr(SearchConfig(), field_name) or not value:
+            raise SystemExit(f"--set {item!r}: give FIELD=VALUE with a SearchConfig field")
+        kind = type(getattr(SearchConfig(), field_name))
+        overrides[field_name] = value.lower() in ("1", "true", "yes") if kind is bool else kind(value)
+    todo = {k: v | overrides for k, v in todo.items()}
     names = a.methods or [*todo, "retrieval"]
     unknown = set(names) - {*todo, "retrieval"}
     if unknown:
@@ -140,14 +152,14 @@ def main(argv: list[str] | None = None) -> int:
                 rec = r.to_json()
             rec["realism"] = float(nearest_distances(clip[None], reference)[0])
             _, rec["jerk"], rec["peak_accel"] = joint_motion_stats(spec, clip[None])
-            records.append({"method": name, **q, **rec})
+            records.append({"method": name + (f" {a.label}" if a.label and name != "retrieval" else ""), **q, **rec})
         done = [r for r in records if r["query"] == q["query"]]
         print(f"query {q['query'] + 1}/{len(queries)} ({q['n_keys']} keys, {time.perf_counter() - t_start:.0f} s): "
               + ", ".join(f"{r['method']} {r['error']:.3f}/{np.mean(r['key_errors_deg']):.2f}deg" for r in done),
               file=sys.stderr, flush=True)
 
     summary = {}
-    for name in names:
+    for name in dict.fromkeys(r["method"] for r in records):
         for k in dict.fromkeys(q["n_keys"] for q in queries):
             rows = [r for r in records if r["method"] == name and r["n_keys"] == k]
             summary[(name, k)] = summarise_search(rows, tol)
@@ -159,7 +171,7 @@ def main(argv: list[str] | None = None) -> int:
         "model": str(a.model or "shipped"), "model_info": {"steps": m.info.get("steps")},
         "data": str(a.data), "queries": a.queries, "seed": a.seed, "max_iter": a.max_iter,
         "tol": tol,
-        "methods": {k: v for k, v in todo.items() if k in names},
+        "methods": {k: v for k, v in todo.items() if k in names}, "overrides": overrides,
         "summary": [{"method": n, "n_keys": k, **s} for (n, k), s in summary.items()],
         "query_realism": real,
         "records": records,

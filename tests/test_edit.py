@@ -484,20 +484,23 @@ def test_named_methods_and_the_precise_default(G, spec, clip_true):
     assert all(p.requires_grad for p in G.parameters())  # refinement gives the weights back as they were
 
 
+class Codes(torch.nn.Module):
+    """A decoder whose codes have no sphere and no detail code (like the Motion Manifold's)."""
+
+    spherical = False
+
+    def __init__(self, G):
+        super().__init__()
+        self.G, self.cfg = G, G.cfg
+
+    def forward(self, z):
+        return self.G(z)
+
+
 def test_prior_only_applies_on_the_latent_sphere(G, spec, clip_true):
-    class Codes(torch.nn.Module):  # a decoder whose codes have no sphere (like the Motion Manifold's)
-        spherical = False
-
-        def __init__(self):
-            super().__init__()
-            self.cfg = G.cfg
-
-        def forward(self, z):
-            return G(z)
-
     keys = [Key(pose=clip_true[3])]
     w = channel_weights(spec, "normalised")
-    assert KeyObjective(Codes(), keys, w, prior=5.0).prior == 0.0
+    assert KeyObjective(Codes(G), keys, w, prior=5.0).prior == 0.0
     assert KeyObjective(G, keys, w, prior=5.0).prior == 5.0
 
 
@@ -536,18 +539,8 @@ def test_detail_refinement_meets_keys_closer_and_its_clip_is_reproducible(G, spe
 
 
 def test_detail_refinement_needs_a_detail_code(G, spec, clip_true):
-    class Codes(torch.nn.Module):  # a decoder without a detail code (like the Motion Manifold's)
-        spherical = False
-
-        def __init__(self):
-            super().__init__()
-            self.cfg = G.cfg
-
-        def forward(self, z):
-            return G(z)
-
     with pytest.raises(ValueError, match="detail"):
-        search_keys(Codes(), spec, [Key(pose=clip_true[3])], SearchConfig(gradient_only=2, detail_steps=2))
+        search_keys(Codes(G), spec, [Key(pose=clip_true[3])], SearchConfig(gradient_only=2, detail_steps=2))
 
 
 def test_edits_carry_detail_codes(G):
