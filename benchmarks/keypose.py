@@ -9,6 +9,9 @@ land at any frame of the generated clip. Methods (dcmm.edit.search_keys):
   fast       512 random latents screened in one batch, then 100 Adam steps from the 4 best
   precise    fast with 60 Adam steps on z, then 60 Adam steps on a stage-4 detail code (dcmm.edit)
   retrieval  no generator: the TRAIN window minimising the same objective (exhaustive)
+Key kinds (``--keys``): ``free`` (the paper's: any frame), ``timed`` (each key at its own frame of the
+query window), ``partial`` (upper-body joints only; the error counts those), ``position`` (world
+positions of both hands and feet at each key frame, timed; error in cm). Retrieval answers free keys.
 Per method and number of keys: success rate at the objective tolerance, success at a mean joint-angle
 error of at most 1 and 2 degrees, time and iterations (median, 90th percentile), mean objective, mean
 key error in degrees, and realism: the distance (whole window, normalised features) of the result to
@@ -38,13 +41,36 @@ torch.set_num_threads(1)
 
 from dcmm.data import MotionDataset  # noqa: E402
 from dcmm.edit import METHODS, Key, SearchConfig, channel_weights, search_keys  # noqa: E402
-from dcmm.evaluate import (joint_motion_stats, key_errors_deg, keypose_queries, nearest_distances,  # noqa: E402
-                           summarise_search)
+from dcmm.evaluate import (clip_positions, joint_motion_stats, key_errors_deg, keypose_queries,  # noqa: E402
+                           nearest_distances, summarise_search)
 from dcmm.io.files import atomic_write_text  # noqa: E402
 from dcmm.modelfile import load_model  # noqa: E402
 from dcmm.retrieval import Retrieval  # noqa: E402
 
 DEFAULT_OUT = Path(__file__).parent / "results" / "keypose.json"
+KEY_KINDS = ("free", "timed", "partial", "position")
+UPPER_BODY = ("Spine", "Chest", "Neck", "Head", "Shoulder_L", "UpperArm_L", "LowerArm_L", "Hand_L",
+              "Shoulder_R", "UpperArm_R", "LowerArm_R", "Hand_R")
+END_EFFECTORS = ("Hand_L", "Hand_R", "Foot_L", "Foot_R")
+
+
+def make_keys(kind: str, spec, ds: MotionDataset, q: dict, poses: np.ndarray) -> list[Key]:
+    """The query's keys of one kind (``KEY_KINDS``); joints this skeleton lacks are left out."""
+    labels = [f"w{w}:{f}" for w, f in zip(q["windows"], q["frames"])]
+    if kind == "free":
+        return [Key(pose=p, label=lab) for p, lab in zip(poses, labels)]
+    if kind == "timed":
+        return [Key(pose=p, frame=f, label=lab) for p, f, lab in zip(poses, q["frames"], labels)]
+    if kind == "partial":
+        mask = spec.joint_mask([j for j in UPPER_BODY if j in spec.skeleton.names])
+        return [Key(pose=p, mask=mask, label=lab) for p, lab in zip(poses, labels)]
+    joints = [j for j in END_EFFECTORS if j in spec.skeleton.names]
+    keys = []
+    for w, f in zip(q["windows"], q["frames"]):
+        pos = clip_positions(spec, ds.windows(np.array([w]))[0].astype(np.float64))[f]  # (J, 3), the window's own frame
+        keys += [Key(pose=None, joint=j, position=pos[spec.skeleton.index(j)], frame=f, label=f"{j}@w{w}:{f}")
+                 for j in joints]
+    return keys
 
 
 def methods(max_iter: int) -> dict[str, dict]:
@@ -73,15 +99,16 @@ def mixed_queries(ds: MotionDataset, n: int, seed: int, start: int = 0) -> list[
 
 def format_table(summary: dict, real: dict) -> str:
     head = ("| method | keys | n | ok@tol | <=1 deg | <=2 deg | s median | s p90 | iters median | iters p90 "
-            "| evals median | error | key err deg | realism (nn train) | peak accel cm/s^2 | jerk cm/s^3 |")
-    lines = [head, "|" + "---|" * 16]
+            "| evals median | error | key err deg | key err cm | realism (nn train) | peak accel cm/s^2 | jerk cm/s^3 "
+            "| raw abs(z) |")
+    lines = [head, "|" + "---|" * 18]
     for (name, k), s in summary.items():
         lines.append(f"| {name} | {k} | {s['n']} | {s['success_tol']:.0%} | {s['success_1deg']:.0%} | "
                      f"{s['success_2deg']:.0%} | {s['seconds_median']:.2f} | {s['seconds_p90']:.2f} | "
                      f"{s['iterations_median']:.0f} | {s['iterations_p90']:.0f} | {s['evaluations_median']:.0f} | "
                      f"{s['error_mean']:.3f} | "
-                     f"{s['key_error_deg_mean']:.2f} | {s['realism_mean']:.2f} | {s['peak_accel_mean']:.0f} | "
-                     f"{s['jerk_mean']:.0f} |")
+                     f"{s['key_error_deg_mean']:.2f} | {s['key_error_cm_mean']:.2f} | {s['realism_mean']:.2f} | "
+                     f"{s['peak_accel_mean']:.0f} | {s['jerk_mean']:.0f} | {s['latent_norm_raw_mean']:.1f} |")
     lines.append(f"\nthe query windows themselves (real test motion): realism {real['mean']:.2f} "
                  f"(median {real['median']:.2f}), peak accel {real['peak_accel']:.0f}, jerk {real['jerk']:.0f}")
     return "\n".join(lines)
@@ -99,6 +126,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--set", nargs="+", default=[], metavar="FIELD=VALUE",
                    help="SearchConfig fields set for every searched method (an ablation), e.g. detail_accel=0")
     p.add_argument("--label", default="", help="suffix of the method names in the table (with --set)")
+    p.add_argument("--keys", choices=KEY_KINDS, default="free", help="kind of keys (see above)")
     p.add_argument("--mixed", type=int, default=0,
                    help="extra queries whose 3 keys come from 3 different test files (no window holds them all)")
     a = p.parse_args(argv)
@@ -118,13 +146,17 @@ def main(argv: list[str] | None = None) -> int:
         overrides[field_name] = value.lower() in ("1", "true", "yes") if kind is bool else kind(value)
     todo = {k: v | overrides for k, v in todo.items()}
     names = a.methods or [*todo, "retrieval"]
+    if a.keys != "free" and "retrieval" in names:
+        names.remove("retrieval")
+        print(f"retrieval answers free keys only: left out for --keys {a.keys}", file=sys.stderr)
     unknown = set(names) - {*todo, "retrieval"}
     if unknown:
         raise SystemExit(f"unknown methods {sorted(unknown)}; choose from {[*todo, 'retrieval']}")
 
     train_ids = ds.window_indices("train")
     reference = ds.windows(train_ids[::10])  # realism reference set (dense windows overlap heavily)
-    retrieval = Retrieval(ds, channel_weights(spec, "normalised")) if "retrieval" in names else None
+    weighting = overrides.get("weighting", SearchConfig().weighting)  # retrieval minimises the same objective
+    retrieval = Retrieval(ds, channel_weights(spec, weighting)) if "retrieval" in names else None
     queries = keypose_queries(ds, a.queries, a.seed)
     for q in queries:
         q["windows"] = [q["window"]] * q["n_keys"]
@@ -139,7 +171,7 @@ def main(argv: list[str] | None = None) -> int:
     t_start = time.perf_counter()
     for q in queries:
         poses = np.stack([ds.windows(np.array([w]))[0][f] for w, f in zip(q["windows"], q["frames"])]).astype(np.float64)
-        keys = [Key(pose=pp, label=f"w{w}:{f}") for pp, w, f in zip(poses, q["windows"], q["frames"])]
+        keys = make_keys(a.keys, spec, ds, q, poses)
         for name in names:
             if name == "retrieval":
                 w, err, frames, sec = retrieval.search(poses)
@@ -152,10 +184,11 @@ def main(argv: list[str] | None = None) -> int:
                 rec = r.to_json()
             rec["realism"] = float(nearest_distances(clip[None], reference)[0])
             _, rec["jerk"], rec["peak_accel"] = joint_motion_stats(spec, clip[None])
-            records.append({"method": name + (f" {a.label}" if a.label and name != "retrieval" else ""), **q, **rec})
+            records.append({"method": name + (f" {a.label}" if a.label and name != "retrieval" else ""),
+                            "key_kind": a.keys, **q, **rec})
         done = [r for r in records if r["query"] == q["query"]]
         print(f"query {q['query'] + 1}/{len(queries)} ({q['n_keys']} keys, {time.perf_counter() - t_start:.0f} s): "
-              + ", ".join(f"{r['method']} {r['error']:.3f}/{np.mean(r['key_errors_deg']):.2f}deg" for r in done),
+              + ", ".join(f"{r['method']} {r['error']:.3f}" for r in done),
               file=sys.stderr, flush=True)
 
     summary = {}
@@ -169,7 +202,7 @@ def main(argv: list[str] | None = None) -> int:
     result = {
         "command": " ".join(sys.argv),
         "model": str(a.model or "shipped"), "model_info": {"steps": m.info.get("steps")},
-        "data": str(a.data), "queries": a.queries, "seed": a.seed, "max_iter": a.max_iter,
+        "data": str(a.data), "queries": a.queries, "keys": a.keys, "seed": a.seed, "max_iter": a.max_iter,
         "tol": tol,
         "methods": {k: v for k, v in todo.items() if k in names}, "overrides": overrides,
         "summary": [{"method": n, "n_keys": k, **s} for (n, k), s in summary.items()],

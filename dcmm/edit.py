@@ -92,12 +92,13 @@ class SearchResult:
     seconds: float
     history: list[float] = field(default_factory=list)
     detail: np.ndarray | None = None  # (C, T) stage-4 detail code (detail refinement), else None
+    raw_norm: float = float("nan")  # |z| as the search left it, before the projection onto the sphere
 
     def to_json(self) -> dict:
         return {"error": self.error, "key_frames": self.key_frames, "key_errors_deg": self.key_errors_deg,
                 "key_errors_cm": self.key_errors_cm,
                 "iterations": self.iterations, "evaluations": self.evaluations, "seconds": self.seconds,
-                "latent_norm": float(np.linalg.norm(self.z)),
+                "latent_norm": float(np.linalg.norm(self.z)), "latent_norm_raw": self.raw_norm,
                 "detail_rms": None if self.detail is None else float(np.sqrt(np.mean(self.detail ** 2)))}
 
 
@@ -387,7 +388,7 @@ def _result(obj, spec, keys, z, it, evals, seconds, history, detail=None) -> Sea
     zp = (project_latent(zt) if getattr(obj.G, "spherical", True) else zt)[0].numpy().astype(np.float64)
     return SearchResult(z=zp, clip=clip, error=float(err[0]), key_frames=frames, key_errors_deg=key_deg,
                         key_errors_cm=key_cm, iterations=it, evaluations=evals, seconds=seconds, history=history,
-                        detail=detail)
+                        detail=detail, raw_norm=float(np.linalg.norm(z)))
 
 
 def key_from_motion(spec: FeatureSpec, motion, frame: int, joints: list[str] | None = None,

@@ -304,7 +304,10 @@ def key_errors_deg(spec: FeatureSpec, clip: np.ndarray, poses: np.ndarray, frame
 def summarise_search(rows: list[dict], tol: float) -> dict:
     """Success rates, times, iterations, errors and realism of a list of search records."""
     err = np.array([r["error"] for r in rows])
-    deg = np.array([np.mean(r["key_errors_deg"]) for r in rows])
+    deg = np.array([np.nanmean(r["key_errors_deg"]) if np.isfinite(r["key_errors_deg"]).any() else np.nan
+                    for r in rows])  # NaN: joint-position keys only
+    angles = deg[np.isfinite(deg)]
+    cm = [np.nanmean(r["key_errors_cm"]) for r in rows if np.isfinite(r.get("key_errors_cm", [np.nan])).any()]
     sec = np.array([r["seconds"] for r in rows])
     its = np.array([r["iterations"] for r in rows], float)
     evals = np.array([r["evaluations"] for r in rows], float)
@@ -317,10 +320,11 @@ def summarise_search(rows: list[dict], tol: float) -> dict:
         "iterations_median": float(np.median(its)), "iterations_p90": float(np.percentile(its, 90)),
         "evaluations_median": float(np.median(evals)),
         "error_mean": float(err.mean()),
-        "key_error_deg_mean": float(deg.mean()),
-        "key_error_deg_median": float(np.median(deg)),
+        "key_error_deg_mean": float(np.mean(angles)) if len(angles) else float("nan"),
+        "key_error_deg_median": float(np.median(angles)) if len(angles) else float("nan"),
+        "key_error_cm_mean": float(np.mean(cm)) if cm else float("nan"),
         **{f"{k}_mean": float(np.mean([r[k] for r in rows])) if k in rows[0] else float("nan")
-           for k in ("realism", "peak_accel", "jerk")},
+           for k in ("realism", "peak_accel", "jerk", "latent_norm_raw")},
     }
 
 
