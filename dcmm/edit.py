@@ -172,6 +172,10 @@ class KeyObjective:
 
             self.decoder = PositionDecoder(spec)
             self.pos_joints = [spec.skeleton.index(keys[i].joint) for i in self.pos_keys]
+            # Timed position keys need forward kinematics at their own frames only (much cheaper).
+            pos_frames = [keys[i].frame for i in self.pos_keys]
+            self.pos_frames = None if None in pos_frames else sorted(set(pos_frames))
+            self.pos_slot = None if self.pos_frames is None else [self.pos_frames.index(f) for f in pos_frames]
             self.targets = torch.tensor(np.stack([keys[i].position for i in self.pos_keys]), dtype=torch.float32)
             self.position_weight = position_weight
         self.timed = [k.frame for k in keys]
@@ -189,9 +193,14 @@ class KeyObjective:
             diff = clips[:, None, :, :] - self.P[None, :, None, :]  # (B, Kp, T, D)
             d[:, self.pose_keys] = (diff * self.W[None, :, None, :]).pow(2).sum(-1).clamp_min(1e-12).sqrt()
         if self.pos_keys:
-            pos = self.decoder(clips)[:, :, self.pos_joints]  # (B, T, Kq, 3)
-            dist = (pos - self.targets[None, None]).pow(2).sum(-1).clamp_min(1e-12).sqrt()  # (B, T, Kq)
-            d[:, self.pos_keys] = self.position_weight * dist.transpose(1, 2)
+            pos = self.decoder(clips, self.pos_frames, self.pos_joints)  # (B, T or F, Kq, 3)
+            dist = (pos - self.targets[None, None]).pow(2).sum(-1).clamp_min(1e-12).sqrt()  # (B, T or F, Kq)
+            if self.pos_frames is None:
+                d[:, self.pos_keys] = self.position_weight * dist.transpose(1, 2)
+            else:  # each timed key's distance at its frame (the frame mask makes the other frames +inf)
+                at = dist[:, self.pos_slot, torch.arange(len(self.pos_keys))]  # (B, Kq)
+                frames = torch.tensor([self.timed[i] for i in self.pos_keys])
+                d[:, torch.tensor(self.pos_keys), frames] = self.position_weight * at
         return d + self.frame_mask
 
     def __call__(self, z: torch.Tensor, soft: float = 0.0, detail: torch.Tensor | None = None):

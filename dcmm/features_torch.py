@@ -48,7 +48,11 @@ class PositionDecoder(torch.nn.Module):
         self.register_buffer("static_rot", f(Rotation.from_quat(lrot[0]).as_matrix()))  # (J, 3, 3)
         self.register_buffer("static_pos", f(lpos[0]))  # (J, 3)
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, frames: list[int] | None = None,
+                joints: list[int] | None = None) -> torch.Tensor:
+        """(B, T, J, 3); with ``frames`` and/or ``joints`` only those (B, len(frames), len(joints), 3):
+        the root path is integrated over the whole clip, the joint chains only where asked (the
+        joint-position keys of a search need a few frames and joints, not all)."""
         spec = self.spec
         B, T, _ = x.shape
         raw = self.fill.expand(B, T, -1).clone()
@@ -61,29 +65,53 @@ class PositionDecoder(torch.nn.Module):
         px, pz = torch.cumsum(dx, 1) - dx, torch.cumsum(dz, 1) - dz
         root_pos = torch.stack([px, raw[..., 3], pz], dim=-1)  # (B, T, 3)
         tilt = torch.stack([yaw, raw[..., 4], raw[..., 5]], dim=-1)
-        root_rot = euler_matrix("YXZ", tilt) @ self.root_ref  # (B, T, 3, 3) world rotation of the root
+        if frames is not None:
+            root_pos, tilt, raw = root_pos[:, frames], tilt[:, frames], raw[:, frames]
+        root_rot = euler_matrix("YXZ", tilt) @ self.root_ref  # (B, T', 3, 3) world rotation of the root
         width = 6 if spec.rotation == "6d" else 3
-        seg = raw[..., 6:].reshape(B, T, len(spec.joints), width)
+        seg = raw[..., 6:].reshape(B, raw.shape[1], len(spec.joints), width)
         J = spec.skeleton.num_joints
+        parents = spec.skeleton.parents
+        needed = set(range(J)) if joints is None else self._ancestors(joints)
         grot: list = [None] * J
         gpos: list = [None] * J
         grot[spec.root], gpos[spec.root] = root_rot, root_pos
-        local = {j: self._local_rotation(seg[..., k, :], k) for k, j in enumerate(spec.joints)}
+        local = self._local_rotations(seg, [k for k, j in enumerate(spec.joints) if j in needed])
         for j in range(J):  # parents come before children
-            p = int(spec.skeleton.parents[j])
-            if j == spec.root or p < 0 or grot[p] is None:
+            p = int(parents[j])
+            if j == spec.root or p < 0 or grot[p] is None or j not in needed:
                 continue
             lr = local.get(j, self.static_rot[j])
             gpos[j] = gpos[p] + (grot[p] @ self.static_pos[j].unsqueeze(-1)).squeeze(-1)
             grot[j] = grot[p] @ lr
         zero = torch.zeros_like(root_pos)
-        return torch.stack([g if g is not None else zero for g in gpos], dim=2)  # (B, T, J, 3)
+        out = range(J) if joints is None else joints
+        return torch.stack([gpos[j] if gpos[j] is not None else zero for j in out], dim=2)  # (B, T', J', 3)
 
-    def _local_rotation(self, seg: torch.Tensor, k: int) -> torch.Tensor:
+    def _ancestors(self, joints: list[int]) -> set[int]:
+        """The joints and every joint on their chains up to the root."""
+        parents, out = self.spec.skeleton.parents, set()
+        for j in joints:
+            while j >= 0 and j not in out:
+                out.add(int(j))
+                j = int(parents[j])
+        return out
+
+    def _local_rotations(self, seg: torch.Tensor, columns: list[int]) -> dict[int, torch.Tensor]:
+        """Joint index -> (B, T, 3, 3) local rotation, for the rotation columns asked. Computed for
+        all of them at once (6D) or per Euler order (a handful of orders for the whole skeleton):
+        per-joint small tensor ops cost more than the arithmetic."""
+        joints = self.spec.joints
         if self.spec.rotation == "6d":
-            a, b = seg[..., :3], seg[..., 3:]
+            a, b = seg[..., columns, :3], seg[..., columns, 3:]
             xa = a / a.norm(dim=-1, keepdim=True)
             yb = b - (xa * b).sum(-1, keepdim=True) * xa
             yb = yb / yb.norm(dim=-1, keepdim=True)
-            return torch.stack([xa, yb, torch.cross(xa, yb, dim=-1)], dim=-1)
-        return euler_matrix(self.spec.orders[k], seg)
+            m = torch.stack([xa, yb, torch.cross(xa, yb, dim=-1)], dim=-1)  # (B, T, C, 3, 3)
+            return {joints[k]: m[..., i, :, :] for i, k in enumerate(columns)}
+        out = {}
+        for order in dict.fromkeys(self.spec.orders[k] for k in columns):
+            group = [k for k in columns if self.spec.orders[k] == order]
+            m = euler_matrix(order, seg[..., group, :])  # (B, T, G, 3, 3)
+            out.update({joints[k]: m[..., i, :, :] for i, k in enumerate(group)})
+        return out

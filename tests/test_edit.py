@@ -382,6 +382,34 @@ def test_position_decoder_matches_numpy_fk(tmp_path):
     pos = PositionDecoder(ds.spec)(torch.tensor(x)).numpy()
     for i in range(3):
         assert np.abs(pos[i] - clip_positions(ds.spec, x[i])).max() < 1e-3
+    names = ds.spec.skeleton.names
+    joints = [names.index(j) for j in ("Foot_R", "Head", "Foot_R")]  # any order, repeats allowed
+    part = PositionDecoder(ds.spec)(torch.tensor(x), frames=[3, 17, 29], joints=joints).numpy()
+    np.testing.assert_allclose(part, pos[:, [3, 17, 29]][:, :, joints], atol=1e-5)  # the same positions
+
+
+def test_timed_position_keys_score_as_on_the_whole_clip(tmp_path):
+    """Timed joint-position keys decode only their frames and chains; the objective is unchanged."""
+    from dcmm.features_torch import PositionDecoder
+    from tests.tinydata import tiny_dataset
+
+    ds = tiny_dataset(tmp_path)
+    torch.manual_seed(0)
+    G = Generator(GeneratorConfig(latent_dim=8, pose_dim=ds.spec.dim, widths=(16, 16, 8, 8, 8))).eval()
+    x = ds.windows(ds.window_indices("train")[:1])
+    target = PositionDecoder(ds.spec)(torch.tensor(x))[0].numpy()  # (T, J, 3)
+    names = ds.spec.skeleton.names
+    keys = [Key(pose=None, joint=j, frame=f, position=target[f, names.index(j)] + 3.0)
+            for j, f in (("Foot_R", 4), ("Head", 20), ("Foot_L", 4))] + [Key(pose=x[0, 9])]
+    w = channel_weights(ds.spec, "normalised")
+    timed = KeyObjective(G, keys, w, 0.0, ds.spec)
+    assert timed.pos_frames == [4, 20]
+    whole = KeyObjective(G, keys, w, 0.0, ds.spec)
+    whole.pos_frames = whole.pos_slot = None  # the same keys scored through the whole clip's positions
+    z = torch.randn(5, 8)
+    with torch.no_grad():
+        np.testing.assert_allclose(timed(z)[0].numpy(), whole(z)[0].numpy(), rtol=1e-5)
+        np.testing.assert_allclose(timed(z)[3].numpy(), whole(z)[3].numpy(), rtol=1e-5)
 
 
 def test_joint_position_key_search(tmp_path):

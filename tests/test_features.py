@@ -377,3 +377,19 @@ def test_encode_motion_and_clip_to_motion(syn):
     assert out.values.shape == (len(x), m.skeleton.num_channels)
     lr, lp = motion_to_local(out)
     assert rotation_angle_deg(lr, clips[2][0]).max() < ROT_TOL_DEG
+
+
+@pytest.mark.parametrize("rotation", ["euler", "6d"])
+def test_position_decoder_matches_numpy_fk_for_both_rotation_kinds(syn, rotation):
+    import torch
+
+    from dcmm.evaluate import clip_positions
+    from dcmm.features_torch import PositionDecoder
+
+    motions, clips, _ = syn
+    spec = fit_spec(motions[0].skeleton, motions[0].values[0], clips, FPS, rotation=rotation)
+    x = encode(spec, *clips[0])[0][:30]
+    pos = PositionDecoder(spec)(torch.tensor(x[None], dtype=torch.float32))[0].numpy()
+    np.testing.assert_allclose(pos, clip_positions(spec, x), atol=1e-2)  # cm; float32 against float64
+    some = PositionDecoder(spec)(torch.tensor(x[None], dtype=torch.float32), frames=[0, 29], joints=[2, 1])[0].numpy()
+    np.testing.assert_allclose(some, pos[[0, 29]][:, [2, 1]], atol=1e-4)
