@@ -177,7 +177,7 @@ def _search_config(a):
     given = dict(popsize=a.popsize, sigma=a.sigma, max_iter=a.max_iter, tol=a.tol, restarts=a.restarts,
                  refine_steps=a.refine, weighting=a.weighting, prior=a.prior, patience=a.patience,
                  screen=a.screen, gradient_only=a.grad_steps, diagonal=a.diagonal or None,
-                 detail_steps=a.detail_steps, detail_weight=a.detail_weight)
+                 detail_steps=a.detail_steps, detail_weight=a.detail_weight, ordered=a.ordered or None)
     return method_config(a.method, seed=a.seed, **{k: v for k, v in given.items() if v is not None})
 
 
@@ -217,7 +217,11 @@ def _load_code(m, path):
     """(z, detail code or None) of a latent file, checked against the model."""
     from dcmm.generate import load_code
 
-    return load_code(path, m.latent_dim, getattr(m.generator, "detail_shape", None))
+    shape = getattr(m.generator, "detail_shape", None)
+    z, detail = load_code(path, m.latent_dim, shape)
+    if detail is not None and shape is None:
+        raise ValueError(f"{path}: holds a detail code, which a {m.kind} model does not have")
+    return z, detail
 
 
 def _load_pair(a):
@@ -333,6 +337,8 @@ def _add_search_flags(s) -> None:
     s.add_argument("--patience", type=int, default=None,
                    help="stop when the error improved < 1%% over this many iterations (0 = paper: tol or max-iter)")
     s.add_argument("--diagonal", action="store_true", help="diagonal-covariance CMA-ES (for the 3840-dim baseline)")
+    s.add_argument("--ordered", action="store_true",
+                   help="keys land at increasing frames in the order given (the paper's objective: any frames)")
 
 
 def _add_out_flags(s) -> None:

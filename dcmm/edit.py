@@ -10,7 +10,8 @@ Beyond the paper: timed keys (key k at frame f_k), partial keys (a channel mask)
 (K CMA-ES runs evaluated as one generator batch), gradient refinement of z, a prior term
 ``prior * (|z| - sqrt(N))^2`` that keeps z near the sphere where the generator was trained, and
 detail refinement: with z found, Adam on an offset ``d`` of the generator's stage-4 feature map
-(``Generator.forward(z, detail=d)``), minimising the objective plus ``detail_weight * mean(d^2)``.
+(``Generator.forward(z, detail=d)``), minimising the objective plus ``detail_weight * mean(d^2)``
+plus ``detail_accel`` times the mean squared change of the clip's acceleration against G(z).
 The 50-dim latent fixes the motion; the detail code (96 x 30 with the defaults) lets the last two
 stages meet the keys more closely than any z can, and the penalty keeps it small (the README and
 benchmarks/keypose.py measure key error, realism and smoothness with and without it).
@@ -67,9 +68,9 @@ class SearchConfig:
     weighting: str = "normalised"  # "normalised" (paper) or "degrees"
     prior: float = 1e-3  # weight of (|z| - sqrt(N))^2
     position_weight: float = 0.05  # objective units per cm of a joint-position key (20 cm ~ 1)
+    ordered: bool = False  # keys must land at increasing frames in the order given (the paper: any frames)
     seed: int = 0
     threads: int = 1  # torch threads during the search (default threading measured 5x slower)
-
 
     @property
     def budget(self) -> int:
@@ -138,7 +139,7 @@ class KeyObjective:
     """Batched objective over latents: sum_k min_f || W m_k (G_f(z) - P_k) || (+ prior)."""
 
     def __init__(self, G: torch.nn.Module, keys: list[Key], weights: np.ndarray, prior: float,
-                 spec: FeatureSpec | None = None, position_weight: float = 0.05):
+                 spec: FeatureSpec | None = None, position_weight: float = 0.05, ordered: bool = False):
         if not keys:
             raise ValueError("give at least one key pose")
         D = len(weights)
@@ -184,6 +185,18 @@ class KeyObjective:
             if f is not None:
                 self.frame_mask[i] = float("inf")
                 self.frame_mask[i, f] = 0.0
+        self.ordered = ordered
+        if ordered and not torch.isfinite(ordered_landing(self.frame_mask[None])[0].sum()):
+            raise ValueError(f"ordered keys need {len(keys)} increasing frames of 0..{T - 1}, timed keys included: "
+                             "these keys cannot appear in the order given")
+
+    def landing(self, d: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(B, K) distance of each key at its landing frame and (B, K) those frames: the nearest frame
+        per key (the paper), or with ``ordered`` the best frames f_1 < f_2 < ... in the keys' order."""
+        if self.ordered:
+            return ordered_landing(d)
+        best = d.min(dim=-1)
+        return best.values, best.indices
 
     def distances(self, clips: torch.Tensor) -> torch.Tensor:
         """(B, K, T) weighted distance of every frame to every key (poses, then joint positions)."""
@@ -206,10 +219,32 @@ class KeyObjective:
     def __call__(self, z: torch.Tensor, soft: float = 0.0, detail: torch.Tensor | None = None):
         clips = self.G(z) if detail is None else self.G(z, detail=detail)  # (B, T, D)
         d = self.distances(clips)
-        per_key = -soft * torch.logsumexp(-d / soft, dim=-1) if soft else d.min(dim=-1).values  # (B, K)
+        per_key = -soft * torch.logsumexp(-d / soft, dim=-1) if soft and not self.ordered else self.landing(d)[0]
         err = per_key.sum(-1)  # (B,)
         prior = self.prior * (z.norm(dim=-1) - math.sqrt(self.N)) ** 2
         return err, err + prior, clips, d
+
+
+def ordered_landing(d: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """For distances d (B, K, T) of K keys to T frames: the frames f_1 < ... < f_K minimising
+    sum_k d[k, f_k] (dynamic programming over prefix minima, exact), as (B, K) distances at those
+    frames (+inf everywhere when no increasing assignment exists) and (B, K) frames."""
+    B, K, T = d.shape
+    inf = d.new_full((B, 1), float("inf"))
+    acc, back = d[:, 0], []  # acc[b, f]: best total of keys 0..k with key k at frame f
+    for k in range(1, K):
+        best, where = torch.cummin(acc, dim=-1)  # over frames <= f
+        back.append(torch.cat([where.new_zeros(B, 1), where[:, :-1]], dim=-1))  # over frames < f
+        acc = d[:, k] + torch.cat([inf, best[:, :-1]], dim=-1)
+    f = acc.argmin(dim=-1)
+    frames = [f]
+    for k in range(K - 1, 0, -1):
+        f = back[k - 1].gather(1, f[:, None])[:, 0]
+        frames.append(f)
+    frames = torch.stack(frames[::-1], dim=1)  # (B, K)
+    per_key = d.gather(2, frames[:, :, None])[:, :, 0]
+    infeasible = ~torch.isfinite(acc.min(dim=-1).values)
+    return torch.where(infeasible[:, None], torch.full_like(per_key, float("inf")), per_key), frames
 
 
 def _screen(obj: KeyObjective, cfg: SearchConfig, rng: np.random.Generator) -> np.ndarray:
@@ -345,7 +380,8 @@ def search_keys(G: torch.nn.Module, spec: FeatureSpec, keys: list[Key], cfg: Sea
     t0 = time.perf_counter()
     try:
         rng = np.random.default_rng(cfg.seed)
-        obj = KeyObjective(G, keys, channel_weights(spec, cfg.weighting), cfg.prior, spec, cfg.position_weight)
+        obj = KeyObjective(G, keys, channel_weights(spec, cfg.weighting), cfg.prior, spec, cfg.position_weight,
+                           cfg.ordered)
         it = evals = 0
         history: list[float] = []
         if cfg.gradient_only:
@@ -383,7 +419,7 @@ def _result(obj, spec, keys, z, it, evals, seconds, history, detail=None) -> Sea
     zt = torch.tensor(z[None], dtype=torch.float32)
     with torch.no_grad():
         err, _, clips, d = obj(zt, detail=None if detail is None else torch.tensor(detail[None]))
-    frames = d[0].argmin(-1).tolist()
+    frames = obj.landing(d)[1][0].tolist()
     clip = clips[0].numpy()
     key_deg, key_cm = [], []
     for i, (k, f) in enumerate(zip(keys, frames)):

@@ -323,6 +323,7 @@ def summarise_search(rows: list[dict], tol: float) -> dict:
         "key_error_deg_mean": float(np.mean(angles)) if len(angles) else float("nan"),
         "key_error_deg_median": float(np.median(angles)) if len(angles) else float("nan"),
         "key_error_cm_mean": float(np.mean(cm)) if cm else float("nan"),
+        "in_order": float(np.mean([np.all(np.diff(r["key_frames"]) > 0) for r in rows])),  # keys land in the order given
         **{f"{k}_mean": float(np.mean([r[k] for r in rows])) if k in rows[0] else float("nan")
            for k in ("realism", "peak_accel", "jerk", "latent_norm_raw")},
     }

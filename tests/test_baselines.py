@@ -1,5 +1,6 @@
 """Motion Manifold baseline: training lowers the reconstruction error; its code is searchable."""
 import numpy as np
+import pytest
 import torch
 
 from dcmm.baselines import MMTrainConfig, train_motion_manifold
@@ -26,3 +27,13 @@ def test_train_and_search(tmp_path):
     assert r.z.shape == (3840,) and np.isfinite(r.error)
     with torch.no_grad():
         assert np.allclose(dec(torch.tensor(r.z[None], dtype=torch.float32))[0].numpy(), r.clip, atol=1e-5)
+    # A latent file with a DCMM detail code is refused for this model, with the reason
+    from dcmm.cli import _load_code
+    from dcmm.generate import save_latent
+
+    path = tmp_path / "code.latent.json"
+    save_latent(path, r.z, np.zeros((96, 30)))
+    with pytest.raises(ValueError, match="holds a detail code"):
+        _load_code(m, path)
+    save_latent(path, r.z)
+    assert _load_code(m, path)[1] is None

@@ -18,7 +18,7 @@ from dcmm.edit import (Key, KeyObjective, SearchConfig, channel_weights, compose
                        search_keys, slerp, transition)
 from dcmm.features import decode
 from dcmm.generate import sample_latents, save_latent, write_motion
-from dcmm.models import Generator, GeneratorConfig
+from dcmm.models import Generator, GeneratorConfig, project_latent
 from tests.tinydata import tiny_dataset
 
 N, T = 8, 30
@@ -333,6 +333,9 @@ def test_cli_end_to_end(G, spec, clip_true, tmp_path, capsys):
     out = tmp_path / "key.bvh"
     r = _cli("keypose", "--model", model, "--key", f"{clip}:3", "--key", f"{clip}:9@4", "--json",
              "--max-iter", 30, "--out", out)
+    ordered = json.loads(_cli("keypose", "--model", model, "--key", f"{clip}:20", "--key", f"{clip}:3", "--ordered",
+                              "--json", "--max-iter", 10, "--out", tmp_path / "ordered.bvh").stdout)
+    assert ordered["key_frames"][0] < ordered["key_frames"][1]
     rep = json.loads(r.stdout)
     assert {"error", "key_frames", "key_errors_deg", "iterations", "seconds", "bvh", "latent"} <= rep.keys()
     assert len(rep["key_frames"]) == len(rep["key_errors_deg"]) == 2 and rep["key_frames"][1] == 4
@@ -603,3 +606,49 @@ def test_latent_files_keep_the_detail_code(G, tmp_path):
         load_code(path, N, (3, 4))
     save_latent(path, latent(1))
     assert load_code(path, N, G.detail_shape)[1] is None
+
+
+# ---- ordered keys -------------------------------------------------------------------------------
+
+
+def test_ordered_landing_is_the_best_increasing_assignment():
+    import itertools
+
+    from dcmm.edit import ordered_landing
+
+    rng = np.random.default_rng(0)
+    for trial in range(20):
+        K, T = int(rng.integers(1, 4)), int(rng.integers(3, 7))
+        d = rng.random((2, K, T))
+        d[d > 0.85] = np.inf  # frames where a key may not land
+        per_key, frames = ordered_landing(torch.tensor(d))
+        for b in range(2):
+            totals = {fs: sum(d[b, k, f] for k, f in enumerate(fs)) for fs in itertools.combinations(range(T), K)}
+            best = min(totals.values())
+            got = float(per_key[b].sum())
+            if np.isinf(best):
+                assert np.isinf(got)
+                continue
+            assert got == pytest.approx(best)
+            fs = frames[b].tolist()
+            assert fs == sorted(set(fs)) and sum(d[b, k, f] for k, f in enumerate(fs)) == pytest.approx(best)
+
+
+def test_ordered_search_keeps_the_keys_order(G, spec, clip_true):
+    keys = [Key(pose=clip_true[f]) for f in (25, 5, 15)]  # the clip holds them in another order
+    base = dict(screen=64, gradient_only=40, restarts=2, refine_lr=0.05, seed=3, prior=0.0)
+    ordered = search_keys(G, spec, keys, SearchConfig(**base, ordered=True))
+    f = ordered.key_frames
+    assert f[0] < f[1] < f[2]
+    w = channel_weights(spec, "normalised")
+    z = project_latent(torch.tensor(np.random.default_rng(1).standard_normal((16, N)), dtype=torch.float32))
+    with torch.no_grad():
+        err = KeyObjective(G, keys, w, 0.0, ordered=True)(torch.tensor(ordered.z[None], dtype=torch.float32))[0]
+        free, strict = KeyObjective(G, keys, w, 0.0)(z)[0], KeyObjective(G, keys, w, 0.0, ordered=True)(z)[0]
+    assert float(err[0]) == pytest.approx(ordered.error, rel=1e-5)  # the reported error is the ordered one
+    assert torch.all(free <= strict + 1e-6) and torch.any(free < strict - 1e-3)  # a constraint: never lower
+    with pytest.raises(ValueError, match="cannot appear in the order given"):
+        search_keys(G, spec, [Key(pose=clip_true[3], frame=20), Key(pose=clip_true[9], frame=10)],
+                    SearchConfig(ordered=True, max_iter=2))
+    with pytest.raises(ValueError, match="cannot appear in the order given"):  # more keys than frames
+        KeyObjective(G, [Key(pose=clip_true[0])] * (T + 1), channel_weights(spec, "normalised"), 0.0, ordered=True)

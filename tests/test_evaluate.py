@@ -128,11 +128,12 @@ def test_summarise_search_counts_degrees_and_centimetres_apart():
 
     nan = float("nan")
     rows = [  # a pose-key search, a joint-position-key search, and one with both kinds of key
-        {"error": 0.005, "key_errors_deg": [0.5, 1.5], "key_errors_cm": [nan, nan], "iterations": 10,
+        {"error": 0.005, "key_errors_deg": [0.5, 1.5], "key_errors_cm": [nan, nan], "key_frames": [3, 9], "iterations": 10,
          "evaluations": 20, "seconds": 1.0, "realism": 4.0, "latent_norm_raw": 7.0},
-        {"error": 0.5, "key_errors_deg": [nan], "key_errors_cm": [3.0], "iterations": 30, "evaluations": 40,
+        {"error": 0.5, "key_errors_deg": [nan], "key_errors_cm": [3.0], "key_frames": [5], "iterations": 30,
+         "evaluations": 40,
          "seconds": 3.0, "realism": 6.0, "latent_norm_raw": 9.0},
-        {"error": 0.2, "key_errors_deg": [3.0, nan], "key_errors_cm": [nan, 5.0], "iterations": 20,
+        {"error": 0.2, "key_errors_deg": [3.0, nan], "key_errors_cm": [nan, 5.0], "key_frames": [10, 4], "iterations": 20,
          "evaluations": 30, "seconds": 2.0, "realism": 5.0, "latent_norm_raw": 8.0},
     ]
     s = summarise_search(rows, tol=0.01)
@@ -141,5 +142,6 @@ def test_summarise_search_counts_degrees_and_centimetres_apart():
     assert s["key_error_deg_mean"] == pytest.approx((1.0 + 3.0) / 2)  # over the searches with pose keys
     assert s["key_error_cm_mean"] == pytest.approx(4.0)  # (3 + 5) / 2 over the searches with position keys
     assert s["seconds_median"] == 2.0 and s["iterations_median"] == 20
+    assert s["in_order"] == pytest.approx(2 / 3)  # the third search's keys landed out of order
     assert s["realism_mean"] == pytest.approx(5.0) and s["latent_norm_raw_mean"] == pytest.approx(8.0)
     assert np.isnan(s["jerk_mean"])  # not recorded

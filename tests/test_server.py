@@ -391,6 +391,18 @@ def test_keypose_job(client, samples, uploaded):
     assert abs(m.fps - 30) < 1e-6
 
 
+def test_keypose_ordered_keys(client, samples):
+    keys = [{"clip_id": samples[0], "frame": f} for f in (25, 5, 15)]
+    job = client.post("/api/keypose", json={"keys": keys, "ordered": True, **FAST}).json()
+    s = wait_job(client, job["id"])
+    assert s["status"] == "done", s
+    f = client.get(f"/api/results/{s['result_id']}").json()["key_frames"]
+    assert f[0] < f[1] < f[2]  # in the order given, not the sample's
+    bad = [{"clip_id": samples[0], "frame": 3, "target_frame": 20}, {"clip_id": samples[0], "frame": 9, "target_frame": 10}]
+    r = client.post("/api/keypose", json={"keys": bad, "ordered": True, **FAST})
+    assert r.status_code == 422 and "cannot appear in the order given" in r.text
+
+
 def test_keypose_progress_is_reported(client, samples):
     job = client.post("/api/keypose", json={"keys": [{"clip_id": samples[0], "frame": 3}], **LONG}).json()
     try:

@@ -99,6 +99,7 @@ class KeyposeRequest(_Strict):
     refine_steps: int | None = Field(None, ge=0, le=500, description="Adam refinement steps after CMA-ES")
     weighting: Literal["normalised", "degrees"] = "normalised"
     prior: float = Field(1e-3, ge=0.0, le=10.0, allow_inf_nan=False)
+    ordered: bool = Field(False, description="keys land at increasing frames in the order given (paper: any frames)")
 
 
 class InterpolateRequest(_Strict):
@@ -449,8 +450,8 @@ def create_app(model_path: str | os.PathLike | None = None, data_root: str | os.
     searches run at once, up to ``max_pending_jobs`` wait. ``allowed_hosts``: accepted Host headers
     (``dcmm serve`` passes the loopback names when it listens on loopback, against DNS rebinding).
     """
-    from dcmm.edit import (Key, SearchConfig, compose, interpolate, key_from_motion, lerp_details, method_config,
-                           search_keys, slerp, transition)
+    from dcmm.edit import (Key, KeyObjective, SearchConfig, channel_weights, compose, interpolate, key_from_motion,
+                           lerp_details, method_config, search_keys, slerp, transition)
     from dcmm.generate import clip_to_motion, generate, sample_latents
     from dcmm.modelfile import DEFAULT_MODEL, load_model
 
@@ -708,8 +709,14 @@ def create_app(model_path: str | os.PathLike | None = None, data_root: str | os.
         if req.max_iter > max_iter_limit:
             raise HTTPException(422, f"max_iter {req.max_iter} is over this server's limit of {max_iter_limit}")
         keys = [make_key(i, k) for i, k in enumerate(req.keys)]
+        if req.ordered:
+            try:  # refuse an order the keys cannot take now rather than fail the job later
+                KeyObjective(G, keys, channel_weights(spec, req.weighting), 0.0, spec, ordered=True)
+            except ValueError as e:
+                raise HTTPException(422, str(e)) from None
         given = dict(popsize=req.popsize, sigma=req.sigma, restarts=req.restarts, refine_steps=req.refine_steps)
         cfg = method_config(req.method, max_iter=req.max_iter, tol=req.tol, weighting=req.weighting, prior=req.prior,
+                            ordered=req.ordered,
                             seed=req.seed, threads=1, **{k: v for k, v in given.items() if v is not None})
         job = Job(id=_new_id("j"), max_iter=cfg.budget, time_limit=job_time_limit_s)
         with jobs_lock:
