@@ -125,12 +125,14 @@ def test_editor_end_to_end(page, server, upload_file, tmp_path):
 
     # search with live progress
     page.fill("#max-iter", "25")
+    page.check("#ordered")  # the keys land in the order marked
     page.click("#run-search")
     wait_for(page, "ed.job !== null")
     wait_for(page, "ed.job.status === 'done' && ed.current.kind === 'keypose'")
     assert "done" in page.text_content("#job-text") and "iteration 50 / 50" in page.text_content("#job-text")  # 25 on z + 25 on the detail code
     key_frames = state(page, "current.keyFrames")
     assert len(key_frames) == 2 and state(page, "current.frames") == 30
+    assert key_frames[0] < key_frames[1]
     assert page.locator("#markers .marker.key").count() == len(set(key_frames))
 
     # the result plays: the frame counter advances
