@@ -29,6 +29,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import argparse  # noqa: E402
+import dataclasses  # noqa: E402
 import json  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
@@ -140,7 +141,7 @@ def main(argv: list[str] | None = None) -> int:
     overrides = {}
     for item in a.set:
         field_name, _, value = item.partition("=")
-        if not hasattr(SearchConfig(), field_name) or not value:
+        if field_name not in {f.name for f in dataclasses.fields(SearchConfig)} or not value:
             raise SystemExit(f"--set {item!r}: give FIELD=VALUE with a SearchConfig field")
         kind = type(getattr(SearchConfig(), field_name))
         overrides[field_name] = value.lower() in ("1", "true", "yes") if kind is bool else kind(value)

@@ -170,14 +170,18 @@ def _parse_position_key(text: str):
     return Key(pose=None, frame=target, joint=joint, position=pos, label=f"{joint}@{frame}")
 
 
-def _search_config(a):
-    """The chosen method's settings, with every flag the user gave on top."""
+def _search_config(a, G=None):
+    """The chosen method's settings, with every flag the user gave on top. For a decoder without a
+    detail code (the Motion Manifold baseline) the method's detail steps are off unless asked for."""
     from dcmm.edit import method_config
 
     given = dict(popsize=a.popsize, sigma=a.sigma, max_iter=a.max_iter, tol=a.tol, restarts=a.restarts,
                  refine_steps=a.refine, weighting=a.weighting, prior=a.prior, patience=a.patience,
                  screen=a.screen, gradient_only=a.grad_steps, diagonal=a.diagonal or None,
-                 detail_steps=a.detail_steps, detail_weight=a.detail_weight, ordered=a.ordered or None)
+                 detail_steps=a.detail_steps, detail_weight=a.detail_weight, detail_accel=a.detail_accel,
+                 ordered=a.ordered or None)
+    if G is not None and not hasattr(G, "detail_shape") and a.detail_steps is None:
+        given["detail_steps"] = 0
     return method_config(a.method, seed=a.seed, **{k: v for k, v in given.items() if v is not None})
 
 
@@ -191,13 +195,14 @@ def _cmd_keypose(a: argparse.Namespace) -> None:
     if not keys:
         raise ValueError("give at least one --key or --pos")
     G = m.generator
-    cfg = _search_config(a)
+    cfg = _search_config(a, G)
     if a.backend == "onnx":
         from dcmm.export import OnnxGenerator
 
         if cfg.refine_steps or cfg.gradient_only or cfg.detail_steps:
-            raise ValueError(f"--backend onnx has no gradients and method {a.method!r} uses them: choose "
-                             "--method paper or restarts (without --refine), or use --backend torch")
+            raise ValueError(f"--backend onnx has no gradients and these settings use them (method {a.method!r}, "
+                             "refinement or detail steps): choose --method paper or restarts without --refine and "
+                             "--detail-steps, or use --backend torch")
         G = OnnxGenerator(m)
     r = search_keys(G, m.spec, keys, cfg)
     write_motion(a.out, m.spec, r.clip, a.fps, a.cleanup)
@@ -276,7 +281,7 @@ def _cmd_compose(a: argparse.Namespace) -> None:
             raise ValueError(f"{a.timeline}: segment {i} needs 'latent' or 'keys'")
         hold.append(bool(seg.get("hold", False)))
     overlap = int(timeline.get("overlap", 4))
-    cfg = _search_config(a)
+    cfg = _search_config(a, m.generator)
     if mode == "continuous" and any(hold):
         raise ValueError(f"{a.timeline}: 'hold' applies to mode 'transitions' (continuous segments always play through)")
     if mode == "continuous":
@@ -331,6 +336,8 @@ def _add_search_flags(s) -> None:
                    help="Adam steps on the generator's stage-4 detail code after z is found (0 = off)")
     s.add_argument("--detail-weight", type=float, default=None,
                    help="weight of the detail code's mean square (default 200; larger stays closer to G(z))")
+    s.add_argument("--detail-accel", type=float, default=None,
+                   help="weight of the change in frame-to-frame acceleration the code may add (default 100)")
     s.add_argument("--weighting", choices=["normalised", "degrees"], default=None,
                    help="objective in the [-1, 1] feature space (paper, default) or as RMS degrees")
     s.add_argument("--prior", type=float, default=None, help="weight of (|z| - sqrt(N))^2 (default 1e-3)")

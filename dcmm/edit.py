@@ -187,8 +187,9 @@ class KeyObjective:
                 self.frame_mask[i, f] = 0.0
         self.ordered = ordered
         if ordered and not torch.isfinite(ordered_landing(self.frame_mask[None])[0].sum()):
-            raise ValueError(f"ordered keys need {len(keys)} increasing frames of 0..{T - 1}, timed keys included: "
-                             "these keys cannot appear in the order given")
+            timed = ", ".join(f"{k.label or i} at {k.frame}" for i, k in enumerate(keys) if k.frame is not None)
+            raise ValueError(f"ordered keys need {len(keys)} strictly increasing frames of 0..{T - 1}; with the "
+                             f"timed keys ({timed or 'none'}) these keys cannot appear in the order given")
 
     def landing(self, d: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(B, K) distance of each key at its landing frame and (B, K) those frames: the nearest frame
@@ -375,6 +376,9 @@ def search_keys(G: torch.nn.Module, spec: FeatureSpec, keys: list[Key], cfg: Sea
     """
     if cfg.restarts < 1 or (cfg.max_iter < 1 and not cfg.gradient_only):
         raise ValueError(f"restarts and max_iter must be at least 1 (got {cfg.restarts} and {cfg.max_iter})")
+    if cfg.detail_steps and not hasattr(G, "detail_shape"):
+        raise ValueError("detail refinement needs the DCMM generator in PyTorch (this decoder has no detail code): "
+                         "set detail_steps=0 (--detail-steps 0) or use --method fast")
     threads = torch.get_num_threads()
     torch.set_num_threads(cfg.threads)
     t0 = time.perf_counter()
@@ -402,6 +406,8 @@ def search_keys(G: torch.nn.Module, spec: FeatureSpec, keys: list[Key], cfg: Sea
         if cfg.detail_steps:
             detail, _, steps = _refine_detail(obj, z, cfg, callback, it)
             it, evals = it + steps, evals + steps
+            if not np.any(detail):  # z alone met the tolerance: no detail code
+                detail = None
         return _result(obj, spec, keys, z, it, evals, time.perf_counter() - t0, history, detail)
     finally:
         torch.set_num_threads(threads)

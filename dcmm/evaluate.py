@@ -314,8 +314,8 @@ def summarise_search(rows: list[dict], tol: float) -> dict:
     return {
         "n": len(rows),
         "success_tol": float(np.mean(err < tol)),
-        "success_1deg": float(np.mean(deg <= 1.0)),
-        "success_2deg": float(np.mean(deg <= 2.0)),
+        "success_1deg": float(np.mean(angles <= 1.0)) if len(angles) else float("nan"),  # searches with pose keys
+        "success_2deg": float(np.mean(angles <= 2.0)) if len(angles) else float("nan"),
         "seconds_median": float(np.median(sec)), "seconds_p90": float(np.percentile(sec, 90)),
         "iterations_median": float(np.median(its)), "iterations_p90": float(np.percentile(its, 90)),
         "evaluations_median": float(np.median(evals)),

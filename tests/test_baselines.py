@@ -1,4 +1,6 @@
 """Motion Manifold baseline: training lowers the reconstruction error; its code is searchable."""
+import json
+
 import numpy as np
 import pytest
 import torch
@@ -37,3 +39,14 @@ def test_train_and_search(tmp_path):
         _load_code(m, path)
     save_latent(path, r.z)
     assert _load_code(m, path)[1] is None
+
+    # The default search method's detail code is off for a decoder without one (the CLI says nothing)
+    from dcmm.cli import main
+    from dcmm.generate import write_motion
+
+    clip = tmp_path / "clip.bvh"
+    write_motion(clip, m.spec, x[0].numpy())
+    out = tmp_path / "key.bvh"
+    assert main(["keypose", "--model", str(tmp_path / "mm" / "model.safetensors"), "--key", f"{clip}:10",
+                 "--grad-steps", "3", "--screen", "8", "--out", str(out)]) == 0
+    assert out.exists() and "detail" not in json.loads(out.with_suffix(".latent.json").read_text())

@@ -332,7 +332,7 @@ def test_cli_end_to_end(G, spec, clip_true, tmp_path, capsys):
 
     out = tmp_path / "key.bvh"
     r = _cli("keypose", "--model", model, "--key", f"{clip}:3", "--key", f"{clip}:9@4", "--json",
-             "--max-iter", 30, "--out", out)
+             "--max-iter", 30, "--detail-weight", 1, "--out", out)  # a light penalty: this tiny G uses the code
     ordered = json.loads(_cli("keypose", "--model", model, "--key", f"{clip}:20", "--key", f"{clip}:3", "--ordered",
                               "--json", "--max-iter", 10, "--out", tmp_path / "ordered.bvh").stdout)
     assert ordered["key_frames"][0] < ordered["key_frames"][1]
@@ -345,6 +345,7 @@ def test_cli_end_to_end(G, spec, clip_true, tmp_path, capsys):
     assert _read_bvh(out).num_frames == T
     saved = json.loads(latent_a.read_text())
     assert len(saved["z"]) == N and np.shape(saved["detail"]) == G.detail_shape  # the default method's detail code
+    assert rep["detail_rms"] > 0
 
     latent_b = tmp_path / "b.latent.json"
     save_latent(latent_b, latent(5))
@@ -564,7 +565,8 @@ def test_detail_refinement_meets_keys_closer_and_its_clip_is_reproducible(G, spe
     np.testing.assert_allclose(decode(G, fine.z, fine.detail[None])[0], fine.clip, atol=1e-5)
     tight = search_keys(G, spec, keys, SearchConfig(**base, detail_steps=40, detail_weight=1e5))
     rms = lambda d: float(np.sqrt(np.mean(d ** 2)))  # noqa: E731
-    assert rms(tight.detail) < 0.5 * rms(fine.detail)  # the penalty keeps the code small
+    tight_rms = 0.0 if tight.detail is None else rms(tight.detail)  # None: the best code was zero
+    assert tight_rms < 0.5 * rms(fine.detail)  # the penalty keeps the code small
     assert fine.error <= tight.error
     assert fine.to_json()["detail_rms"] == pytest.approx(rms(fine.detail))
 

@@ -138,7 +138,7 @@ def test_summarise_search_counts_degrees_and_centimetres_apart():
     ]
     s = summarise_search(rows, tol=0.01)
     assert s["n"] == 3 and s["success_tol"] == pytest.approx(1 / 3)
-    assert s["success_1deg"] == pytest.approx(1 / 3) and s["success_2deg"] == pytest.approx(1 / 3)
+    assert s["success_1deg"] == pytest.approx(1 / 2) and s["success_2deg"] == pytest.approx(1 / 2)  # 1 of 2 with poses
     assert s["key_error_deg_mean"] == pytest.approx((1.0 + 3.0) / 2)  # over the searches with pose keys
     assert s["key_error_cm_mean"] == pytest.approx(4.0)  # (3 + 5) / 2 over the searches with position keys
     assert s["seconds_median"] == 2.0 and s["iterations_median"] == 20
