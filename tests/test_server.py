@@ -398,6 +398,9 @@ def test_keypose_ordered_keys(client, samples):
     assert s["status"] == "done", s
     f = client.get(f"/api/results/{s['result_id']}").json()["key_frames"]
     assert f[0] < f[1] < f[2]  # in the order given, not the sample's
+    plain = wait_job(client, client.post("/api/keypose", json={"keys": keys[:1], "detail_steps": 0, **FAST}).json()["id"])
+    assert plain["iteration"] == 20  # z only
+    assert client.get(f"/api/results/{plain['result_id']}").json()["detail"] is None
     bad = [{"clip_id": samples[0], "frame": 3, "target_frame": 20}, {"clip_id": samples[0], "frame": 9, "target_frame": 10}]
     r = client.post("/api/keypose", json={"keys": bad, "ordered": True, **FAST})
     assert r.status_code == 422 and "cannot appear in the order given" in r.text

@@ -97,6 +97,9 @@ class KeyposeRequest(_Strict):
     sigma: float | None = Field(None, gt=0.0, le=10.0, allow_inf_nan=False, description="initial step size (paper: 1)")
     tol: float = Field(0.01, ge=0.0, le=100.0, allow_inf_nan=False, description="stop below this error")
     refine_steps: int | None = Field(None, ge=0, le=500, description="Adam refinement steps after CMA-ES")
+    detail_steps: int | None = Field(None, ge=0, le=500, description="Adam steps on the detail code (0 = off)")
+    detail_weight: float | None = Field(None, ge=0.0, le=1e6, allow_inf_nan=False,
+                                        description="weight of the detail code's mean square (precise: 200)")
     weighting: Literal["normalised", "degrees"] = "normalised"
     prior: float = Field(1e-3, ge=0.0, le=10.0, allow_inf_nan=False)
     ordered: bool = Field(False, description="keys land at increasing frames in the order given (paper: any frames)")
@@ -714,7 +717,8 @@ def create_app(model_path: str | os.PathLike | None = None, data_root: str | os.
                 KeyObjective(G, keys, channel_weights(spec, req.weighting), 0.0, spec, ordered=True)
             except ValueError as e:
                 raise HTTPException(422, str(e)) from None
-        given = dict(popsize=req.popsize, sigma=req.sigma, restarts=req.restarts, refine_steps=req.refine_steps)
+        given = dict(popsize=req.popsize, sigma=req.sigma, restarts=req.restarts, refine_steps=req.refine_steps,
+                     detail_steps=req.detail_steps, detail_weight=req.detail_weight)
         cfg = method_config(req.method, max_iter=req.max_iter, tol=req.tol, weighting=req.weighting, prior=req.prior,
                             ordered=req.ordered,
                             seed=req.seed, threads=1, **{k: v for k, v in given.items() if v is not None})
