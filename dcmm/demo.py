@@ -32,7 +32,7 @@ def run_demo(model: str | None, out: str, seed: int = 0) -> list[Path]:
     # Key poses: three frames of sample 2, searched from scratch (paper 4.2).
     frames = (4, 15, 26)
     keys = [Key(pose=clips[2][f], label=f"sample_2:{f}") for f in frames]
-    r = search_keys(m.net, m.spec, keys, method_config(seed=seed))  # the default method
+    r = search_keys(m.net, m.spec, keys, method_config(seed=seed, ordered=True))  # default method, keys in order
     print(f"keypose: 3 keys from sample_2 frames {frames} -> error {r.error:.3f}, landed at {r.key_frames}, "
           f"mean joint-angle error {np.mean(r.key_errors_deg):.2f} deg, {r.iterations} iterations, {r.seconds:.1f} s")
     results.append(("keypose", r.clip, r.key_frames))
