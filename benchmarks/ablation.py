@@ -6,8 +6,8 @@ and measures the quality figures of dcmm.evaluate on each run's EMA and raw gene
   shipped        the default TrainConfig (SN discriminator with minibatch std, EMA 0.999)
   no-mbstd       the discriminator without the minibatch standard-deviation feature
   r1             plus an R1 penalty (weight 1) on real data
-Steps/s are as measured in each run: compare them only between runs that shared the CPU alike.
   wide           the prototype's wider generator: widths 256/256/128/128/64, kernel 5
+Steps/s are as measured in each run: compare them only between runs that shared the CPU alike.
 
     python benchmarks/ablation.py --data dataset.safetensors --steps 6000 [--variants shipped no-mbstd]
 

@@ -21,6 +21,7 @@ Interpolation and transition (paper 4.3): spherical interpolation of latents,
 """
 from __future__ import annotations
 
+import contextlib
 import math
 import time
 from dataclasses import dataclass, field, replace
@@ -217,10 +218,10 @@ class KeyObjective:
                 d[:, torch.tensor(self.pos_keys), frames] = self.position_weight * at
         return d + self.frame_mask
 
-    def __call__(self, z: torch.Tensor, soft: float = 0.0, detail: torch.Tensor | None = None):
+    def __call__(self, z: torch.Tensor, detail: torch.Tensor | None = None):
         clips = self.G(z) if detail is None else self.G(z, detail=detail)  # (B, T, D)
         d = self.distances(clips)
-        per_key = -soft * torch.logsumexp(-d / soft, dim=-1) if soft and not self.ordered else self.landing(d)[0]
+        per_key = self.landing(d)[0]  # (B, K)
         err = per_key.sum(-1)  # (B,)
         prior = self.prior * (z.norm(dim=-1) - math.sqrt(self.N)) ** 2
         return err, err + prior, clips, d
@@ -300,6 +301,20 @@ def _stagnated(history: list[float], cfg: SearchConfig) -> bool:
     return history[-1] > (1.0 - cfg.min_improvement) * history[-1 - cfg.patience]
 
 
+@contextlib.contextmanager
+def _weights_frozen(G):
+    """Gradients w.r.t. the search variables only: skipping weight gradients makes an Adam step ~30 %
+    cheaper. The weights' ``requires_grad`` is given back afterwards."""
+    params = [p for p in G.parameters() if p.requires_grad] if isinstance(G, torch.nn.Module) else []
+    for p in params:
+        p.requires_grad_(False)
+    try:
+        yield
+    finally:
+        for p in params:
+            p.requires_grad_(True)
+
+
 def _refine(obj: KeyObjective, z0: np.ndarray, steps: int, lr: float, tol: float, callback=None, it0: int = 0):
     """Adam on z through the differentiable generator (hard min over frames, as the objective).
 
@@ -310,10 +325,7 @@ def _refine(obj: KeyObjective, z0: np.ndarray, steps: int, lr: float, tol: float
     opt = torch.optim.Adam([z], lr=lr)
     best_err, best_z = math.inf, None
     taken = 0
-    params = [p for p in obj.G.parameters() if p.requires_grad] if isinstance(obj.G, torch.nn.Module) else []
-    for p in params:  # gradients w.r.t. z only: skipping weight gradients makes a step ~30 % cheaper
-        p.requires_grad_(False)
-    try:
+    with _weights_frozen(obj.G):
         for taken in range(1, steps + 1):
             err, total, _, _ = obj(z)
             e = err.detach()
@@ -325,9 +337,6 @@ def _refine(obj: KeyObjective, z0: np.ndarray, steps: int, lr: float, tol: float
             opt.zero_grad()
             total.sum().backward()
             opt.step()
-    finally:
-        for p in params:
-            p.requires_grad_(True)
     return best_z, best_err, taken
 
 
@@ -335,20 +344,16 @@ def _refine_detail(obj: KeyObjective, z: np.ndarray, cfg: SearchConfig, callback
     """Adam on a detail code d (C, T) for the fixed latent ``z``: the objective of G(z, detail=d)
     plus ``detail_weight * mean(d^2)`` plus ``detail_accel`` times the mean squared change of the
     clip's frame-to-frame acceleration against G(z) (so that meeting a key does not add a jolt).
-    Returns the best code by that whole loss, its key objective and the steps taken."""
+    Returns the best code by that whole loss (None when that is the zero code: z alone was best),
+    its key objective and the steps taken."""
     G = obj.G
-    if not hasattr(G, "detail_shape"):
-        raise ValueError("detail refinement needs the DCMM generator in PyTorch (this decoder has no detail code)")
     zt = torch.tensor(z[None], dtype=torch.float32)
     d = torch.zeros(1, *G.detail_shape, requires_grad=True)
     opt = torch.optim.Adam([d], lr=cfg.detail_lr)
     with torch.no_grad():
         acc0 = torch.diff(G(zt), n=2, dim=1)
     best_loss, best_err, best_d, taken = math.inf, math.inf, None, 0
-    params = [p for p in G.parameters() if p.requires_grad]
-    for p in params:
-        p.requires_grad_(False)
-    try:
+    with _weights_frozen(G):
         for taken in range(1, min(cfg.detail_steps, cfg.max_iter) + 1):
             err, _, clips, _ = obj(zt, detail=d)
             loss = err[0] + cfg.detail_weight * d.pow(2).mean()
@@ -361,10 +366,7 @@ def _refine_detail(obj: KeyObjective, z: np.ndarray, cfg: SearchConfig, callback
             opt.zero_grad()
             loss.backward()
             opt.step()
-    finally:
-        for p in params:
-            p.requires_grad_(True)
-    return best_d, best_err, taken
+    return (best_d if np.any(best_d) else None), best_err, taken
 
 
 def search_keys(G: torch.nn.Module, spec: FeatureSpec, keys: list[Key], cfg: SearchConfig = SearchConfig(),
@@ -406,8 +408,6 @@ def search_keys(G: torch.nn.Module, spec: FeatureSpec, keys: list[Key], cfg: Sea
         if cfg.detail_steps:
             detail, _, steps = _refine_detail(obj, z, cfg, callback, it)
             it, evals = it + steps, evals + steps
-            if not np.any(detail):  # z alone met the tolerance: no detail code
-                detail = None
         return _result(obj, spec, keys, z, it, evals, time.perf_counter() - t0, history, detail)
     finally:
         torch.set_num_threads(threads)
@@ -424,7 +424,7 @@ def pose_error_deg(spec: FeatureSpec, pose: np.ndarray, target: np.ndarray, mask
 def _result(obj, spec, keys, z, it, evals, seconds, history, detail=None) -> SearchResult:
     zt = torch.tensor(z[None], dtype=torch.float32)
     with torch.no_grad():
-        err, _, clips, d = obj(zt, detail=None if detail is None else torch.tensor(detail[None]))
+        err, _, clips, d = obj(zt, detail=None if detail is None else torch.tensor(detail))
     frames = obj.landing(d)[1][0].tolist()
     clip = clips[0].numpy()
     key_deg, key_cm = [], []
@@ -502,7 +502,8 @@ def _orthogonal(z: np.ndarray) -> np.ndarray:
 
 @torch.no_grad()
 def decode(G: torch.nn.Module, z: np.ndarray, detail: np.ndarray | None = None) -> np.ndarray:
-    """Clips G(z, detail) for latents (B, N) and detail codes (B, C, T) or None: (B, T, D)."""
+    """Clips G(z, detail) for latents (N,) or (B, N) and detail codes (C, T) (one for all),
+    (B, C, T) or None: (B, T, D)."""
     zt = torch.tensor(np.atleast_2d(z), dtype=torch.float32)
     if detail is None:
         return G(zt).numpy()
@@ -524,8 +525,7 @@ def interpolate(G: torch.nn.Module, z0: np.ndarray, z1: np.ndarray, s: float,
                 d0: np.ndarray | None = None, d1: np.ndarray | None = None) -> np.ndarray:
     """Whole clip G(z(s)) for one 0 <= s <= 1 (paper: 0 < t_c < T). Detail codes of the ends, if
     any (results of a detail-refined key-pose search), are interpolated linearly alongside."""
-    d = lerp_details(G, d0, d1, s)
-    return decode(G, slerp(z0, z1, s), None if d is None else d[None])[0]
+    return decode(G, slerp(z0, z1, s), lerp_details(G, d0, d1, s))[0]
 
 
 def transition(G: torch.nn.Module, z0: np.ndarray, z1: np.ndarray,
@@ -572,7 +572,7 @@ def compose(G: torch.nn.Module, latents: list[np.ndarray], hold: list[bool] | No
         raise ValueError("a timeline needs at least one segment")
     hold = hold or [False] * len(latents)
     details = details or [None] * len(latents)
-    clips = [decode(G, z, None if d is None else d[None])[0] for z, d in zip(latents, details)]
+    clips = [decode(G, z, d)[0] for z, d in zip(latents, details)]
     if len(latents) == 1:
         return clips[0]
     parts = []
@@ -618,7 +618,7 @@ def compose_continuous(G: torch.nn.Module, spec: FeatureSpec, segments: list[Seg
         raise ValueError(f"overlap must be between 1 and {G.cfg.frames - 1} frames, not {overlap}")
     first = segments[0]
     if first.z is not None:
-        out = decode(G, first.z, None if first.detail is None else first.detail[None])[0]
+        out = decode(G, first.z, first.detail)[0]
     else:
         out = search_keys(G, spec, first.keys, cfg).clip
     seam_errors = []
