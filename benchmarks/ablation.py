@@ -33,6 +33,7 @@ torch.set_num_threads(1)
 from dcmm.data import MotionDataset  # noqa: E402
 from dcmm.evaluate import quality_report  # noqa: E402
 from dcmm.io.files import atomic_write_text  # noqa: E402
+from dcmm.provenance import provenance  # noqa: E402
 from dcmm.train import TrainConfig, build_state, load_checkpoint, train  # noqa: E402
 
 VARIANTS = {
@@ -72,7 +73,8 @@ def main(argv: list[str] | None = None) -> int:
                     rows.append(r)
         rows.sort(key=lambda r: r["variant"] == "real test windows")
         print(table(rows))
-        atomic_write_text(a.out, json.dumps({"rows": rows, "merged": a.merge, "table": table(rows)}, indent=1))
+        atomic_write_text(a.out, json.dumps({"rows": rows, "merged": a.merge, "table": table(rows),
+                                             "provenance": provenance(data=a.merge)}, indent=1))
         return 0
     ds = MotionDataset.load(a.data)
     rows = []
@@ -92,7 +94,9 @@ def main(argv: list[str] | None = None) -> int:
     real = quality_report(st.G_ema, ds, n=a.n, world_clips=100)[1]
     rows.append({**real, "variant": "real test windows", "set": "-", "steps": 0, "steps_per_s": 0.0})
     print(table(rows))
-    atomic_write_text(a.out, json.dumps({"command": " ".join(sys.argv), "rows": rows, "table": table(rows)}, indent=1))
+    atomic_write_text(a.out, json.dumps({"command": " ".join(sys.argv), "rows": rows, "table": table(rows),
+                                         "provenance": provenance(seeds={"train_seed": TrainConfig().seed},
+                                                                  data=[a.data], steps=a.steps, n=a.n)}, indent=1))
     return 0
 
 

@@ -38,6 +38,7 @@ from dcmm.data import MotionDataset  # noqa: E402
 from dcmm.edit import Key, method_config, search_keys  # noqa: E402
 from dcmm.evaluate import joint_motion_stats, keypose_queries, nearest_distances  # noqa: E402
 from dcmm.io.files import atomic_write_text  # noqa: E402
+from dcmm.provenance import provenance  # noqa: E402
 from dcmm.modelfile import DEFAULT_BASELINE, load_model  # noqa: E402
 
 DEFAULT_OUT = Path(__file__).parent / "results" / "dcmm_vs_motion_manifold.json"
@@ -143,7 +144,8 @@ def main(argv: list[str] | None = None) -> int:
         "dcmm_model": {"path": str(a.model or "shipped"), "steps": dcmm.info.get("steps")},
         "baseline": {"path": a.baseline, "steps": mm.info.get("steps")},
         "summary": summary, "query_realism": q_real, "query_jerk": q_jerk, "records": records,
-        "seconds_total": time.perf_counter() - t_start, "table": "\n".join(lines)}, indent=1))
+        "seconds_total": time.perf_counter() - t_start, "table": "\n".join(lines),
+        "provenance": provenance(seeds={"seed": a.seed}, data=[a.data, a.model, a.baseline])}, indent=1))
     print(f"wrote {a.out}", file=sys.stderr)
     return 0
 

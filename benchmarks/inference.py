@@ -16,6 +16,7 @@ import torch
 
 from dcmm.export import export_onnx, onnx_session, run_onnx
 from dcmm.io.files import atomic_write_text
+from dcmm.provenance import provenance
 from dcmm.modelfile import load_model
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -54,7 +55,8 @@ def main() -> None:
     print("| batch | PyTorch ms | onnxruntime ms | onnx speed-up |\n|---|---|---|---|")
     for r in rows:
         print(f"| {r['batch']} | {r['torch_ms_median']:.3f} | {r['onnx_ms_median']:.3f} | {r['speedup']:.2f}x |")
-    atomic_write_text(a.out, json.dumps({"threads": a.threads, "rows": rows}, indent=1))
+    atomic_write_text(a.out, json.dumps({"threads": a.threads, "rows": rows,
+                                         "provenance": provenance(seeds={"z": 0}, data=[a.model])}, indent=1))
     print(f"wrote {a.out}")
 
 

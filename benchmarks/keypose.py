@@ -46,6 +46,7 @@ from dcmm.evaluate import (clip_positions, joint_motion_stats, key_errors_deg, k
                            nearest_distances, summarise_search)
 from dcmm.io.files import atomic_write_text  # noqa: E402
 from dcmm.modelfile import load_model  # noqa: E402
+from dcmm.provenance import provenance  # noqa: E402
 from dcmm.retrieval import Retrieval  # noqa: E402
 
 DEFAULT_OUT = Path(__file__).parent / "results" / "keypose.json"
@@ -210,6 +211,7 @@ def main(argv: list[str] | None = None) -> int:
         "query_realism": real,
         "records": records,
         "seconds_total": time.perf_counter() - t_start,
+        "provenance": provenance(seeds={"seed": a.seed}, data=[a.data, a.model]),
     }
     atomic_write_text(a.out, json.dumps(result, indent=1))
     print(f"wrote {a.out}", file=sys.stderr)

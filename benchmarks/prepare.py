@@ -17,6 +17,7 @@ from pathlib import Path
 from dcmm.data import PrepareConfig, prepare
 from dcmm.io.bvh import parse_bvh
 from dcmm.io.files import atomic_write_text, iter_bvh_sources
+from dcmm.provenance import provenance
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -48,6 +49,7 @@ def main() -> None:
     print("| what | value |\n|---|---|")
     for k, v in rows.items():
         print(f"| {k} | {v} |")
+    rows["provenance"] = provenance(data=[a.zip])
     atomic_write_text(a.out, json.dumps(rows, indent=1))
     print(f"wrote {a.out}")
 

@@ -26,6 +26,8 @@ from pathlib import Path
 import httpx
 import numpy as np
 
+from dcmm.provenance import provenance
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -216,6 +218,7 @@ def main() -> int:
     print(table(res))
     out = Path(a.out)
     out.parent.mkdir(parents=True, exist_ok=True)
+    res["provenance"] = provenance(seeds={"keypose": "i", "sample": "1000 + i"})
     out.write_text(json.dumps(res, indent=1))
     print(f"wrote {out}")
     clean = (not res["keypose"]["errors"] and not res["sample"]["errors"] and not res["info_probe"]["errors"])

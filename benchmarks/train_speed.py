@@ -15,6 +15,7 @@ from pathlib import Path
 import torch
 
 from dcmm.io.files import atomic_write_text
+from dcmm.provenance import provenance
 from dcmm.train import TrainConfig, build_state, train_step
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -31,15 +32,22 @@ class RandomWindows:
         return torch.rand(self.shape, generator=gen).mul(2).sub(1).to(self.device)
 
 
-def measure(loss: str, bf16: bool, steps: int, device: str, dim: int = 62, frames: int = 30) -> float:
-    cfg = TrainConfig(loss=loss, bf16=bf16).resolved()
-    st = build_state(cfg, dim, frames)
+def sync(device: str) -> None:
+    if torch.device(device).type == "cuda":
+        torch.cuda.synchronize()  # CUDA steps run asynchronously: time the work, not the launches
+
+
+def measure(loss: str, bf16: bool, steps: int, device: str, dim: int = 62, frames: int = 30, **arch) -> float:
+    cfg = TrainConfig(loss=loss, bf16=bf16, **arch).resolved()
+    st = build_state(cfg, dim, frames, device=device)
     sampler = RandomWindows(cfg.batch, frames, dim, device)
     for _ in range(2):  # warm-up
         train_step(st, cfg, sampler)
+    sync(device)
     t = time.perf_counter()
     for _ in range(steps):
         train_step(st, cfg, sampler)
+    sync(device)
     return steps / (time.perf_counter() - t)
 
 
@@ -68,7 +76,8 @@ def main() -> None:
     print(f"bf16 / fp32 speed: sn {bf['sn'] / fp32['sn']:.2f}x, wgan-gp {bf['wgan-gp'] / fp32['wgan-gp']:.2f}x; "
           f"wgan-gp / sn: {fp32['wgan-gp'] / fp32['sn']:.2f}x (paper: ~0.25x)")
     atomic_write_text(a.out, json.dumps({"rows": rows, "torch": torch.__version__,
-                                         "cpu_capability": torch.backends.cpu.get_cpu_capability()}, indent=1))
+                                         "cpu_capability": torch.backends.cpu.get_cpu_capability(),
+                                         "provenance": provenance(seeds={"seed": TrainConfig().seed})}, indent=1))
     print(f"wrote {a.out}")
 
 

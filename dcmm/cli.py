@@ -29,10 +29,10 @@ def _cmd_train(a: argparse.Namespace) -> None:
     import torch
 
     from dcmm.data import MotionDataset
-    from dcmm.train import TrainConfig, checkpoint_config, init_distributed, train
+    from dcmm.train import TrainConfig, check_resume_config, checkpoint_config, init_distributed, train
 
     torch.set_num_threads(a.threads)
-    init_distributed()  # no-op unless launched with torchrun
+    init_distributed(a.device)  # no-op unless launched with torchrun
     ds = MotionDataset.load(a.data)
     if a.model == "motion-manifold":
         from dcmm.baselines import MMTrainConfig, train_motion_manifold
@@ -54,17 +54,20 @@ def _cmd_train(a: argparse.Namespace) -> None:
         print(f"model: {Path(a.out) / 'model.safetensors'}")
         return
     ckpt = Path(a.out) / "checkpoint.safetensors"
+    arch = {"g_widths": a.g_widths, "g_kernel": a.g_kernel, "d_widths": a.d_widths}
     if a.resume and ckpt.exists():
         cfg = checkpoint_config(ckpt)  # continue exactly with the settings the run started with
+        check_resume_config(ckpt, cfg, arch | {"bf16": True if a.bf16 else None})
         if a.steps:
             cfg.steps = a.steps
     else:
         cfg = TrainConfig(loss=a.loss, steps=a.steps or 100_000, batch=a.batch or 64, lr=a.lr, seed=a.seed,
                           bf16=a.bf16, ema=a.ema, ckpt_every=a.ckpt_every, preview_every=a.preview_every,
-                          r1_weight=a.r1)
+                          r1_weight=a.r1, **{k: tuple(v) if isinstance(v, list) else v
+                                             for k, v in arch.items() if v is not None})
     if a.dry_run:
         cfg.steps, cfg.ckpt_every, cfg.preview_every, cfg.log_every = 4, 2, 4, 1
-    train(ds, a.out, cfg, resume=a.resume)
+    train(ds, a.out, cfg, resume=a.resume, device=a.device)
     print(f"model: {Path(a.out) / 'model.safetensors'}")
 
 
@@ -388,7 +391,15 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--batch", type=int, default=None, help="minibatch size (DCMM default and paper: 64; motion-manifold: 16)")
     s.add_argument("--lr", type=float, default=1e-4, help="Adam learning rate (paper: 1e-4)")
     s.add_argument("--seed", type=int, default=0, help="random seed")
-    s.add_argument("--bf16", action="store_true", help="bf16 autocast (fast with AMX or CUDA, slow on AVX2)")
+    s.add_argument("--bf16", action="store_true", help="bf16 autocast (fast with AMX or CUDA, slow on AVX2); "
+                   "never switched on by the machine, and a resumed run keeps its precision")
+    s.add_argument("--device", default="cpu", help="cpu, cuda, cuda:N or auto (CUDA when available); "
+                   "a checkpoint resumes on any device")
+    s.add_argument("--g-widths", type=int, nargs=5, default=None, metavar="W",
+                   help="generator stage widths (default 128 128 96 96 64; the wide model: 256 256 128 128 64)")
+    s.add_argument("--g-kernel", type=int, default=None, help="generator temporal kernel (default 3; wide: 5)")
+    s.add_argument("--d-widths", type=int, nargs="+", default=None, metavar="W",
+                   help="discriminator stage widths (default 64 128 128)")
     s.add_argument("--ema", type=float, default=0.999, help="EMA decay of generator weights (0 = off)")
     s.add_argument("--r1", type=float, default=0.0, help="R1 penalty weight (0 = off)")
     s.add_argument("--ckpt-every", type=int, default=2000, help="steps between checkpoints")

@@ -374,7 +374,8 @@ def search_keys(G: torch.nn.Module, spec: FeatureSpec, keys: list[Key], cfg: Sea
     """Find the latent whose clip contains the key poses (paper 4.2, with this module's extensions).
 
     ``callback(iteration, best_error) -> bool``, if given, is called after every CMA-ES generation
-    and Adam step; returning True stops the search early with the best latent found so far.
+    and Adam step; returning True stops the search early with the best latent found so far (no later
+    stage runs after that).
     """
     if cfg.restarts < 1 or (cfg.max_iter < 1 and not cfg.gradient_only):
         raise ValueError(f"restarts and max_iter must be at least 1 (got {cfg.restarts} and {cfg.max_iter})")
@@ -389,24 +390,31 @@ def search_keys(G: torch.nn.Module, spec: FeatureSpec, keys: list[Key], cfg: Sea
         obj = KeyObjective(G, keys, channel_weights(spec, cfg.weighting), cfg.prior, spec, cfg.position_weight,
                            cfg.ordered)
         it = evals = 0
+        stopped = False  # set once the callback asks to stop: no later stage runs then
+
+        def stop(iteration: int, best_error: float) -> bool:
+            nonlocal stopped
+            stopped = stopped or (callback is not None and bool(callback(iteration, best_error)))
+            return stopped
+
         history: list[float] = []
         if cfg.gradient_only:
             steps = min(cfg.gradient_only, cfg.max_iter)
-            z, _, it = _refine(obj, _screen(obj, cfg, rng), steps, cfg.refine_lr, cfg.tol, callback)
+            z, _, it = _refine(obj, _screen(obj, cfg, rng), steps, cfg.refine_lr, cfg.tol, stop)
             evals = it * cfg.restarts + cfg.screen
         else:
-            z, it, evals, history = _cma_search(obj, cfg, rng, callback)
-            if cfg.refine_steps:
+            z, it, evals, history = _cma_search(obj, cfg, rng, stop)
+            if cfg.refine_steps and not stopped:
                 with torch.no_grad():
                     before = float(obj(torch.tensor(z[None], dtype=torch.float32))[0])
                 if before >= cfg.tol:
-                    z2, e2, steps = _refine(obj, z, cfg.refine_steps, cfg.refine_lr, cfg.tol, callback, it)
+                    z2, e2, steps = _refine(obj, z, cfg.refine_steps, cfg.refine_lr, cfg.tol, stop, it)
                     it, evals = it + steps, evals + steps
                     if e2 < before:
                         z = z2
         detail = None
-        if cfg.detail_steps:
-            detail, _, steps = _refine_detail(obj, z, cfg, callback, it)
+        if cfg.detail_steps and not stopped:
+            detail, _, steps = _refine_detail(obj, z, cfg, stop, it)
             it, evals = it + steps, evals + steps
         return _result(obj, spec, keys, z, it, evals, time.perf_counter() - t0, history, detail)
     finally:

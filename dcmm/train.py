@@ -1,11 +1,16 @@
-"""GAN training (paper Algorithm 1) with exact resume, EMA, bf16 autocast and DDP.
+"""GAN training (paper Algorithm 1) with exact resume, EMA, bf16 autocast and DDP, on CPU or CUDA.
 
 Reads top to bottom: config -> data -> models -> optimisers -> loop. Each block of the loop is
 labelled with the objective it optimises. Checkpoints are safetensors (weights, Adam moments,
 RNG states) plus JSON metadata, written atomically; ``resume=True`` continues bit-exactly.
+
+The device is a run-time choice, not part of the configuration: a checkpoint written on the CPU
+resumes on CUDA and back. All randomness (minibatch picks, latents, penalty mixes) is drawn from one
+CPU ``torch.Generator`` and moved to the device, so a run's random stream is the same on every device.
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -37,15 +42,15 @@ class TrainConfig:
     gp_weight: float = 10.0  # WGAN-GP gradient penalty lambda
     r1_weight: float = 0.0  # optional R1 penalty on real data (Mescheder et al. 2018); 0 = off
     ema: float = 0.999  # EMA decay of the generator weights; 0 = off
-    bf16: bool = False  # bf16 autocast: 14x slower than fp32 on this AVX2-only CPU (measured); try it with AMX/CUDA
+    bf16: bool = False  # bf16 autocast, only when asked for: 22x slower than fp32 on AVX2 without AMX (measured)
     seed: int = 0  # seeds weights, minibatches and latents
     log_every: int = 100  # steps between log lines
     ckpt_every: int = 2000  # steps between checkpoints
     preview_every: int = 10_000  # steps between BVH/viewer previews and loss plots; 0 = off
     latent_dim: int = 50
-    g_widths: tuple[int, ...] = (128, 128, 96, 96, 64)  # stages 1-5; sized for a 2-core CPU (see README)
-    g_kernel: int = 3  # temporal kernel of generator stages 2-6
-    d_widths: tuple[int, ...] = (64, 128, 128)
+    g_widths: tuple[int, ...] = (128, 128, 96, 96, 64)  # stages 1-5 (--g-widths); the wide run: 256 256 128 128 64
+    g_kernel: int = 3  # temporal kernel of generator stages 2-6 (--g-kernel; the wide run: 5)
+    d_widths: tuple[int, ...] = (64, 128, 128)  # discriminator stages (--d-widths)
     minibatch_std: bool = True
     max_loss: float = 1e4  # a loss above this (or NaN) stops training: diverged
 
@@ -78,8 +83,23 @@ class State:
     history: list = field(default_factory=list)  # (step, loss_d, loss_g)
 
 
-def build_state(cfg: TrainConfig, pose_dim: int, frames: int, rank: int = 0) -> State:
-    torch.manual_seed(cfg.seed)
+ARCHITECTURE_FIELDS = ("latent_dim", "g_widths", "g_kernel", "d_widths", "minibatch_std")  # fixed for a run
+
+
+def resolve_device(device: str = "cpu") -> torch.device:
+    """``cpu``, ``cuda`` (``cuda:N``) or ``auto`` (CUDA when available) as a torch.device."""
+    if device == "auto":
+        device = "cuda" if torch.cuda.is_available() else "cpu"
+    dev = torch.device(device)  # raises for a name torch does not know
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError(f"device {device!r}: this machine has no CUDA device (or this torch build has no CUDA); "
+                         "use --device cpu or auto")
+    return dev
+
+
+def build_state(cfg: TrainConfig, pose_dim: int, frames: int, rank: int = 0,
+                device: torch.device | str = "cpu") -> State:
+    torch.manual_seed(cfg.seed)  # weights are initialised on the CPU, then moved: the same on every device
     G = Generator(GeneratorConfig(latent_dim=cfg.latent_dim, frames=frames, pose_dim=pose_dim, widths=tuple(cfg.g_widths),
                                   kernel=cfg.g_kernel))
     D = Discriminator(DiscriminatorConfig(frames=frames, pose_dim=pose_dim, widths=tuple(cfg.d_widths),
@@ -87,6 +107,7 @@ def build_state(cfg: TrainConfig, pose_dim: int, frames: int, rank: int = 0) -> 
     G_ema = Generator(G.cfg)
     G_ema.load_state_dict(G.state_dict())
     G_ema.requires_grad_(False)
+    G, D, G_ema = G.to(device), D.to(device), G_ema.to(device)
     gen = torch.Generator().manual_seed(cfg.seed * 1000 + rank)
     return State(G, D, G_ema, torch.optim.Adam(G.parameters(), cfg.lr, betas=cfg.betas),
                  torch.optim.Adam(D.parameters(), cfg.lr, betas=cfg.betas), gen)
@@ -155,7 +176,7 @@ def load_checkpoint(path: Path, st: State) -> dict:
 
 
 def _gradient_penalty(D, real, fake, gen):
-    eps = torch.rand(real.shape[0], 1, 1, generator=gen)
+    eps = torch.rand(real.shape[0], 1, 1, generator=gen).to(real.device)
     mix = (eps * real + (1 - eps) * fake).requires_grad_(True)
     (grad,) = torch.autograd.grad(D(mix).sum(), mix, create_graph=True)
     return ((grad.flatten(1).norm(dim=1) - 1) ** 2).mean()
@@ -167,15 +188,17 @@ def _r1_penalty(D, real):
     return grad.pow(2).flatten(1).sum(1).mean()
 
 
-def train_step(st: State, cfg: TrainConfig, batch_fn, G=None, D=None) -> tuple[float, float]:
-    """One generator update and ``cfg.d_steps`` discriminator updates. Returns (loss_d, loss_g)."""
+def train_step(st: State, cfg: TrainConfig, batch_fn, G=None, D=None) -> tuple[torch.Tensor, torch.Tensor]:
+    """One generator update and ``cfg.d_steps`` discriminator updates. Returns (loss_d, loss_g) as
+    0-d tensors on the models' device (the caller reads them when it needs the numbers)."""
     G, D = G or st.G, D or st.D
     B = batch_fn.batch
-    amp = torch.autocast("cpu", dtype=torch.bfloat16, enabled=cfg.bf16)
+    device = next(st.G.parameters()).device
+    amp = torch.autocast(device.type, dtype=torch.bfloat16) if cfg.bf16 else contextlib.nullcontext()
     for _ in range(cfg.d_steps):
         # (1) Update D: maximise log D(x) + log(1 - D(G(z)))   [wgan-gp: maximise D(x) - D(G(z)) - GP]
         real = batch_fn(st.gen)
-        z = torch.randn(B, cfg.latent_dim, generator=st.gen)
+        z = torch.randn(B, cfg.latent_dim, generator=st.gen).to(device)
         with amp:
             with torch.no_grad():
                 fake = G(z)
@@ -190,7 +213,7 @@ def train_step(st: State, cfg: TrainConfig, batch_fn, G=None, D=None) -> tuple[f
         loss_d.backward()
         st.opt_d.step()
     # (2) Update G: minimise -log D(G(z))   [wgan-gp: minimise -D(G(z))]
-    z = torch.randn(B, cfg.latent_dim, generator=st.gen)
+    z = torch.randn(B, cfg.latent_dim, generator=st.gen).to(device)
     with amp:
         d_gen = D(G(z)).float()
     loss_g = F.softplus(-d_gen).mean() if cfg.loss == "sn" else -d_gen.mean()
@@ -202,36 +225,63 @@ def train_step(st: State, cfg: TrainConfig, batch_fn, G=None, D=None) -> tuple[f
         with torch.no_grad():
             for pe, p in zip(st.G_ema.parameters(), st.G.parameters()):
                 pe.lerp_(p.detach(), 1.0 - cfg.ema)
-    return loss_d.item(), loss_g.item()
+    return loss_d.detach(), loss_g.detach()
 
 
 class WindowSampler:
     """Draws minibatches of training windows ``(B, T, D)`` with an explicit torch.Generator."""
 
-    def __init__(self, ds: MotionDataset, batch: int, split: str = "train"):
-        self.frames = torch.from_numpy(np.ascontiguousarray(ds.frames))  # (N, D)
+    def __init__(self, ds: MotionDataset, batch: int, split: str = "train", device: torch.device | str = "cpu"):
+        self.frames = torch.from_numpy(np.ascontiguousarray(ds.frames)).to(device)  # (N, D), on the device
         ids = ds.window_indices(split)
         self.first = torch.from_numpy(ds.frame_index(ids)[:, 0])  # (W,)
         self.offsets = torch.arange(ds.config.window)
         self.batch = batch
 
     def __call__(self, gen: torch.Generator) -> torch.Tensor:
-        pick = torch.randint(len(self.first), (self.batch,), generator=gen)
-        return self.frames[self.first[pick][:, None] + self.offsets]  # (B, T, D)
+        pick = torch.randint(len(self.first), (self.batch,), generator=gen)  # drawn on the CPU generator
+        rows = (self.first[pick][:, None] + self.offsets).to(self.frames.device)  # (B, T)
+        return self.frames[rows]  # (B, T, D)
 
 
 # ---- the loop ----------------------------------------------------------------------------------
 
 
-def init_distributed() -> bool:
-    """Join the process group when launched by torchrun (gloo: training runs on CPU)."""
+def init_distributed(device: str = "cpu") -> bool:
+    """Join the process group when launched by torchrun: NCCL for CUDA (one GPU per rank, by
+    LOCAL_RANK), gloo for the CPU."""
     import torch.distributed as dist
 
     if int(os.environ.get("WORLD_SIZE", "1")) <= 1 or dist.is_initialized():
         return dist.is_available() and dist.is_initialized()
-    # Training runs on the CPU (no device option yet), so gloo everywhere; NCCL needs CUDA tensors.
-    dist.init_process_group(backend="gloo")
+    if resolve_device(device).type == "cuda":
+        torch.cuda.set_device(int(os.environ.get("LOCAL_RANK", "0")))
+        dist.init_process_group(backend="nccl")
+    else:
+        dist.init_process_group(backend="gloo")
     return True
+
+
+def rank_device(device: str = "cpu") -> torch.device:
+    """This process's device: under torchrun with CUDA, the GPU of its LOCAL_RANK."""
+    dev = resolve_device(device)
+    if dev.type == "cuda" and dev.index is None and int(os.environ.get("WORLD_SIZE", "1")) > 1:
+        return torch.device("cuda", int(os.environ.get("LOCAL_RANK", "0")))
+    return dev
+
+
+def check_resume_config(ckpt: Path, stored: TrainConfig, asked: dict) -> None:
+    """Refuse a resume whose requested architecture or precision differs from the checkpoint's.
+
+    ``asked``: the settings the user gave explicitly (None for those left out)."""
+    for name in (*ARCHITECTURE_FIELDS, "bf16", "loss"):
+        want = asked.get(name)
+        if want is None:
+            continue
+        have = getattr(stored, name)
+        if (tuple(want) if isinstance(want, (list, tuple)) else want) != (tuple(have) if isinstance(have, (list, tuple)) else have):
+            raise ValueError(f"{ckpt} was trained with {name}={have!r}, not {want!r}: a run keeps its architecture "
+                             "and precision; leave the option out to resume, or start a new run folder")
 
 
 def _dist():
@@ -241,15 +291,19 @@ def _dist():
 
 
 def train(ds: MotionDataset, out: str | os.PathLike, cfg: TrainConfig, resume: bool = False,
-          progress: bool = True, on_step=None) -> State:
-    """Train a DCMM GAN on ``ds`` into ``out`` (checkpoint.safetensors, model.safetensors, train.log)."""
+          progress: bool = True, on_step=None, device: str = "cpu") -> State:
+    """Train a DCMM GAN on ``ds`` into ``out`` (checkpoint.safetensors, model.safetensors, train.log)
+    on ``device`` (``cpu``, ``cuda`` or ``auto``; under torchrun each rank takes its own GPU)."""
     cfg = cfg.resolved()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     rank, world = _dist()
     if cfg.batch % world:
         raise ValueError(f"batch {cfg.batch} does not split evenly over {world} ranks")
-    st = build_state(cfg, ds.spec.dim, ds.config.window, rank)
+    dev = rank_device(device)
+    if dev.type == "cuda":
+        torch.backends.cudnn.benchmark = True  # fixed shapes: let cuDNN pick its fastest kernels
+    st = build_state(cfg, ds.spec.dim, ds.config.window, rank, dev)
     ckpt = out / "checkpoint.safetensors"
     layout = {"skeleton": list(ds.spec.skeleton.names), "channels": ds.spec.names}
     if resume and ckpt.exists():
@@ -264,8 +318,9 @@ def train(ds: MotionDataset, out: str | os.PathLike, cfg: TrainConfig, resume: b
     if world > 1:
         from torch.nn.parallel import DistributedDataParallel as DDP
 
-        G, D = DDP(st.G), DDP(st.D, broadcast_buffers=False)
-    sampler = WindowSampler(ds, cfg.batch // world)
+        ids = [dev.index] if dev.type == "cuda" else None
+        G, D = DDP(st.G, device_ids=ids), DDP(st.D, broadcast_buffers=False, device_ids=ids)
+    sampler = WindowSampler(ds, cfg.batch // world, device=dev)
     log = (out / "train.log").open("a") if rank == 0 else None
     extra = {"data": ds.summary.get("files"), "windows_train": int(len(sampler.first)), "world": world,
              "layout": layout}
@@ -282,7 +337,7 @@ def train(ds: MotionDataset, out: str | os.PathLike, cfg: TrainConfig, resume: b
     torch.set_flush_denormal(True)  # denormals made steps crawl on this CPU; undone in `finally`
     try:
         while st.step < cfg.steps:
-            ld, lg = train_step(st, cfg, sampler, G, D)
+            ld, lg = (float(v) for v in train_step(st, cfg, sampler, G, D))
             st.step += 1
             if not (math.isfinite(ld) and math.isfinite(lg)) or max(abs(ld), abs(lg)) > cfg.max_loss:
                 raise TrainingDiverged(f"step {st.step}: loss_d={ld:.4g}, loss_g={lg:.4g} is not finite or above "
@@ -295,7 +350,7 @@ def train(ds: MotionDataset, out: str | os.PathLike, cfg: TrainConfig, resume: b
                 bar.set_postfix(loss_d=f"{ld:.3f}", loss_g=f"{lg:.3f}", steps_s=f"{rate:.1f}")
                 if log:
                     log.write(json.dumps({"step": st.step, "loss_d": ld, "loss_g": lg, "steps_per_s": rate,
-                                          "time": time.time()}) + "\n")
+                                          "time": time.time(), "device": str(dev)}) + "\n")
                     log.flush()
             if st.step % cfg.ckpt_every == 0 or st.step == cfg.steps:
                 save()

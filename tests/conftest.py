@@ -11,8 +11,16 @@ import zipfile
 from pathlib import Path
 
 import pytest
+from hypothesis import settings
 
 from tests.synthetic import make_bvh_text
+
+# Property and fuzz tests are derandomized by default (a fixed seed, no example database), so a
+# failure reproduces on every run and never blocks a submission at random; the failing example and
+# its reproduction blob are printed. HYPOTHESIS_PROFILE=explore draws fresh examples on each run.
+settings.register_profile("ci", derandomize=True, database=None, print_blob=True)
+settings.register_profile("explore", derandomize=False, print_blob=True)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
 ZIP_NAME = "bandai-namco-motiondataset-2.zip"
 DEFAULT_ZIP = Path(__file__).resolve().parents[2] / "shared/data" / ZIP_NAME

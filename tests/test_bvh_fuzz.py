@@ -6,7 +6,6 @@ writer can write and the reader read back unchanged.
 from __future__ import annotations
 
 import re
-import time
 import zipfile
 
 import numpy as np
@@ -17,7 +16,6 @@ from tests.conftest import find_real_zip, real_members
 from dcmm.io.bvh import BVHError, Motion, format_bvh, parse_bvh
 from tests.synthetic import assert_same_motion, make_bvh_text
 
-MAX_SECONDS = 2.0  # per example; a valid small text parses in about a millisecond
 
 
 def _truncate_frames(text: str, keep: int) -> str:
@@ -135,15 +133,13 @@ def mutated_bvh(draw):
 
 def check_parse(text: str) -> str:
     """The contract: a sound Motion (that round-trips) or a BVHError naming the source."""
-    t0 = time.perf_counter()
     try:
-        m = parse_bvh(text, "fuzz.bvh")
+        m = parse_bvh(text, "fuzz.bvh")  # a hang is caught by the suite's per-test timeout
     except BVHError as e:
         assert str(e).startswith("fuzz.bvh"), str(e)
         assert e.line is None or 1 <= e.line <= max(1, len(text.splitlines()) + 1), (e.line, str(e))
         assert e.problem
         m = None
-    assert time.perf_counter() - t0 < MAX_SECONDS
     if m is None:
         return "BVHError"
     assert isinstance(m, Motion)

@@ -28,8 +28,6 @@ DOCS_PNG = Path(__file__).resolve().parents[1] / "docs" / "editor.png"
 if not os.path.exists(CHROMIUM):
     pytest.skip(f"{CHROMIUM} not found: browser tests need the Debian chromium package", allow_module_level=True)
 sync_api = pytest.importorskip("playwright.sync_api", reason="Playwright for Python is not installed")
-pytest.importorskip("fastapi")
-pytest.importorskip("uvicorn")
 
 
 
@@ -98,6 +96,12 @@ def wait_for(page, js: str):
     assert state(page, "lastError") is None, state(page, "lastError")
 
 
+def animation_frames(page, n: int) -> None:
+    """Return after the page has drawn ``n`` more animation frames (a condition, not a fixed sleep)."""
+    page.evaluate("(n) => new Promise((done) => { let k = 0; const f = () => (++k >= n ? done() : "
+                  "requestAnimationFrame(f)); requestAnimationFrame(f); })", n)
+
+
 def test_editor_end_to_end(page, server, upload_file, tmp_path):
     from dcmm.io.bvh import parse_bvh
 
@@ -138,8 +142,7 @@ def test_editor_end_to_end(page, server, upload_file, tmp_path):
     # the result plays: the frame counter advances
     assert state(page, "playing") is True
     before, text_before = state(page, "advanced"), page.text_content("#frame-counter")
-    page.wait_for_timeout(1200)
-    assert state(page, "advanced") > before + 3
+    wait_for(page, f"ed.advanced > {before + 3}")  # however long the machine takes to draw them
     assert page.text_content("#frame-counter") != text_before
     page.screenshot(path=str(tmp_path / "2-result.png"))
 
@@ -190,7 +193,7 @@ def test_editor_end_to_end(page, server, upload_file, tmp_path):
 
     # final state for the docs: the result paused on its first key pose
     page.evaluate(f"window.dcmmEditor.setFrame({key_frames[0]})")
-    page.wait_for_timeout(300)
+    animation_frames(page, 5)
     shot = tmp_path / "editor.png"
     page.screenshot(path=str(shot))
     if os.environ.get("DCMM_UPDATE_DOCS") == "1":

@@ -11,8 +11,6 @@ from dcmm.modelfile import load_model, save_model
 from dcmm.models import Generator, GeneratorConfig
 from tests.tinydata import tiny_dataset
 
-pytest.importorskip("onnxruntime")
-
 
 @pytest.fixture(scope="module")
 def model_file(tmp_path_factory):

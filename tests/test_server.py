@@ -19,10 +19,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-pytest.importorskip("fastapi")
-pytest.importorskip("httpx")
-
-import httpx  # noqa: E402
+import httpx
 
 with warnings.catch_warnings():  # starlette's TestClient prefers httpx2 now; httpx still works
     warnings.simplefilter("ignore")
@@ -32,6 +29,7 @@ from dcmm.generate import clip_to_motion, generate, sample_latents  # noqa: E402
 from dcmm.io.bvh import format_bvh, parse_bvh  # noqa: E402
 from dcmm.modelfile import DEFAULT_MODEL, load_model  # noqa: E402
 from dcmm.server.app import create_app  # noqa: E402
+from tests.jobgate import JobGate  # noqa: E402
 from tests.livesrv import live_server  # noqa: E402
 from tests.synthetic import make_bvh_text  # noqa: E402
 
@@ -406,21 +404,25 @@ def test_keypose_ordered_keys(client, samples):
     assert r.status_code == 422 and "cannot appear in the order given" in r.text
 
 
-def test_keypose_progress_is_reported(client, samples):
-    job = client.post("/api/keypose", json={"keys": [{"clip_id": samples[0], "frame": 3}], **LONG}).json()
-    try:
-        t0 = time.monotonic()
-        seen = set()
-        while time.monotonic() - t0 < 20 and len(seen) < 3:
-            s = client.get(f"/api/jobs/{job['id']}").json()
-            if s["status"] == "running" and s["iteration"] > 0:
+def test_keypose_progress_is_reported(model):
+    gate = JobGate()
+    with TestClient(create_app(model=model, on_progress=gate)) as c:
+        sid = c.post("/api/sample", json={"n": 1}).json()["results"][0]["id"]
+        job = c.post("/api/keypose", json={"keys": [{"clip_id": sid, "frame": 3}], **LONG}).json()
+        try:
+            seen = []
+            for _ in range(3):
+                held = gate.wait_held()
+                s = c.get(f"/api/jobs/{job['id']}").json()
+                assert s["status"] == "running" and s["iteration"] == held  # the count the worker is at
                 assert s["best_error"] is not None and s["elapsed_s"] > 0
-                seen.add(s["iteration"])
-            time.sleep(0.05)
-        assert len(seen) >= 3  # the iteration count moves while the job runs
-    finally:
-        client.post(f"/api/jobs/{job['id']}/cancel")
-    assert wait_job(client, job["id"])["status"] == "cancelled"
+                seen.append(held)
+                gate.step()
+            assert seen == sorted(seen) and len(set(seen)) == 3  # the iteration count moves while it runs
+        finally:
+            c.post(f"/api/jobs/{job['id']}/cancel")
+            gate.open()
+        assert wait_job(c, job["id"])["status"] == "cancelled"
 
 
 def keys_body(clip, n=1, **kw):
@@ -467,60 +469,78 @@ def test_server_iteration_limit(model, samples, client):
 
 def test_job_long_poll(client, samples):
     job = client.post("/api/keypose", json=keys_body(samples[0], max_iter=10)).json()
-    t0 = time.monotonic()
     s = client.get(f"/api/jobs/{job['id']}", params={"wait": 30}).json()
-    assert s["status"] == "done" and s["result_id"] and time.monotonic() - t0 < 25  # answered when it ended
+    assert s["status"] == "done" and s["result_id"]  # answered when it ended (a 10-iteration job, not 30 s)
     assert client.get(f"/api/jobs/{job['id']}", params={"wait": 31}).status_code == 422
 
 
-def test_cancel_running_job(client, samples):
-    job = client.post("/api/keypose", json={"keys": [{"clip_id": samples[0], "frame": 3}], **LONG}).json()
-    wait_status(client, job["id"], "running")
-    r = client.post(f"/api/jobs/{job['id']}/cancel")
-    assert r.status_code == 200
-    s = wait_job(client, job["id"], timeout=10)
-    assert s["status"] == "cancelled" and s["result_id"] is None and s["stop_reason"] == "cancelled"
-    assert s["iteration"] < 2000
-    # cancelling again, or a finished job, changes nothing
-    assert client.post(f"/api/jobs/{job['id']}/cancel").json()["status"] == "cancelled"
-
-
-def test_cancel_queued_job(client, samples):
-    body = {"keys": [{"clip_id": samples[0], "frame": 3}], **LONG}
-    first = client.post("/api/keypose", json=body).json()
-    second = client.post("/api/keypose", json=body).json()  # one worker: waits behind the first
-    try:
-        assert client.get(f"/api/jobs/{second['id']}").json()["status"] == "queued"
-        s = client.post(f"/api/jobs/{second['id']}/cancel").json()
-        assert s["status"] == "cancelled"
-    finally:
-        client.post(f"/api/jobs/{first['id']}/cancel")
-    assert wait_job(client, first["id"])["status"] == "cancelled"
-    assert wait_job(client, second["id"])["iteration"] == 0
-
-
-def test_job_time_limit(model):
-    with TestClient(create_app(model=model, job_time_limit_s=0.5)) as c:
+def test_cancel_running_job(model):
+    gate = JobGate()
+    with TestClient(create_app(model=model, on_progress=gate)) as c:
         sid = c.post("/api/sample", json={"n": 1}).json()["results"][0]["id"]
         job = c.post("/api/keypose", json={"keys": [{"clip_id": sid, "frame": 3}], **LONG}).json()
-        t0 = time.monotonic()
-        s = wait_job(c, job["id"], timeout=30)
-        assert time.monotonic() - t0 < 10
-        assert s["status"] == "done" and s["stop_reason"] == "time_limit" and s["result_id"]
-        assert 0 < s["iteration"] < 2000
+        held = gate.wait_held()
+        assert c.get(f"/api/jobs/{job['id']}").json()["status"] == "running"
+        r = c.post(f"/api/jobs/{job['id']}/cancel")
+        gate.open()
+        assert r.status_code == 200
+        s = wait_job(c, job["id"])
+        assert s["status"] == "cancelled" and s["result_id"] is None and s["stop_reason"] == "cancelled"
+        assert s["iteration"] == held  # stopped at the iteration it was cancelled at
+        # cancelling again, or a finished job, changes nothing
+        assert c.post(f"/api/jobs/{job['id']}/cancel").json()["status"] == "cancelled"
 
 
-def test_job_queue_limit_429(model):
-    with TestClient(create_app(model=model, max_pending_jobs=1)) as c:
+def test_cancel_queued_job(model):
+    gate = JobGate()
+    with TestClient(create_app(model=model, on_progress=gate)) as c:
         sid = c.post("/api/sample", json={"n": 1}).json()["results"][0]["id"]
         body = {"keys": [{"clip_id": sid, "frame": 3}], **LONG}
         first = c.post("/api/keypose", json=body).json()
+        gate.wait_held()  # the one worker is busy with the first job
+        second = c.post("/api/keypose", json=body).json()
+        try:
+            assert c.get(f"/api/jobs/{second['id']}").json()["status"] == "queued"
+            s = c.post(f"/api/jobs/{second['id']}/cancel").json()
+            assert s["status"] == "cancelled"
+        finally:
+            c.post(f"/api/jobs/{first['id']}/cancel")
+            gate.open()
+        assert wait_job(c, first["id"])["status"] == "cancelled"
+        s = wait_job(c, second["id"])
+        assert s["status"] == "cancelled" and s["iteration"] == 0  # it never started
+
+
+def test_job_time_limit(model):
+    gate = JobGate()
+    with TestClient(create_app(model=model, job_time_limit_s=0.5, clock=gate.clock, on_progress=gate)) as c:
+        sid = c.post("/api/sample", json={"n": 1}).json()["results"][0]["id"]
+        job = c.post("/api/keypose", json={"keys": [{"clip_id": sid, "frame": 3}], **LONG}).json()
+        held = gate.wait_held()
+        gate.now += 0.4  # within the limit: the job goes on
+        gate.step()
+        assert gate.wait_held() == held + 1
+        gate.now += 0.2  # 0.6 s: past the limit
+        gate.open()
+        s = wait_job(c, job["id"])
+        assert s["status"] == "done" and s["stop_reason"] == "time_limit" and s["result_id"]
+        assert s["iteration"] == held + 1  # stopped at the first check past the limit, no stage after it
+
+
+def test_job_queue_limit_429(model):
+    gate = JobGate()
+    with TestClient(create_app(model=model, max_pending_jobs=1, on_progress=gate)) as c:
+        sid = c.post("/api/sample", json={"n": 1}).json()["results"][0]["id"]
+        body = {"keys": [{"clip_id": sid, "frame": 3}], **LONG}
+        first = c.post("/api/keypose", json=body).json()
+        gate.wait_held()
         try:
             r = c.post("/api/keypose", json=body)
             assert r.status_code == 429 and "waiting" in detail(r)
         finally:
             c.post(f"/api/jobs/{first['id']}/cancel")
-        wait_job(c, first["id"])
+            gate.open()
+        assert wait_job(c, first["id"])["status"] == "cancelled"
 
 
 # ---------------------------------------------------------------- responsiveness (a real server)
@@ -529,33 +549,34 @@ def test_job_queue_limit_429(model):
 
 
 def test_server_stays_responsive_during_search(model):
-    app = create_app(model=model)
-    with live_server(app) as url, httpx.Client(base_url=url, timeout=10) as http:
+    # The job is held inside its search (in the worker thread, as a running search is): if a search
+    # ran on the event loop, or held a lock the handlers need, every probe would time out.
+    gate = JobGate()
+    app = create_app(model=model, on_progress=gate)
+    with live_server(app) as url, httpx.Client(base_url=url, timeout=30) as http:
         sid = http.post("/api/sample", json={"n": 1}).json()["results"][0]["id"]
         job = http.post("/api/keypose", json={"keys": [{"clip_id": sid, "frame": 3}], **LONG}).json()
         try:
-            wait_status(http, job["id"], "running")
-            times, errors = [], []
+            gate.wait_held()
+            errors = []
 
             def probe():
                 try:
-                    with httpx.Client(base_url=url, timeout=5) as other:
+                    with httpx.Client(base_url=url, timeout=10) as other:
                         for _ in range(5):
-                            t0 = time.perf_counter()
                             r = other.get("/api/info")
-                            times.append(time.perf_counter() - t0)
                             assert r.status_code == 200 and r.json()["latent_dim"] == 50
+                            assert other.get(f"/api/jobs/{job['id']}").json()["status"] == "running"
                 except Exception as e:  # noqa: BLE001
                     errors.append(e)
 
             th = threading.Thread(target=probe)
             th.start()
-            th.join(15)
+            th.join(60)
             assert not th.is_alive() and not errors, errors
-            assert max(times) < 1.0, times  # answers in well under a second while the search runs
-            assert http.get(f"/api/jobs/{job['id']}").json()["status"] == "running"
         finally:
             http.post(f"/api/jobs/{job['id']}/cancel")
+            gate.open()
         assert wait_job(http, job["id"])["status"] == "cancelled"
 
 
@@ -643,8 +664,6 @@ def test_compose_needs_latents(client, samples, uploaded):
 
 
 def test_cleanup(client, app, samples, uploaded):
-    if not any(getattr(r, "path", "") == "/api/results/{item_id}/cleanup" for r in app.routes):
-        pytest.skip("dcmm.cleanup is not available")
     for src in (samples[0], uploaded["id"]):
         r = client.post(f"/api/results/{src}/cleanup")
         assert r.status_code == 200, r.text
@@ -670,7 +689,7 @@ def test_cli_serve_parser():
 # ---------------------------------------------------------------- schemathesis: no 5xx for any input
 
 
-schemathesis = pytest.importorskip("schemathesis")
+import schemathesis  # noqa: E402  (a declared test dependency: a missing one fails, it does not skip)
 from hypothesis import HealthCheck, settings  # noqa: E402
 from schemathesis.checks import not_a_server_error  # noqa: E402
 

@@ -139,3 +139,60 @@ def test_resume_refuses_other_layout(ds, tmp_path):
     (tmp_path / "checkpoint.safetensors").write_bytes(b"garbage")
     with pytest.raises(ValueError, match="damaged"):
         train(ds, tmp_path, TrainConfig(steps=4, **SMALL), resume=True, progress=False)
+
+
+# ---- device and architecture options -------------------------------------------------------------
+
+
+def test_auto_device_picks_cuda_only_when_available(monkeypatch):
+    from dcmm.train import resolve_device
+
+    # Mocked: this machine may have no GPU; the choice is what is under test, not CUDA itself.
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    assert resolve_device("auto") == torch.device("cpu")
+    with pytest.raises(ValueError, match="no CUDA device"):
+        resolve_device("cuda")
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
+    assert resolve_device("auto") == torch.device("cuda")
+    assert resolve_device("cuda:1") == torch.device("cuda", 1)
+    assert resolve_device("cpu") == torch.device("cpu")
+
+
+def test_device_reaches_every_tensor_of_a_step(ds):
+    # The `meta` device stands in for CUDA (no GPU needed): any tensor a step left on the CPU would
+    # show here, or fail to combine with the meta tensors.
+    from dcmm.train import WindowSampler, build_state, train_step
+
+    cfg = TrainConfig(batch=4, **SMALL).resolved()
+    st = build_state(cfg, ds.spec.dim, ds.config.window, device="meta")
+    sampler = WindowSampler(ds, cfg.batch, device="meta")
+    assert sampler(st.gen).device.type == "meta"
+    for loss in ("sn", "wgan-gp"):
+        ld, lg = train_step(st, TrainConfig(loss=loss, batch=4, r1_weight=1.0, **SMALL).resolved(), sampler)
+        assert ld.device.type == lg.device.type == "meta"
+    nets = (st.G, st.D, st.G_ema)
+    assert {t.device.type for n in nets for t in [*n.parameters(), *n.buffers()]} == {"meta"}
+    moments = [v for o in (st.opt_g, st.opt_d) for s in o.state.values() for k, v in s.items() if k != "step"]
+    assert moments and {v.device.type for v in moments} == {"meta"}  # Adam keeps only its step count on the CPU
+
+
+def test_widths_are_options_stored_and_kept_on_resume(ds, tmp_path, capsys):
+    from dcmm.cli import main
+
+    data = tmp_path / "ds.safetensors"
+    ds.save(data)
+    run = tmp_path / "run"
+    base = ["train", "--data", str(data), "--out", str(run), "--dry-run", "--preview-every", "0"]
+    assert main(base + ["--g-widths", "24", "16", "16", "8", "8", "--g-kernel", "5", "--d-widths", "8", "16"]) == 0
+    m = load_model(run / "model.safetensors")
+    assert m.net.cfg.widths == (24, 16, 16, 8, 8) and m.net.cfg.kernel == 5
+    stored = checkpoint_config(run / "checkpoint.safetensors")
+    assert (stored.g_widths, stored.g_kernel, stored.d_widths) == ((24, 16, 16, 8, 8), 5, (8, 16))
+    capsys.readouterr()
+    assert main(["train", "--data", str(data), "--out", str(run), "--resume", "--g-kernel", "3"]) == 2
+    assert "g_kernel=5, not 3" in capsys.readouterr().err
+    assert main(["train", "--data", str(data), "--out", str(run), "--resume", "--bf16"]) == 2
+    assert "bf16=False, not True" in capsys.readouterr().err
+    assert main(["train", "--data", str(data), "--out", str(run), "--resume", "--g-kernel", "5", "--steps", "6",
+                 "--preview-every", "0"]) == 0  # the same settings, stated again, resume
+    assert checkpoint_config(run / "checkpoint.safetensors").g_widths == (24, 16, 16, 8, 8)

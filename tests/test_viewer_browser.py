@@ -259,7 +259,8 @@ def test_page_makes_no_network_request(tmp_path, open_viewer):
     viewer = open_viewer(write_viewer_page([("a", FIVE_JOINT_BVH)], tmp_path / "net.html"))
     _assert_loaded(viewer)
     viewer.set_frame(2)
-    viewer.page.wait_for_timeout(300)  # let a few animation frames run
+    viewer.page.evaluate("() => new Promise((done) => { let k = 0; const f = () => (++k >= 5 ? done() : "
+                         "requestAnimationFrame(f)); requestAnimationFrame(f); })")  # 5 animation frames drawn
     assert viewer.remote_requests == []
 
 
@@ -302,9 +303,7 @@ def test_broken_bvh_reports_error(tmp_path, open_viewer):
 
 
 def test_project_bvh_writer_round_trip(tmp_path, open_viewer):
-    bvh = pytest.importorskip("dcmm.io.bvh")
-    if not (hasattr(bvh, "write_bvh") and hasattr(bvh, "parse_bvh")):
-        pytest.skip("dcmm.io.bvh has no parse_bvh/write_bvh yet")
+    from dcmm.io import bvh
     motion = bvh.parse_bvh(FIVE_JOINT_BVH)
     path = tmp_path / "written.bvh"
     bvh.write_bvh(path, motion)

@@ -31,6 +31,7 @@ from concurrent.futures import ThreadPoolExecutor
 from contextlib import asynccontextmanager
 from dataclasses import dataclass, field
 from pathlib import Path, PurePosixPath
+from collections.abc import Callable
 from typing import Annotated, Literal
 
 import numpy as np
@@ -442,7 +443,9 @@ def _finite(v: float | None) -> float | None:
 def create_app(model_path: str | os.PathLike | None = None, data_root: str | os.PathLike | None = None, *,
                model=None, store_size: int = 200, max_upload_bytes: int = MAX_UPLOAD_BYTES,
                max_iter_limit: int = MAX_ITER, job_time_limit_s: float = 120.0, job_workers: int = 1,
-               max_pending_jobs: int = 256, allowed_hosts: list[str] | None = None) -> FastAPI:
+               max_pending_jobs: int = 256, allowed_hosts: list[str] | None = None,
+               clock: Callable[[], float] = time.monotonic,
+               on_progress: Callable[[Job], None] | None = None) -> FastAPI:
     """The editing API and editor page for one model.
 
     ``model_path``: a DCMM model file (default: the shipped model); ``model``: an already loaded
@@ -452,6 +455,9 @@ def create_app(model_path: str | os.PathLike | None = None, data_root: str | os.
     ``max_iter_limit`` (at most 2000) and ``job_time_limit_s`` bound every search; ``job_workers``
     searches run at once, up to ``max_pending_jobs`` wait. ``allowed_hosts``: accepted Host headers
     (``dcmm serve`` passes the loopback names when it listens on loopback, against DNS rebinding).
+    ``clock`` measures a job's time against its limit and ``on_progress(job)`` is called from the worker
+    after every search iteration, before the cancel and time checks: tests use both to hold a job at
+    a known iteration and move time on, so that no test depends on the machine's speed.
     """
     from dcmm.edit import (Key, KeyObjective, SearchConfig, channel_weights, compose, interpolate, key_from_motion,
                            lerp_details, method_config, search_keys, slerp, transition)
@@ -594,13 +600,16 @@ def create_app(model_path: str | os.PathLike | None = None, data_root: str | os.
             job.status, job.stop_reason, job.finished = "cancelled", "cancelled", time.monotonic()
             return
         job.status, job.started = "running", time.monotonic()
+        started = clock()
 
         def progress(iteration: int, best: float) -> bool:
             job.iteration, job.best_error = iteration, _finite(best)
+            if on_progress is not None:
+                on_progress(job)
             if job.cancel.is_set():
                 job.stop_reason = "cancelled"
                 return True
-            if time.monotonic() - job.started > job.time_limit:
+            if clock() - started > job.time_limit:
                 job.stop_reason = "time_limit"
                 return True
             return False
