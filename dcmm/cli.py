@@ -127,7 +127,7 @@ def _cmd_sample(a: argparse.Namespace) -> None:
         raise ValueError(f"{a.model}: sampling needs a DCMM generator; a {m.kind} model has no latent prior")
     z = sample_latents(a.n, m.latent_dim, a.seed)
     paths = write_clips(m.spec, generate(m.net, z), a.out, prefix="sample", latents=z.numpy(), fps=a.fps,
-                        cleanup=a.cleanup)
+                        cleanup=a.cleanup, model=m)
     print(f"wrote {len(paths)} BVH clips and {Path(a.out) / 'index.html'}")
 
 
@@ -210,7 +210,7 @@ def _cmd_keypose(a: argparse.Namespace) -> None:
     r = search_keys(G, m.spec, keys, cfg)
     write_motion(a.out, m.spec, r.clip, a.fps, a.cleanup)
     latent = Path(a.out).with_suffix(".latent.json")
-    save_latent(latent, r.z, r.detail, error=r.error, keys=[k.label for k in keys])
+    save_latent(latent, r.z, r.detail, model=m, error=r.error, keys=[k.label for k in keys])
     if a.json:
         print(json.dumps(r.to_json() | {"method": a.method, "bvh": str(a.out), "latent": str(latent)}))
     else:
@@ -226,7 +226,7 @@ def _load_code(m, path):
     from dcmm.generate import load_code
 
     shape = getattr(m.generator, "detail_shape", None)
-    z, detail = load_code(path, m.latent_dim, shape)
+    z, detail = load_code(path, m.latent_dim, shape, model=m)
     if detail is not None and shape is None:
         raise ValueError(f"{path}: holds a detail code, which a {m.kind} model does not have")
     return z, detail
@@ -247,7 +247,8 @@ def _cmd_interpolate(a: argparse.Namespace) -> None:
         raise ValueError(f"--t must be in [0, 1], not {a.t}")
     m, (z0, d0), (z1, d1) = _load_pair(a)
     write_motion(a.out, m.spec, interpolate(m.generator, z0, z1, a.t, d0, d1), a.fps, a.cleanup)
-    save_latent(Path(a.out).with_suffix(".latent.json"), slerp(z0, z1, a.t), lerp_details(m.generator, d0, d1, a.t))
+    save_latent(Path(a.out).with_suffix(".latent.json"), slerp(z0, z1, a.t), lerp_details(m.generator, d0, d1, a.t),
+                model=m)
     print(f"wrote {a.out}")
 
 

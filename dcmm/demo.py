@@ -36,7 +36,7 @@ def run_demo(model: str | None, out: str, seed: int = 0) -> list[Path]:
     print(f"keypose: 3 keys from sample_2 frames {frames} -> error {r.error:.3f}, landed at {r.key_frames}, "
           f"mean joint-angle error {np.mean(r.key_errors_deg):.2f} deg, {r.iterations} iterations, {r.seconds:.1f} s")
     results.append(("keypose", r.clip, r.key_frames))
-    save_latent(out_dir / "keypose.latent.json", r.z, r.detail, error=r.error)
+    save_latent(out_dir / "keypose.latent.json", r.z, r.detail, model=m, error=r.error)
 
     results.append(("interpolate_0_1_t0.5", interpolate(m.net, z[0], z[1], 0.5), []))
     results.append(("transition_0_to_1", transition(m.net, z[0], z[1]), []))

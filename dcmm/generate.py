@@ -32,22 +32,42 @@ def generate(G: torch.nn.Module, z: torch.Tensor) -> np.ndarray:
     return G(torch.as_tensor(z, dtype=torch.float32)).numpy()
 
 
-def save_latent(path: str | os.PathLike, z: np.ndarray, detail: np.ndarray | None = None, **info) -> None:
+class LatentModelMismatch(ValueError):
+    """A latent file was made by another model: its numbers mean nothing in this model's space."""
+
+
+def save_latent(path: str | os.PathLike, z: np.ndarray, detail: np.ndarray | None = None, model=None,
+                **info) -> None:
+    """Write a latent file; ``model`` (a :class:`dcmm.modelfile.LoadedModel`) records its identity."""
     z = np.asarray(z, dtype=np.float64).reshape(-1)
     if detail is not None:
         info["detail"] = np.round(np.asarray(detail, dtype=np.float64), 7).tolist()
+    if model is not None:
+        info["model"] = model.identity
     atomic_write_text(path, json.dumps({"z": z.tolist(), "latent_dim": len(z), **info}, indent=1))
 
 
 def load_code(path: str | os.PathLike, latent_dim: int | None = None,
-              detail_shape: tuple[int, int] | None = None) -> tuple[np.ndarray, np.ndarray | None]:
-    """(z, detail code or None) from a latent file, checked against the model's sizes."""
+              detail_shape: tuple[int, int] | None = None, model=None) -> tuple[np.ndarray, np.ndarray | None]:
+    """(z, detail code or None) from a latent file, checked against the model's sizes and, when the
+    file names the model that made it and ``model`` is given, against that model's identity."""
     try:
         d = json.loads(Path(path).read_text())
         z = np.asarray(d["z"], dtype=np.float64)
         detail = None if d.get("detail") is None else np.asarray(d["detail"], dtype=np.float64)
+        made_by = d.get("model")
+        made_id = None if made_by is None else str(made_by["id"])
     except (OSError, ValueError, KeyError, TypeError, AttributeError) as e:
         raise ValueError(f"{path}: not a DCMM latent file ({e}); write one with `dcmm sample` or `dcmm keypose`") from e
+    if model is not None and made_id is not None and made_id != model.identity["id"]:
+        steps = made_by.get("steps") if isinstance(made_by, dict) else None
+        raise LatentModelMismatch(
+            f"{path}: made by another model (id {made_id}{f', {steps} training steps' if steps else ''}), not by "
+            f"this one (id {model.identity['id']}): a latent means nothing in another model's space. Pass --model "
+            "with the model that made it, or make the motion again with this model (dcmm keypose on its BVH's "
+            "frames finds this model's nearest latent)")
+    if z.ndim != 1 or not np.all(np.isfinite(z)):
+        raise ValueError(f"{path}: the latent must be a list of finite numbers")
     if latent_dim is not None and z.shape != (latent_dim,):
         raise ValueError(f"{path}: latent has {z.size} values but the model's latent space has {latent_dim}")
     if detail is not None and detail_shape is not None and detail.shape != tuple(detail_shape):
@@ -90,7 +110,7 @@ def write_motion(path: str | os.PathLike, spec: FeatureSpec, x: np.ndarray, fps:
 
 def write_clips(spec: FeatureSpec, clips: np.ndarray, out_dir: str | os.PathLike, prefix: str = "clip",
                 latents: np.ndarray | None = None, page: bool = True, fps: float | None = None,
-                cleanup: bool = False) -> list[Path]:
+                cleanup: bool = False, model=None) -> list[Path]:
     """Decode normalised clips ``(B, T, D)`` to BVH files in ``out_dir`` (+ latents, + viewer page)."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -101,7 +121,7 @@ def write_clips(spec: FeatureSpec, clips: np.ndarray, out_dir: str | os.PathLike
         paths.append(p)
         texts.append((p.stem, text))
         if latents is not None:
-            save_latent(out_dir / f"{prefix}_{i:03d}.latent.json", latents[i])
+            save_latent(out_dir / f"{prefix}_{i:03d}.latent.json", latents[i], model=model)
     if page:
         from dcmm.viewer import write_viewer_page
 

@@ -3,9 +3,11 @@ network config, the skeleton, the channel layout and the scaling. No pickle anyw
 """
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 
 import torch
@@ -41,6 +43,19 @@ class LoadedModel:
         if self.kind == "motion-encoder":
             raise ModelFileError("this model file is a motion encoder (evaluation features), not a generator")
         return self.net if self.kind == "dcmm" else ManifoldDecoder(self.net)
+
+    @cached_property
+    def identity(self) -> dict:
+        """What latent files record of the model that made them: ``id`` (a hash of the weights, the
+        architecture and the feature spec: two models share it only when they decode every latent alike),
+        the kind, the architecture and the training steps."""
+        h = hashlib.sha256(json.dumps({"kind": self.kind, "config": config_to_dict(self.net.cfg),
+                                       "spec": self.spec.to_dict()}, sort_keys=True).encode())
+        for name, t in sorted(self.net.state_dict().items()):
+            h.update(name.encode())
+            h.update(t.detach().float().contiguous().cpu().numpy().tobytes())
+        return {"id": h.hexdigest()[:16], "kind": self.kind, "config": config_to_dict(self.net.cfg),
+                "steps": self.info.get("steps")}
 
     @property
     def latent_dim(self) -> int:
