@@ -20,6 +20,24 @@ from dcmm.io.files import atomic_path, atomic_write_text
 from dcmm.modelfile import LoadedModel
 
 
+# How an engine reads the JSON next to the graph (the test suite decodes with this text and the JSON alone).
+NOTATION = {
+    "motion": "output[b, t, i] is channel channels[i] at frame t (fps frames per second), in [-1, 1]",
+    "scaling": "raw = (x + 1) / 2 * (spec.hi[i] - spec.lo[i]) + spec.lo[i]; radians for angles, BVH units else",
+    "all_channels": "every feature channel; those not in channels are dropped and take spec.fill[k] (k in all_channels)",
+    "joint_channels": "JOINT.A for each axis A of spec.orders[k] (joint spec.joints[k]): intrinsic Euler angles in "
+                      "that order (scipy uppercase, e.g. 'ZXY'), the joint's local rotation",
+    "root_channels": "root.vel_x, root.vel_z: displacement to the next frame in the heading frame; root.yaw_rate: "
+                     "heading change to the next frame; root.height: world Y; root.tilt_x, root.tilt_z",
+    "root_integration": "yaw_0 = start heading; yaw_{t+1} = yaw_t + yaw_rate_t; (x, z)_{t+1} = (x, z)_t + "
+                        "(cos(yaw_t) vel_x + sin(yaw_t) vel_z, -sin(yaw_t) vel_x + cos(yaw_t) vel_z)",
+    "root_rotation": "world = R_YXZ(yaw, tilt_x, tilt_z) * spec.root_ref; local = inverse(parent chain world) * world, "
+                     "the parent chain (joints above spec.root) posed by spec.reference_values",
+    "quaternion": "x, y, z, w (scalar last)",
+    "other_joints": "joints that are neither spec.root nor in spec.joints keep spec.reference_values",
+}
+
+
 def export_onnx(model: LoadedModel, out: str | os.PathLike, opset: int = 17) -> Path:
     """Write ``out`` (.onnx, dynamic batch) and ``out`` with suffix .json (decoding spec)."""
     if model.kind != "dcmm":
@@ -33,7 +51,8 @@ def export_onnx(model: LoadedModel, out: str | os.PathLike, opset: int = 17) -> 
                           dynamic_axes={"z": {0: "batch"}, "motion": {0: "batch"}}, dynamo=False)
     meta = {"inputs": {"z": ["batch", G.cfg.latent_dim]},
             "outputs": {"motion": ["batch", G.cfg.frames, G.cfg.pose_dim]},
-            "fps": model.spec.fps, "channels": model.spec.names, "spec": model.spec.to_dict()}
+            "fps": model.spec.fps, "channels": model.spec.names, "all_channels": model.spec.all_names,
+            "notation": NOTATION, "spec": model.spec.to_dict()}
     atomic_write_text(out.with_suffix(".json"), json.dumps(meta))
     return out
 

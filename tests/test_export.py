@@ -70,3 +70,127 @@ def test_cli_onnx_backend_needs_a_gradient_free_method(model_file, tmp_path, cap
     assert "--method paper" in capsys.readouterr().err and not (tmp_path / "a.bvh").exists()
     assert main(args + ["--method", "paper", "--max-iter", "5", "--out", str(tmp_path / "b.bvh")]) == 0
     assert "method paper" in capsys.readouterr().out and (tmp_path / "b.bvh").exists()
+
+
+# ---- an engine's decoder: the JSON next to the graph and nothing of dcmm ----------------------------
+
+
+def _euler_order(channels: list[str]) -> str:
+    return "".join(c[0] for c in channels if c.endswith("rotation"))
+
+
+def _static_world(sk: dict, values: np.ndarray, joint: int):
+    """World rotation and position of ``joint`` posed by one frame of channel values (BVH FK)."""
+    from scipy.spatial.transform import Rotation as R
+
+    chain = []
+    while joint >= 0:
+        chain.append(joint)
+        joint = sk["parents"][joint]
+    starts = np.cumsum([0] + [len(c) for c in sk["channels"]])
+    rot, pos = R.identity(), np.zeros(3)
+    for j in reversed(chain):
+        ch = sk["channels"][j]
+        v = dict(zip(ch, values[starts[j]:starts[j] + len(ch)]))
+        local_pos = np.array([v.get(f"{a}position", o) for a, o in zip("XYZ", sk["offsets"][j])])
+        order = _euler_order(ch)
+        local_rot = R.from_euler(order, [v[f"{a}rotation"] for a in order], degrees=True) if order else R.identity()
+        pos = pos + rot.apply(local_pos)
+        rot = rot * local_rot
+    return rot, pos
+
+
+def engine_decode(meta: dict, x: np.ndarray):
+    """(T, J) local rotations (scipy) and (T, 3) root positions from the ONNX output, reading G.json
+    the way an engine would (its "notation" text), with no dcmm code."""
+    from scipy.spatial.transform import Rotation as R
+
+    spec, T = meta["spec"], x.shape[0]
+    lo, hi = np.asarray(spec["lo"]), np.asarray(spec["hi"])
+    raw = np.tile(np.asarray(spec["fill"], float), (T, 1))
+    for i, name in enumerate(meta["channels"]):
+        raw[:, meta["all_channels"].index(name)] = (x[:, i] + 1) / 2 * (hi[i] - lo[i]) + lo[i]
+    ch = lambda name: raw[:, meta["all_channels"].index(name)]  # noqa: E731
+    yaw = np.concatenate([[0.0], np.cumsum(ch("root.yaw_rate")[:-1])])
+    vx, vz = ch("root.vel_x"), ch("root.vel_z")
+    dx, dz = np.cos(yaw) * vx + np.sin(yaw) * vz, -np.sin(yaw) * vx + np.cos(yaw) * vz
+    world_pos = np.stack([np.concatenate([[0.0], np.cumsum(dx[:-1])]), ch("root.height"),
+                          np.concatenate([[0.0], np.cumsum(dz[:-1])])], axis=1)
+    world_rot = R.from_euler("YXZ", np.stack([yaw, ch("root.tilt_x"), ch("root.tilt_z")], 1)) * R.from_quat(spec["root_ref"])
+    sk, ref = spec["skeleton"], np.asarray(spec["reference_values"])
+    root, parent = spec["root"], spec["skeleton"]["parents"][spec["root"]]
+    p_rot, p_pos = _static_world(sk, ref, parent) if parent >= 0 else (R.identity(), np.zeros(3))
+    starts = np.cumsum([0] + [len(c) for c in sk["channels"]])
+    rots = []
+    for j, chans in enumerate(sk["channels"]):
+        if j == root:
+            rots.append(p_rot.inv() * world_rot)
+        elif j in spec["joints"]:
+            k = spec["joints"].index(j)
+            order = spec["orders"][k]
+            rots.append(R.from_euler(order, np.stack([ch(f"{sk['names'][j]}.{a}") for a in order], 1)))
+        else:
+            order = _euler_order(chans)
+            v = dict(zip(chans, ref[starts[j]:starts[j] + len(chans)]))
+            one = R.from_euler(order, [v[f"{a}rotation"] for a in order], degrees=True) if order else R.identity()
+            rots.append(R.from_quat(np.tile(one.as_quat(), (T, 1))))
+    return rots, p_rot.inv().apply(world_pos - p_pos)
+
+
+def bvh_rotations(path, root: int = 0):
+    """(T, J) local rotations and (T, 3) positions of joint ``root`` read from a BVH file's channels with scipy."""
+    from scipy.spatial.transform import Rotation as R
+
+    from dcmm.io.bvh import read_bvh
+
+    m = read_bvh(path)
+    sk, starts = m.skeleton, np.cumsum([0] + [len(c) for c in m.skeleton.channels])
+    rots = []
+    for j, chans in enumerate(sk.channels):
+        order = _euler_order(chans)
+        cols = [starts[j] + list(chans).index(f"{a}rotation") for a in order]
+        rots.append(R.from_euler(order, m.values[:, cols], degrees=True))
+    root_cols = [starts[root] + list(sk.channels[root]).index(f"{a}position") for a in "XYZ"]
+    return rots, m.values[:, root_cols]
+
+
+@pytest.mark.parametrize("which", ["tiny", "shipped"])
+def test_onnx_output_decoded_with_the_json_alone_matches_sample_bvh(model_file, tmp_path, which):
+    # The shipped model's root (Hips) has a static parent (joint_Root): its chain is decoded too.
+    import json
+
+    from dcmm.cli import main
+    from dcmm.modelfile import DEFAULT_MODEL
+
+    model_file = DEFAULT_MODEL if which == "shipped" else model_file
+
+    assert main(["sample", "--model", str(model_file), "--n", "2", "--seed", "4", "--out", str(tmp_path / "s")]) == 0
+    assert main(["export-onnx", "--model", str(model_file), "--out", str(tmp_path / "g.onnx")]) == 0
+    meta = json.loads((tmp_path / "g.json").read_text())
+    z = np.array([json.loads((tmp_path / "s" / f"sample_00{i}.latent.json").read_text())["z"] for i in range(2)])
+    out = run_onnx(onnx_session(tmp_path / "g.onnx"), z)
+    for i in range(2):
+        rots, root = engine_decode(meta, out[i].astype(np.float64))
+        want_rots, want_root = bvh_rotations(tmp_path / "s" / f"sample_00{i}.bvh", meta["spec"]["root"])
+        assert len(rots) == len(want_rots) and root.shape == want_root.shape == (30, 3)
+        worst = max(float(np.degrees((a.inv() * b).magnitude()).max()) for a, b in zip(rots, want_rots))
+        assert worst < 0.01, f"clip {i}: a joint differs by {worst:.4f} degrees"
+        assert np.abs(root - want_root).max() < 1e-2  # cm (BVH text keeps 6 digits; float32 output)
+        assert np.ptp(want_root[:, [0, 2]], axis=0).max() > 0.1  # the root moves: integration is tested
+
+
+def test_engine_decoder_notices_a_wrong_json(model_file, tmp_path):
+    # The planted bugs a review used: channel names rotated by one, lo and hi swapped.
+    import json
+
+    m = load_model(model_file)
+    export_onnx(m, tmp_path / "g.onnx")
+    meta = json.loads((tmp_path / "g.json").read_text())
+    x = run_onnx(onnx_session(tmp_path / "g.onnx"), np.ones((1, 12), np.float32))[0].astype(np.float64)
+    good, good_root = engine_decode(meta, x)
+    rotated = dict(meta, channels=meta["channels"][1:] + meta["channels"][:1])
+    swapped = dict(meta, spec=dict(meta["spec"], lo=meta["spec"]["hi"], hi=meta["spec"]["lo"]))
+    for bad in (rotated, swapped):
+        rots, root = engine_decode(bad, x)
+        diff = max(float(np.degrees((a.inv() * b).magnitude()).max()) for a, b in zip(rots, good))
+        assert diff > 1.0 or np.abs(root - good_root).max() > 1.0

@@ -1,0 +1,56 @@
+"""A key taken from a BVH frame holds that frame's rotations: checked against the file's own channels
+with scipy and an engine-style decoder (tests/test_export.py), not through dcmm's decoding."""
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation as R
+
+from dcmm.edit import key_from_motion
+from dcmm.io.bvh import write_bvh
+from tests.test_export import bvh_rotations, engine_decode
+from tests.tinydata import tiny_dataset, walking_motion
+
+
+@pytest.fixture(scope="module")
+def spec(tmp_path_factory):
+    return tiny_dataset(tmp_path_factory.mktemp("keys")).spec
+
+
+def _joint_error_deg(spec, pose, path, frame) -> float:
+    meta = {"channels": spec.names, "all_channels": spec.all_names, "spec": spec.to_dict()}
+    rots, _ = engine_decode(meta, pose[None])
+    want, _ = bvh_rotations(path)
+    joints = [j for j in range(len(want)) if j != spec.root]  # the root's heading is stored as a rate
+    return max(float(np.degrees((rots[j][0].inv() * want[j][frame]).magnitude())) for j in joints)
+
+
+@pytest.mark.parametrize("fps", [10.0, 30.0, 60.0])
+def test_key_pose_is_the_files_frame(spec, tmp_path, fps):
+    motion = walking_motion(99, frames=int(4 * fps), fps=fps)  # a take the dataset never saw
+    path = tmp_path / "take.bvh"
+    write_bvh(path, motion)
+    from dcmm.io.bvh import read_bvh
+
+    motion = read_bvh(path)
+    step = int(fps // spec.fps)
+    for frame in (0, 7 * step, 7 * step + step - 1, motion.num_frames - 1):
+        key = key_from_motion(spec, motion, frame)
+        assert _joint_error_deg(spec, key.pose, path, frame) < 1e-3, frame
+        # the next frame is another pose: a key taken one frame late would fail above
+        if frame + 1 < motion.num_frames:
+            assert _joint_error_deg(spec, key.pose, path, frame + 1) > 0.05
+
+
+def test_key_tilt_and_height_are_the_files(spec, tmp_path):
+    motion = walking_motion(5, frames=40, fps=10.0)
+    path = tmp_path / "t.bvh"
+    write_bvh(path, motion)
+    key = key_from_motion(spec, motion, 12)
+    raw = spec.denormalise(key.pose)
+    height = raw[spec.channel("root.height")]
+    _, root_pos = bvh_rotations(path, spec.root)
+    assert height == pytest.approx(root_pos[12, 1], abs=1e-6)
+    yaw_rate = raw[spec.channel("root.yaw_rate")] if "root.yaw_rate" in spec.names else None
+    if yaw_rate is not None:  # heading change to the next frame, from the file's root rotations
+        want, _ = bvh_rotations(path, spec.root)
+        yaw = [R.from_quat(want[spec.root][f].as_quat()).as_euler("YXZ")[0] for f in (12, 13)]
+        assert yaw_rate == pytest.approx(np.angle(np.exp(1j * (yaw[1] - yaw[0]))), abs=1e-4)
