@@ -14,6 +14,8 @@ import contextlib
 import json
 import math
 import os
+import signal
+import threading
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -290,6 +292,32 @@ def _dist():
     return (dist.get_rank(), dist.get_world_size()) if dist.is_available() and dist.is_initialized() else (0, 1)
 
 
+class _DeferredInterrupt:
+    """Ctrl-C during a step takes effect after it: the first SIGINT only sets ``requested`` (the loop
+    then saves a consistent checkpoint at the step boundary); a second one interrupts at once, and
+    the loop then keeps the last checkpoint instead of saving a half-updated state. Outside the main
+    thread (where Python delivers no signals) it does nothing."""
+
+    def __init__(self):
+        self.requested = False
+        self._old = None
+
+    def _handle(self, signum, frame):
+        if self.requested:
+            raise KeyboardInterrupt
+        self.requested = True
+
+    def __enter__(self):
+        if threading.current_thread() is threading.main_thread():
+            self._old = signal.signal(signal.SIGINT, self._handle)
+        return self
+
+    def __exit__(self, *exc):
+        if self._old is not None:
+            signal.signal(signal.SIGINT, self._old)
+        return False
+
+
 def train(ds: MotionDataset, out: str | os.PathLike, cfg: TrainConfig, resume: bool = False,
           progress: bool = True, on_step=None, device: str = "cpu") -> State:
     """Train a DCMM GAN on ``ds`` into ``out`` (checkpoint.safetensors, model.safetensors, train.log)
@@ -335,32 +363,42 @@ def train(ds: MotionDataset, out: str | os.PathLike, cfg: TrainConfig, resume: b
     bar = tqdm(total=cfg.steps, initial=st.step, desc=f"train {cfg.loss}", disable=not progress or rank, unit="step")
     t0, s0 = time.time(), st.step
     torch.set_flush_denormal(True)  # denormals made steps crawl on this CPU; undone in `finally`
+    interrupt = _DeferredInterrupt()
+    in_step = False  # True while a step may have updated part of the state
     try:
-        while st.step < cfg.steps:
-            ld, lg = (float(v) for v in train_step(st, cfg, sampler, G, D))
-            st.step += 1
-            if not (math.isfinite(ld) and math.isfinite(lg)) or max(abs(ld), abs(lg)) > cfg.max_loss:
-                raise TrainingDiverged(f"step {st.step}: loss_d={ld:.4g}, loss_g={lg:.4g} is not finite or above "
-                                       f"{cfg.max_loss:g}; the last good checkpoint ({ckpt}) is kept. Lower --lr "
-                                       "or try --loss wgan-gp.")
-            bar.update(1)
-            if st.step % cfg.log_every == 0:
-                rate = (st.step - s0) / max(time.time() - t0, 1e-9)
-                st.history.append([st.step, ld, lg])
-                bar.set_postfix(loss_d=f"{ld:.3f}", loss_g=f"{lg:.3f}", steps_s=f"{rate:.1f}")
-                if log:
-                    log.write(json.dumps({"step": st.step, "loss_d": ld, "loss_g": lg, "steps_per_s": rate,
-                                          "time": time.time(), "device": str(dev)}) + "\n")
-                    log.flush()
-            if st.step % cfg.ckpt_every == 0 or st.step == cfg.steps:
-                save()
-            if rank == 0 and cfg.preview_every and st.step % cfg.preview_every == 0:
-                write_preview(out, st, ds)
-            if on_step:
-                on_step(st)
+        with interrupt:
+            while st.step < cfg.steps:
+                in_step = True
+                ld, lg = (float(v) for v in train_step(st, cfg, sampler, G, D))
+                st.step += 1
+                in_step = False
+                if not (math.isfinite(ld) and math.isfinite(lg)) or max(abs(ld), abs(lg)) > cfg.max_loss:
+                    raise TrainingDiverged(f"step {st.step}: loss_d={ld:.4g}, loss_g={lg:.4g} is not finite or above "
+                                           f"{cfg.max_loss:g}; the last good checkpoint ({ckpt}) is kept. Lower --lr "
+                                           "or try --loss wgan-gp.")
+                bar.update(1)
+                if st.step % cfg.log_every == 0:
+                    rate = (st.step - s0) / max(time.time() - t0, 1e-9)
+                    st.history.append([st.step, ld, lg])
+                    bar.set_postfix(loss_d=f"{ld:.3f}", loss_g=f"{lg:.3f}", steps_s=f"{rate:.1f}")
+                    if log:
+                        log.write(json.dumps({"step": st.step, "loss_d": ld, "loss_g": lg, "steps_per_s": rate,
+                                              "time": time.time(), "device": str(dev)}) + "\n")
+                        log.flush()
+                if st.step % cfg.ckpt_every == 0 or st.step == cfg.steps:
+                    save()
+                if rank == 0 and cfg.preview_every and st.step % cfg.preview_every == 0:
+                    write_preview(out, st, ds)
+                if on_step:
+                    on_step(st)
+                if interrupt.requested:
+                    raise KeyboardInterrupt
     except KeyboardInterrupt:
-        save()
-        bar.write(f"interrupted at step {st.step}: checkpoint saved to {ckpt}; continue with --resume")
+        if in_step:  # a second Ctrl-C inside a step: the state is half-updated, keep the last checkpoint
+            bar.write(f"interrupted inside step {st.step + 1}: not saved; the last checkpoint ({ckpt}) is kept")
+        else:
+            save()
+            bar.write(f"interrupted at step {st.step}: checkpoint saved to {ckpt}; continue with --resume")
     finally:
         bar.close()
         if log:

@@ -196,3 +196,50 @@ def test_widths_are_options_stored_and_kept_on_resume(ds, tmp_path, capsys):
     assert main(["train", "--data", str(data), "--out", str(run), "--resume", "--g-kernel", "5", "--steps", "6",
                  "--preview-every", "0"]) == 0  # the same settings, stated again, resume
     assert checkpoint_config(run / "checkpoint.safetensors").g_widths == (24, 16, 16, 8, 8)
+
+
+def _sigint_inside_steps(monkeypatch, calls_to_interrupt: set[int]):
+    """Send a real SIGINT from inside train_step: at these minibatch draws (wgan-gp draws 5 per step,
+    so draw 5k + 3 falls between two discriminator updates of step k + 1)."""
+    import os
+    import signal
+
+    from dcmm.train import WindowSampler
+
+    draw = WindowSampler.__call__
+    count = [0]
+
+    def interrupting(self, gen):
+        count[0] += 1
+        if count[0] in calls_to_interrupt:
+            os.kill(os.getpid(), signal.SIGINT)
+        return draw(self, gen)
+
+    monkeypatch.setattr(WindowSampler, "__call__", interrupting)
+
+
+def test_ctrl_c_inside_a_step_saves_at_the_step_boundary(ds, tmp_path, monkeypatch):
+    cfg = TrainConfig(loss="wgan-gp", steps=12, ckpt_every=100, **SMALL)
+    straight = train(ds, tmp_path / "a", cfg, progress=False)
+    _sigint_inside_steps(monkeypatch, {5 * 6 + 3})  # inside step 7
+    st = train(ds, tmp_path / "b", cfg, progress=False)
+    assert st.step == 7  # the step was finished, then saved
+    assert checkpoint_config(tmp_path / "b" / "checkpoint.safetensors") is not None
+    monkeypatch.undo()
+    resumed = train(ds, tmp_path / "b", cfg, resume=True, progress=False)
+    assert resumed.step == 12 and torch.equal(_weights(straight), _weights(resumed))
+
+
+def test_second_ctrl_c_inside_a_step_keeps_the_last_checkpoint(ds, tmp_path, monkeypatch):
+    from dcmm.train import load_checkpoint
+
+    cfg = TrainConfig(loss="wgan-gp", steps=12, ckpt_every=5, **SMALL)
+    straight = train(ds, tmp_path / "a", cfg, progress=False)
+    _sigint_inside_steps(monkeypatch, {5 * 7 + 2, 5 * 7 + 4})  # twice inside step 8: stop at once
+    st = train(ds, tmp_path / "b", cfg, progress=False)
+    assert st.step == 7  # steps 1-7 done, step 8 half done and not saved
+    meta = load_checkpoint(tmp_path / "b" / "checkpoint.safetensors", st)
+    assert meta["step"] == 5  # the last checkpoint, not the half-updated state
+    monkeypatch.undo()
+    resumed = train(ds, tmp_path / "b", cfg, resume=True, progress=False)
+    assert resumed.step == 12 and torch.equal(_weights(straight), _weights(resumed))
