@@ -136,6 +136,8 @@ async def run(a) -> dict:
     try:
         async with httpx.AsyncClient(base_url=f"http://127.0.0.1:{port}", timeout=60.0, limits=limits) as client:
             await wait_ready(client, proc)
+            session = (await client.get("/api/session")).json()  # a session token, as the editor page gets
+            client.headers[session["header"]] = session["token"]
             clip_ids = [r["id"] for r in (await client.post("/api/sample", json={"n": 4, "seed": 0})).json()["results"]]
             stop, info_times, info_errors = asyncio.Event(), [], []
             prober = asyncio.create_task(probe_info(client, stop, info_times, info_errors))

@@ -295,24 +295,26 @@ def _cmd_compose(a: argparse.Namespace) -> None:
 
 
 def _cmd_serve(a: argparse.Namespace) -> None:
-    import ipaddress
-
     import torch
     import uvicorn
 
-    from dcmm.server.app import create_app
+    from dcmm.server.app import create_app, serve_hosts, token_file, write_token_file
 
-    try:
-        loopback = a.host == "localhost" or ipaddress.ip_address(a.host).is_loopback
-    except ValueError:
-        loopback = False
+    hosts, loopback = serve_hosts(a.host, a.allow_host)
     if not loopback:
-        print(f"dcmm serve: warning: listening on {a.host}, reachable from other machines; the API has no "
-              "authentication", file=sys.stderr)
+        print(f"dcmm serve: warning: listening on {a.host}, reachable from other machines; every request needs "
+              f"the token below, and Host must be one of {hosts}", file=sys.stderr)
     torch.set_num_threads(a.threads)
-    app = create_app(a.model, a.data, allowed_hosts=["127.0.0.1", "localhost"] if loopback else None)
-    print(f"DCMM editor: http://{a.host}:{a.port}/  (API description: /openapi.json)")
-    uvicorn.run(app, host=a.host, port=a.port, log_level="warning")
+    app = create_app(a.model, a.data, allowed_hosts=hosts, open_session=loopback)
+    shown = f"[{a.host}]" if ":" in a.host else a.host
+    url = f"http://{shown}:{a.port}/"
+    path = write_token_file(token_file(a.port), url, app.state.token)
+    print(f"DCMM editor: {url}#token={app.state.token}  (API description: /openapi.json)")
+    print(f"token for scripts (header X-DCMM-Token): {app.state.token}  (also in {path}, owner-only)")
+    try:
+        uvicorn.run(app, host=a.host, port=a.port, log_level="warning")
+    finally:
+        path.unlink(missing_ok=True)
 
 
 def _add_search_flags(s) -> None:
@@ -471,6 +473,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--host", default="127.0.0.1", help="address to listen on (default: loopback only)")
     s.add_argument("--port", type=int, default=8000, help="port (default 8000)")
     s.add_argument("--data", default=None, help="folder or .zip of BVH clips the editor may open (read in place)")
+    s.add_argument("--allow-host", action="append", default=None,
+                   help="a host name clients use to reach a server on the network (checked against Host); repeat")
     s.add_argument("--threads", type=int, default=1, help="torch threads (leave cores free for other work)")
     s.set_defaults(fn=_cmd_serve)
     return p

@@ -32,6 +32,7 @@ import numpy as np
 from safetensors.numpy import load_file, save_file
 from tqdm import tqdm
 
+from dcmm.errors import DCMMError, InputError
 from dcmm.features import FeatureSpec, encode, fit_spec
 from dcmm.io.bvh import BVHError, Motion, parse_bvh
 from dcmm.io.files import atomic_path, iter_bvh_sources
@@ -48,7 +49,7 @@ class PrepareConfig:
     test_every: int = 10  # every n-th file (in split order) goes to the test split (~10 %)
 
 
-class SkeletonLayoutError(ValueError):
+class SkeletonLayoutError(DCMMError, ValueError):
     """Files in one dataset do not share joint names and channel layout."""
 
 
@@ -101,7 +102,7 @@ class MotionDataset:
             with safe_open(str(path), framework="numpy") as f:
                 meta = json.loads((f.metadata() or {})["dcmm_dataset"])
         except (KeyError, OSError, ValueError, SafetensorError) as e:  # SafetensorError: not safetensors
-            raise ValueError(f"{path}: not a DCMM dataset file ({e}); create one with `dcmm prepare`") from e
+            raise InputError(f"{path}: not a DCMM dataset file ({e}); create one with `dcmm prepare`") from e
         return cls(spec=FeatureSpec.from_dict(meta["spec"]), config=PrepareConfig(**meta["config"]),
                    files=meta["files"], arrays=load_file(str(path)), summary=meta.get("summary", {}))
 
@@ -194,7 +195,7 @@ def prepare(sources: list[str | os.PathLike], cfg: PrepareConfig = PrepareConfig
     workers = workers or min(8, os.cpu_count() or 1)
     loaded, skipped = _load_all(sources, cfg, progress, workers)
     if not loaded:
-        raise ValueError(f"no readable BVH files in {list(map(str, sources))}; skipped: {skipped[:3]}")
+        raise InputError(f"no readable BVH files in {list(map(str, sources))}; skipped: {skipped[:3]}")
     motions = [(n, m) for n, m, _ in loaded]
     short = [n for n, _, ph in loaded if max(len(lr) for _, lr, _ in ph) < cfg.window]  # no window at all
     _check_layouts(motions)
@@ -205,7 +206,7 @@ def prepare(sources: list[str | os.PathLike], cfg: PrepareConfig = PrepareConfig
         train_clips = [(lr, lp) for i, p, lr, lp in seqs if not test[i] and p == 0 and len(lr) >= 2]
         ref = next((m for (n, m), t in zip(motions, test) if not t), None)
         if ref is None:
-            raise ValueError(f"all {len(motions)} file(s) fell in the test split (every {cfg.test_every}th file "
+            raise InputError(f"all {len(motions)} file(s) fell in the test split (every {cfg.test_every}th file "
                              "goes to test): give more files, or reuse a fitted representation")
         spec = fit_spec(ref.skeleton, ref.values[0], train_clips, cfg.fps, cfg.rotation)
     else:

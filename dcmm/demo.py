@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from dcmm.edit import Key, Segment, method_config, compose_continuous, interpolate, search_keys, transition
+from dcmm.errors import InputError
 from dcmm.generate import generate, sample_latents, save_latent, write_motion
 from dcmm.modelfile import load_model
 
@@ -20,7 +21,7 @@ EXPORT_FPS = 30.0  # what animation tools expect; generation runs at the model's
 def run_demo(model: str | None, out: str, seed: int = 0) -> list[Path]:
     m = load_model(model)
     if m.kind != "dcmm":
-        raise ValueError(f"{model}: the demo samples a DCMM generator, not a {m.kind} model")
+        raise InputError(f"{model}: the demo samples a DCMM generator, not a {m.kind} model")
     out_dir = Path(out)
     out_dir.mkdir(parents=True, exist_ok=True)
     print(f"model: {model or 'shipped default'} ({m.info.get('steps', '?')} training steps, "

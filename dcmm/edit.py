@@ -30,6 +30,7 @@ import cma
 import numpy as np
 import torch
 
+from dcmm.errors import InputError
 from dcmm.features import FeatureSpec
 from dcmm.models import project_latent
 
@@ -121,7 +122,7 @@ DEFAULT_METHOD = "precise"
 def method_config(method: str = DEFAULT_METHOD, **overrides) -> "SearchConfig":
     """The SearchConfig of a named method, with explicit settings on top."""
     if method not in METHODS:
-        raise ValueError(f"unknown search method {method!r}; choose from {sorted(METHODS)}")
+        raise InputError(f"unknown search method {method!r}; choose from {sorted(METHODS)}")
     return SearchConfig(**(METHODS[method] | overrides))
 
 
@@ -133,7 +134,7 @@ def channel_weights(spec: FeatureSpec, weighting: str) -> np.ndarray:
         # Degrees (angles) or cm (root velocity, height) per normalised unit; / sqrt(D) makes the
         # norm an RMS over channels, so the objective reads as an RMS error in degrees.
         return spec.channel_scale() / math.sqrt(spec.dim)
-    raise ValueError(f"weighting must be 'normalised' or 'degrees', not {weighting!r}")
+    raise InputError(f"weighting must be 'normalised' or 'degrees', not {weighting!r}")
 
 
 class KeyObjective:
@@ -142,21 +143,21 @@ class KeyObjective:
     def __init__(self, G: torch.nn.Module, keys: list[Key], weights: np.ndarray, prior: float,
                  spec: FeatureSpec | None = None, position_weight: float = 0.05, ordered: bool = False):
         if not keys:
-            raise ValueError("give at least one key pose")
+            raise InputError("give at least one key pose")
         D = len(weights)
         T = G.cfg.frames
         for k in keys:
             if k.pose is None:
                 if k.joint is None or np.shape(k.position) != (3,):
-                    raise ValueError(f"key {k.label!r}: a joint-position key needs a joint and an (x, y, z) position")
+                    raise InputError(f"key {k.label!r}: a joint-position key needs a joint and an (x, y, z) position")
                 if spec is not None and k.joint not in spec.skeleton.names:
-                    raise ValueError(f"key {k.label!r}: no joint {k.joint!r}; joints are {spec.skeleton.names}")
+                    raise InputError(f"key {k.label!r}: no joint {k.joint!r}; joints are {spec.skeleton.names}")
             elif np.shape(k.pose) != (D,):
-                raise ValueError(f"key {k.label!r} has {np.size(k.pose)} values; the model's poses have {D}")
+                raise InputError(f"key {k.label!r} has {np.size(k.pose)} values; the model's poses have {D}")
             if k.mask is not None and np.shape(k.mask) != (D,):
-                raise ValueError(f"key {k.label!r}: its mask has {np.size(k.mask)} values; the model's poses have {D}")
+                raise InputError(f"key {k.label!r}: its mask has {np.size(k.mask)} values; the model's poses have {D}")
             if k.frame is not None and not 0 <= k.frame < T:
-                raise ValueError(f"key {k.label!r}: frame {k.frame} is outside the clip (0..{T - 1})")
+                raise InputError(f"key {k.label!r}: frame {k.frame} is outside the clip (0..{T - 1})")
         # The prior keeps z near DCMM's latent sphere; codes of other decoders (the Motion Manifold
         # baseline) have no sphere, so it does not apply to them.
         self.G, self.N = G, G.cfg.latent_dim
@@ -189,7 +190,7 @@ class KeyObjective:
         self.ordered = ordered
         if ordered and not torch.isfinite(ordered_landing(self.frame_mask[None])[0].sum()):
             timed = ", ".join(f"{k.label or i} at {k.frame}" for i, k in enumerate(keys) if k.frame is not None)
-            raise ValueError(f"ordered keys need {len(keys)} strictly increasing frames of 0..{T - 1}; with the "
+            raise InputError(f"ordered keys need {len(keys)} strictly increasing frames of 0..{T - 1}; with the "
                              f"timed keys ({timed or 'none'}) these keys cannot appear in the order given")
 
     def landing(self, d: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -377,9 +378,9 @@ def search_keys(G: torch.nn.Module, spec: FeatureSpec, keys: list[Key], cfg: Sea
     and Adam step; returning True stops the search early with the best latent found so far.
     """
     if cfg.restarts < 1 or (cfg.max_iter < 1 and not cfg.gradient_only):
-        raise ValueError(f"restarts and max_iter must be at least 1 (got {cfg.restarts} and {cfg.max_iter})")
+        raise InputError(f"restarts and max_iter must be at least 1 (got {cfg.restarts} and {cfg.max_iter})")
     if cfg.detail_steps and not hasattr(G, "detail_shape"):
-        raise ValueError("detail refinement needs the DCMM generator in PyTorch (this decoder has no detail code): "
+        raise InputError("detail refinement needs the DCMM generator in PyTorch (this decoder has no detail code): "
                          "set detail_steps=0 (--detail-steps 0) or use --method fast")
     threads = torch.get_num_threads()
     torch.set_num_threads(cfg.threads)
@@ -454,7 +455,7 @@ def key_from_motion(spec: FeatureSpec, motion, frame: int, joints: list[str] | N
 
     spec.check_skeleton(motion.skeleton, motion.source)
     if not 0 <= frame < motion.num_frames:
-        raise ValueError(f"{motion.source}: frame {frame} is outside 0..{motion.num_frames - 1}")
+        raise InputError(f"{motion.source}: frame {frame} is outside 0..{motion.num_frames - 1}")
     lrot, lpos = motion_to_local(motion)
     k = integer_ratio(motion.fps, spec.fps)
     if k:  # exact: the sampling phase that contains the frame
@@ -569,7 +570,7 @@ def compose(G: torch.nn.Module, latents: list[np.ndarray], hold: list[bool] | No
     ``details[i]``: segment i's detail code (or None).
     """
     if not latents:
-        raise ValueError("a timeline needs at least one segment")
+        raise InputError("a timeline needs at least one segment")
     hold = hold or [False] * len(latents)
     details = details or [None] * len(latents)
     clips = [decode(G, z, d)[0] for z, d in zip(latents, details)]
@@ -612,10 +613,10 @@ def compose_continuous(G: torch.nn.Module, spec: FeatureSpec, segments: list[Seg
     error of each seam (the search objective's continuity part, normalised units).
     """
     if not segments:
-        raise ValueError("a timeline needs at least one segment")
+        raise InputError("a timeline needs at least one segment")
     cfg = cfg or method_config()
     if not 1 <= overlap < G.cfg.frames:
-        raise ValueError(f"overlap must be between 1 and {G.cfg.frames - 1} frames, not {overlap}")
+        raise InputError(f"overlap must be between 1 and {G.cfg.frames - 1} frames, not {overlap}")
     first = segments[0]
     if first.z is not None:
         out = decode(G, first.z, first.detail)[0]

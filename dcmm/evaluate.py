@@ -37,6 +37,7 @@ from tqdm import tqdm
 
 from dcmm.cleanup import CleanupConfig, clean_foot_contacts, sliding_frames
 from dcmm.data import MotionDataset
+from dcmm.errors import InputError
 from dcmm.features import FeatureSpec, decode
 from dcmm.kinematics import forward_kinematics
 from dcmm import metrics
@@ -166,7 +167,7 @@ def model_sampler(m, ds: MotionDataset):
         return lambda n, s: generate(m.net, sample_latents(n, m.latent_dim, s))
     if m.kind == "motion-manifold":
         return manifold_sampler(m.net, ds)
-    raise ValueError(f"a {m.kind} model does not generate motion")
+    raise InputError(f"a {m.kind} model does not generate motion")
 
 
 # ---- sample quality ----------------------------------------------------------------------------
@@ -199,7 +200,7 @@ def _real_sets(ds: MotionDataset, n: int, seed: int, train_subsample: int):
     test_ids = rng.permutation(ds.window_indices("test"))
     k = min(n, len(test_ids) // 2)
     if k < 2:
-        raise ValueError(f"the dataset's test split has {len(test_ids)} windows; evaluation needs at least 4")
+        raise InputError(f"the dataset's test split has {len(test_ids)} windows; evaluation needs at least 4")
     test = ds.windows(np.sort(test_ids[:k]))  # the "real test windows" row: the floor
     ref = ds.windows(np.sort(test_ids[k:2 * k]))  # disjoint real windows: reference for std, coverage, FD
     flat = train.reshape(-1, train.shape[-1])

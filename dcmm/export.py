@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from dcmm.errors import InputError
 from dcmm.io.files import atomic_path, atomic_write_text
 from dcmm.modelfile import LoadedModel
 
@@ -23,7 +24,7 @@ from dcmm.modelfile import LoadedModel
 def export_onnx(model: LoadedModel, out: str | os.PathLike, opset: int = 17) -> Path:
     """Write ``out`` (.onnx, dynamic batch) and ``out`` with suffix .json (decoding spec)."""
     if model.kind != "dcmm":
-        raise ValueError(f"only DCMM generators export to ONNX (got {model.kind!r})")
+        raise InputError(f"only DCMM generators export to ONNX (got {model.kind!r})")
     out = Path(out)
     G = model.net.eval()
     example = torch.zeros(2, G.cfg.latent_dim)
@@ -68,5 +69,5 @@ class OnnxGenerator:
 
     def __call__(self, z: torch.Tensor) -> torch.Tensor:
         if z.requires_grad:
-            raise ValueError("the onnxruntime generator has no gradients: use the PyTorch backend for refinement")
+            raise InputError("the onnxruntime generator has no gradients: use the PyTorch backend for refinement")
         return torch.from_numpy(run_onnx(self.session, z.detach().numpy()))

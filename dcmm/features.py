@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from dcmm.errors import DCMMError, InputError, UnknownNameError
 from dcmm.io.bvh import Motion, Skeleton
 from dcmm.kinematics import local_to_values, motion_to_local, quat_apply, quat_inv, quat_mul
 
@@ -35,7 +36,7 @@ DROP_RANGE = {"euler": np.radians(1.0), "6d": 0.01}  # a channel moving less tha
 ORDER_TIE_DEG = 2.0  # keep the file's own order unless another is this much better conditioned
 
 
-class SkeletonMismatchError(ValueError):
+class SkeletonMismatchError(DCMMError, ValueError):
     """A motion or model belongs to a different skeleton (joint names, parents or channels)."""
 
 
@@ -81,7 +82,7 @@ class FeatureSpec:
         try:
             return self.names.index(name)
         except ValueError:
-            raise KeyError(f"no feature channel {name!r}") from None
+            raise UnknownNameError(f"no feature channel {name!r}") from None
 
     def joint_channels(self, joint: str) -> list[int]:
         """Indices (into kept channels) of a joint's channels; ``root`` (or the root joint's own
@@ -91,7 +92,7 @@ class FeatureSpec:
         prefix = f"{joint}."
         idx = [i for i, n in enumerate(self.names) if n.startswith(prefix)]
         if not idx and joint != "root" and joint not in self.skeleton.names:
-            raise KeyError(f"no joint {joint!r}; joints are {self.skeleton.names}")
+            raise UnknownNameError(f"no joint {joint!r}; joints are {self.skeleton.names}")
         return idx
 
     def joint_mask(self, joints: list[str]) -> np.ndarray:
@@ -101,9 +102,9 @@ class FeatureSpec:
             try:
                 mask[self.joint_channels(j)] = 1.0
             except KeyError as e:
-                raise ValueError(str(e).strip("'\"")) from None
+                raise InputError(str(e).strip("'\"")) from None
         if not mask.any():
-            raise ValueError(f"joints {list(joints)} have no channels the model uses (their channels never move)")
+            raise InputError(f"joints {list(joints)} have no channels the model uses (their channels never move)")
         return mask
 
     @functools.cached_property
@@ -243,7 +244,7 @@ def fit_spec(skeleton: Skeleton, reference_values: np.ndarray, clips: list[tuple
     ``clips``: training clips as local poses ``(lrot (T, J, 4), lpos (T, J, 3))`` at ``fps``.
     """
     if rotation not in DROP_RANGE:
-        raise ValueError(f"rotation must be 'euler' or '6d', not {rotation!r}")
+        raise InputError(f"rotation must be 'euler' or '6d', not {rotation!r}")
     root = find_moving_root(skeleton, clips)
     joints = [int(j) for j in _descendants(skeleton.parents, root) if skeleton.rotation_order(j)]
     rng = np.random.default_rng(seed)

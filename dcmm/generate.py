@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from dcmm.errors import InputError
 from dcmm.features import FeatureSpec
 from dcmm.io.bvh import format_bvh
 from dcmm.io.files import atomic_write_text
@@ -47,11 +48,11 @@ def load_code(path: str | os.PathLike, latent_dim: int | None = None,
         z = np.asarray(d["z"], dtype=np.float64)
         detail = None if d.get("detail") is None else np.asarray(d["detail"], dtype=np.float64)
     except (OSError, ValueError, KeyError, TypeError, AttributeError) as e:
-        raise ValueError(f"{path}: not a DCMM latent file ({e}); write one with `dcmm sample` or `dcmm keypose`") from e
+        raise InputError(f"{path}: not a DCMM latent file ({e}); write one with `dcmm sample` or `dcmm keypose`") from e
     if latent_dim is not None and z.shape != (latent_dim,):
-        raise ValueError(f"{path}: latent has {z.size} values but the model's latent space has {latent_dim}")
+        raise InputError(f"{path}: latent has {z.size} values but the model's latent space has {latent_dim}")
     if detail is not None and detail_shape is not None and detail.shape != tuple(detail_shape):
-        raise ValueError(f"{path}: detail code has shape {detail.shape} but the model's is {tuple(detail_shape)}")
+        raise InputError(f"{path}: detail code has shape {detail.shape} but the model's is {tuple(detail_shape)}")
     return z, detail
 
 

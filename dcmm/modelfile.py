@@ -12,6 +12,7 @@ import torch
 from safetensors import SafetensorError, safe_open
 from safetensors.torch import save_file
 
+from dcmm.errors import DCMMError
 from dcmm.features import FeatureSpec
 from dcmm.io.files import atomic_path
 from dcmm.models import (Generator, ManifoldDecoder, GeneratorConfig, MotionEncoder, MotionEncoderConfig, MotionManifold,
@@ -24,7 +25,7 @@ DEFAULT_BASELINE = PRETRAINED_DIR / "motion-manifold-bandai-10fps.safetensors"  
 DEFAULT_ENCODER = PRETRAINED_DIR / "motion-encoder-bandai-10fps.safetensors"  # evaluation features
 
 
-class ModelFileError(ValueError):
+class ModelFileError(DCMMError, ValueError):
     """A model file is missing, damaged, or not a DCMM model."""
 
 

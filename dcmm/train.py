@@ -21,6 +21,7 @@ from safetensors.torch import save_file
 from tqdm import tqdm
 
 from dcmm.data import MotionDataset
+from dcmm.errors import DCMMError, InputError
 from dcmm.io.files import atomic_path
 from dcmm.modelfile import save_model
 from dcmm.models import Discriminator, DiscriminatorConfig, Generator, GeneratorConfig, config_to_dict
@@ -53,16 +54,16 @@ class TrainConfig:
         c = TrainConfig(**asdict(self))
         wgan = self.loss == "wgan-gp"
         if self.loss not in ("sn", "wgan-gp"):
-            raise ValueError(f"loss must be 'sn' or 'wgan-gp', not {self.loss!r}")
+            raise InputError(f"loss must be 'sn' or 'wgan-gp', not {self.loss!r}")
         c.betas = tuple(self.betas) if self.betas else ((0.0, 0.9) if wgan else (0.5, 0.999))
         c.d_steps = self.d_steps or (5 if wgan else 1)
         for name in ("steps", "batch", "log_every", "ckpt_every"):
             if getattr(c, name) < 1:
-                raise ValueError(f"{name} must be at least 1, not {getattr(c, name)}")
+                raise InputError(f"{name} must be at least 1, not {getattr(c, name)}")
         return c
 
 
-class TrainingDiverged(RuntimeError):
+class TrainingDiverged(DCMMError, RuntimeError):
     pass
 
 
@@ -127,7 +128,7 @@ def _checkpoint_meta(path: Path) -> dict:
         with safe_open(str(path), framework="pt") as f:
             return json.loads(f.metadata()["dcmm_checkpoint"])
     except Exception as e:  # safetensors raises several types for damaged files
-        raise ValueError(f"{path}: damaged or not a DCMM training checkpoint ({e})") from e
+        raise InputError(f"{path}: damaged or not a DCMM training checkpoint ({e})") from e
 
 
 def checkpoint_config(path: Path) -> TrainConfig:
@@ -248,13 +249,13 @@ def train(ds: MotionDataset, out: str | os.PathLike, cfg: TrainConfig, resume: b
     out.mkdir(parents=True, exist_ok=True)
     rank, world = _dist()
     if cfg.batch % world:
-        raise ValueError(f"batch {cfg.batch} does not split evenly over {world} ranks")
+        raise InputError(f"batch {cfg.batch} does not split evenly over {world} ranks")
     st = build_state(cfg, ds.spec.dim, ds.config.window, rank)
     ckpt = out / "checkpoint.safetensors"
     layout = {"skeleton": list(ds.spec.skeleton.names), "channels": ds.spec.names}
     if resume and ckpt.exists():
         if _checkpoint_meta(ckpt).get("layout", layout) != layout:
-            raise ValueError(f"{ckpt} was trained on another skeleton or channel layout than this dataset "
+            raise InputError(f"{ckpt} was trained on another skeleton or channel layout than this dataset "
                              f"({len(ds.spec.names)} channels of {ds.spec.skeleton.names[:3]}...); resume with the "
                              "dataset the run was started on")
         load_checkpoint(ckpt, st)

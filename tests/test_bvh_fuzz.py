@@ -14,7 +14,7 @@ from hypothesis import HealthCheck, event, example, given, settings
 from hypothesis import strategies as st
 
 from tests.conftest import find_real_zip, real_members
-from dcmm.io.bvh import BVHError, Motion, format_bvh, parse_bvh
+from dcmm.io.bvh import MAX_FRAME_TIME, MIN_FRAME_TIME, BVHError, Motion, format_bvh, parse_bvh
 from tests.synthetic import assert_same_motion, make_bvh_text
 
 MAX_SECONDS = 2.0  # per example; a valid small text parses in about a millisecond
@@ -150,7 +150,7 @@ def check_parse(text: str) -> str:
     sk = m.skeleton
     assert m.values.shape == (m.num_frames, sk.num_channels)
     assert np.all(np.isfinite(m.values)) and np.all(np.isfinite(sk.offsets))
-    assert np.isfinite(m.frame_time) and m.frame_time > 0
+    assert MIN_FRAME_TIME <= m.frame_time <= MAX_FRAME_TIME
     assert len(sk.names) == len(set(sk.names)) == len(sk.parents) == len(sk.channels) == len(sk.end_sites)
     assert all(p < j for j, p in enumerate(sk.parents))
     assert_same_motion(m, parse_bvh(format_bvh(m), "again.bvh"))

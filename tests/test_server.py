@@ -40,6 +40,11 @@ pytestmark = pytest.mark.filterwarnings("ignore:Using `httpx` with `starlette.te
 FAST = {"max_iter": 20}
 
 
+def authed(app, **kw) -> TestClient:
+    """A test client that sends the server's master token (the client contract of every script)."""
+    return TestClient(app, headers={"X-DCMM-Token": app.state.token}, **kw)
+
+
 # ---------------------------------------------------------------- fixtures
 
 
@@ -89,7 +94,7 @@ def app(model, data_dir):
 
 @pytest.fixture(scope="module")
 def client(app):
-    with TestClient(app) as c:
+    with authed(app) as c:
         yield c
 
 
@@ -220,11 +225,17 @@ def test_bvh_fps_validation(client, samples, fps):
 
 
 def test_store_is_bounded(model):
-    app = create_app(model=model, store_size=5)
-    with TestClient(app) as c:
+    from dcmm.server.app import item_bytes
+
+    probe = authed(create_app(model=model))
+    one = probe.post("/api/sample", json={"n": 1, "seed": 0}).json()["results"][0]["id"]
+    size = item_bytes(probe.app.state.sessions.master.store.get(one))
+    app = create_app(model=model, store_bytes=5 * size + size // 2)  # room for 5 samples, not 6
+    with authed(app) as c:
         ids = [x["id"] for x in c.post("/api/sample", json={"n": 8, "seed": 0}).json()["results"]]
         assert [c.get(f"/api/results/{i}").status_code for i in ids] == [404] * 3 + [200] * 5
         assert len(c.get("/api/results").json()["results"]) == 5
+        assert app.state.sessions.master.store.used_bytes <= app.state.sessions.master.store.budget_bytes
 
 
 # ---------------------------------------------------------------- uploads
@@ -342,7 +353,7 @@ def test_data_zip_root(model, data_dir, tmp_path):
     archive = tmp_path / "only.zip"
     with zipfile.ZipFile(archive, "w") as zf:
         zf.writestr("a/b.bvh", model_bvh(model, 8))
-    with TestClient(create_app(model=model, data_root=archive)) as c:
+    with authed(create_app(model=model, data_root=archive)) as c:
         assert [x["path"] for x in c.get("/api/data/clips").json()["clips"]] == ["a/b.bvh"]
         assert c.post("/api/data/open", json={"path": "a/b.bvh"}).status_code == 200
         for bad in ["../only.zip", "/a/b.bvh", "a/../../x.bvh", "only.zip::a/b.bvh"]:
@@ -351,7 +362,7 @@ def test_data_zip_root(model, data_dir, tmp_path):
 
 
 def test_no_data_root_404(model):
-    with TestClient(create_app(model=model)) as c:
+    with authed(create_app(model=model)) as c:
         assert c.get("/api/info").json()["data_root"] is None
         r = c.get("/api/data/clips")
         assert r.status_code == 404 and "--data" in detail(r)
@@ -458,7 +469,7 @@ def test_keypose_key_from_uploaded_clip_validation(client, uploaded):
 
 
 def test_server_iteration_limit(model, samples, client):
-    with TestClient(create_app(model=model, max_iter_limit=50)) as c:
+    with authed(create_app(model=model, max_iter_limit=50)) as c:
         sid = c.post("/api/sample", json={"n": 1}).json()["results"][0]["id"]
         assert c.get("/api/info").json()["limits"]["max_iter"] == 50
         r = c.post("/api/keypose", json=keys_body(sid, max_iter=51))
@@ -500,7 +511,7 @@ def test_cancel_queued_job(client, samples):
 
 
 def test_job_time_limit(model):
-    with TestClient(create_app(model=model, job_time_limit_s=0.5)) as c:
+    with authed(create_app(model=model, job_time_limit_s=0.5)) as c:
         sid = c.post("/api/sample", json={"n": 1}).json()["results"][0]["id"]
         job = c.post("/api/keypose", json={"keys": [{"clip_id": sid, "frame": 3}], **LONG}).json()
         t0 = time.monotonic()
@@ -511,7 +522,7 @@ def test_job_time_limit(model):
 
 
 def test_job_queue_limit_429(model):
-    with TestClient(create_app(model=model, max_pending_jobs=1)) as c:
+    with authed(create_app(model=model, max_pending_jobs=1)) as c:
         sid = c.post("/api/sample", json={"n": 1}).json()["results"][0]["id"]
         body = {"keys": [{"clip_id": sid, "frame": 3}], **LONG}
         first = c.post("/api/keypose", json=body).json()
@@ -530,7 +541,8 @@ def test_job_queue_limit_429(model):
 
 def test_server_stays_responsive_during_search(model):
     app = create_app(model=model)
-    with live_server(app) as url, httpx.Client(base_url=url, timeout=10) as http:
+    with live_server(app) as url, httpx.Client(base_url=url, timeout=10,
+                                                 headers={"X-DCMM-Token": app.state.token}) as http:
         sid = http.post("/api/sample", json={"n": 1}).json()["results"][0]["id"]
         job = http.post("/api/keypose", json={"keys": [{"clip_id": sid, "frame": 3}], **LONG}).json()
         try:
@@ -683,16 +695,17 @@ def _fuzz_app():
     m = _shared_model()
     Path(root, "a.bvh").write_text(model_bvh(m, 1))
     Path(root, "bad.bvh").write_text("HIERARCHY\n")
-    fuzz = create_app(model=m, data_root=root, max_iter_limit=20, job_time_limit_s=2.0)
-    with TestClient(fuzz) as c:  # a few stored items, so some requests reach deeper code
+    fuzz = create_app(model=m, data_root=root, max_iter_limit=20, job_time_limit_s=2.0, token=FUZZ_TOKEN)
+    with authed(fuzz) as c:  # a few stored items, so some requests reach deeper code
         c.post("/api/sample", json={"n": 2, "seed": 0})
     return fuzz
 
 
+FUZZ_TOKEN = "fuzz-token"
 schema = schemathesis.openapi.from_asgi("/openapi.json", _fuzz_app())
 
 
 @schema.parametrize()
 @settings(max_examples=20, deadline=None, suppress_health_check=list(HealthCheck))
 def test_api_fuzz_no_server_errors(case):
-    case.call_and_validate(checks=[not_a_server_error])
+    case.call_and_validate(checks=[not_a_server_error], headers={"X-DCMM-Token": FUZZ_TOKEN})

@@ -23,14 +23,20 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from dcmm.errors import DCMMError, UnknownNameError
 from dcmm.io.files import atomic_write_text, read_source_text
 
 VALID_CHANNELS = ("Xposition", "Yposition", "Zposition", "Xrotation", "Yrotation", "Zrotation")
 MAX_JOINTS = 1024  # far above any real skeleton; a guard against absurd files
 MAX_FRAMES = 10_000_000  # ~3 days at 30 fps
+# Frame times a real take may have: 10 kHz capture to one frame per 10 s (a slow time-lapse).
+# Outside them the rate is a typo or an attack (5e-324 s makes fps infinite; 1000 s per frame makes
+# 30 frames last 8 hours, which a resampling export turns into millions of frames).
+MIN_FRAME_TIME = 1e-4
+MAX_FRAME_TIME = 10.0
 
 
-class BVHError(ValueError):
+class BVHError(DCMMError, ValueError):
     """A BVH file could not be read. The message names the file, the line and the problem."""
 
     def __init__(self, source: str, line: int | None, problem: str):
@@ -61,7 +67,7 @@ class Skeleton:
         try:
             return self.names.index(name)
         except ValueError:
-            raise KeyError(f"no joint named {name!r}; joints are {self.names}") from None
+            raise UnknownNameError(f"no joint named {name!r}; joints are {self.names}") from None
 
     def channel_offsets(self) -> np.ndarray:
         """(J + 1,) start column of each joint's channels in the frame table."""
@@ -345,8 +351,10 @@ def _parse_motion(lines: list[str], motion_at: int, num_channels: int, source: s
         frame_time = float(ft_tok)
     except ValueError:
         raise BVHError(source, i + 2, f"frame time {ft_tok!r} is not a number") from None
-    if not (np.isfinite(frame_time) and frame_time > 0):
-        raise BVHError(source, i + 2, f"frame time must be positive, found {ft_tok!r}")
+    if not (np.isfinite(frame_time) and MIN_FRAME_TIME <= frame_time <= MAX_FRAME_TIME):
+        raise BVHError(source, i + 2, f"frame time must be positive and within {MIN_FRAME_TIME:g}-{MAX_FRAME_TIME:g} s "
+                                      f"({1 / MAX_FRAME_TIME:g}-{1 / MIN_FRAME_TIME:g} fps), found {ft_tok!r}; "
+                                      "fix the 'Frame Time:' line")
     first = i + 2  # index of the first frame line
     body = lines[first:]
     while body and not body[-1].strip():  # trailing blank lines are harmless

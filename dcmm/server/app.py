@@ -32,13 +32,17 @@ from contextlib import asynccontextmanager
 from dataclasses import dataclass, field
 from pathlib import Path, PurePosixPath
 from typing import Annotated, Literal
+from urllib.parse import parse_qs
 
 import numpy as np
-from fastapi import FastAPI, File, HTTPException, Query, Request, UploadFile
+from fastapi import Depends, FastAPI, File, HTTPException, Query, Request, Security, UploadFile
+from fastapi.exceptions import RequestValidationError
 from fastapi.responses import FileResponse, JSONResponse, Response
+from fastapi.security import APIKeyHeader
 from fastapi.staticfiles import StaticFiles
 from pydantic import BaseModel, ConfigDict, Field
 
+from dcmm.errors import InputError
 from dcmm.features import SkeletonMismatchError
 from dcmm.io.bvh import BVHError, Motion, format_bvh, parse_bvh
 
@@ -53,7 +57,13 @@ MAX_ITER = 2000
 MAX_RESTARTS = 8
 MAX_SAMPLES = 64
 MAX_SEGMENTS = 16
+MIN_EXPORT_FPS = 1.0
 MAX_EXPORT_FPS = 240.0
+MAX_CLIP_SECONDS = 600.0  # longest clip an upload or data-root file may last (10 minutes)
+MAX_EXPORT_FRAMES = 36_000  # most frames one BVH download may have after resampling (2.5 min at 240 fps)
+STORE_BYTES = 128 * 1024 * 1024  # memory budget of one session's results (arrays and BVH text)
+MAX_SESSIONS = 16  # editor pages with a store of their own; the least recently used one goes first
+TOKEN_HEADER = "X-DCMM-Token"
 MAX_LIST = 5000  # data-root entries per listing page
 SEED_MAX = 2**32 - 1
 ID_RE = r"^[A-Za-z0-9_-]{1,64}$"
@@ -174,6 +184,12 @@ class InfoResponse(BaseModel):
     cleanup: bool
 
 
+class SessionResponse(BaseModel):
+    token: str = Field(description="send it as the X-DCMM-Token header of every other /api request")
+    header: str = Field(TOKEN_HEADER, description="the header's name")
+    store_bytes: int = Field(description="memory budget of this session's results; the oldest go first")
+
+
 class JobStatus(BaseModel):
     id: str
     status: Literal["queued", "running", "done", "cancelled", "failed"]
@@ -219,34 +235,113 @@ class Item:
     bvh_text: str | None = None  # the item as BVH at its own rate (original text for uploads)
 
 
-class Store:
-    """Bounded, thread-safe: the newest ``capacity`` items, plus ``scratch`` slider previews."""
+def item_bytes(item: Item) -> int:
+    """Memory an item holds: its arrays and its BVH text (what the store's budget counts)."""
+    arrays = (item.x, item.z, item.detail, None if item.motion is None else item.motion.values)
+    return sum(a.nbytes for a in arrays if a is not None) + len(item.bvh_text or "") + 1024
 
-    def __init__(self, capacity: int, scratch: int = 32):
-        self.capacity, self.scratch_capacity = capacity, scratch
+
+class Store:
+    """One session's items, bounded in bytes (:func:`item_bytes`): adding an item drops the oldest
+    ones until the total fits ``budget_bytes``; ``scratch`` slider previews are kept apart (the last
+    ``scratch`` of them, small clips)."""
+
+    def __init__(self, budget_bytes: int, scratch: int = 32):
+        self.budget_bytes, self.scratch_capacity = int(budget_bytes), scratch
         self._items: OrderedDict[str, Item] = OrderedDict()
+        self._sizes: dict[str, int] = {}
         self._scratch: OrderedDict[str, Item] = OrderedDict()
         self._lock = threading.Lock()
 
-    def add(self, item: Item, scratch: bool = False) -> Item:
+    @property
+    def used_bytes(self) -> int:
         with self._lock:
-            table, cap = (self._scratch, self.scratch_capacity) if scratch else (self._items, self.capacity)
-            table[item.id] = item
-            while len(table) > cap:
-                table.popitem(last=False)
+            return sum(self._sizes.values())
+
+    def add(self, item: Item, scratch: bool = False) -> Item:
+        size = item_bytes(item)
+        if size > self.budget_bytes:
+            raise HTTPException(413, f"{item.label}: this item needs {size} bytes, more than a session's "
+                                     f"store holds ({self.budget_bytes} bytes)")
+        with self._lock:
+            if scratch:
+                self._scratch[item.id] = item
+                while len(self._scratch) > self.scratch_capacity:
+                    self._scratch.popitem(last=False)
+                return item
+            self._items[item.id], self._sizes[item.id] = item, size
+            self._evict()
         return item
+
+    def resized(self, item: Item) -> None:
+        """Count an item again after it grew (its BVH text was cached)."""
+        with self._lock:
+            if item.id in self._sizes:
+                self._sizes[item.id] = item_bytes(item)
+                self._evict(keep=item.id)
+
+    def _evict(self, keep: str | None = None) -> None:
+        total = sum(self._sizes.values())
+        for old in list(self._items):
+            if total <= self.budget_bytes:
+                break
+            if old == keep:
+                continue
+            total -= self._sizes.pop(old)
+            del self._items[old]
 
     def get(self, item_id: str) -> Item:
         with self._lock:
             item = self._items.get(item_id) or self._scratch.get(item_id)
         if item is None:
-            raise HTTPException(404, f"no clip or result with id {item_id!r} (unknown, or dropped from the "
-                                     f"session store, which keeps the last {self.capacity})")
+            raise HTTPException(404, f"no clip or result with id {item_id!r} in this session (unknown, or "
+                                     f"dropped from its store, which keeps the newest {self.budget_bytes} bytes)")
         return item
 
     def list(self) -> list[Item]:
         with self._lock:
             return list(self._items.values())
+
+
+@dataclass
+class Session:
+    """What one client token owns: its store of clips and results (jobs name their session)."""
+
+    token: str
+    store: Store
+    last_used: float = field(default_factory=time.monotonic)
+
+
+class Sessions:
+    """The server's client tokens. ``master`` is printed at start (scripts, the Blender add-on);
+    :meth:`mint` makes one per editor page (``GET /api/session``), at most ``max_sessions`` of them,
+    the least recently used dropped first. Each session has a store of ``store_bytes``."""
+
+    def __init__(self, master_token: str, store_bytes: int, max_sessions: int):
+        self.store_bytes, self.max_sessions = store_bytes, max(1, max_sessions)
+        self.master = Session(master_token, Store(store_bytes))
+        self._minted: OrderedDict[str, Session] = OrderedDict()
+        self._lock = threading.Lock()
+
+    def mint(self) -> Session:
+        session = Session(secrets.token_urlsafe(24), Store(self.store_bytes))
+        with self._lock:
+            self._minted[session.token] = session
+            while len(self._minted) > self.max_sessions:
+                self._minted.popitem(last=False)
+        return session
+
+    def find(self, token: str | None) -> Session | None:
+        if not token:
+            return None
+        if secrets.compare_digest(token.encode(), self.master.token.encode()):
+            return self.master
+        with self._lock:
+            session = self._minted.get(token)
+            if session is not None:
+                self._minted.move_to_end(token)
+                session.last_used = time.monotonic()
+        return session
 
 
 def _new_id(prefix: str) -> str:
@@ -272,6 +367,7 @@ class Job:
     stop_reason: str | None = None
     error: str | None = None
     cancel: threading.Event = field(default_factory=threading.Event)
+    owner: Session | None = None  # the session that started it (only it sees the job and gets the result)
 
     def to_json(self) -> JobStatus:
         end = self.finished or time.monotonic()
@@ -405,34 +501,196 @@ def _decode_text(data: bytes, name: str) -> str:
 
 
 # --------------------------------------------------------------------------------------------
-# Middleware: body size limit (before any parsing)
+# Middleware: body size limit (counted as the body arrives), clients (Host, Origin, token)
+
+
+async def _send_json(send, status: int, detail: str) -> None:
+    await JSONResponse({"detail": detail}, status_code=status)(
+        {"type": "http"}, None, send)  # a JSONResponse only uses ``send``
+
+
+class _BodyTooLarge(Exception):
+    pass
 
 
 class BodyLimitMiddleware:
-    """413 for a request whose Content-Length exceeds its limit (uploads get a larger one)."""
+    """413 for a request body over its limit (uploads get a larger one), before any parsing.
+
+    A stated Content-Length is checked at once; the body itself is counted byte by byte as it
+    arrives (chunked bodies have no length), and reading stops at the first byte over the limit:
+    nothing past it is parsed or spooled. The app's own answer to the cut-off body is replaced by
+    the 413."""
 
     def __init__(self, app, upload_bytes: int, json_bytes: int):
         self.app, self.upload_bytes, self.json_bytes = app, upload_bytes, json_bytes
 
     async def __call__(self, scope, receive, send):
-        if scope["type"] == "http" and scope["method"] in ("POST", "PUT", "PATCH"):
-            limit = self.upload_bytes + 64 * 1024 if scope["path"] == "/api/clips" else self.json_bytes
-            length = dict(scope.get("headers") or []).get(b"content-length")
-            problem = None
-            if length is not None:
-                try:
-                    if int(length) > limit:
-                        problem = (413, f"request body of {int(length)} bytes is over the limit of {limit} bytes")
-                except ValueError:
-                    problem = (400, "invalid Content-Length header")
-            if problem:
-                await JSONResponse({"detail": problem[1]}, status_code=problem[0])(scope, receive, send)
+        if scope["type"] != "http" or scope["method"] not in ("POST", "PUT", "PATCH", "DELETE"):
+            return await self.app(scope, receive, send)
+        limit = self.upload_bytes + 64 * 1024 if scope["path"] == "/api/clips" else self.json_bytes
+        length = dict(scope.get("headers") or []).get(b"content-length")
+        if length is not None:
+            if not length.isdigit():
+                return await _send_json(send, 400, "invalid Content-Length header")
+            if int(length) > limit:
+                return await _send_json(send, 413, f"request body of {int(length)} bytes is over the limit of "
+                                                   f"{limit} bytes")
+        seen, over, started = 0, False, False
+
+        async def counted_receive():
+            nonlocal seen, over
+            if over:
+                raise _BodyTooLarge
+            message = await receive()
+            if message["type"] == "http.request":
+                seen += len(message.get("body", b""))
+                if seen > limit:
+                    over = True
+                    raise _BodyTooLarge
+            return message
+
+        async def guarded_send(message):
+            nonlocal started
+            if over:  # the app answered the cut-off body (a 400 or 422): the 413 goes instead
                 return
+            started = True
+            await send(message)
+
+        try:
+            await self.app(scope, counted_receive, guarded_send)
+        except _BodyTooLarge:
+            pass
+        if over and not started:
+            await _send_json(send, 413, f"request body is over the limit of {limit} bytes (stopped reading "
+                                        f"after {seen} bytes)")
+
+
+def host_of(value: str) -> str:
+    """The host name of a Host header or URL authority, lower case, without port or IPv6 brackets."""
+    value = value.strip().lower()
+    if value.startswith("["):  # [::1]:8000
+        return value[1:value.find("]")] if "]" in value else value
+    return value.rsplit(":", 1)[0] if value.count(":") == 1 else value
+
+
+class ClientMiddleware:
+    """Who may talk to the server.
+
+    - Host allow-list (``allowed_hosts``, against DNS rebinding): other Host headers get 400.
+    - A browser request from another site (``Origin`` not this host, or ``Sec-Fetch-Site:
+      cross-site``) gets 403 on every ``/api`` path: a page the user visits cannot drive the server.
+    - Every ``/api`` request but the public ones (``GET /api/info``, ``GET /api/session``) carries
+      the header ``X-DCMM-Token`` with a session token (``token`` query parameter for a BVH download
+      link); without a known one it gets 401 before its body is read. The session is put in
+      ``scope["state"]["session"]`` for the handlers.
+    """
+
+    PUBLIC = {("GET", "/api/info"), ("GET", "/api/session")}
+
+    def __init__(self, app, sessions: Sessions, allowed_hosts: list[str] | None):
+        self.app, self.sessions = app, sessions
+        self.allowed = {host_of(h) for h in allowed_hosts} if allowed_hosts else None
+
+    async def __call__(self, scope, receive, send):
+        if scope["type"] != "http":
+            return await self.app(scope, receive, send)
+        headers = {k.decode("latin-1").lower(): v.decode("latin-1") for k, v in scope.get("headers") or []}
+        host = headers.get("host", "")
+        if self.allowed is not None and host_of(host) not in self.allowed:
+            return await _send_json(send, 400, "invalid host header")
+        path, method = scope["path"], scope["method"]
+        if not path.startswith("/api/"):
+            return await self.app(scope, receive, send)
+        origin = headers.get("origin")
+        if headers.get("sec-fetch-site") == "cross-site" or (
+                origin is not None and host_of(origin.partition("://")[2]) != host_of(host)):
+            return await _send_json(send, 403, "cross-site requests are refused: use the editor page this server "
+                                               "serves, or a script with the token")
+        if (method, path) not in self.PUBLIC:
+            token = headers.get(TOKEN_HEADER.lower())
+            if token is None and method == "GET" and path.endswith("/bvh"):
+                token = parse_qs(scope.get("query_string", b"").decode("latin-1")).get("token", [None])[0]
+            session = self.sessions.find(token)
+            if session is None:
+                return await _send_json(send, 401, f"missing or unknown {TOKEN_HEADER} header: the editor page "
+                                                   "gets a token from GET /api/session; scripts use the token "
+                                                   "`dcmm serve` prints (and writes to its token file)")
+            scope.setdefault("state", {})["session"] = session
         await self.app(scope, receive, send)
+
+
+_api_token = APIKeyHeader(name=TOKEN_HEADER, auto_error=False, scheme_name="token",
+                          description="a session token: from GET /api/session (the editor page) or the master "
+                                      "token `dcmm serve` prints and writes to ~/.config/dcmm/server-PORT.json")
+
+
+def current_session(request: Request, _token: str | None = Security(_api_token)) -> Session:
+    """The caller's session (:class:`ClientMiddleware` checked the token before the body was read)."""
+    session = request.scope.get("state", {}).get("session")
+    if session is None:
+        raise HTTPException(401, f"missing or unknown {TOKEN_HEADER} header")
+    return session
+
+
+Sess = Annotated[Session, Depends(current_session)]
+
+
+LOOPBACK_NAMES = ["localhost", "127.0.0.1", "::1"]
+
+
+def serve_hosts(host: str, allow: list[str] | None = None) -> tuple[list[str], bool]:
+    """(Host headers to accept, loopback?) for a server listening on ``host``.
+
+    Loopback: its names (``::1`` too, so a browser at ``http://[::1]:8000/`` is accepted). Another
+    address: that address plus the names in ``allow`` (what clients type in the address bar); a
+    wildcard address (0.0.0.0, ::) has no name of its own, so ``allow`` must name one."""
+    import ipaddress
+
+    try:
+        ip = ipaddress.ip_address(host.strip("[]"))
+    except ValueError:
+        ip = None
+    if host == "localhost" or (ip is not None and ip.is_loopback):
+        return LOOPBACK_NAMES + list(allow or []), True
+    names = list(allow or [])
+    if ip is None or not ip.is_unspecified:
+        names.insert(0, host)
+    if not names:
+        raise InputError(f"--host {host} listens on every address: name the host names clients will use with "
+                         "--allow-host NAME (the Host header is checked against them, against DNS rebinding)")
+    return names, False
+
+
+def token_file(port: int) -> Path:
+    """Where ``dcmm serve`` writes its URL and token for scripts: ``~/.config/dcmm/server-PORT.json``
+    (``$XDG_CONFIG_HOME`` if set), readable by the owner only."""
+    base = Path(os.environ.get("XDG_CONFIG_HOME") or Path.home() / ".config")
+    return base / "dcmm" / f"server-{port}.json"
+
+
+def write_token_file(path: Path, url: str, token: str) -> Path:
+    """Write ``{"url", "header", "token"}`` to ``path`` with owner-only permissions (0600, folder 0700)."""
+    import json
+
+    path.parent.mkdir(parents=True, exist_ok=True, mode=0o700)
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(fd, "w") as f:
+        os.fchmod(f.fileno(), 0o600)  # an older file keeps its mode through O_CREAT
+        json.dump({"url": url, "header": TOKEN_HEADER, "token": token}, f)
+    return path
 
 
 # --------------------------------------------------------------------------------------------
 # The app
+
+
+def _error_without_input(error: dict) -> dict:
+    """A validation error as ``{loc, msg, type}``: where and what, without the offending value."""
+    loc = [p if isinstance(p, (str, int)) else str(p) for p in error.get("loc", ())]
+    msg = str(error.get("msg", "invalid value"))
+    if error.get("type") == "finite_number" or "nan" in msg.lower().split():
+        msg = "must be a finite number"
+    return {"loc": loc, "msg": msg[:300], "type": str(error.get("type", "value_error"))}
 
 
 def _finite(v: float | None) -> float | None:
@@ -440,9 +698,11 @@ def _finite(v: float | None) -> float | None:
 
 
 def create_app(model_path: str | os.PathLike | None = None, data_root: str | os.PathLike | None = None, *,
-               model=None, store_size: int = 200, max_upload_bytes: int = MAX_UPLOAD_BYTES,
-               max_iter_limit: int = MAX_ITER, job_time_limit_s: float = 120.0, job_workers: int = 1,
-               max_pending_jobs: int = 256, allowed_hosts: list[str] | None = None) -> FastAPI:
+               model=None, store_bytes: int = STORE_BYTES, max_sessions: int = MAX_SESSIONS,
+               max_upload_bytes: int = MAX_UPLOAD_BYTES, max_iter_limit: int = MAX_ITER,
+               job_time_limit_s: float = 120.0, job_workers: int = 1, max_pending_jobs: int = 256,
+               allowed_hosts: list[str] | None = None, token: str | None = None,
+               open_session: bool = True) -> FastAPI:
     """The editing API and editor page for one model.
 
     ``model_path``: a DCMM model file (default: the shipped model); ``model``: an already loaded
@@ -451,7 +711,12 @@ def create_app(model_path: str | os.PathLike | None = None, data_root: str | os.
     (read in place, nothing outside it).
     ``max_iter_limit`` (at most 2000) and ``job_time_limit_s`` bound every search; ``job_workers``
     searches run at once, up to ``max_pending_jobs`` wait. ``allowed_hosts``: accepted Host headers
-    (``dcmm serve`` passes the loopback names when it listens on loopback, against DNS rebinding).
+    (against DNS rebinding; ``dcmm serve`` always passes a list).
+    ``token``: the master client token (default: a new random one, ``app.state.token``); every
+    ``/api`` request but ``GET /api/info`` and ``GET /api/session`` carries a session token in the
+    ``X-DCMM-Token`` header. ``GET /api/session`` gives each same-origin editor page a token and a
+    store of its own (``store_bytes``, at most ``max_sessions`` pages); with ``open_session=False``
+    (a server on the network) it does so only for a caller that shows the master token.
     """
     from dcmm.edit import (Key, KeyObjective, SearchConfig, channel_weights, compose, interpolate, key_from_motion,
                            lerp_details, method_config, search_keys, slerp, transition)
@@ -470,7 +735,7 @@ def create_app(model_path: str | os.PathLike | None = None, data_root: str | os.
     except ImportError:  # the clean-up module is optional
         clean_foot_contacts = None
 
-    store = Store(store_size)
+    sessions = Sessions(token or secrets.token_urlsafe(24), store_bytes, max_sessions)
     jobs: OrderedDict[str, Job] = OrderedDict()
     jobs_lock = threading.Lock()
     executor = ThreadPoolExecutor(max_workers=max(1, job_workers), thread_name_prefix="dcmm-search")
@@ -488,12 +753,16 @@ def create_app(model_path: str | os.PathLike | None = None, data_root: str | os.
                   description="Key-pose search, interpolation, transitions and timelines in the latent space "
                               "of a DCMM motion GAN. Errors are JSON `{\"detail\": ...}` with a 4xx status.",
                   docs_url=None, redoc_url=None, lifespan=lifespan)  # no CDN-loaded doc pages: offline
-    app.state.store, app.state.jobs, app.state.model = store, jobs, m
+    app.state.sessions, app.state.jobs, app.state.model = sessions, jobs, m
+    app.state.token = sessions.master.token
     app.add_middleware(BodyLimitMiddleware, upload_bytes=max_upload_bytes, json_bytes=MAX_JSON_BYTES)
-    if allowed_hosts:
-        from starlette.middleware.trustedhost import TrustedHostMiddleware
+    app.add_middleware(ClientMiddleware, sessions=sessions, allowed_hosts=allowed_hosts)  # outermost
 
-        app.add_middleware(TrustedHostMiddleware, allowed_hosts=allowed_hosts)
+    @app.exception_handler(RequestValidationError)
+    async def _validation_error(request: Request, exc: RequestValidationError):
+        """422 naming each bad field and the problem, never echoing the value (NaN, Infinity or a
+        200 MB string would not serialise or would be sent back whole)."""
+        return JSONResponse({"detail": [_error_without_input(e) for e in exc.errors()]}, status_code=422)
 
     @app.exception_handler(BVHError)
     async def _bvh_error(request: Request, exc: BVHError):
@@ -511,23 +780,28 @@ def create_app(model_path: str | os.PathLike | None = None, data_root: str | os.
                     has_latent=item.z is not None, key_frames=item.key_frames, parents=item.parents,
                     meta=item.meta)
 
-    def generated(kind: str, label: str, x: np.ndarray, z: np.ndarray | None = None, scratch: bool = False,
-                  **extra) -> Item:
+    def generated(store: Store, kind: str, label: str, x: np.ndarray, z: np.ndarray | None = None,
+                  scratch: bool = False, **extra) -> Item:
         item = Item(id=_new_id("r"), kind=kind, label=label, x=np.asarray(x, np.float32),
                     z=None if z is None else np.asarray(z, np.float64), **extra)
         return store.add(item, scratch=scratch)
 
-    def bvh_of(item: Item, fps: float | None = None) -> str:
-        if item.x is not None:
-            if fps is None or abs(fps - spec.fps) < 1e-9:
-                if item.bvh_text is None:
-                    item.bvh_text = format_bvh(clip_to_motion(spec, item.x, source=item.label))
-                return item.bvh_text
-            return format_bvh(clip_to_motion(spec, item.x, fps, source=item.label))
-        if fps is None or abs(fps - item.motion.fps) < 1e-6 * fps:
+    def bvh_of(store: Store, item: Item, fps: float | None = None) -> str:
+        """The item as BVH at its own rate (cached) or resampled to ``fps`` (at most MAX_EXPORT_FRAMES)."""
+        own_fps, frames = (spec.fps, len(item.x)) if item.x is not None else (item.motion.fps, item.motion.num_frames)
+        if fps is None or abs(fps - own_fps) < 1e-6 * fps:
             if item.bvh_text is None:
-                item.bvh_text = format_bvh(item.motion)
+                motion = clip_to_motion(spec, item.x, source=item.label) if item.x is not None else item.motion
+                item.bvh_text = format_bvh(motion)
+                store.resized(item)
             return item.bvh_text
+        out_frames = math.floor(frames / own_fps * fps) + 1  # checked before anything is allocated
+        if out_frames > MAX_EXPORT_FRAMES:
+            raise HTTPException(422, f"{item.label} lasts {frames / own_fps:.1f} s: at {fps:g} fps that is "
+                                     f"{out_frames} frames, over the export limit of {MAX_EXPORT_FRAMES}; "
+                                     f"choose fps <= {math.floor(MAX_EXPORT_FRAMES * own_fps / frames)}")
+        if item.x is not None:
+            return format_bvh(clip_to_motion(spec, item.x, fps, source=item.label))
         from dcmm.kinematics import local_to_values, motion_to_local, resample_local
 
         lrot, lpos = resample_local(*motion_to_local(item.motion), item.motion.fps, fps)
@@ -535,7 +809,7 @@ def create_app(model_path: str | os.PathLike | None = None, data_root: str | os.
         return format_bvh(Motion(skeleton=sk, frame_time=1.0 / fps, values=local_to_values(sk, lrot, lpos),
                                  source=item.label))
 
-    def latent_of(item_id: str, what: str) -> tuple[np.ndarray, np.ndarray | None]:
+    def latent_of(store: Store, item_id: str, what: str) -> tuple[np.ndarray, np.ndarray | None]:
         """(z, detail code or None) of an item."""
         item = store.get(item_id)
         if item.z is None:
@@ -558,7 +832,7 @@ def create_app(model_path: str | os.PathLike | None = None, data_root: str | os.
             raise HTTPException(422, f"joints {joints} have no channels the model uses")
         return mask
 
-    def make_key(i: int, k: KeySpec) -> Key:
+    def make_key(store: Store, i: int, k: KeySpec) -> Key:
         item = store.get(k.clip_id)
         if k.target_frame is not None and k.target_frame >= T:
             raise HTTPException(422, f"key {i}: target_frame {k.target_frame} is outside the generated clip "
@@ -577,11 +851,17 @@ def create_app(model_path: str | os.PathLike | None = None, data_root: str | os.
         key.mask, key.label = mask, label
         return key
 
-    def add_motion(text: str, name: str, source: str) -> Item:
+    def add_motion(store: Store, text: str, name: str, source: str) -> Item:
+        """Parse and check a BVH clip, then store it (nothing is stored when a check fails)."""
         motion = parse_bvh(text, source=name)  # BVHError -> 422
         spec.check_skeleton(motion.skeleton, name)  # SkeletonMismatchError -> 422
         if motion.num_frames < 1:
             raise HTTPException(422, f"{name}: the clip has no frames")
+        seconds = motion.num_frames * motion.frame_time
+        if seconds > MAX_CLIP_SECONDS:
+            raise HTTPException(422, f"{name}: {motion.num_frames} frames of {motion.frame_time:g} s last "
+                                     f"{seconds:.0f} s, over this server's limit of {MAX_CLIP_SECONDS:.0f} s "
+                                     "per clip (check the 'Frame Time:' line, or cut the clip)")
         label = PurePosixPath(name.replace("\\", "/").split("::")[-1]).name[:120] or "clip"
         return store.add(Item(id=_new_id("c"), kind="clip", label=label, motion=motion, source=source,
                               bvh_text=text))
@@ -614,7 +894,7 @@ def create_app(model_path: str | os.PathLike | None = None, data_root: str | os.
             job.status, job.stop_reason, job.finished = "cancelled", "cancelled", time.monotonic()
             return
         job.stop_reason = job.stop_reason or ("converged" if r.error < cfg.tol else "max_iter")
-        item = generated("keypose", f"keypose {len(keys)} key{'s' if len(keys) != 1 else ''} seed {cfg.seed}",
+        item = generated(job.owner.store, "keypose", f"keypose {len(keys)} key{'s' if len(keys) != 1 else ''} seed {cfg.seed}",
                          r.clip, r.z, detail=r.detail, key_frames=[int(f) for f in r.key_frames], parents=parents,
                          meta={"error": _finite(r.error), "key_errors_deg": [_finite(e) for e in r.key_errors_deg],
                                "iterations": r.iterations, "evaluations": r.evaluations,
@@ -623,10 +903,10 @@ def create_app(model_path: str | os.PathLike | None = None, data_root: str | os.
         job.iteration, job.best_error = r.iterations, _finite(r.error)
         job.result_id, job.status, job.finished = item.id, "done", time.monotonic()
 
-    def get_job(job_id: str) -> Job:
+    def get_job(session: Session, job_id: str) -> Job:
         with jobs_lock:
             job = jobs.get(job_id)
-        if job is None:
+        if job is None or job.owner is not session:
             raise HTTPException(404, f"no job with id {job_id!r}")
         return job
 
@@ -651,37 +931,57 @@ def create_app(model_path: str | os.PathLike | None = None, data_root: str | os.
             model_info={k: v for k, v in m.info.items() if k in ("steps", "ema")},
             limits={"max_keys": MAX_KEYS, "max_iter": max_iter_limit, "max_restarts": MAX_RESTARTS,
                     "max_samples": MAX_SAMPLES, "max_segments": MAX_SEGMENTS, "max_upload_bytes": max_upload_bytes,
-                    "job_time_limit_s": job_time_limit_s, "store_size": store_size},
+                    "job_time_limit_s": job_time_limit_s, "store_bytes": store_bytes,
+                    "max_clip_seconds": MAX_CLIP_SECONDS, "max_export_frames": MAX_EXPORT_FRAMES,
+                    "export_fps": [MIN_EXPORT_FPS, MAX_EXPORT_FPS], "token_header": TOKEN_HEADER},
             data_root=str(data.path) if data else None, cleanup=clean_foot_contacts is not None)
 
+    @app.get("/api/session", response_model=SessionResponse, tags=["session"],
+             responses={403: {"description": "a request from another site"},
+                        401: {"description": "a server on the network: show the master token"}})
+    async def new_session(request: Request):
+        """A token and an empty store for one editor page. Same origin only: a request another site's
+        page sends (``Origin`` of another host, ``Sec-Fetch-Site`` other than same-origin or none) is
+        refused. On a server listening on the network, only a caller showing the master token gets one."""
+        fetch_site = request.headers.get("sec-fetch-site")
+        if fetch_site not in (None, "same-origin", "none"):
+            raise HTTPException(403, f"Sec-Fetch-Site {fetch_site!r}: a session is given to this server's own "
+                                     "page only")
+        if not open_session and sessions.find(request.headers.get(TOKEN_HEADER)) is not sessions.master:
+            raise HTTPException(401, f"this server listens on the network: open the editor with the URL "
+                                     f"`dcmm serve` printed (it holds the token), or send {TOKEN_HEADER}")
+        session = sessions.mint()
+        return JSONResponse(SessionResponse(token=session.token, store_bytes=store_bytes).model_dump(),
+                            headers={"Cache-Control": "no-store"})
+
     @app.get("/api/results", response_model=ResultsResponse, tags=["results"])
-    async def list_results():
-        """Every clip and result in the session store, oldest first."""
-        return {"results": [summary(i) for i in store.list()]}
+    async def list_results(session: Sess):
+        """Every clip and result in this session's store, oldest first."""
+        return {"results": [summary(i) for i in session.store.list()]}
 
     @app.post("/api/sample", response_model=ResultsResponse, tags=["results"])
-    def sample(req: SampleRequest):
+    def sample(req: SampleRequest, session: Sess):
         """``n`` random clips from the model (reproducible from ``seed``)."""
         z = sample_latents(req.n, N, req.seed).numpy()
         clips = generate(G, z)
-        return {"results": [summary(generated("sample", f"sample {req.seed}.{i}", clips[i], z[i]))
+        return {"results": [summary(generated(session.store, "sample", f"sample {req.seed}.{i}", clips[i], z[i]))
                             for i in range(req.n)]}
 
     # ---- clips in ------------------------------------------------------------------------------
 
     @app.post("/api/clips", response_model=ClipResponse, tags=["clips"],
               responses={413: {"description": "file too large"}, 422: {"description": "bad BVH or skeleton"}})
-    def upload_clip(file: UploadFile = File(description="a BVH file with the model's skeleton")):
+    def upload_clip(session: Sess, file: UploadFile = File(description="a BVH file with the model's skeleton")):
         """Upload a BVH clip (the model's skeleton, at most the upload limit)."""
         data_bytes = file.file.read(max_upload_bytes + 1)
         if len(data_bytes) > max_upload_bytes:
             raise HTTPException(413, f"upload is over the limit of {max_upload_bytes} bytes")
         name = file.filename or "upload.bvh"
-        item = add_motion(_decode_text(data_bytes, name), name, source=f"upload:{PurePosixPath(name).name}")
+        item = add_motion(session.store, _decode_text(data_bytes, name), name, source=f"upload:{PurePosixPath(name).name}")
         return clip_response(item)
 
     @app.get("/api/data/clips", response_model=DataListResponse, tags=["clips"])
-    def data_clips(q: str | None = Query(None, max_length=200, description="case-insensitive substring filter"),
+    def data_clips(session: Sess, q: str | None = Query(None, max_length=200, description="case-insensitive substring filter"),
                    offset: int = Query(0, ge=0, le=10_000_000), limit: int = Query(500, ge=1, le=MAX_LIST)):
         """BVH clips under the data root (``--data``), paths relative to it."""
         if data is None:
@@ -696,22 +996,22 @@ def create_app(model_path: str | os.PathLike | None = None, data_root: str | os.
 
     @app.post("/api/data/open", response_model=ClipResponse, tags=["clips"],
               responses={403: {"description": "path outside the data root"}, 404: {"description": "no such clip"}})
-    def data_open(req: DataOpenRequest):
+    def data_open(req: DataOpenRequest, session: Sess):
         """Open a clip from the data root (paths must stay inside it)."""
         if data is None:
             raise HTTPException(404, "no data root configured: start the server with --data FOLDER_OR_ZIP")
         text = data.read(req.path)
-        return clip_response(add_motion(text, req.path, source=f"data:{req.path}"))
+        return clip_response(add_motion(session.store, text, req.path, source=f"data:{req.path}"))
 
     # ---- key-pose search jobs ----------------------------------------------------------------
 
     @app.post("/api/keypose", response_model=JobStatus, status_code=202, tags=["search"],
               responses={429: {"description": "too many searches waiting"}})
-    def keypose(req: KeyposeRequest):
+    def keypose(req: KeyposeRequest, session: Sess):
         """Start a key-pose search (CMA-ES); poll ``GET /api/jobs/{id}`` for progress and the result."""
         if req.max_iter > max_iter_limit:
             raise HTTPException(422, f"max_iter {req.max_iter} is over this server's limit of {max_iter_limit}")
-        keys = [make_key(i, k) for i, k in enumerate(req.keys)]
+        keys = [make_key(session.store, i, k) for i, k in enumerate(req.keys)]
         if req.ordered:
             try:  # refuse an order the keys cannot take now rather than fail the job later
                 KeyObjective(G, keys, channel_weights(spec, req.weighting), 0.0, spec, ordered=True)
@@ -722,7 +1022,7 @@ def create_app(model_path: str | os.PathLike | None = None, data_root: str | os.
         cfg = method_config(req.method, max_iter=req.max_iter, tol=req.tol, weighting=req.weighting, prior=req.prior,
                             ordered=req.ordered,
                             seed=req.seed, threads=1, **{k: v for k, v in given.items() if v is not None})
-        job = Job(id=_new_id("j"), max_iter=cfg.budget, time_limit=job_time_limit_s)
+        job = Job(id=_new_id("j"), max_iter=cfg.budget, time_limit=job_time_limit_s, owner=session)
         with jobs_lock:
             if sum(j.active for j in jobs.values()) >= max_pending_jobs:
                 raise HTTPException(429, f"{max_pending_jobs} searches are already waiting or running; "
@@ -738,20 +1038,20 @@ def create_app(model_path: str | os.PathLike | None = None, data_root: str | os.
         return job.to_json()
 
     @app.get("/api/jobs/{job_id}", response_model=JobStatus, tags=["search"])
-    async def job_status(job_id: str, wait: float = Query(0.0, ge=0.0, le=30.0, allow_inf_nan=False,
+    async def job_status(job_id: str, session: Sess, wait: float = Query(0.0, ge=0.0, le=30.0, allow_inf_nan=False,
                                                           description="long poll: wait up to this many seconds "
                                                                       "for the job to end before answering")):
         """A search's progress (iteration, best error) and, once done, its result id."""
-        job = get_job(job_id)
+        job = get_job(session, job_id)
         end = time.monotonic() + wait
         while job.active and time.monotonic() < end:
             await asyncio.sleep(0.05)
         return job.to_json()
 
     @app.post("/api/jobs/{job_id}/cancel", response_model=JobStatus, tags=["search"])
-    async def job_cancel(job_id: str):
+    async def job_cancel(job_id: str, session: Sess):
         """Stop a queued or running search (no result is kept). Cancelling a finished job changes nothing."""
-        job = get_job(job_id)
+        job = get_job(session, job_id)
         if job.active:
             job.cancel.set()
             if job.status == "queued":
@@ -761,61 +1061,67 @@ def create_app(model_path: str | os.PathLike | None = None, data_root: str | os.
     # ---- latent-space edits ------------------------------------------------------------------
 
     @app.post("/api/interpolate", response_model=InterpolateResponse, tags=["edit"])
-    def interpolate_(req: InterpolateRequest):
+    def interpolate_(req: InterpolateRequest, session: Sess):
         """The clip of the latent ``slerp(a, b, t)``; includes its BVH (the slider preview needs no second call)."""
-        (za, da), (zb, db) = latent_of(req.a, "a"), latent_of(req.b, "b")
-        item = generated("interpolate", f"interp {req.t:.2f}", interpolate(G, za, zb, req.t, da, db),
+        store = session.store
+        (za, da), (zb, db) = latent_of(store, req.a, "a"), latent_of(store, req.b, "b")
+        item = generated(store, "interpolate", f"interp {req.t:.2f}", interpolate(G, za, zb, req.t, da, db),
                          slerp(za, zb, req.t), detail=lerp_details(G, da, db, req.t),
                          scratch=not req.keep, parents=[req.a, req.b], meta={"t": req.t})
-        return summary(item) | {"bvh": bvh_of(item)}
+        return summary(item) | {"bvh": bvh_of(store, item)}
 
     @app.post("/api/transition", response_model=ItemSummary, tags=["edit"])
-    def transition_(req: TransitionRequest):
+    def transition_(req: TransitionRequest, session: Sess):
         """A transition clip that starts like ``a`` and ends like ``b`` (paper 4.3)."""
-        (za, da), (zb, db) = latent_of(req.a, "a"), latent_of(req.b, "b")
-        return summary(generated("transition", "transition", transition(G, za, zb, da, db), parents=[req.a, req.b]))
+        store = session.store
+        (za, da), (zb, db) = latent_of(store, req.a, "a"), latent_of(store, req.b, "b")
+        return summary(generated(store, "transition", "transition", transition(G, za, zb, da, db), parents=[req.a, req.b]))
 
     @app.post("/api/compose", response_model=ItemSummary, tags=["edit"])
-    def compose_(req: ComposeRequest):
+    def compose_(req: ComposeRequest, session: Sess):
         """One long clip through the segments' latents, joined by transitions (optionally holding each)."""
         hold = req.hold
         if isinstance(hold, list) and len(hold) != len(req.segments):
             raise HTTPException(422, f"hold has {len(hold)} flags for {len(req.segments)} segments")
         hold_list = hold if isinstance(hold, list) else [bool(hold)] * len(req.segments)
-        codes = [latent_of(s, f"segment {i}") for i, s in enumerate(req.segments)]
+        codes = [latent_of(session.store, s, f"segment {i}") for i, s in enumerate(req.segments)]
         latents = [z for z, _ in codes]
         x = compose(G, latents, hold_list, overlap=req.overlap, details=[d for _, d in codes])
-        return summary(generated("compose", f"timeline of {len(latents)}", x, parents=list(req.segments),
+        return summary(generated(session.store, "compose", f"timeline of {len(latents)}", x, parents=list(req.segments),
                                  meta={"hold": hold_list, "overlap": req.overlap}))
 
     # ---- results out ---------------------------------------------------------------------------
 
     @app.get("/api/results/{item_id}", response_model=ItemDetail, tags=["results"])
-    async def result(item_id: str):
+    async def result(item_id: str, session: Sess):
         """A clip or result: its latent (where it has one), frame count, rate, key frames."""
-        item = store.get(item_id)
+        item = session.store.get(item_id)
         return summary(item) | {"latent": None if item.z is None else [float(v) for v in item.z],
                                 "detail": None if item.detail is None else item.detail.tolist()}
 
     @app.get("/api/results/{item_id}/bvh", tags=["results"], response_class=Response,
              responses={200: {"content": {"text/plain": {}}, "description": "BVH file"}})
-    def result_bvh(item_id: str, fps: float | None = Query(None, gt=0.0, le=MAX_EXPORT_FPS, allow_inf_nan=False,
-                                                            description="export frame rate (default: the item's)")):
-        """Download a clip or result as BVH, optionally resampled (slerp) to ``fps``."""
-        item = store.get(item_id)
-        text = bvh_of(item, fps)
+    def result_bvh(item_id: str, session: Sess,
+                   fps: float | None = Query(None, ge=MIN_EXPORT_FPS, le=MAX_EXPORT_FPS, allow_inf_nan=False,
+                                             description="export frame rate (default: the item's)"),
+                   token: str | None = Query(None, max_length=100, description="the session token, for a "
+                                             "download link (which cannot send the X-DCMM-Token header)")):
+        """Download a clip or result as BVH, optionally resampled (slerp) to ``fps``, at most
+        MAX_EXPORT_FRAMES frames."""
+        item = session.store.get(item_id)
+        text = bvh_of(session.store, item, fps)
         safe = re.sub(r"[^A-Za-z0-9._-]+", "_", item.label).strip("_") or item.id
         return Response(text, media_type="text/plain; charset=utf-8",
                         headers={"Content-Disposition": f'attachment; filename="{safe}-{item.id}.bvh"'})
 
     if clean_foot_contacts is not None:
         @app.post("/api/results/{item_id}/cleanup", response_model=ItemSummary, tags=["edit"])
-        def cleanup(item_id: str):
+        def cleanup(item_id: str, session: Sess):
             """A copy with planted feet pinned (foot-contact clean-up with two-bone IK); it has no latent."""
             from dcmm.generate import clip_to_motion
             from dcmm.kinematics import local_to_values, motion_to_local
 
-            item = store.get(item_id)
+            item = session.store.get(item_id)
             with warnings.catch_warnings(record=True) as caught:
                 warnings.simplefilter("always")
                 if item.x is not None:  # a generated clip: the same decoding + clean-up as the CLI's --cleanup
@@ -825,7 +1131,7 @@ def create_app(model_path: str | os.PathLike | None = None, data_root: str | os.
                     lrot, lpos = clean_foot_contacts(sk, *motion_to_local(item.motion), fps)
                     motion = Motion(skeleton=sk, frame_time=1.0 / fps, values=local_to_values(sk, lrot, lpos),
                                     source=f"{item.label} (clean)")
-            new = store.add(Item(id=_new_id("r"), kind="cleanup", label=f"{item.label} (clean)", motion=motion,
+            new = session.store.add(Item(id=_new_id("r"), kind="cleanup", label=f"{item.label} (clean)", motion=motion,
                                  key_frames=list(item.key_frames), parents=[item.id],
                                  meta={"warnings": [str(w.message) for w in caught]}))
             return summary(new)

@@ -25,8 +25,27 @@ function formatDetail(detail) {
   return typeof detail === 'string' ? detail : JSON.stringify(detail);
 }
 
+// The client contract: every /api request but /api/info and /api/session carries this page's session
+// token in the X-DCMM-Token header. The page gets it from GET /api/session (same origin only); on a
+// server listening on the network that call needs the master token, which the URL `dcmm serve`
+// prints carries in its fragment (#token=..., never sent to the server by the browser itself).
+const session = { header: 'X-DCMM-Token', token: null };
+
+function authHeaders() {
+  return session.token ? { [session.header]: session.token } : {};
+}
+
+async function startSession() {
+  const master = new URLSearchParams(location.hash.slice(1)).get('token');
+  const res = await fetch('/api/session', { headers: master ? { 'X-DCMM-Token': master } : {} });
+  const data = await res.json().catch(() => null);
+  if (!res.ok) throw new Error(`${res.status}: ${data && data.detail ? formatDetail(data.detail) : 'no session'}`);
+  session.header = data.header;
+  session.token = data.token;
+}
+
 async function api(method, path, body) {
-  const init = { method, headers: {} };
+  const init = { method, headers: authHeaders() };
   if (body instanceof FormData) init.body = body;
   else if (body !== undefined) { init.body = JSON.stringify(body); init.headers['Content-Type'] = 'application/json'; }
   const res = await fetch(path, init);
@@ -41,7 +60,7 @@ async function api(method, path, body) {
 }
 
 async function apiText(path) {
-  const res = await fetch(path);
+  const res = await fetch(path, { headers: authHeaders() });
   if (!res.ok) throw new Error(`${res.status}: could not fetch ${path}`);
   return res.text();
 }
@@ -350,7 +369,9 @@ function updateDownload() {
   const a = $('download');
   if (!ed.current) { a.removeAttribute('href'); return; }
   const fps = $('export-fps').value;
-  a.href = `/api/results/${encodeURIComponent(ed.current.id)}/bvh${fps ? `?fps=${fps}` : ''}`;
+  const query = new URLSearchParams({ token: session.token });  // a link cannot send the header
+  if (fps) query.set('fps', fps);
+  a.href = `/api/results/${encodeURIComponent(ed.current.id)}/bvh?${query}`;
 }
 
 // ------------------------------------------------------------------------------------------ lists
@@ -641,6 +662,7 @@ function wire() {
 async function main() {
   view = new MotionView($('canvas'));
   wire();
+  await startSession();
   const info = await api('GET', '/api/info');
   ed.info = info;
   $('model-facts').textContent = `${info.model} \u00b7 latent ${info.latent_dim} \u00b7 ${info.frames} frames @ ${info.fps} fps`

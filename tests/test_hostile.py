@@ -1,0 +1,409 @@
+"""Hostile input (issue 14): each finding of the probe is a regression test here.
+
+1. limits on what a file may ask for (frame time in the parser; clip length, export frames and
+   export fps in the server; a failed item is never stored);
+2. NaN / Infinity in any JSON body: 422 naming the field, never the value; the connection lives on;
+3. chunked bodies counted byte by byte: 413 as soon as the limit is passed;
+4. the client contract: token header, same-origin sessions, per-session stores, Host allow-list;
+5. CLI user errors: one line naming the argument or file, non-zero exit, no traceback;
+plus the server's RSS bound under the frame-time and chunked-body cases (a server in a subprocess).
+"""
+from __future__ import annotations
+
+import http.client
+import json
+import math
+import os
+import re
+import socket
+import stat
+import subprocess
+import sys
+import time
+import warnings
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("fastapi")
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+with warnings.catch_warnings():
+    warnings.simplefilter("ignore")
+    from fastapi.testclient import TestClient  # noqa: E402
+
+from dcmm.io.bvh import MAX_FRAME_TIME, MIN_FRAME_TIME, BVHError, parse_bvh  # noqa: E402
+from dcmm.server.app import MAX_CLIP_SECONDS, MAX_EXPORT_FRAMES, create_app, serve_hosts, write_token_file  # noqa: E402,E501
+from tests.livesrv import live_server  # noqa: E402
+from tests.test_server import _shared_model, authed, model_bvh  # noqa: E402
+
+pytestmark = pytest.mark.filterwarnings("ignore:Using `httpx` with `starlette.testclient`")
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def with_frame_time(text: str, ft: str, frames: int | None = None) -> str:
+    """``text`` with another 'Frame Time:' (and, if given, only its first ``frames`` frames)."""
+    lines = text.splitlines()
+    k = next(i for i, ln in enumerate(lines) if ln.startswith("Frame Time:"))
+    body = lines[k + 1:] if frames is None else lines[k + 1:k + 1 + frames]
+    head = lines[:k - 1] + [f"Frames: {len(body)}", f"Frame Time: {ft}"]
+    return "\n".join(head + body) + "\n"
+
+
+@pytest.fixture(scope="module")
+def model():
+    return _shared_model()
+
+
+@pytest.fixture(scope="module")
+def bvh30(model):
+    return model_bvh(model, 5)  # the model's skeleton at 30 fps, 88 frames
+
+
+@pytest.fixture(scope="module")
+def client(model):
+    with authed(create_app(model=model)) as c:
+        yield c
+
+
+def upload(c, text: str, name: str = "clip.bvh", **kw):
+    return c.post("/api/clips", files={"file": (name, text, "text/plain")}, **kw)
+
+
+# ---------------------------------------------------------------- 1. limits
+
+
+@pytest.mark.parametrize("ft", ["5e-324", "1e-300", "9e-5", "10.5", "1000", "1e300"])
+def test_parser_refuses_absurd_frame_times(bvh30, ft):
+    with pytest.raises(BVHError) as e:
+        parse_bvh(with_frame_time(bvh30, ft), "odd.bvh")
+    line = with_frame_time(bvh30, ft).splitlines().index(f"Frame Time: {ft}") + 1
+    assert e.value.source == "odd.bvh" and e.value.line == line
+    assert "Frame Time" in str(e.value) and ft in str(e.value)
+
+
+@pytest.mark.parametrize("ft", [MIN_FRAME_TIME, MAX_FRAME_TIME])
+def test_parser_accepts_the_stated_range(bvh30, ft):
+    assert parse_bvh(with_frame_time(bvh30, repr(ft)), "edge.bvh").frame_time == ft
+
+
+def test_upload_over_the_clip_length_is_refused_and_not_stored(client, bvh30):
+    before = client.get("/api/results").json()["results"]
+    frames = math.floor(MAX_CLIP_SECONDS / MAX_FRAME_TIME) + 1  # one frame over the limit
+    r = upload(client, with_frame_time(bvh30, repr(MAX_FRAME_TIME), frames), "long.bvh")
+    assert r.status_code == 422 and "long.bvh" in r.json()["detail"] and "limit" in r.json()["detail"]
+    for ft in ("5e-324", "1000"):
+        r = upload(client, with_frame_time(bvh30, ft, 30), f"ft{ft}.bvh")
+        assert r.status_code == 422 and "Frame Time" in r.json()["detail"]
+    after = client.get("/api/results")
+    assert after.status_code == 200 and after.json()["results"] == before
+
+
+def test_export_frames_are_bounded_before_resampling(client, bvh30):
+    r = upload(client, with_frame_time(bvh30, "10", 30), "slow.bvh")  # 300 s: allowed
+    assert r.status_code == 200, r.text
+    cid = r.json()["id"]
+    over = math.floor(MAX_EXPORT_FRAMES / 300) + 1  # fps whose export is over the frame limit
+    r = client.get(f"/api/results/{cid}/bvh", params={"fps": over})
+    assert r.status_code == 422 and f"fps <= {over - 1}" in r.json()["detail"]
+    r = client.get(f"/api/results/{cid}/bvh", params={"fps": 2})
+    assert r.status_code == 200 and parse_bvh(r.text).num_frames == (30 - 1) * 10 * 2 + 1  # 290 s at 2 fps
+    assert client.get("/api/results").status_code == 200
+
+
+@pytest.mark.parametrize("fps", [0.5, 0, -30, 241, 1e5, "inf", "nan"])
+def test_export_fps_range(client, fps):
+    sid = client.post("/api/sample", json={"n": 1}).json()["results"][0]["id"]
+    r = client.get(f"/api/results/{sid}/bvh", params={"fps": fps})
+    assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["query", "fps"]
+
+
+# ---------------------------------------------------------------- 2. NaN / Infinity in bodies
+
+NON_FINITE = ["NaN", "Infinity", "-Infinity"]
+BODIES = {  # a plausible body per endpoint; the test puts a non-finite number into it somewhere
+    "/api/sample": {"n": 2, "seed": 0},
+    "/api/keypose": {"keys": [{"clip_id": "c1", "frame": 0, "target_frame": 3}], "max_iter": 5, "sigma": 1.0,
+                     "tol": 0.01, "prior": 0.001, "detail_weight": 1.0},
+    "/api/interpolate": {"a": "r1", "b": "r2", "t": 0.5},
+    "/api/transition": {"a": "r1", "b": "r2"},
+    "/api/compose": {"segments": ["r1", "r2"], "hold": [True, False], "overlap": 4},
+    "/api/data/open": {"path": "a.bvh"},
+}
+
+
+def _paths(value, prefix=()):
+    """Every place in a JSON value where another value could go: (path, is_new_key)."""
+    yield prefix, False
+    if isinstance(value, dict):
+        yield prefix + ("extra",), True
+        for k, v in value.items():
+            yield from _paths(v, prefix + (k,))
+    elif isinstance(value, list):
+        for i, v in enumerate(value):
+            yield from _paths(v, prefix + (i,))
+
+
+def _with_marker(body, path):
+    """``body`` as JSON text with the value at ``path`` replaced by the marker ``__X__``."""
+    if not path:
+        return "__X__"
+    body = json.loads(json.dumps(body))
+    node = body
+    for p in path[:-1]:
+        node = node[p]
+    node[path[-1]] = "__X__"
+    return json.dumps(body)
+
+
+_ECHO = re.compile(r"\b(nan|inf|infinity)\b", re.I)
+
+
+@given(endpoint=st.sampled_from(sorted(BODIES)), data=st.data(), bad=st.sampled_from(NON_FINITE))
+@settings(max_examples=60, deadline=None, suppress_health_check=list(HealthCheck))
+def test_non_finite_numbers_in_any_body_are_422(client, endpoint, data, bad):
+    body = BODIES[endpoint]
+    path, _ = data.draw(st.sampled_from([p for p in _paths(body) if p[0]]))
+    text = _with_marker(body, path).replace('"__X__"', bad)
+    r = client.post(endpoint, content=text, headers={"Content-Type": "application/json"})
+    assert r.status_code == 422, (endpoint, text, r.text)
+    detail = json.loads(r.text, parse_constant=lambda c: pytest.fail(f"{c} in the response"))["detail"]
+    assert isinstance(detail, list) and detail
+    assert all(set(d) == {"loc", "msg", "type"} for d in detail)  # no "input", no "ctx"
+    assert not _ECHO.search(r.text), r.text
+    named = [d["loc"] for d in detail]  # ["body", field, ...] (a union adds its member's name)
+    assert any(loc[0] == "body" and loc[1:2] == [path[0]] for loc in named), (path, named)
+
+
+def test_connection_survives_a_non_finite_body(model):
+    app = create_app(model=model)
+    with live_server(app) as url:
+        host, port = url.removeprefix("http://").split(":")
+        conn = http.client.HTTPConnection(host, int(port), timeout=30)
+        headers = {"Content-Type": "application/json", "X-DCMM-Token": app.state.token}
+        for i in range(10):
+            conn.request("POST", "/api/sample", body='{"n": NaN}', headers=headers)
+            r = conn.getresponse()
+            assert r.status == 422 and b"finite" in r.read()
+            sock = conn.sock
+            conn.request("GET", "/api/info")
+            r = conn.getresponse()
+            assert r.status == 200 and json.loads(r.read())["latent_dim"] > 0
+            assert conn.sock is sock  # the same connection answered both
+        conn.close()
+
+
+# ---------------------------------------------------------------- 3. chunked bodies
+
+
+def _chunks(total: int, first: bytes = b"", size: int = 1 << 16):
+    yield first
+    piece = b"1" * size
+    for _ in range(total // size):
+        yield piece
+
+
+@pytest.mark.parametrize("path,first", [
+    ("/api/sample", b'{"n": 1, "pad": "'),
+    ("/api/clips", b'--XX\r\nContent-Disposition: form-data; name="file"; filename="a.bvh"\r\n\r\n'),
+])
+def test_chunked_body_over_the_limit_is_413(client, path, first):
+    sent = []
+
+    def body():
+        for piece in _chunks(40 << 20, first):
+            sent.append(len(piece))
+            yield piece
+
+    ctype = "application/json" if path == "/api/sample" else "multipart/form-data; boundary=XX"
+    r = client.post(path, content=body(), headers={"Content-Type": ctype})
+    assert r.status_code == 413 and "limit" in r.json()["detail"]
+    assert client.get("/api/results").status_code == 200
+
+
+def test_chunked_body_under_the_limit_is_read(client):
+    r = client.post("/api/sample", content=iter([b'{"n": 1,', b' "seed": 2}']),
+                    headers={"Content-Type": "application/json"})
+    assert r.status_code == 200 and len(r.json()["results"]) == 1
+
+
+# ---------------------------------------------------------------- 4. the client contract
+
+
+def test_requests_without_a_token_are_refused(model, bvh30):
+    app = create_app(model=model)
+    with TestClient(app) as c:
+        assert c.get("/api/info").status_code == 200  # public
+        assert upload(c, bvh30).status_code == 401
+        assert c.post("/api/sample", json={"n": 1}).status_code == 401
+        assert c.get("/api/results").status_code == 401
+        assert c.post("/api/sample", json={"n": 1}, headers={"X-DCMM-Token": "guess"}).status_code == 401
+        assert c.post("/api/sample", json={"n": 1}, headers={"X-DCMM-Token": app.state.token}).status_code == 200
+
+
+def test_cross_site_requests_are_refused(model, bvh30):
+    app = create_app(model=model)
+    with TestClient(app, base_url="http://127.0.0.1:8000") as c:
+        evil = {"Origin": "http://evil.example"}
+        assert upload(c, bvh30, headers=evil | {"X-DCMM-Token": app.state.token}).status_code == 403
+        assert c.get("/api/session", headers=evil).status_code == 403
+        assert c.get("/api/session", headers={"Sec-Fetch-Site": "cross-site"}).status_code == 403
+        assert c.get("/api/session", headers={"Sec-Fetch-Site": "same-site"}).status_code == 403
+        own = {"Origin": "http://127.0.0.1:8000", "Sec-Fetch-Site": "same-origin"}
+        r = c.get("/api/session", headers=own)
+        assert r.status_code == 200 and r.headers["cache-control"] == "no-store"
+        assert upload(c, bvh30, headers=own | {"X-DCMM-Token": r.json()["token"]}).status_code == 200
+
+
+def test_sessions_have_stores_and_jobs_of_their_own(model):
+    with TestClient(create_app(model=model)) as c:
+        a, b = ({"X-DCMM-Token": c.get("/api/session").json()["token"]} for _ in range(2))
+        ids = [x["id"] for x in c.post("/api/sample", json={"n": 64}, headers=b).json()["results"]]
+        mine = c.post("/api/sample", json={"n": 1}, headers=a).json()["results"][0]["id"]
+        assert [x["id"] for x in c.get("/api/results", headers=a).json()["results"]] == [mine]
+        assert c.get(f"/api/results/{ids[0]}", headers=a).status_code == 404
+        assert c.get(f"/api/results/{mine}/bvh", headers=b).status_code == 404
+        job = c.post("/api/keypose", json={"keys": [{"clip_id": mine, "frame": 0}], "max_iter": 2}, headers=a).json()
+        assert c.get(f"/api/jobs/{job['id']}", headers=b).status_code == 404
+        assert c.post(f"/api/jobs/{job['id']}/cancel", headers=b).status_code == 404
+        assert c.get(f"/api/jobs/{job['id']}", headers=a).status_code == 200
+
+
+def test_download_link_carries_the_token_in_its_query(client):
+    sid = client.post("/api/sample", json={"n": 1}).json()["results"][0]["id"]
+    token = client.headers["X-DCMM-Token"]
+    with TestClient(client.app) as bare:
+        assert bare.get(f"/api/results/{sid}/bvh", params={"token": token}).status_code == 200
+        assert bare.get(f"/api/results/{sid}", params={"token": token}).status_code == 401  # links only
+
+
+def test_network_server_gives_sessions_only_for_the_master_token(model):
+    app = create_app(model=model, open_session=False, allowed_hosts=["studio.lan"])
+    with TestClient(app, base_url="http://studio.lan:8000") as c:
+        assert c.get("/api/session").status_code == 401
+        assert c.get("/api/session", headers={"X-DCMM-Token": app.state.token}).status_code == 200
+    with TestClient(app, base_url="http://rebound.example:8000") as c:  # DNS rebinding
+        assert c.get("/api/info").status_code == 400
+
+
+def test_host_lists():
+    hosts, loopback = serve_hosts("::1")
+    assert loopback and "::1" in hosts
+    app = create_app(model=_shared_model(), allowed_hosts=hosts)
+    with TestClient(app, base_url="http://[::1]:8000") as c:
+        assert c.get("/api/info").status_code == 200
+    with TestClient(app, base_url="http://evil.example:8000") as c:
+        assert c.get("/api/info").status_code == 400
+    assert serve_hosts("192.168.1.5") == (["192.168.1.5"], False)
+    assert serve_hosts("0.0.0.0", ["studio.lan"]) == (["studio.lan"], False)
+    with pytest.raises(ValueError, match="--allow-host"):
+        serve_hosts("0.0.0.0")
+
+
+def test_token_file_is_owner_only(tmp_path):
+    path = tmp_path / "cfg" / "dcmm" / "server-8000.json"
+    path.parent.mkdir(parents=True)
+    path.write_text("old")
+    os.chmod(path, 0o644)
+    write_token_file(path, "http://127.0.0.1:8000/", "tok")
+    assert stat.S_IMODE(path.stat().st_mode) == 0o600
+    assert json.loads(path.read_text()) == {"url": "http://127.0.0.1:8000/", "header": "X-DCMM-Token", "token": "tok"}
+
+
+def test_openapi_documents_the_token(client):
+    doc = client.get("/openapi.json").json()
+    assert doc["components"]["securitySchemes"]["token"] == {
+        "type": "apiKey", "in": "header", "name": "X-DCMM-Token",
+        "description": doc["components"]["securitySchemes"]["token"]["description"]}
+    assert "/api/session" in doc["paths"]
+
+
+# ---------------------------------------------------------------- RSS of a server under attack
+
+
+def _rss_mb(pid: int) -> tuple[float, float]:
+    status = Path(f"/proc/{pid}/status").read_text()
+    kb = dict(re.findall(r"^(VmRSS|VmHWM):\s+(\d+) kB", status, re.M))
+    return int(kb["VmRSS"]) / 1024, int(kb["VmHWM"]) / 1024
+
+
+def _chunked_raw(port: int, path: str, headers: dict, total: int, first: bytes = b"") -> int:
+    """POST a chunked body of up to ``total`` bytes on a raw socket, stopping when the server answers;
+    the status (-1: closed without one)."""
+    s = socket.create_connection(("127.0.0.1", port), timeout=60)
+    head = f"POST {path} HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nTransfer-Encoding: chunked\r\n"
+    s.sendall((head + "".join(f"{k}: {v}\r\n" for k, v in headers.items()) + "\r\n").encode())
+    reply = b""
+    try:
+        for piece in _chunks(total, first):
+            s.sendall(f"{len(piece):x}\r\n".encode() + piece + b"\r\n")
+            s.setblocking(False)
+            try:
+                reply = s.recv(65536)
+            except BlockingIOError:
+                pass
+            s.setblocking(True)
+            if reply:
+                break
+        s.settimeout(60)
+        while b"\r\n" not in reply:
+            more = s.recv(65536)
+            if not more:
+                break
+            reply += more
+    except (BrokenPipeError, ConnectionResetError):
+        pass
+    finally:
+        s.close()
+    m = re.match(rb"HTTP/1\.1 (\d+)", reply)
+    return int(m.group(1)) if m else -1
+
+
+RSS_BOUND_MB = 100  # the attacks below may raise the server's peak RSS by at most this much
+
+
+@pytest.mark.skipif(not Path("/proc/self/status").exists(), reason="reads RSS from /proc (Linux)")
+def test_server_rss_stays_bounded_under_frame_time_and_chunked_attacks(bvh30, tmp_path):
+    import httpx
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    code = ("import uvicorn; from dcmm.server.app import create_app; "
+            f"uvicorn.run(create_app(token='t'), host='127.0.0.1', port={port}, log_level='warning')")
+    proc = subprocess.Popen([sys.executable, "-c", code], cwd=ROOT, env=os.environ | {"OMP_NUM_THREADS": "1"},
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        http = httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=120, headers={"X-DCMM-Token": "t"})
+        t0 = time.monotonic()
+        while True:
+            assert proc.poll() is None, "server exited"
+            try:
+                if http.get("/api/info").status_code == 200:
+                    break
+            except httpx.TransportError:
+                time.sleep(0.2)
+            assert time.monotonic() - t0 < 300, "server did not start"
+        # warm up what every request uses (a sample, its export at 240 fps, a small upload)
+        sid = http.post("/api/sample", json={"n": 1}).json()["results"][0]["id"]
+        assert http.get(f"/api/results/{sid}/bvh", params={"fps": 240}).status_code == 200
+        assert upload(http, with_frame_time(bvh30, "0.1", 30)).status_code == 200
+        _, base_peak = _rss_mb(proc.pid)
+
+        for ft in ("1000", "100", "5e-324"):
+            assert upload(http, with_frame_time(bvh30, ft, 30)).status_code == 422
+        cid = upload(http, with_frame_time(bvh30, "10", 30)).json()["id"]  # 300 s, allowed
+        assert http.get(f"/api/results/{cid}/bvh", params={"fps": 240}).status_code == 422
+        assert http.post("/api/keypose", json={"keys": [{"clip_id": cid, "frame": 29}], "max_iter": 1}).status_code == 202
+        json_hdr = {"Content-Type": "application/json", "X-DCMM-Token": "t"}
+        assert _chunked_raw(port, "/api/sample", json_hdr, 200 << 20, b'{"n": 1, "pad": "') == 413
+        mp_hdr = {"Content-Type": "multipart/form-data; boundary=XX", "X-DCMM-Token": "t"}
+        head = b'--XX\r\nContent-Disposition: form-data; name="file"; filename="big.bvh"\r\n\r\n'
+        assert _chunked_raw(port, "/api/clips", mp_hdr, 200 << 20, head) == 413
+        assert http.get("/api/results").status_code == 200
+        _, peak = _rss_mb(proc.pid)
+        assert peak - base_peak < RSS_BOUND_MB, (base_peak, peak)
+    finally:
+        proc.terminate()
+        proc.wait(30)
