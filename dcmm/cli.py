@@ -3,8 +3,82 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
+
+from dcmm.errors import DCMMError, InputError
+
+EXPORT_FPS = (1.0, 240.0)  # export frame rates (the server's range too)
+
+
+# ---- argument types: a bad value is one argparse error line naming the flag
+
+
+def _finite(text: str) -> float:
+    v = float(text)  # argparse reports a ValueError as "invalid _finite value"
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"{text!r} is not a finite number")
+    return v
+
+
+def _positive(text: str) -> float:
+    v = _finite(text)
+    if v <= 0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be > 0")
+    return v
+
+
+def _non_negative(text: str) -> float:
+    v = _finite(text)
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be >= 0")
+    return v
+
+
+def _count(low: int):
+    """An integer argument of at least ``low``."""
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+        if v < low:
+            raise argparse.ArgumentTypeError(f"{text!r} must be >= {low}")
+        return v
+    parse.__name__ = f"integer >= {low}"
+    return parse
+
+
+def _export_fps(text: str) -> float:
+    v = _finite(text)
+    if not EXPORT_FPS[0] <= v <= EXPORT_FPS[1]:
+        raise argparse.ArgumentTypeError(f"{text!r} is outside {EXPORT_FPS[0]:g}-{EXPORT_FPS[1]:g} fps")
+    return v
+
+
+def _json_safe(value):
+    """``value`` with every non-finite float replaced by None (JSON has no NaN or Infinity)."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_safe(v) for v in value]
+    return value
+
+
+def _read_json(path: str | Path, what: str):
+    try:
+        return json.loads(Path(path).read_text(), parse_constant=lambda c: _raise(f"{path}: {c} is not valid JSON"))
+    except json.JSONDecodeError as e:
+        raise InputError(f"{path}: not a {what} JSON file ({e})") from None
+    except UnicodeDecodeError as e:
+        raise InputError(f"{path}: not a UTF-8 text file ({e.reason} at byte {e.start})") from None
+
+
+def _raise(message: str):
+    raise InputError(message)
 
 
 def _cmd_prepare(a: argparse.Namespace) -> None:
@@ -78,7 +152,7 @@ def _cmd_evaluate(a: argparse.Namespace) -> None:
     torch.set_num_threads(a.threads)
     m = load_model(a.model)
     if m.kind == "motion-encoder":
-        raise ValueError(f"{a.model}: a motion encoder (evaluation features) does not generate motion")
+        raise InputError(f"{a.model}: a motion encoder (evaluation features) does not generate motion")
     ds = MotionDataset.load(a.data)
     m.spec.check_layout(ds.spec, a.data)
     cfg = EvalConfig(n=a.n, seed=a.seed, train_subsample=a.train_subsample, keypose_queries=a.queries,
@@ -121,7 +195,7 @@ def _cmd_sample(a: argparse.Namespace) -> None:
 
     m = load_model(a.model)
     if m.kind != "dcmm":
-        raise ValueError(f"{a.model}: sampling needs a DCMM generator; a {m.kind} model has no latent prior")
+        raise InputError(f"{a.model}: sampling needs a DCMM generator; a {m.kind} model has no latent prior")
     z = sample_latents(a.n, m.latent_dim, a.seed)
     paths = write_clips(m.spec, generate(m.net, z), a.out, prefix="sample", latents=z.numpy(), fps=a.fps,
                         cleanup=a.cleanup)
@@ -136,20 +210,26 @@ def _parse_key(spec, text: str, joints: list[str] | None):
     from dcmm.io.bvh import read_bvh
 
     if text.endswith(".json"):
-        d = json.loads(Path(text).read_text())
-        if "pose" not in d:
-            raise ValueError(f"{text}: a pose JSON needs a 'pose' list of {spec.dim} normalised values")
-        wanted = d.get("joints") or joints
+        d = _read_json(text, "pose")
+        pose = d.get("pose") if isinstance(d, dict) else None
+        if not (isinstance(pose, list) and all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                                               and math.isfinite(v) for v in pose)):
+            raise InputError(f"{text}: a pose JSON is an object with a 'pose' list of {spec.dim} finite numbers")
+        frame, wanted = d.get("frame"), d.get("joints") or joints
+        if frame is not None and (not isinstance(frame, int) or isinstance(frame, bool) or frame < 0):
+            raise InputError(f"{text}: 'frame' must be a non-negative integer (the target frame), not {frame!r}")
+        if not isinstance(wanted, (list, type(None))) or not all(isinstance(j, str) for j in wanted or []):
+            raise InputError(f"{text}: 'joints' must be a list of joint names")
         mask = spec.joint_mask(wanted) if wanted else None
-        return Key(pose=np.asarray(d["pose"], float), mask=mask, frame=d.get("frame"), label=text)
+        return Key(pose=np.asarray(pose, float), mask=mask, frame=frame, label=text)
     path, _, rest = text.rpartition(":")
     if not path:
-        raise ValueError(f"key {text!r}: write CLIP.bvh:FRAME or CLIP.bvh:FRAME@TARGET_FRAME, or a pose .json")
+        raise InputError(f"key {text!r}: write CLIP.bvh:FRAME or CLIP.bvh:FRAME@TARGET_FRAME, or a pose .json")
     frame, _, target = rest.partition("@")
     try:
         frame_i, target_i = int(frame), (int(target) if target else None)
     except ValueError:
-        raise ValueError(f"key {text!r}: FRAME and TARGET_FRAME must be integers") from None
+        raise InputError(f"key {text!r}: FRAME and TARGET_FRAME must be integers") from None
     return key_from_motion(spec, read_bvh(path), frame_i, joints, target_i)
 
 
@@ -164,9 +244,11 @@ def _parse_position_key(text: str):
         pos = np.array([float(v) for v in xyz.split(",")])
         target = None if frame == "*" else int(frame)
     except ValueError:
-        raise ValueError(f"--pos {text!r}: write JOINT:FRAME:X,Y,Z, e.g. Hand_R:12:30,150,20") from None
+        raise InputError(f"--pos {text!r}: write JOINT:FRAME:X,Y,Z, e.g. Hand_R:12:30,150,20") from None
     if pos.shape != (3,):
-        raise ValueError(f"--pos {text!r}: the position needs 3 values")
+        raise InputError(f"--pos {text!r}: the position needs 3 values")
+    if not np.all(np.isfinite(pos)) or (target is not None and target < 0):
+        raise InputError(f"--pos {text!r}: X,Y,Z must be finite numbers and FRAME a non-negative integer or '*'")
     return Key(pose=None, frame=target, joint=joint, position=pos, label=f"{joint}@{frame}")
 
 
@@ -190,17 +272,18 @@ def _cmd_keypose(a: argparse.Namespace) -> None:
     from dcmm.generate import save_latent, write_motion
     from dcmm.modelfile import load_model
 
+    pos_keys = [_parse_position_key(p) for p in a.pos or []]  # checked before the model loads
     m = load_model(a.model)
-    keys = [_parse_key(m.spec, k, a.joints) for k in a.key or []] + [_parse_position_key(p) for p in a.pos or []]
+    keys = [_parse_key(m.spec, k, a.joints) for k in a.key or []] + pos_keys
     if not keys:
-        raise ValueError("give at least one --key or --pos")
+        raise InputError("give at least one --key or --pos")
     G = m.generator
     cfg = _search_config(a, G)
     if a.backend == "onnx":
         from dcmm.export import OnnxGenerator
 
         if cfg.refine_steps or cfg.gradient_only or cfg.detail_steps:
-            raise ValueError(f"--backend onnx has no gradients and these settings use them (method {a.method!r}, "
+            raise InputError(f"--backend onnx has no gradients and these settings use them (method {a.method!r}, "
                              "refinement or detail steps): choose --method paper or restarts without --refine and "
                              "--detail-steps, or use --backend torch")
         G = OnnxGenerator(m)
@@ -209,7 +292,8 @@ def _cmd_keypose(a: argparse.Namespace) -> None:
     latent = Path(a.out).with_suffix(".latent.json")
     save_latent(latent, r.z, r.detail, error=r.error, keys=[k.label for k in keys])
     if a.json:
-        print(json.dumps(r.to_json() | {"method": a.method, "bvh": str(a.out), "latent": str(latent)}))
+        report = _json_safe(r.to_json() | {"method": a.method, "bvh": str(a.out), "latent": str(latent)})
+        print(json.dumps(report, allow_nan=False))
     else:
         print(f"error {r.error:.4f} after {r.iterations} iterations ({r.seconds:.2f} s, method {a.method}); "
               f"wrote {a.out} and {latent}")
@@ -225,7 +309,7 @@ def _load_code(m, path):
     shape = getattr(m.generator, "detail_shape", None)
     z, detail = load_code(path, m.latent_dim, shape)
     if detail is not None and shape is None:
-        raise ValueError(f"{path}: holds a detail code, which a {m.kind} model does not have")
+        raise InputError(f"{path}: holds a detail code, which a {m.kind} model does not have")
     return z, detail
 
 
@@ -241,7 +325,7 @@ def _cmd_interpolate(a: argparse.Namespace) -> None:
     from dcmm.generate import save_latent, write_motion
 
     if not 0.0 <= a.t <= 1.0:
-        raise ValueError(f"--t must be in [0, 1], not {a.t}")
+        raise InputError(f"--t must be in [0, 1], not {a.t}")
     m, (z0, d0), (z1, d1) = _load_pair(a)
     write_motion(a.out, m.spec, interpolate(m.generator, z0, z1, a.t, d0, d1), a.fps, a.cleanup)
     save_latent(Path(a.out).with_suffix(".latent.json"), slerp(z0, z1, a.t), lerp_details(m.generator, d0, d1, a.t))
@@ -257,19 +341,48 @@ def _cmd_transition(a: argparse.Namespace) -> None:
     print(f"wrote {a.out}")
 
 
+def _read_timeline(path: str) -> dict:
+    """A timeline JSON, its shape checked: ``{"mode"?, "overlap"?, "segments": [{"latent": FILE} or
+    {"keys": [KEY, ...], "joints"?, "hold"?}, ...]}``."""
+    t = _read_json(path, "timeline")
+    if not isinstance(t, dict):
+        raise InputError(f"{path}: a timeline is a JSON object with a 'segments' list (see README), not a "
+                         f"{type(t).__name__}")
+    if t.get("mode", "continuous") not in ("continuous", "transitions"):
+        raise InputError(f"{path}: mode must be 'continuous' or 'transitions', not {t.get('mode')!r}")
+    overlap = t.get("overlap", 4)
+    if not isinstance(overlap, int) or isinstance(overlap, bool):
+        raise InputError(f"{path}: 'overlap' must be an integer number of frames, not {overlap!r}")
+    segs = t.get("segments")
+    if not isinstance(segs, list) or not segs:
+        raise InputError(f"{path}: 'segments' must be a non-empty list of segment objects")
+    for i, seg in enumerate(segs):
+        where = f"{path}: segment {i}"
+        if not isinstance(seg, dict):
+            raise InputError(f"{where} must be an object with 'latent' (a file) or 'keys' (a list), not {seg!r}")
+        if "latent" in seg and not isinstance(seg["latent"], str):
+            raise InputError(f"{where}: 'latent' must be a latent file name")
+        if "keys" in seg and not (isinstance(seg["keys"], list) and seg["keys"]
+                                  and all(isinstance(k, str) for k in seg["keys"])):
+            raise InputError(f"{where}: 'keys' must be a non-empty list of keys (CLIP.bvh:FRAME or pose .json)")
+        if "joints" in seg and not (isinstance(seg["joints"], list) and all(isinstance(j, str) for j in seg["joints"])):
+            raise InputError(f"{where}: 'joints' must be a list of joint names")
+        if not isinstance(seg.get("hold", False), bool):
+            raise InputError(f"{where}: 'hold' must be true or false")
+    return t
+
+
 def _cmd_compose(a: argparse.Namespace) -> None:
     from dcmm.edit import Segment, compose, compose_continuous, search_keys
     from dcmm.generate import write_motion
     from dcmm.modelfile import load_model
 
+    timeline = _read_timeline(a.timeline)  # checked before the model loads
     m = load_model(a.model)
-    timeline = json.loads(Path(a.timeline).read_text())
     base = Path(a.timeline).parent
     mode = timeline.get("mode", "continuous")
-    if mode not in ("continuous", "transitions"):
-        raise ValueError(f"{a.timeline}: mode must be 'continuous' or 'transitions', not {mode!r}")
     segments, hold = [], []
-    for i, seg in enumerate(timeline.get("segments", [])):
+    for i, seg in enumerate(timeline["segments"]):
         if "latent" in seg:
             z, detail = _load_code(m, base / seg["latent"])
             segments.append(Segment(z=z, detail=detail))
@@ -278,12 +391,12 @@ def _cmd_compose(a: argparse.Namespace) -> None:
                     for k in seg["keys"]]
             segments.append(Segment(keys=keys))
         else:
-            raise ValueError(f"{a.timeline}: segment {i} needs 'latent' or 'keys'")
+            raise InputError(f"{a.timeline}: segment {i} needs 'latent' or 'keys'")
         hold.append(bool(seg.get("hold", False)))
-    overlap = int(timeline.get("overlap", 4))
+    overlap = timeline.get("overlap", 4)
     cfg = _search_config(a, m.generator)
     if mode == "continuous" and any(hold):
-        raise ValueError(f"{a.timeline}: 'hold' applies to mode 'transitions' (continuous segments always play through)")
+        raise InputError(f"{a.timeline}: 'hold' applies to mode 'transitions' (continuous segments always play through)")
     if mode == "continuous":
         x, seams = compose_continuous(m.generator, m.spec, segments, overlap, cfg)
         print(f"seam continuity errors: {', '.join(f'{e:.3f}' for e in seams) or 'none'}")
@@ -326,24 +439,24 @@ def _add_search_flags(s) -> None:
                         "on the generator's detail code (default; measured in benchmarks/keypose.py); fast = the "
                         "same without the detail code; paper = one CMA-ES run; restarts, refine, gradient. "
                         "The flags below override the method's settings")
-    s.add_argument("--popsize", type=int, default=None, help="CMA-ES population (paper: 10)")
-    s.add_argument("--sigma", type=float, default=None, help="CMA-ES initial step size (paper: 1.0)")
-    s.add_argument("--max-iter", type=int, default=None, help="CMA-ES iteration cap (paper: 1000)")
-    s.add_argument("--tol", type=float, default=None, help="stop below this objective (paper: 0.01)")
-    s.add_argument("--restarts", type=int, default=None, help="batched CMA-ES runs or Adam starts; the best wins")
-    s.add_argument("--refine", type=int, default=None, help="gradient refinement steps after CMA-ES")
-    s.add_argument("--screen", type=int, default=None, help="random latents screened for the starts (0 = off)")
-    s.add_argument("--grad-steps", type=int, default=None, help="> 0: Adam steps instead of CMA-ES")
-    s.add_argument("--detail-steps", type=int, default=None,
+    s.add_argument("--popsize", type=_count(2), default=None, help="CMA-ES population (paper: 10)")
+    s.add_argument("--sigma", type=_positive, default=None, help="CMA-ES initial step size (paper: 1.0)")
+    s.add_argument("--max-iter", type=_count(1), default=None, help="CMA-ES iteration cap (paper: 1000)")
+    s.add_argument("--tol", type=_non_negative, default=None, help="stop below this objective (paper: 0.01)")
+    s.add_argument("--restarts", type=_count(1), default=None, help="batched CMA-ES runs or Adam starts; the best wins")
+    s.add_argument("--refine", type=_count(0), default=None, help="gradient refinement steps after CMA-ES")
+    s.add_argument("--screen", type=_count(0), default=None, help="random latents screened for the starts (0 = off)")
+    s.add_argument("--grad-steps", type=_count(0), default=None, help="> 0: Adam steps instead of CMA-ES")
+    s.add_argument("--detail-steps", type=_count(0), default=None,
                    help="Adam steps on the generator's stage-4 detail code after z is found (0 = off)")
-    s.add_argument("--detail-weight", type=float, default=None,
+    s.add_argument("--detail-weight", type=_non_negative, default=None,
                    help="weight of the detail code's mean square (default 200; larger stays closer to G(z))")
-    s.add_argument("--detail-accel", type=float, default=None,
+    s.add_argument("--detail-accel", type=_non_negative, default=None,
                    help="weight of the change in frame-to-frame acceleration the code may add (default 100)")
     s.add_argument("--weighting", choices=["normalised", "degrees"], default=None,
                    help="objective in the [-1, 1] feature space (paper, default) or as RMS degrees")
-    s.add_argument("--prior", type=float, default=None, help="weight of (|z| - sqrt(N))^2 (default 1e-3)")
-    s.add_argument("--patience", type=int, default=None,
+    s.add_argument("--prior", type=_non_negative, default=None, help="weight of (|z| - sqrt(N))^2 (default 1e-3)")
+    s.add_argument("--patience", type=_count(0), default=None,
                    help="stop when the error improved < 1%% over this many iterations (0 = paper: tol or max-iter)")
     s.add_argument("--diagonal", action="store_true", help="diagonal-covariance CMA-ES (for the 3840-dim baseline)")
     s.add_argument("--ordered", action="store_true",
@@ -353,7 +466,7 @@ def _add_search_flags(s) -> None:
 def _add_out_flags(s) -> None:
     s.add_argument("--model", default=None, help="model file (default: the shipped model)")
     s.add_argument("--out", required=True, help="BVH file to write")
-    s.add_argument("--fps", type=float, default=None, help="export frame rate (e.g. 30 or 60; slerp)")
+    s.add_argument("--fps", type=_export_fps, default=None, help="export frame rate, 1-240 (e.g. 30 or 60; slerp)")
     s.add_argument("--cleanup", action="store_true", help="remove foot sliding (contacts + two-bone leg IK)")
 
 
@@ -364,7 +477,7 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("prepare", help="BVH folders/files/zips -> one dataset file of training windows")
     s.add_argument("sources", nargs="+", help="BVH files, folders (searched recursively) or .zip archives")
     s.add_argument("--out", required=True, help="dataset file to write (.safetensors)")
-    s.add_argument("--fps", type=float, default=10.0, help="target frame rate (paper: 10)")
+    s.add_argument("--fps", type=_positive, default=10.0, help="target frame rate (paper: 10)")
     s.add_argument("--window", type=int, default=30, help="frames per window (paper: 30 = 3 s)")
     s.add_argument("--stride", type=int, default=10, help="window stride in target frames (paper: 10)")
     s.add_argument("--source-stride", type=int, default=None,
@@ -402,10 +515,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("sample", help="write N generated clips (BVH + latents) and a viewer page")
     s.add_argument("--model", default=None, help="model file (default: the shipped model)")
-    s.add_argument("--n", type=int, default=8, help="number of clips")
+    s.add_argument("--n", type=_count(1), default=8, help="number of clips")
     s.add_argument("--out", required=True, help="output folder")
     s.add_argument("--seed", type=int, default=0, help="random seed (same seed, same clips)")
-    s.add_argument("--fps", type=float, default=None, help="export frame rate (e.g. 30 or 60; slerp)")
+    s.add_argument("--fps", type=_export_fps, default=None, help="export frame rate, 1-240 (e.g. 30 or 60; slerp)")
     s.add_argument("--cleanup", action="store_true", help="remove foot sliding (contacts + two-bone leg IK)")
     s.set_defaults(fn=_cmd_sample)
 
@@ -428,7 +541,7 @@ def build_parser() -> argparse.ArgumentParser:
         s.add_argument("a", help="latent file A (.latent.json from sample, keypose or the server)")
         s.add_argument("b", help="latent file B")
         if name == "interpolate":
-            s.add_argument("--t", type=float, required=True, help="position between A (0) and B (1)")
+            s.add_argument("--t", type=_finite, required=True, help="position between A (0) and B (1)")
         _add_out_flags(s)
         s.set_defaults(fn=fn)
 
@@ -481,18 +594,16 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from dcmm.features import SkeletonMismatchError
-    from dcmm.io.bvh import BVHError
-    from dcmm.modelfile import ModelFileError
-    from dcmm.train import TrainingDiverged
-
     args = build_parser().parse_args(argv)
     try:
         args.fn(args)
-    except (BVHError, ModelFileError, SkeletonMismatchError, TrainingDiverged, OSError, ValueError, KeyError) as e:
+    except DCMMError as e:  # a user error (BVHError, ModelFileError, InputError, ...): one line, no traceback
         print(f"dcmm {args.command}: error: {e}", file=sys.stderr)
         return 2
-    return 0
+    except OSError as e:  # a file that cannot be read or written; its message names it
+        print(f"dcmm {args.command}: error: {e}", file=sys.stderr)
+        return 2
+    return 0  # any other exception is a bug and shows its traceback
 
 
 if __name__ == "__main__":

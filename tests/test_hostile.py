@@ -407,3 +407,111 @@ def test_server_rss_stays_bounded_under_frame_time_and_chunked_attacks(bvh30, tm
     finally:
         proc.terminate()
         proc.wait(30)
+
+
+# ---------------------------------------------------------------- 5. CLI user errors
+
+from dcmm import cli  # noqa: E402
+from dcmm.errors import DCMMError  # noqa: E402
+
+BAD_NUMBERS = st.sampled_from(["nan", "inf", "-inf", "-1", "0", "-30", "1e999", "x", "", "1e5", "100000"])
+NUMERIC_FLAGS = ["--popsize", "--sigma", "--max-iter", "--tol", "--restarts", "--refine", "--screen", "--grad-steps",
+                 "--detail-steps", "--detail-weight", "--detail-accel", "--prior", "--patience", "--fps"]
+
+
+@given(flag=st.sampled_from(NUMERIC_FLAGS), value=BAD_NUMBERS, command=st.sampled_from(["keypose", "compose"]))
+@settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+def test_argument_parser_turns_bad_numbers_into_usage_errors(flag, value, command, capsys):
+    argv = [command] + (["t.json"] if command == "compose" else []) + ["--out", "o.bvh", f"{flag}={value}"]
+    try:
+        a = cli.build_parser().parse_args(argv)
+    except SystemExit as e:  # argparse: one "error: argument --flag: ..." line and exit 2
+        assert e.code == 2 and f"argument {flag}" in capsys.readouterr().err
+        return
+    v = getattr(a, flag[2:].replace("-", "_"))  # accepted: then it is a sensible value
+    assert math.isfinite(v) and v >= 0 and (flag != "--fps" or 1 <= v <= 240)
+    assert flag not in ("--sigma", "--max-iter", "--restarts", "--popsize") or v > 0
+
+
+@given(text=st.one_of(st.text(max_size=30), st.builds(
+    lambda j, f, xyz: f"{j}:{f}:{xyz}", st.sampled_from(["Hand_R", "", "x"]),
+    st.sampled_from(["12", "*", "-1", "x", ""]),
+    st.lists(st.sampled_from(["nan", "inf", "1", "-2.5", "", "1e999"]), max_size=4).map(",".join))))
+@settings(max_examples=150, deadline=None)
+def test_position_key_parser(text):
+    try:
+        key = cli._parse_position_key(text)
+    except DCMMError as e:
+        assert "--pos" in str(e)
+        return
+    assert key.position.shape == (3,) and all(math.isfinite(v) for v in key.position)
+
+
+JSON_VALUES = st.recursive(st.one_of(st.none(), st.booleans(), st.integers(-5, 5), st.floats(allow_nan=True),
+                                     st.text(max_size=5)),
+                           lambda kids: st.one_of(st.lists(kids, max_size=3),
+                                                  st.dictionaries(st.sampled_from(
+                                                      ["segments", "latent", "keys", "hold", "joints", "mode",
+                                                       "overlap", "pose", "frame"]), kids, max_size=4)),
+                           max_leaves=10)
+
+
+@given(value=JSON_VALUES)
+@settings(max_examples=150, deadline=None, suppress_health_check=list(HealthCheck))
+def test_timeline_and_pose_json_parsers(value, tmp_path_factory):
+    d = tmp_path_factory.mktemp("j")
+    path = d / "t.json"
+    path.write_text(json.dumps(value))  # NaN and Infinity too: json.dumps writes them
+    try:
+        t = cli._read_timeline(str(path))
+    except DCMMError as e:
+        assert str(path) in str(e)
+    else:
+        assert isinstance(t["segments"], list) and all(isinstance(s, dict) for s in t["segments"])
+    try:
+        key = cli._parse_key(_shared_model().spec, str(path), None)
+    except DCMMError as e:
+        assert str(path) in str(e) or "key" in str(e)
+    else:
+        assert all(math.isfinite(v) for v in key.pose) and (key.frame is None or key.frame >= 0)
+
+
+def _dcmm(*args: str, cwd: Path) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "dcmm.cli", *args], cwd=cwd, capture_output=True, text=True,
+                          timeout=600, env=os.environ | {"OMP_NUM_THREADS": "1", "PYTHONPATH": str(ROOT)})
+
+
+def test_cli_user_errors_are_one_line(tmp_path, bvh30):
+    (tmp_path / "tiny.bvh").write_text(with_frame_time(bvh30, "5e-324"))
+    (tmp_path / "list.json").write_text("[1, 2]")
+    (tmp_path / "pose.json").write_text('{"pose": [0, 0], "frame": "x"}')
+    cases = [
+        (["keypose", "--key", "tiny.bvh:0", "--out", "o.bvh"], "tiny.bvh, line"),
+        (["keypose", "--pos", "Hand_R:12:nan,0,0", "--out", "o.bvh"], "--pos"),
+        (["keypose", "--key", "pose.json", "--out", "o.bvh"], "pose.json"),
+        (["compose", "list.json", "--out", "o.bvh"], "list.json"),
+        (["sample", "--fps", "-30", "--out", "s"], "--fps"),
+    ]
+    for argv, named in cases:
+        r = _dcmm(*argv, cwd=tmp_path)
+        assert r.returncode == 2 and "Traceback" not in r.stderr, (argv, r.stderr)
+        errors = [ln for ln in r.stderr.splitlines() if "error:" in ln]
+        assert len(errors) == 1 and named in errors[0], (argv, r.stderr)
+    assert not (tmp_path / "o.bvh").exists() and not (tmp_path / "s").exists()
+
+
+def test_cli_bug_keeps_its_traceback(monkeypatch, capsys):
+    def bug(a):
+        raise KeyError("an internal bug")
+
+    monkeypatch.setattr(cli, "_cmd_view", bug)
+    with pytest.raises(KeyError):
+        cli.main(["view", "x.bvh", "--out", "x.html"])
+
+
+def test_keypose_json_report_is_strict_json(tmp_path):
+    r = _dcmm("keypose", "--pos", "Hand_R:*:30,150,20", "--method", "fast", "--max-iter", "2", "--json",
+              "--out", "k.bvh", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    report = json.loads(r.stdout.strip().splitlines()[-1], parse_constant=lambda c: pytest.fail(c))
+    assert report["bvh"] == "k.bvh"
