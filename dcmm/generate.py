@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from dcmm.errors import InputError
 from dcmm.features import FeatureSpec
 from dcmm.io.bvh import format_bvh
 from dcmm.io.files import atomic_write_text
@@ -32,7 +33,7 @@ def generate(G: torch.nn.Module, z: torch.Tensor) -> np.ndarray:
     return G(torch.as_tensor(z, dtype=torch.float32)).numpy()
 
 
-class LatentModelMismatch(ValueError):
+class LatentModelMismatch(InputError):
     """A latent file was made by another model: its numbers mean nothing in this model's space."""
 
 
@@ -58,7 +59,7 @@ def load_code(path: str | os.PathLike, latent_dim: int | None = None,
         made_by = d.get("model")
         made_id = None if made_by is None else str(made_by["id"])
     except (OSError, ValueError, KeyError, TypeError, AttributeError) as e:
-        raise ValueError(f"{path}: not a DCMM latent file ({e}); write one with `dcmm sample` or `dcmm keypose`") from e
+        raise InputError(f"{path}: not a DCMM latent file ({e}); write one with `dcmm sample` or `dcmm keypose`") from e
     if model is not None and made_id is not None and made_id != model.identity["id"]:
         steps = made_by.get("steps") if isinstance(made_by, dict) else None
         raise LatentModelMismatch(
@@ -67,11 +68,11 @@ def load_code(path: str | os.PathLike, latent_dim: int | None = None,
             "with the model that made it, or make the motion again with this model (dcmm keypose on its BVH's "
             "frames finds this model's nearest latent)")
     if z.ndim != 1 or not np.all(np.isfinite(z)):
-        raise ValueError(f"{path}: the latent must be a list of finite numbers")
+        raise InputError(f"{path}: the latent must be a list of finite numbers")
     if latent_dim is not None and z.shape != (latent_dim,):
-        raise ValueError(f"{path}: latent has {z.size} values but the model's latent space has {latent_dim}")
+        raise InputError(f"{path}: latent has {z.size} values but the model's latent space has {latent_dim}")
     if detail is not None and detail_shape is not None and detail.shape != tuple(detail_shape):
-        raise ValueError(f"{path}: detail code has shape {detail.shape} but the model's is {tuple(detail_shape)}")
+        raise InputError(f"{path}: detail code has shape {detail.shape} but the model's is {tuple(detail_shape)}")
     return z, detail
 
 
