@@ -50,11 +50,14 @@ def main() -> None:
             with torch.no_grad():
                 pt = timed(lambda: m.net(zt), a.reps)
             ox = timed(lambda: run_onnx(sess, z), a.reps)
+            with torch.no_grad():
+                diff = float(np.abs(m.net(zt).numpy() - run_onnx(sess, z)).max())  # outputs in [-1, 1]
             rows.append({"batch": b, "torch_ms_median": float(np.median(pt)), "onnx_ms_median": float(np.median(ox)),
-                         "speedup": float(np.median(pt) / np.median(ox))})
-    print("| batch | PyTorch ms | onnxruntime ms | onnx speed-up |\n|---|---|---|---|")
+                         "speedup": float(np.median(pt) / np.median(ox)), "max_abs_diff": diff})
+    print("| batch | PyTorch ms | onnxruntime ms | onnx speed-up | max abs difference |\n|---|---|---|---|---|")
     for r in rows:
-        print(f"| {r['batch']} | {r['torch_ms_median']:.3f} | {r['onnx_ms_median']:.3f} | {r['speedup']:.2f}x |")
+        print(f"| {r['batch']} | {r['torch_ms_median']:.3f} | {r['onnx_ms_median']:.3f} | {r['speedup']:.2f}x | "
+              f"{r['max_abs_diff']:.1e} |")
     atomic_write_text(a.out, json.dumps({"threads": a.threads, "rows": rows,
                                          "provenance": provenance(seeds={"z": 0}, data=[a.model])}, indent=1))
     print(f"wrote {a.out}")
