@@ -7,10 +7,17 @@ Storage (safetensors; metadata JSON under the key ``dcmm_dataset``):
 - ``win_seq``, ``win_offset``, ``win_source_frame`` (W,) int64: window w is frames
   ``seq_start[win_seq[w]] + win_offset[w] + arange(window)``, and starts at ``win_source_frame[w]``
   of its source file (counted at the file's own frame rate);
-- ``file_test`` (F,) bool: the train/test split, by file.
+- ``file_test`` (F,) bool: files held out whole (the by-file split);
+- ``win_test`` (W,) bool: the train/test split of each window (absent in files written before the
+  time split existed: there it is ``file_test`` of the window's file).
 Windows are cut on the fly (:meth:`MotionDataset.windows`), so dense windows cost no extra storage.
 
-Train/test split (stable: a function of file names and skeletons only): files are grouped by
+Split modes (``PrepareConfig.split``; "auto" picks "files" from ``SPLIT_FILES_FROM`` files up, else
+"time"): "files" holds out whole files (below); "time" holds out the end of every take that is long
+enough (:func:`time_cut`: its last 10 %, at least one window), and training windows end before that
+part starts, so no frame is shared; "none" keeps everything for training (no test split).
+
+By-file split (stable: a function of file names and skeletons only): files are grouped by
 (content, style, performer), where content and style come from ``{prefix}_{content}_{style}_{id}``
 names and the performer is the skeleton's bone-offset signature; inside each group files are
 ordered by the SHA-1 of their base name and every 10th (ranks 0, 10, 20, ... counted across the
@@ -21,11 +28,12 @@ from __future__ import annotations
 
 import functools
 import hashlib
+import math
 import multiprocessing as mp
 import json
 import os
 from collections import Counter
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -38,6 +46,12 @@ from dcmm.io.files import atomic_path, iter_bvh_sources
 from dcmm.kinematics import integer_ratio, motion_to_local, resample_local
 
 
+SPLIT_FILES_FROM = 20  # "auto" split: by file from this many files up (2 test files at 10 %), else by time
+DENSE_BELOW = 2000  # "auto" dense windows below this many sparse windows (the shared data has ~35,000)
+MIN_TRAIN_WINDOWS = 1000  # the summary warns below this many training windows (README "How much data")
+SPLITS = ("auto", "files", "time", "none")
+
+
 @dataclass
 class PrepareConfig:
     fps: float = 10.0  # target frame rate (paper: 10 fps)
@@ -46,6 +60,9 @@ class PrepareConfig:
     source_stride: int | None = None  # dense windows: stride in *source* frames, every phase used
     rotation: str = "euler"  # joint rotation features: "euler" (paper) or "6d" (Zhou et al. 2019)
     test_every: int = 10  # every n-th file (in split order) goes to the test split (~10 %)
+    split: str = "auto"  # "files", "time", "none" or "auto" (files from SPLIT_FILES_FROM files up, else time)
+    test_fraction: float = 0.1  # time split: the last 10 % of each take is test (as the by-file split's ~10 %)
+    dense_below: int = DENSE_BELOW  # no source_stride given and fewer sparse windows than this: dense windows
 
 
 class SkeletonLayoutError(ValueError):
@@ -66,7 +83,8 @@ class MotionDataset:
 
     def window_indices(self, split: str) -> np.ndarray:
         """Window ids of ``split`` ("train", "test" or "all")."""
-        test = self.arrays["file_test"][self.arrays["seq_file"][self.arrays["win_seq"]]]
+        a = self.arrays
+        test = a["win_test"] if "win_test" in a else a["file_test"][a["seq_file"][a["win_seq"]]]
         if split == "all":
             return np.arange(len(test))
         return np.flatnonzero(test if split == "test" else ~test)
@@ -185,35 +203,131 @@ def _phases(motion: Motion, fps: float, cfg: PrepareConfig) -> list[tuple[int, n
     return [(p, *resample_local(lrot, lpos, motion.fps, fps, phase=p)) for p in phases]
 
 
+def choose_split(requested: str, n_files: int) -> str:
+    """The split mode for ``n_files`` files: ``requested``, or for "auto" by file from
+    ``SPLIT_FILES_FROM`` files up (enough for a test file per ~10) and by time below."""
+    if requested not in SPLITS:
+        raise ValueError(f"split must be one of {', '.join(SPLITS)}, not {requested!r}")
+    if requested != "auto":
+        return requested
+    return "files" if n_files >= SPLIT_FILES_FROM else "time"
+
+
+def sparse_window_count(lengths: list[int], cfg: PrepareConfig) -> int:
+    """Windows of ``cfg.window`` frames every ``cfg.stride`` frames in sequences of ``lengths``
+    (a sequence of exactly one window's length holds one)."""
+    return sum(max(0, (n - cfg.window) // cfg.stride + 1) for n in lengths)
+
+
+def _resolve_dense(cfg: PrepareConfig, loaded: list) -> tuple[PrepareConfig, list, bool]:
+    """Dense windows (source stride 1, every phase) when no stride in source frames was asked for
+    and the sparse windows number fewer than ``cfg.dense_below``: small data needs every phase."""
+    if cfg.source_stride is not None or not cfg.dense_below:
+        return cfg, loaded, False
+    if sparse_window_count([len(ph[0][1]) for _, _, ph in loaded], cfg) >= cfg.dense_below:
+        return cfg, loaded, False
+    dense = replace(cfg, source_stride=1)
+    return dense, [(name, m, _phases(m, cfg.fps, dense)) for name, m, _ in loaded], True
+
+
+def time_cut(n_frames: int, cfg: PrepareConfig) -> int | None:
+    """First target frame of a take's test part under the time split; None: no test part.
+
+    The test part is the take's last ``test_fraction`` of frames, at least one window long so that
+    it holds a test window. A take shorter than 4 windows (12 s at the defaults) has no test part:
+    a one-window test part would take more than a quarter of it away from training.
+    """
+    if n_frames < 4 * cfg.window:
+        return None
+    return n_frames - max(math.ceil(cfg.test_fraction * n_frames), cfg.window)
+
+
+def _window_starts(n: int, phase: int, src_fps: float, cfg: PrepareConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(offsets into the sequence, source start frames, start times in target frames) of the
+    windows of one sequence of ``n`` target frames in sampling phase ``phase``."""
+    k = src_fps / cfg.fps  # source frames per target frame
+    ki = integer_ratio(src_fps, cfg.fps)
+    if cfg.source_stride and ki:
+        # Dense: source starts 0, S, 2S, ...; those in phase p land on offsets (start - p) / k.
+        src = np.arange(0, ki * (n - cfg.window) + phase + 1, cfg.source_stride)
+        src = src[(src >= phase) & ((src - phase) % ki == 0)]
+        offs = (src - phase) // ki
+        return offs, src, offs + phase / ki
+    step = max(1, round(cfg.source_stride / k)) if cfg.source_stride else cfg.stride
+    offs = np.arange(0, n - cfg.window + 1, step)
+    return offs, np.round(offs * k).astype(int), offs.astype(float)
+
+
+def _split_windows(start: np.ndarray, cut: int | None, window: int) -> tuple[np.ndarray, np.ndarray]:
+    """(keep, test) masks of windows starting at target times ``start`` for a test part from
+    ``cut``: train windows end before ``cut``, test windows start at or after it, and the windows
+    that straddle it are dropped so that no frame is in both splits. ``cut`` None: all train."""
+    if cut is None:
+        return np.ones(len(start), bool), np.zeros(len(start), bool)
+    eps = 1e-6  # start times of other phases are fractions of a target frame
+    train = start + (window - 1) < cut - eps  # the last frame is before the cut
+    test = start >= cut - eps
+    return train | test, test
+
+
+def _fit_clips(seqs, test_file: np.ndarray, cuts: list[int | None]) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Training frames of phase 0 of every file (before its time cut; none for test files)."""
+    clips = [(lr[:cuts[i]], lp[:cuts[i]]) for i, p, lr, lp in seqs if p == 0 and not test_file[i]]
+    return [c for c in clips if len(c[0]) >= 2]
+
+
+def _out_of_range(spec: FeatureSpec, encoded: list[np.ndarray]) -> dict:
+    """How many encoded values fall outside the spec's [-1, 1] range (data prepared with another
+    data set's scaling, e.g. a model's): kept as they are, counted for the summary."""
+    x = np.concatenate(encoded) if encoded else np.zeros((0, spec.dim))
+    outside = np.abs(x) > 1.0 + 1e-6
+    per_channel = outside.sum(0)
+    worst = np.argsort(-per_channel)[:5]
+    return {"values": int(outside.sum()), "of": int(x.size), "max_abs": float(np.abs(x).max(initial=0.0)),
+            "channels": {spec.names[c]: int(per_channel[c]) for c in worst if per_channel[c]}}
+
+
 def prepare(sources: list[str | os.PathLike], cfg: PrepareConfig = PrepareConfig(), progress: bool = True,
             spec: FeatureSpec | None = None, workers: int | None = None) -> MotionDataset:
-    """Build a dataset from BVH sources. ``spec``: reuse a fitted representation instead of fitting.
+    """Build a dataset from BVH sources. ``spec``: encode with a fitted representation (e.g. a
+    model's, for fine-tuning) instead of fitting one; values outside its range are kept and counted.
 
     ``workers``: processes for reading and encoding (default: all cores, at most 8).
     """
     workers = workers or min(8, os.cpu_count() or 1)
+    given_spec = spec is not None
+    if spec is not None and (spec.fps != cfg.fps or spec.rotation != cfg.rotation):
+        raise ValueError(f"the given feature spec is {spec.rotation} at {spec.fps:g} fps but the settings ask for "
+                         f"{cfg.rotation} at {cfg.fps:g} fps: use the spec's frame rate and rotation features")
     loaded, skipped = _load_all(sources, cfg, progress, workers)
     if not loaded:
         raise ValueError(f"no readable BVH files in {list(map(str, sources))}; skipped: {skipped[:3]}")
     motions = [(n, m) for n, m, _ in loaded]
-    short = [n for n, _, ph in loaded if max(len(lr) for _, lr, _ in ph) < cfg.window]  # no window at all
     _check_layouts(motions)
+    cfg, loaded, dense_auto = _resolve_dense(cfg, loaded)
+    short = [n for n, _, ph in loaded if max(len(lr) for _, lr, _ in ph) < cfg.window]  # no window at all
     names = [n for n, _ in motions]
-    test = split_files(names, [performer_signature(m) for _, m in motions], cfg.test_every)
+    split = choose_split(cfg.split, len(names))
+    if split == "files":
+        test_file = split_files(names, [performer_signature(m) for _, m in motions], cfg.test_every)
+    else:
+        test_file = np.zeros(len(names), bool)
+    # Time split: each file's cut in target frames of phase 0 (= source time, shared by all phases).
+    cuts = [time_cut(len(ph[0][1]), cfg) if split == "time" else None for _, _, ph in loaded]
     seqs = [(i, p, lr, lp) for i, (_, _, ph) in enumerate(loaded) for p, lr, lp in ph]  # (file, phase, lrot, lpos)
     if spec is None:
-        train_clips = [(lr, lp) for i, p, lr, lp in seqs if not test[i] and p == 0 and len(lr) >= 2]
-        ref = next((m for (n, m), t in zip(motions, test) if not t), None)
+        ref = next((m for (n, m), t in zip(motions, test_file) if not t), None)
         if ref is None:
             raise ValueError(f"all {len(motions)} file(s) fell in the test split (every {cfg.test_every}th file "
-                             "goes to test): give more files, or reuse a fitted representation")
-        spec = fit_spec(ref.skeleton, ref.values[0], train_clips, cfg.fps, cfg.rotation)
+                             "goes to test): use --split time (hold out the end of each take), give more files, "
+                             "or reuse a fitted representation")
+        spec = fit_spec(ref.skeleton, ref.values[0], _fit_clips(seqs, test_file, cuts), cfg.fps, cfg.rotation)
     else:
         spec.check_skeleton(motions[0][1].skeleton, names[0])
     encoded = _pool_map(_encode_one, [(spec, lr, lp) for _, _, lr, lp in seqs], workers, "encoding", progress)
 
     frames, starts, lens, files, phases = [], [], [], [], []
-    win_seq, win_off, win_src = [], [], []
+    win_seq, win_off, win_src, win_test = [], [], [], []
     n = 0
     for s, ((i, p, _, _), x) in enumerate(zip(seqs, encoded)):
         frames.append(x)
@@ -222,39 +336,58 @@ def prepare(sources: list[str | os.PathLike], cfg: PrepareConfig = PrepareConfig
         files.append(i)
         phases.append(p)
         n += len(x)
-        k = motions[i][1].fps / cfg.fps  # source frames per target frame
-        step = max(1, round(cfg.source_stride / k)) if cfg.source_stride else cfg.stride
-        ki = integer_ratio(motions[i][1].fps, cfg.fps)
-        if cfg.source_stride and ki:
-            # Dense: source starts 0, S, 2S, ...; those in phase p land on offsets (start - p) / k.
-            src = np.arange(0, ki * (len(x) - cfg.window) + p + 1, cfg.source_stride)
-            src = src[(src >= p) & ((src - p) % ki == 0)]
-            offs = (src - p) // ki
-        else:
-            offs = np.arange(0, len(x) - cfg.window + 1, step)
-            src = np.round(offs * k).astype(int)
-        win_seq += [s] * len(offs)
-        win_off += list(offs)
-        win_src += list(src)
+        offs, src, t = _window_starts(len(x), p, motions[i][1].fps, cfg)
+        keep, test = _split_windows(t, cuts[i], cfg.window)
+        win_seq += [s] * int(keep.sum())
+        win_off += list(offs[keep])
+        win_src += list(src[keep])
+        win_test += list(test[keep] | test_file[i])
 
     arrays = {
         "frames": np.concatenate(frames) if frames else np.zeros((0, spec.dim), np.float32),
         "seq_start": np.array(starts, np.int64), "seq_len": np.array(lens, np.int64),
         "seq_file": np.array(files, np.int64), "seq_phase": np.array(phases, np.int64),
         "win_seq": np.array(win_seq, np.int64), "win_offset": np.array(win_off, np.int64),
-        "win_source_frame": np.array(win_src, np.int64), "file_test": test,
+        "win_source_frame": np.array(win_src, np.int64), "file_test": test_file,
+        "win_test": np.array(win_test, bool),
     }
-    ds = MotionDataset(spec=spec, config=cfg, files=names, arrays=arrays)
+    ds = MotionDataset(spec=spec, config=replace(cfg, split=split), files=names, arrays=arrays)
     ds.summary = {
-        "files": len(names), "files_test": int(test.sum()), "windows": len(win_seq),
+        "files": len(names), "files_test": int(test_file.sum()), "windows": len(win_seq),
         "windows_train": int(len(ds.window_indices("train"))), "windows_test": int(len(ds.window_indices("test"))),
+        "split": split, "split_auto": cfg.split == "auto", "dense_auto": dense_auto,
+        "takes_with_test_part": sum(c is not None for c in cuts),
         "pose_dims_all": int(len(spec.keep)), "pose_dims": spec.dim,
         "dropped_channels": [nm for nm, k in zip(spec.all_names, spec.keep) if not k],
         "skipped": [{"file": f, "reason": r} for f, r in skipped],
         "shorter_than_window": len(short),
-        "test_files": [nm for nm, t in zip(names, test) if t],
+        "test_files": [nm for nm, t in zip(names, test_file) if t],
+        "out_of_range": _out_of_range(spec, encoded) if given_spec else None,
     }
     return ds
+
+
+def _split_lines(ds: MotionDataset) -> list[str]:
+    """How the split was made and whether training has enough windows, in words a user can act on."""
+    s, cfg = ds.summary, ds.config
+    split = s.get("split", "files")
+    how = {"files": f"by file (every {cfg.test_every}th file is test)",
+           "time": f"by time inside files (the last {100 * cfg.test_fraction:g} % of each take of at least "
+                   f"{4 * cfg.window / cfg.fps:g} s, at least one window, is test; {s.get('takes_with_test_part', 0)} "
+                   f"of {s['files']} takes have a test part)",
+           "none": "none (every window trains; no test split)"}[split]
+    auto = f" (chosen automatically for {s['files']} files; --split overrides)" if s.get("split_auto") else ""
+    lines = [f"split: {how}{auto}"]
+    if s.get("dense_auto"):
+        lines.append(f"dense windows (every source frame) chosen: fewer than {cfg.dense_below} windows at stride "
+                     f"{cfg.stride}; give --stride to keep sparse windows")
+    if s["windows_train"] < MIN_TRAIN_WINDOWS:
+        lines.append(f"warning: {s['windows_train']} training windows; below {MIN_TRAIN_WINDOWS} the GAN learns little "
+                     "more than the takes themselves (README, 'How much data'): fine-tune the shipped model "
+                     "(prepare --spec-from, train --init-from) or add data")
+    if split != "none" and s["windows_test"] == 0:
+        lines.append("no test windows: the takes are too short to hold out their end; `dcmm evaluate` needs a test split")
+    return lines
 
 
 def format_summary(ds: MotionDataset) -> str:
@@ -267,6 +400,13 @@ def format_summary(ds: MotionDataset) -> str:
         f"pose dims: {s['pose_dims']} (of {s['pose_dims_all']}; dropped as never moving: "
         f"{', '.join(s['dropped_channels']) or 'none'})",
     ]
+    lines += _split_lines(ds)
+    oor = s.get("out_of_range") or {}
+    if oor.get("values"):
+        worst = ", ".join(f"{k} {v}" for k, v in oor["channels"].items())
+        lines.append(f"outside the model's range: {oor['values']} of {oor['of']} values "
+                     f"({100 * oor['values'] / oor['of']:.2f} %, largest |x| {oor['max_abs']:.2f}; most in {worst}); "
+                     "kept as they are")
     for f in s["skipped"][:20]:
         lines.append(f"  skipped {f['file']}: {f['reason']}")
     diag = ds.spec.diagnostics

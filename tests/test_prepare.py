@@ -9,7 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from dcmm.data import (MotionDataset, PrepareConfig, SkeletonLayoutError, parse_name, prepare, split_files)
+from dcmm.data import (MIN_TRAIN_WINDOWS, MotionDataset, PrepareConfig, SkeletonLayoutError, format_summary,
+                       parse_name, prepare, split_files)
 from dcmm.features import encode
 from dcmm.io.bvh import read_bvh
 from dcmm.kinematics import motion_to_local, resample_local
@@ -27,6 +28,9 @@ CLIPS = [("walk", "normal", 1, 150), ("walk", "normal", 2, 97), ("walk", "active
          ("wave-left-hand", "normal", 10, 178), ("wave-left-hand", "active", 11, 110),
          ("wave-left-hand", "active", 12, 142)]
 SKELETON_SEED = 31
+# The by-file split with sparse windows, as the shared data gets it (12 files alone would get the
+# time split and dense windows: tested below).
+BY_FILE = dict(split="files", dense_below=0)
 
 
 def clip_name(content, style, i):
@@ -64,12 +68,12 @@ def folder(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def ds(folder):
-    return prepare([folder], PrepareConfig(), progress=False, workers=1)
+    return prepare([folder], PrepareConfig(**BY_FILE), progress=False, workers=1)
 
 
 @pytest.fixture(scope="module")
 def dense(folder):
-    return prepare([folder], PrepareConfig(source_stride=1), progress=False, workers=1)
+    return prepare([folder], PrepareConfig(source_stride=1, split="files"), progress=False, workers=1)
 
 
 # ------------------------------------------------------------------ windows
@@ -136,7 +140,7 @@ def test_dense_window_source_reproduces_windows(dense):
 # ------------------------------------------------------------------ split
 
 def test_split_is_deterministic(folder, ds):
-    again = prepare([folder], PrepareConfig(), progress=False, workers=1)
+    again = prepare([folder], PrepareConfig(**BY_FILE), progress=False, workers=1)
     np.testing.assert_array_equal(again.arrays["file_test"], ds.arrays["file_test"])
     assert again.files == ds.files
     for k in ds.arrays:
@@ -228,7 +232,7 @@ def test_different_layout_raises_naming_the_file(tmp_path, odd_first):
     odd = tmp_path / ("dataset-2_aaa_normal_099.bvh" if odd_first else "dataset-2_zzz_normal_099.bvh")
     odd.write_text(clip_text(120, motion_seed=99, num_joints=8))
     with pytest.raises(SkeletonLayoutError) as e:
-        prepare([tmp_path], PrepareConfig(), progress=False, workers=1)
+        prepare([tmp_path], PrepareConfig(**BY_FILE), progress=False, workers=1)
     msg = str(e.value)
     assert msg.startswith(f"{odd} has a different skeleton from "), msg  # the odd one is blamed
     assert any(str(p) in msg for p in paths)
@@ -240,7 +244,7 @@ def test_malformed_file_is_skipped_and_reported(tmp_path):
     lines = clip_text(120, motion_seed=50).splitlines()
     lines[-5] = lines[-5] + " 1.0"  # one frame line with an extra value
     bad.write_text("\n".join(lines) + "\n")
-    ds = prepare([tmp_path], PrepareConfig(), progress=False, workers=1)
+    ds = prepare([tmp_path], PrepareConfig(**BY_FILE), progress=False, workers=1)
     assert ds.summary["files"] == 6 and str(bad) not in ds.files
     (skip,) = ds.summary["skipped"]
     assert skip["file"] == str(bad)
@@ -254,7 +258,7 @@ def test_non_integer_frame_rate(tmp_path):
     odd = tmp_path / "dataset-2_run_active_077.bvh"
     F = 130
     odd.write_text(clip_text(F, motion_seed=77, frame_time=1 / 24))
-    for cfg in [PrepareConfig(), PrepareConfig(source_stride=1)]:
+    for cfg in [PrepareConfig(**BY_FILE), PrepareConfig(source_stride=1, split="files")]:
         ds = prepare([tmp_path], cfg, progress=False, workers=1)
         assert str(odd) in ds.files
         motion = read_bvh(odd)
@@ -277,7 +281,7 @@ def test_zip_source_and_workers(tmp_path, folder, ds):
     with zipfile.ZipFile(archive, "w") as zf:
         for f in sorted(folder.iterdir()):
             zf.writestr(f"data/{f.name}", f.read_text())
-    z = prepare([archive], PrepareConfig(), progress=False, workers=2)
+    z = prepare([archive], PrepareConfig(**BY_FILE), progress=False, workers=2)
     assert [f.split("::")[1] for f in z.files] == [f"data/{Path(f).name}" for f in ds.files]
     for k in ds.arrays:
         np.testing.assert_array_equal(z.arrays[k], ds.arrays[k])
@@ -291,7 +295,7 @@ def test_real_subset_pose_dims(real_zip, tmp_path):
     with zipfile.ZipFile(real_zip) as src, zipfile.ZipFile(sub, "w") as dst:
         for m in members:
             dst.writestr(m, src.read(m))
-    ds = prepare([sub], PrepareConfig(), progress=False, workers=1)
+    ds = prepare([sub], PrepareConfig(dense_below=0), progress=False, workers=1)
     spec = ds.spec
     assert ds.summary["files"] == 30 and ds.summary["skipped"] == []
     assert spec.skeleton.names[spec.root] == "Hips"
@@ -303,3 +307,148 @@ def test_real_subset_pose_dims(real_zip, tmp_path):
     tr = ds.window_indices("train")
     x = ds.windows(tr)
     assert x.min() >= -1 - 1e-6 and x.max() <= 1 + 1e-6
+
+
+# ------------------------------------------------------------------ small data: time split, dense default
+
+def _one_take(folder: Path, seconds: float, fps: float = 120.0, num_joints: int = 30, seed: int = 5) -> Path:
+    """One long take on a non-human rig (other joint count and frame rate than the shared data)."""
+    from tests.synthetic import make_bvh_text
+
+    folder.mkdir(parents=True, exist_ok=True)
+    p = folder / "take.bvh"
+    p.write_text(make_bvh_text(num_joints, frames=round(seconds * fps), frame_time=1 / fps, orders="XYZ",
+                               seed=seed, motion_seed=seed + 1))
+    return p
+
+
+@pytest.fixture(scope="module")
+def one_take(tmp_path_factory):
+    path = _one_take(tmp_path_factory.mktemp("take"), seconds=40.0)
+    return path, prepare([path], PrepareConfig(), progress=False, workers=1)
+
+
+def test_one_file_prepares_with_a_time_split(one_take):
+    path, ds = one_take
+    s, a = ds.summary, ds.arrays
+    assert s["split"] == "time" and s["split_auto"] and ds.config.split == "time"
+    assert s["dense_auto"] and ds.config.source_stride == 1  # 40 s = 37 sparse windows: dense
+    assert s["files_test"] == 0 and not a["file_test"].any()
+    train, test = ds.window_indices("train"), ds.window_indices("test")
+    assert len(train) and len(test) and s["windows_train"] == len(train) and s["windows_test"] == len(test)
+    n = read_bvh(path).num_frames  # 4800 source frames at 120 fps = 400 target frames
+    k, span = 12, 12 * (WINDOW - 1)  # source frames per target frame; a window's extent beyond its start
+    cut = 400 - max(math.ceil(0.1 * 400), WINDOW)  # target frame 360: source frame 4320
+    src = a["win_source_frame"]
+    assert src[train].max() + span < cut * k <= src[test].min()  # no source frame in both splits
+    # every source start that fits entirely on one side is a window: nothing else is dropped
+    assert sorted(src[train]) == list(range(cut * k - span))
+    assert sorted(src[test]) == list(range(cut * k, n - span))
+    text = format_summary(ds)
+    assert "split: by time inside files" in text and "chosen automatically for 1 files" in text
+    assert "1 of 1 takes have a test part" in text
+    assert "dense windows (every source frame) chosen" in text
+    _check_window_sources_fps(ds, [train[0], train[-1], test[0], test[-1]], k)
+
+
+def _check_window_sources_fps(ds, windows, k):
+    for w in windows:
+        f, start = ds.window_source(int(w))
+        lrot, lpos = motion_to_local(read_bvh(f))
+        x, _ = encode(ds.spec, lrot[start::k], lpos[start::k])
+        np.testing.assert_allclose(ds.windows([w])[0], x[:WINDOW], atol=2e-5)
+
+
+def test_time_split_fits_the_representation_on_the_train_part_only(one_take, tmp_path):
+    path, ds = one_take
+    m = read_bvh(path)
+    lrot, lpos = resample_local(*motion_to_local(m), m.fps, TARGET_FPS)
+    x, _ = encode(ds.spec, lrot[:360], lpos[:360])  # the train part of phase 0
+    np.testing.assert_allclose([x.min(), x.max()], [-1.0, 1.0], atol=1e-6)  # its own min/max scale it
+
+
+@pytest.mark.parametrize("split", ["none", "files"])
+def test_split_override(one_take, split):
+    path, _ = one_take
+    if split == "files":
+        with pytest.raises(ValueError, match="use --split time"):
+            prepare([path], PrepareConfig(split=split), progress=False, workers=1)
+        return
+    ds = prepare([path], PrepareConfig(split=split), progress=False, workers=1)
+    assert ds.summary["split"] == "none" and not ds.summary["split_auto"]
+    assert ds.summary["windows_test"] == 0 and ds.summary["windows_train"] == 4800 - 12 * (WINDOW - 1)
+    assert "split: none" in format_summary(ds) and "no test split" in format_summary(ds)
+
+
+def test_bad_split_name_is_refused(one_take):
+    with pytest.raises(ValueError, match="split must be one of auto, files, time, none"):
+        prepare([one_take[0]], PrepareConfig(split="random"), progress=False, workers=1)
+
+
+def test_short_takes_stay_whole_in_train_and_the_summary_says_so(tmp_path):
+    """Two short 120 fps clips (3.0 s and 2.7 s, as in the issue): both train, nothing held out."""
+    from tests.synthetic import make_bvh_text
+
+    for name, frames, seed in [("a.bvh", 360, 1), ("b.bvh", 324, 2)]:
+        (tmp_path / name).write_text(make_bvh_text(30, frames=frames, frame_time=1 / 120, seed=3, motion_seed=seed))
+    ds = prepare([tmp_path], PrepareConfig(), progress=False, workers=1)
+    assert ds.summary["split"] == "time" and ds.summary["windows_test"] == 0
+    # dense: the 3.0 s clip holds 12 windows (one per 120 fps phase), the 2.7 s clip none
+    assert ds.summary["windows_train"] == 12 and ds.summary["shorter_than_window"] == 1
+    text = format_summary(ds)
+    assert f"warning: 12 training windows; below {MIN_TRAIN_WINDOWS}" in text
+    assert "no test windows" in text
+
+
+@pytest.mark.parametrize("fps,frame_time", [(120, 1 / 120), (120, 0.0083), (30, 1 / 30), (30, 0.0333),
+                                            (25, 0.04), (24, 1 / 24), (24, 0.0417), (10, 0.1)])
+def test_a_clip_of_exactly_one_window_is_one_window(tmp_path, fps, frame_time):
+    """3.0 s (30 frames at 10 fps) of source frames: one sparse window, not 'shorter than one'."""
+    from tests.synthetic import make_bvh_text
+
+    (tmp_path / "one.bvh").write_text(make_bvh_text(7, frames=round(3.0 * fps), frame_time=frame_time, seed=2))
+    ds = prepare([tmp_path], PrepareConfig(split="none", dense_below=0), progress=False, workers=1)
+    assert ds.summary["windows"] == 1 and ds.summary["shorter_than_window"] == 0
+    (tmp_path / "one.bvh").write_text(make_bvh_text(7, frames=round(2.9 * fps), frame_time=frame_time, seed=2))
+    ds = prepare([tmp_path], PrepareConfig(split="none", dense_below=0), progress=False, workers=1)
+    assert ds.summary["windows"] == 0 and ds.summary["shorter_than_window"] == 1
+
+
+def test_dense_default_only_below_the_threshold(folder):
+    """12 clips: ~20 sparse windows, so dense windows by default; a low threshold keeps them sparse."""
+    sparse = prepare([folder], PrepareConfig(**BY_FILE), progress=False, workers=1)
+    auto = prepare([folder], PrepareConfig(split="files"), progress=False, workers=1)
+    explicit = prepare([folder], PrepareConfig(split="files", source_stride=1), progress=False, workers=1)
+    assert auto.summary["dense_auto"] and not explicit.summary["dense_auto"]
+    for k in explicit.arrays:
+        np.testing.assert_array_equal(auto.arrays[k], explicit.arrays[k])
+    low = prepare([folder], PrepareConfig(split="files", dense_below=sparse.summary["windows"]), progress=False,
+                  workers=1)
+    assert not low.summary["dense_auto"] and low.summary["windows"] == sparse.summary["windows"]
+
+
+def test_spec_from_another_dataset_counts_out_of_range_values(ds, tmp_path):
+    """Encoding new data with a given spec keeps its scaling; values beyond it are kept and counted."""
+    from tests.synthetic import make_skeleton, make_values
+
+    skel = make_skeleton(9, channels=3, orders="ZXY", seed=SKELETON_SEED)
+    values = make_values(skel, 150, 1 / 30, amplitude=90.0, seed=3)  # wider swings than the fit data
+    (tmp_path / "wide.bvh").write_text(format_text(skel, values, 1 / 30))
+    new = prepare([tmp_path], PrepareConfig(), spec=ds.spec, progress=False, workers=1)
+    assert new.spec is ds.spec
+    x = new.frames
+    oor = new.summary["out_of_range"]
+    assert oor["values"] == int((np.abs(x) > 1 + 1e-6).sum()) > 0 and oor["of"] == x.size
+    assert np.isclose(oor["max_abs"], np.abs(x).max()) and sum(oor["channels"].values()) <= oor["values"]
+    assert "outside the model's range" in format_summary(new)
+    assert ds.summary["out_of_range"] is None  # a spec fitted on the data itself: its train split fits
+    with pytest.raises(ValueError, match="the given feature spec is euler at 10 fps"):
+        prepare([tmp_path], PrepareConfig(fps=30.0), spec=ds.spec, progress=False, workers=1)
+
+
+def test_files_without_win_test_keep_their_by_file_split(ds, tmp_path):
+    """Datasets written before the time split have no ``win_test``: the split comes from file_test."""
+    old = MotionDataset(spec=ds.spec, config=ds.config, files=ds.files,
+                        arrays={k: v for k, v in ds.arrays.items() if k != "win_test"}, summary=ds.summary)
+    for split in ("train", "test", "all"):
+        np.testing.assert_array_equal(old.window_indices(split), ds.window_indices(split))

@@ -58,4 +58,5 @@ def write_tiny_bvh_folder(folder: Path, n: int = 12, frames: int = 120) -> list[
 
 def tiny_dataset(tmp: Path, n: int = 12, **cfg):
     write_tiny_bvh_folder(tmp / "bvh", n)
-    return prepare([tmp / "bvh"], PrepareConfig(**cfg), progress=False, workers=1)
+    # By file with sparse windows, as the shared data: the tests built on this set expect a test file per 10.
+    return prepare([tmp / "bvh"], PrepareConfig(**({"split": "files", "dense_below": 0} | cfg)), progress=False, workers=1)
