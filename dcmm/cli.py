@@ -4,18 +4,39 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
 from pathlib import Path
 
 
 def _cmd_prepare(a: argparse.Namespace) -> None:
     from dcmm.data import PrepareConfig, format_summary, prepare
 
-    cfg = PrepareConfig(fps=a.fps, window=a.window, stride=a.stride, source_stride=a.source_stride,
-                        rotation=a.rotation)
-    ds = prepare(a.sources, cfg, progress=not a.quiet, workers=a.workers)
+    cfg = PrepareConfig(fps=a.fps or 10.0, window=a.window or 30, stride=a.stride or 10, source_stride=a.source_stride,
+                        rotation=a.rotation or "euler", split=a.split,
+                        dense_below=0 if a.stride else PrepareConfig.dense_below)  # a stride given: as asked
+    spec = None
+    if a.spec_from:
+        spec, cfg = _spec_from(a, cfg)
+    ds = prepare(a.sources, cfg, progress=not a.quiet, workers=a.workers, spec=spec)
     ds.save(a.out)
     print(format_summary(ds))
     print(f"wrote {a.out}")
+
+
+def _spec_from(a: argparse.Namespace, cfg):
+    """A model's feature spec and the settings it implies (frame rate, rotation features, window)."""
+    from dataclasses import replace
+
+    from dcmm.modelfile import load_model
+
+    m = load_model(a.spec_from)
+    frames = m.net.cfg.frames
+    wanted = {"--fps": (a.fps, m.spec.fps), "--rotation": (a.rotation, m.spec.rotation), "--window": (a.window, frames)}
+    for flag, (given, model) in wanted.items():
+        if given is not None and given != model:
+            raise ValueError(f"{flag} {given} contradicts --spec-from {a.spec_from} (the model uses {model}); "
+                             f"leave {flag} out")
+    return m.spec, replace(cfg, fps=m.spec.fps, rotation=m.spec.rotation, window=frames)
 
 
 def _cmd_view(a: argparse.Namespace) -> None:
@@ -59,13 +80,26 @@ def _cmd_train(a: argparse.Namespace) -> None:
         if a.steps:
             cfg.steps = a.steps
     else:
-        cfg = TrainConfig(loss=a.loss, steps=a.steps or 100_000, batch=a.batch or 64, lr=a.lr, seed=a.seed,
+        steps, lr = _train_defaults(a)
+        cfg = TrainConfig(loss=a.loss, steps=steps, batch=a.batch or 64, lr=lr, seed=a.seed,
                           bf16=a.bf16, ema=a.ema, ckpt_every=a.ckpt_every, preview_every=a.preview_every,
-                          r1_weight=a.r1)
+                          r1_weight=a.r1, init_from=a.init_from)
     if a.dry_run:
         cfg.steps, cfg.ckpt_every, cfg.preview_every, cfg.log_every = 4, 2, 4, 1
-    train(ds, a.out, cfg, resume=a.resume)
-    print(f"model: {Path(a.out) / 'model.safetensors'}")
+    t0 = time.time()
+    st = train(ds, a.out, cfg, resume=a.resume)
+    from dcmm.runsummary import run_summary
+
+    print(run_summary(st, ds, a.out, time.time() - t0, quick=a.dry_run))
+
+
+def _train_defaults(a: argparse.Namespace) -> tuple[int, float]:
+    """Steps and learning rate: the flags, else the from-scratch or the fine-tuning defaults."""
+    from dcmm.train import FINETUNE_LR, FINETUNE_STEPS
+
+    if a.init_from:
+        return a.steps or FINETUNE_STEPS, a.lr or FINETUNE_LR
+    return a.steps or 100_000, a.lr or 1e-4
 
 
 def _cmd_evaluate(a: argparse.Namespace) -> None:
@@ -362,12 +396,18 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("prepare", help="BVH folders/files/zips -> one dataset file of training windows")
     s.add_argument("sources", nargs="+", help="BVH files, folders (searched recursively) or .zip archives")
     s.add_argument("--out", required=True, help="dataset file to write (.safetensors)")
-    s.add_argument("--fps", type=float, default=10.0, help="target frame rate (paper: 10)")
-    s.add_argument("--window", type=int, default=30, help="frames per window (paper: 30 = 3 s)")
-    s.add_argument("--stride", type=int, default=10, help="window stride in target frames (paper: 10)")
+    s.add_argument("--fps", type=float, default=None, help="target frame rate (default and paper: 10)")
+    s.add_argument("--window", type=int, default=None, help="frames per window (default and paper: 30 = 3 s)")
+    s.add_argument("--stride", type=int, default=None,
+                   help="window stride in target frames (paper: 10; default 10, or dense windows below 2,000 windows)")
     s.add_argument("--source-stride", type=int, default=None,
                    help="dense windows: stride in source frames, using every sampling phase (1 = all)")
-    s.add_argument("--rotation", choices=["euler", "6d"], default="euler", help="joint rotation features")
+    s.add_argument("--rotation", choices=["euler", "6d"], default=None, help="joint rotation features (default euler)")
+    s.add_argument("--split", choices=["auto", "files", "time", "none"], default="auto",
+                   help="test split: whole files, the end of each take, or none (auto: files from 20 files up, else time)")
+    s.add_argument("--spec-from", default=None,
+                   help="encode with this model's feature spec (Euler orders, channels, scaling, fps, window): "
+                        "data for `dcmm train --init-from` the same model")
     s.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
     s.add_argument("--quiet", action="store_true", help="no progress bars")
     s.set_defaults(fn=_cmd_prepare)
@@ -384,9 +424,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="what to train: the GAN, the Motion Manifold baseline, or the evaluation's feature encoder")
     s.add_argument("--loss", choices=["sn", "wgan-gp"], default="sn",
                    help="sn: paper's loss, 1 D step per G step; wgan-gp: 5 D steps, gradient penalty")
-    s.add_argument("--steps", type=int, default=None, help="generator steps (default 100000; motion-manifold: 6000 updates)")
+    s.add_argument("--steps", type=int, default=None, help="generator steps (default 100000; 3000 with --init-from; motion-manifold: 6000 updates)")
     s.add_argument("--batch", type=int, default=None, help="minibatch size (DCMM default and paper: 64; motion-manifold: 16)")
-    s.add_argument("--lr", type=float, default=1e-4, help="Adam learning rate (paper: 1e-4)")
+    s.add_argument("--lr", type=float, default=None, help="Adam learning rate (paper and default: 1e-4; 5e-5 with --init-from)")
+    s.add_argument("--init-from", default=None,
+                   help="start from a model file (G and EMA, fresh D) or a checkpoint (G, D, EMA); data prepared "
+                        "with `dcmm prepare --spec-from` it. Defaults then: 3000 steps, lr 5e-5")
     s.add_argument("--seed", type=int, default=0, help="random seed")
     s.add_argument("--bf16", action="store_true", help="bf16 autocast (fast with AMX or CUDA, slow on AVX2)")
     s.add_argument("--ema", type=float, default=0.999, help="EMA decay of generator weights (0 = off)")

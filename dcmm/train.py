@@ -48,6 +48,7 @@ class TrainConfig:
     d_widths: tuple[int, ...] = (64, 128, 128)
     minibatch_std: bool = True
     max_loss: float = 1e4  # a loss above this (or NaN) stops training: diverged
+    init_from: str | None = None  # model file (G, EMA; fresh D) or checkpoint (G, D, EMA) to start from: fine-tuning
 
     def resolved(self) -> "TrainConfig":
         c = TrainConfig(**asdict(self))
@@ -151,6 +152,81 @@ def load_checkpoint(path: Path, st: State) -> dict:
     return meta
 
 
+# ---- starting from trained weights (fine-tuning) ----------------------------------------------
+
+FINETUNE_STEPS = 3000  # default steps with --init-from: a few minutes of one core (README, "Fine-tuning")
+FINETUNE_LR = 5e-5  # default rate with --init-from: half the paper's, so a small set nudges the weights
+
+
+def _init_kind(path: str | os.PathLike) -> tuple[str, dict]:
+    """("model", model metadata) or ("checkpoint", checkpoint metadata) of an --init-from file."""
+    from dcmm.modelfile import read_metadata
+
+    try:
+        with safe_open(str(path), framework="pt") as f:
+            header = f.metadata() or {}
+    except Exception as e:  # safetensors raises several types for damaged files
+        raise ValueError(f"--init-from {path}: not readable as a model file or training checkpoint ({e})") from e
+    if "dcmm_checkpoint" in header:
+        return "checkpoint", json.loads(header["dcmm_checkpoint"])
+    meta = read_metadata(path)
+    if meta["kind"] != "dcmm":
+        raise ValueError(f"--init-from {path}: a {meta['kind']} model; fine-tuning starts from a DCMM generator")
+    return "model", meta
+
+
+def _check_init_layout(path, kind: str, meta: dict, ds: MotionDataset) -> None:
+    """Refuse weights made for another skeleton, channel layout, scaling or window length."""
+    from dcmm.features import FeatureSpec, SkeletonMismatchError
+
+    fix = f"prepare the data with `dcmm prepare ... --spec-from {path}` (its skeleton, channels and scaling)"
+    spec = meta.get("spec")
+    if spec is None:  # checkpoints written before they held their spec: names only
+        layout = meta.get("layout", {})
+        if layout.get("skeleton") != list(ds.spec.skeleton.names) or layout.get("channels") != ds.spec.names:
+            raise SkeletonMismatchError(f"--init-from {path}: trained on another skeleton or channel layout than "
+                                        f"this dataset ({ds.spec.dim} channels); {fix}")
+    else:
+        theirs = FeatureSpec.from_dict(spec)
+        theirs.check_skeleton(ds.spec.skeleton, "the dataset")
+        if not theirs.same_layout(ds.spec):
+            raise SkeletonMismatchError(f"--init-from {path}: same skeleton, but the dataset's channels or scaling "
+                                        f"differ ({ds.spec.dim} vs {theirs.dim} channels); {fix}")
+    frames = meta["config"]["frames"] if kind == "model" else ds.config.window
+    if frames != ds.config.window:
+        raise ValueError(f"--init-from {path}: the model makes {frames}-frame windows, the dataset has "
+                         f"{ds.config.window}; {fix}")
+
+
+def init_config(cfg: TrainConfig, path: str | os.PathLike, ds: MotionDataset) -> TrainConfig:
+    """``cfg`` with the network shapes of the weights in ``path`` (checked against ``ds``)."""
+    kind, meta = _init_kind(path)
+    _check_init_layout(path, kind, meta, ds)
+    if kind == "checkpoint":
+        src = meta["config"]
+    else:  # a model file holds G's config; D's shape comes from its training settings (if recorded)
+        g = meta["config"]
+        src = dict(meta["info"].get("train_config", {}), latent_dim=g["latent_dim"], g_widths=g["widths"],
+                   g_kernel=g["kernel"])
+    keys = ("latent_dim", "g_widths", "g_kernel", "d_widths", "minibatch_std")
+    shapes = {k: tuple(src[k]) if isinstance(src[k], list) else src[k] for k in keys if k in src}
+    return TrainConfig(**(asdict(cfg) | shapes)).resolved()
+
+
+def load_init(st: State, path: str | os.PathLike) -> None:
+    """Weights from ``path`` into ``st``: a model file gives G and its EMA copy (D stays fresh), a
+    checkpoint G, D and EMA. Optimiser moments and the step count start fresh."""
+    kind, _ = _init_kind(path)
+    with safe_open(str(path), framework="pt") as f:
+        t = {k: f.get_tensor(k) for k in f.keys()}
+    if kind == "model":
+        st.G.load_state_dict(t)
+        st.G_ema.load_state_dict(t)
+        return
+    for prefix, net in (("G", st.G), ("D", st.D), ("E", st.G_ema)):
+        net.load_state_dict({k[len(prefix) + 1:]: v for k, v in t.items() if k.startswith(prefix + ".")})
+
+
 # ---- losses (Algorithm 1) ----------------------------------------------------------------------
 
 
@@ -244,13 +320,18 @@ def train(ds: MotionDataset, out: str | os.PathLike, cfg: TrainConfig, resume: b
           progress: bool = True, on_step=None) -> State:
     """Train a DCMM GAN on ``ds`` into ``out`` (checkpoint.safetensors, model.safetensors, train.log)."""
     cfg = cfg.resolved()
+    ckpt = Path(out) / "checkpoint.safetensors"
+    starting = cfg.init_from and not (resume and ckpt.exists())
+    if starting:
+        cfg = init_config(cfg, cfg.init_from, ds)  # the networks' shapes come from the weights
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     rank, world = _dist()
     if cfg.batch % world:
         raise ValueError(f"batch {cfg.batch} does not split evenly over {world} ranks")
     st = build_state(cfg, ds.spec.dim, ds.config.window, rank)
-    ckpt = out / "checkpoint.safetensors"
+    if starting:
+        load_init(st, cfg.init_from)
     layout = {"skeleton": list(ds.spec.skeleton.names), "channels": ds.spec.names}
     if resume and ckpt.exists():
         if _checkpoint_meta(ckpt).get("layout", layout) != layout:
@@ -268,7 +349,7 @@ def train(ds: MotionDataset, out: str | os.PathLike, cfg: TrainConfig, resume: b
     sampler = WindowSampler(ds, cfg.batch // world)
     log = (out / "train.log").open("a") if rank == 0 else None
     extra = {"data": ds.summary.get("files"), "windows_train": int(len(sampler.first)), "world": world,
-             "layout": layout}
+             "layout": layout, "spec": ds.spec.to_dict()}  # the spec: a later --init-from checks the scaling
 
     def save():
         if rank == 0:

@@ -139,3 +139,71 @@ def test_resume_refuses_other_layout(ds, tmp_path):
     (tmp_path / "checkpoint.safetensors").write_bytes(b"garbage")
     with pytest.raises(ValueError, match="damaged"):
         train(ds, tmp_path, TrainConfig(steps=4, **SMALL), resume=True, progress=False)
+
+
+# ------------------------------------------------------------------ starting from trained weights
+
+def _flat(net):
+    return torch.cat([p.detach().flatten() for p in net.state_dict().values()])
+
+
+def test_init_from_model_file_gives_g_and_ema_with_a_fresh_d(ds, tmp_path):
+    from dcmm.train import build_state, init_config, load_init
+
+    src = train(ds, tmp_path / "src", TrainConfig(steps=6, ckpt_every=6, **SMALL), progress=False)
+    model = tmp_path / "src" / "model.safetensors"
+    # the defaults' (larger) widths give way to the weights' own shapes
+    cfg = init_config(TrainConfig(init_from=str(model)), model, ds)
+    assert (cfg.g_widths, cfg.d_widths, cfg.latent_dim) == (SMALL["g_widths"], SMALL["d_widths"], 8)
+    st = build_state(cfg, ds.spec.dim, ds.config.window)
+    fresh_d = _flat(st.D)
+    load_init(st, model)
+    assert torch.equal(_flat(st.G), _flat(src.G_ema)) and torch.equal(_flat(st.G_ema), _flat(src.G_ema))
+    assert torch.equal(_flat(st.D), fresh_d) and not torch.equal(_flat(st.D), _flat(src.D))
+    # through train(): with lr 0 one step changes nothing, so the run's model is the source's
+    run = train(ds, tmp_path / "ft", TrainConfig(steps=1, lr=0.0, init_from=str(model), preview_every=0),
+                progress=False)
+    assert torch.equal(_flat(run.G_ema), _flat(src.G_ema)) and run.step == 1
+    assert checkpoint_config(tmp_path / "ft" / "checkpoint.safetensors").init_from == str(model)
+
+
+def test_init_from_checkpoint_gives_all_three(ds, tmp_path):
+    from dcmm.train import build_state, init_config, load_init
+
+    src = train(ds, tmp_path / "src", TrainConfig(steps=6, ckpt_every=6, ema=0.9, **SMALL), progress=False)
+    ckpt = tmp_path / "src" / "checkpoint.safetensors"
+    st = build_state(init_config(TrainConfig(), ckpt, ds), ds.spec.dim, ds.config.window)
+    load_init(st, ckpt)
+    for mine, theirs in ((st.G, src.G), (st.D, src.D), (st.G_ema, src.G_ema)):
+        assert torch.equal(_flat(mine), _flat(theirs))
+    assert not torch.equal(_flat(src.G), _flat(src.G_ema))  # three different weight sets were compared
+    assert st.step == 0 and not st.opt_g.state  # a fresh run: no step count, no Adam moments
+
+
+def test_init_from_refuses_another_layout(ds, tmp_path):
+    from dcmm.features import SkeletonMismatchError
+
+    train(ds, tmp_path / "src", TrainConfig(steps=2, ckpt_every=2, **SMALL), progress=False)
+    other = tiny_dataset(tmp_path / "other", rotation="6d")
+    for f in ("model.safetensors", "checkpoint.safetensors"):
+        with pytest.raises(SkeletonMismatchError, match="--spec-from"):
+            train(other, tmp_path / f"x{f}", TrainConfig(steps=1, init_from=str(tmp_path / "src" / f)), progress=False)
+    longer = tiny_dataset(tmp_path / "long", window=24)
+    with pytest.raises(ValueError, match="30-frame windows, the dataset has 24"):
+        train(longer, tmp_path / "y", TrainConfig(steps=1, init_from=str(tmp_path / "src" / "model.safetensors")),
+              progress=False)
+    with pytest.raises(ValueError, match="not readable as a model file or training checkpoint"):
+        (tmp_path / "junk.safetensors").write_bytes(b"junk")
+        train(ds, tmp_path / "z", TrainConfig(steps=1, init_from=str(tmp_path / "junk.safetensors")), progress=False)
+
+
+def test_finetune_defaults():
+    from dcmm.cli import _train_defaults, build_parser
+    from dcmm.train import FINETUNE_LR, FINETUNE_STEPS
+
+    p = build_parser()
+    assert _train_defaults(p.parse_args(["train", "--data", "d", "--out", "o"])) == (100_000, 1e-4)
+    assert _train_defaults(p.parse_args(["train", "--data", "d", "--out", "o", "--init-from", "m"])) == (
+        FINETUNE_STEPS, FINETUNE_LR)
+    a = p.parse_args(["train", "--data", "d", "--out", "o", "--init-from", "m", "--steps", "7", "--lr", "0.001"])
+    assert _train_defaults(a) == (7, 1e-3)

@@ -1,0 +1,72 @@
+"""The end-of-training summary: what a run did and how good its model is on its own test split.
+
+Written after ``dcmm train``: the steps and time, a page of samples (``OUT/samples/index.html``),
+and quick quality figures of the run's model file (``dcmm.evaluate.quality_report``: nearest
+training window, diversity, coverage, and the Frechet distance where the shipped motion encoder
+fits the data's layout) next to the real test windows, the floor the model is measured against.
+The figures also go to ``OUT/summary.json``.
+"""
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+from dcmm.data import MotionDataset
+from dcmm.io.files import atomic_write_text
+
+QUICK_CLIPS = 200  # clips per set: seconds on one core; the full `dcmm evaluate` uses 1000
+SAMPLES = 8  # clips on the samples page
+FIGURES = ("nn_train", "diversity", "coverage", "fd")
+
+
+def _quality(model, ds: MotionDataset, n: int) -> list[dict] | None:
+    """Quality rows of the model against the data's own test split; None when it has too few windows."""
+    from dcmm.evaluate import quality_report
+    from dcmm.modelfile import load_companion
+
+    if len(ds.window_indices("test")) < 4:
+        return None
+    encoder = load_companion(None, "motion-encoder", ds.spec)  # the shipped encoder, if the layout is its own
+    rows = quality_report(model.net, ds, n=n, world_clips=min(n, 20), encoder=encoder)
+    return [{k: r[k] for k in ("set",) + FIGURES if k in r} for r in rows]
+
+
+def _table(rows: list[dict]) -> list[str]:
+    cols = [c for c in FIGURES if c in rows[0]]
+    lines = [f"  {'set':20s}" + "".join(f"{c:>11s}" for c in cols)]
+    for r in rows:
+        lines.append(f"  {r['set']:20s}" + "".join(f"{r[c]:11.3f}" for c in cols))
+    return lines
+
+
+def run_summary(st, ds: MotionDataset, out: str | os.PathLike, seconds: float, quick: bool = False) -> str:
+    """Write the samples page and summary.json of a finished run in ``out``; return the text to print.
+    ``st``: the final training state; ``quick``: tiny figures (smoke tests)."""
+    from dcmm.generate import generate, sample_latents, write_clips
+    from dcmm.modelfile import load_model
+
+    out = Path(out)
+    model = load_model(out / "model.safetensors")
+    z = sample_latents(SAMPLES, model.latent_dim, seed=0)
+    write_clips(ds.spec, generate(model.net, z), out / "samples", prefix="sample", latents=z.numpy())
+    rows = _quality(model, ds, 16 if quick else QUICK_CLIPS)
+    facts = {"steps": st.step, "seconds": round(seconds, 1), "windows_train": ds.summary.get("windows_train"),
+             "windows_test": ds.summary.get("windows_test"), "samples": str(out / "samples" / "index.html"),
+             "model": str(out / "model.safetensors"), "quality": rows}
+    atomic_write_text(out / "summary.json", json.dumps(facts, indent=1))
+    lines = [f"trained to step {st.step} in {seconds / 60:.1f} min on {facts['windows_train']} training windows",
+             f"model: {facts['model']}", f"samples: {facts['samples']}"]
+    if rows is None:
+        lines.append("quality: no figures (the test split has fewer than 4 windows; prepare with --split time and "
+                     "longer takes, or evaluate on another dataset of the same spec)")
+        return "\n".join(lines)
+    lines.append(f"quality on this data's test split ({facts['windows_test']} windows; {16 if quick else QUICK_CLIPS} "
+                 "clips; lower nn_train and fd, higher diversity and coverage are better; `dcmm evaluate` for all):")
+    lines += _table(rows)
+    gen, real = rows[0], rows[1]
+    if gen["nn_train"] < 0.5 * real["nn_train"]:
+        lines.append("  the samples lie much nearer the training windows than real test windows do: the model is "
+                     "replaying its data (more data, or fewer steps)")
+    lines.append(f"figures also in {out / 'summary.json'}")
+    return "\n".join(lines)
