@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -88,9 +89,10 @@ def _cmd_train(a: argparse.Namespace) -> None:
         cfg.steps, cfg.ckpt_every, cfg.preview_every, cfg.log_every = 4, 2, 4, 1
     t0 = time.time()
     st = train(ds, a.out, cfg, resume=a.resume)
-    from dcmm.runsummary import run_summary
+    if int(os.environ.get("RANK", "0")) == 0:  # torchrun: one summary, once rank 0 has written the model
+        from dcmm.runsummary import run_summary
 
-    print(run_summary(st, ds, a.out, time.time() - t0, quick=a.dry_run))
+        print(run_summary(st, ds, a.out, time.time() - t0, quick=a.dry_run))
 
 
 def _train_defaults(a: argparse.Namespace) -> tuple[int, float]:

@@ -48,7 +48,7 @@ from dcmm.kinematics import integer_ratio, motion_to_local, resample_local
 
 SPLIT_FILES_FROM = 20  # "auto" split: by file from this many files up (2 test files at 10 %), else by time
 DENSE_BELOW = 2000  # "auto" dense windows below this many sparse windows (the shared data has ~35,000)
-MIN_TRAIN_WINDOWS = 1000  # the summary warns below this many training windows (README "How much data")
+MIN_TRAIN_WINDOWS = 2000  # the summary warns below this: 1 and 5 files (379, 1750) gave replays (README "Your own data")
 SPLITS = ("auto", "files", "time", "none")
 
 
@@ -383,7 +383,7 @@ def _split_lines(ds: MotionDataset) -> list[str]:
                      f"{cfg.stride}; give --stride to keep sparse windows")
     if s["windows_train"] < MIN_TRAIN_WINDOWS:
         lines.append(f"warning: {s['windows_train']} training windows; below {MIN_TRAIN_WINDOWS} the GAN learns little "
-                     "more than the takes themselves (README, 'How much data'): fine-tune the shipped model "
+                     "more than the takes themselves (README, 'Your own data'): fine-tune the shipped model "
                      "(prepare --spec-from, train --init-from) or add data")
     if split != "none" and s["windows_test"] == 0:
         lines.append("no test windows: the takes are too short to hold out their end; `dcmm evaluate` needs a test split")

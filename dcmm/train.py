@@ -287,6 +287,10 @@ class WindowSampler:
     def __init__(self, ds: MotionDataset, batch: int, split: str = "train"):
         self.frames = torch.from_numpy(np.ascontiguousarray(ds.frames))  # (N, D)
         ids = ds.window_indices(split)
+        if not len(ids):
+            raise ValueError(f"the dataset has no {split} windows ({ds.summary.get('files')} files, all shorter than "
+                             f"one {ds.config.window}-frame window or held out): give longer takes, or prepare with "
+                             "--split none")
         self.first = torch.from_numpy(ds.frame_index(ids)[:, 0])  # (W,)
         self.offsets = torch.arange(ds.config.window)
         self.batch = batch
