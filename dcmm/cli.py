@@ -141,7 +141,8 @@ def _parse_key(spec, text: str, joints: list[str] | None):
             raise ValueError(f"{text}: a pose JSON needs a 'pose' list of {spec.dim} normalised values")
         wanted = d.get("joints") or joints
         mask = spec.joint_mask(wanted) if wanted else None
-        return Key(pose=np.asarray(d["pose"], float), mask=mask, frame=d.get("frame"), label=text)
+        return Key(pose=np.asarray(d["pose"], float), mask=mask, frame=d.get("frame"), label=text,
+                   joints=list(wanted) if wanted else None)
     path, _, rest = text.rpartition(":")
     if not path:
         raise ValueError(f"key {text!r}: write CLIP.bvh:FRAME or CLIP.bvh:FRAME@TARGET_FRAME, or a pose .json")
@@ -179,7 +180,7 @@ def _search_config(a, G=None):
                  refine_steps=a.refine, weighting=a.weighting, prior=a.prior, patience=a.patience,
                  screen=a.screen, gradient_only=a.grad_steps, diagonal=a.diagonal or None,
                  detail_steps=a.detail_steps, detail_weight=a.detail_weight, detail_accel=a.detail_accel,
-                 ordered=a.ordered or None)
+                 ordered=False if a.any_order else None)
     if G is not None and not hasattr(G, "detail_shape") and a.detail_steps is None:
         given["detail_steps"] = 0
     return method_config(a.method, seed=a.seed, **{k: v for k, v in given.items() if v is not None})
@@ -205,17 +206,35 @@ def _cmd_keypose(a: argparse.Namespace) -> None:
                              "--detail-steps, or use --backend torch")
         G = OnnxGenerator(m)
     r = search_keys(G, m.spec, keys, cfg)
-    write_motion(a.out, m.spec, r.clip, a.fps, a.cleanup)
+    warp = None
+    if a.no_exact:
+        write_motion(a.out, m.spec, r.clip, a.fps, a.cleanup)
+    else:  # the keys win: warped after clean-up and resampling, at the output rate
+        from dcmm.io.bvh import format_bvh
+        from dcmm.io.files import atomic_write_text
+        from dcmm.warp import WarpConfig, exact_motion
+
+        motion, warp = exact_motion(m.spec, r.clip, keys, r.key_frames, a.fps, a.cleanup, WarpConfig(fade=a.warp_fade))
+        atomic_write_text(a.out, format_bvh(motion))
     latent = Path(a.out).with_suffix(".latent.json")
     save_latent(latent, r.z, r.detail, error=r.error, keys=[k.label for k in keys])
     if a.json:
-        print(json.dumps(r.to_json() | {"method": a.method, "bvh": str(a.out), "latent": str(latent)}))
-    else:
-        print(f"error {r.error:.4f} after {r.iterations} iterations ({r.seconds:.2f} s, method {a.method}); "
-              f"wrote {a.out} and {latent}")
-        for k, f, e, cm in zip(keys, r.key_frames, r.key_errors_deg, r.key_errors_cm):
-            err = f"{cm:.1f} cm from the target" if k.pose is None else f"mean joint-angle error {e:.2f} deg"
-            print(f"  key {k.label}: landed at frame {f}, {err}")
+        print(json.dumps(r.to_json() | {"method": a.method, "bvh": str(a.out), "latent": str(latent),
+                                        "warp": None if warp is None else warp.to_json()}))
+        return
+    print(f"error {r.error:.4f} after {r.iterations} iterations ({r.seconds:.2f} s, method {a.method}); "
+          f"wrote {a.out} and {latent}")
+    for i, (k, f, e, cm) in enumerate(zip(keys, r.key_frames, r.key_errors_deg, r.key_errors_cm)):
+        err = f"{cm:.1f} cm from the target" if k.pose is None else f"mean joint-angle error {e:.2f} deg"
+        if warp is not None:
+            w = warp.keys[i]
+            before = f"{w.position_before_cm:.1f} cm" if k.pose is None else f"{w.error_before_deg:.2f} deg"
+            after = f"{w.position_after_cm:.2f} cm" if k.pose is None else f"{w.max_error_after_deg:.4f} deg"
+            err += (f"; warped: {before} -> {after} (largest offset {w.max_offset_deg:.1f} deg, "
+                    f"jerk {w.jerk_added_pct:+.1f} % near the key)")
+        print(f"  key {k.label}: landed at frame {f}, {err}")
+    if warp is not None:
+        print(f"  warp: jerk {warp.jerk_added_pct:+.1f} % over the clip, largest offset {warp.max_offset_deg:.1f} deg")
 
 
 def _load_code(m, path):
@@ -345,7 +364,9 @@ def _add_search_flags(s) -> None:
                    help="stop when the error improved < 1%% over this many iterations (0 = paper: tol or max-iter)")
     s.add_argument("--diagonal", action="store_true", help="diagonal-covariance CMA-ES (for the 3840-dim baseline)")
     s.add_argument("--ordered", action="store_true",
-                   help="keys land at increasing frames in the order given (the paper's objective: any frames)")
+                   help="free keys land at increasing frames in the order given (the default; kept for old scripts)")
+    s.add_argument("--any-order", action="store_true",
+                   help="keys may land at any frames, each at its nearest (the paper's objective); default: in order")
 
 
 def _add_out_flags(s) -> None:
@@ -416,6 +437,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--backend", choices=["torch", "onnx"], default="torch",
                    help="run the generator in PyTorch or onnxruntime during CMA-ES (see benchmarks/inference.py)")
     s.add_argument("--json", action="store_true", help="print the report as JSON")
+    s.add_argument("--no-exact", action="store_true",
+                   help="write the generator's result as it is (default: warped so that every key holds exactly)")
+    s.add_argument("--warp-fade", type=float, default=1.0,
+                   help="seconds over which the exact-key warp fades out beyond the first and last key")
     _add_out_flags(s)
     _add_search_flags(s)
     s.set_defaults(fn=_cmd_keypose)

@@ -46,6 +46,11 @@ class Key:
     label: str = ""
     joint: str | None = None  # joint-position key: the joint's name
     position: np.ndarray | None = None  # joint-position key: target world position (3,)
+    joints: list[str] | None = None  # partial key: the joints it pins (None: all, or those of ``mask``)
+    local_rot: np.ndarray | None = None  # (J, 4) the source frame's local quaternions: the exact target of
+    #                                      the warp (dcmm.warp), dropped channels included; None: decode ``pose``
+    local_pos: np.ndarray | None = None  # (J, 3) the source frame's local translations (root height)
+    group: str | None = None  # keys of one group (one source frame) may land on one frame when ordered
 
 
 @dataclass
@@ -69,7 +74,7 @@ class SearchConfig:
     weighting: str = "normalised"  # "normalised" (paper) or "degrees"
     prior: float = 1e-3  # weight of (|z| - sqrt(N))^2
     position_weight: float = 0.05  # objective units per cm of a joint-position key (20 cm ~ 1)
-    ordered: bool = False  # keys must land at increasing frames in the order given (the paper: any frames)
+    ordered: bool = True  # free keys land at non-decreasing frames in the order given (False: the paper's any frames)
     seed: int = 0
     threads: int = 1  # torch threads during the search (default threading measured 5x slower)
 
@@ -186,19 +191,27 @@ class KeyObjective:
             if f is not None:
                 self.frame_mask[i] = float("inf")
                 self.frame_mask[i, f] = 0.0
+        # Ordered keys: the free keys land at non-decreasing frames in the order given (equal only for
+        # keys of one group, e.g. one source frame); timed keys keep their own frames, exempt.
         self.ordered = ordered
-        if ordered and not torch.isfinite(ordered_landing(self.frame_mask[None])[0].sum()):
-            timed = ", ".join(f"{k.label or i} at {k.frame}" for i, k in enumerate(keys) if k.frame is not None)
-            raise ValueError(f"ordered keys need {len(keys)} strictly increasing frames of 0..{T - 1}; with the "
-                             f"timed keys ({timed or 'none'}) these keys cannot appear in the order given")
+        self.free = [i for i, k in enumerate(keys) if k.frame is None]
+        self.tie = [m > 0 and keys[i].group is not None and keys[i].group == keys[self.free[m - 1]].group
+                    for m, i in enumerate(self.free)]
+        if ordered and len(self.free) > 1 and not torch.isfinite(ordered_landing(self.frame_mask[None, self.free], self.tie)[0].sum()):
+            raise ValueError(f"ordered keys need {len(self.free)} increasing frames of 0..{T - 1} (keys of one "
+                             "source frame may share one): these keys cannot appear in the order given; give "
+                             "fewer keys or search in any order (--any-order)")
 
     def landing(self, d: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(B, K) distance of each key at its landing frame and (B, K) those frames: the nearest frame
-        per key (the paper), or with ``ordered`` the best frames f_1 < f_2 < ... in the keys' order."""
-        if self.ordered:
-            return ordered_landing(d)
+        per key (the paper), or with ``ordered`` the best frames f_1 <= f_2 <= ... of the free keys
+        in their order (timed keys at their frames)."""
         best = d.min(dim=-1)
-        return best.values, best.indices
+        per_key, frames = best.values, best.indices
+        if self.ordered and len(self.free) > 1:
+            per_key, frames = per_key.clone(), frames.clone()
+            per_key[:, self.free], frames[:, self.free] = ordered_landing(d[:, self.free], self.tie)
+        return per_key, frames
 
     def distances(self, clips: torch.Tensor) -> torch.Tensor:
         """(B, K, T) weighted distance of every frame to every key (poses, then joint positions)."""
@@ -227,17 +240,23 @@ class KeyObjective:
         return err, err + prior, clips, d
 
 
-def ordered_landing(d: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """For distances d (B, K, T) of K keys to T frames: the frames f_1 < ... < f_K minimising
-    sum_k d[k, f_k] (dynamic programming over prefix minima, exact), as (B, K) distances at those
-    frames (+inf everywhere when no increasing assignment exists) and (B, K) frames."""
+def ordered_landing(d: torch.Tensor, tie: list[bool] | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """For distances d (B, K, T) of K keys to T frames: the frames f_1 <= ... <= f_K minimising
+    sum_k d[k, f_k] (dynamic programming over prefix minima, exact), where f_{k-1} = f_k is allowed
+    only when ``tie[k]`` (key k may share key k-1's frame: one source frame; default: never), as
+    (B, K) distances at those frames (+inf everywhere when no such assignment exists) and (B, K) frames."""
     B, K, T = d.shape
+    tie = tie or [False] * K
     inf = d.new_full((B, 1), float("inf"))
     acc, back = d[:, 0], []  # acc[b, f]: best total of keys 0..k with key k at frame f
     for k in range(1, K):
         best, where = torch.cummin(acc, dim=-1)  # over frames <= f
-        back.append(torch.cat([where.new_zeros(B, 1), where[:, :-1]], dim=-1))  # over frames < f
-        acc = d[:, k] + torch.cat([inf, best[:, :-1]], dim=-1)
+        if tie[k]:  # key k may land on key k-1's frame
+            back.append(where)
+            acc = d[:, k] + best
+        else:  # strictly later: over frames < f
+            back.append(torch.cat([where.new_zeros(B, 1), where[:, :-1]], dim=-1))
+            acc = d[:, k] + torch.cat([inf, best[:, :-1]], dim=-1)
     f = acc.argmin(dim=-1)
     frames = [f]
     for k in range(K - 1, 0, -1):
@@ -464,7 +483,9 @@ def key_from_motion(spec: FeatureSpec, motion, frame: int, joints: list[str] | N
     lr, lp = resample_local(lrot, lpos, motion.fps, spec.fps, phase=phase)
     x, _ = encode(spec, lr, lp)
     mask = spec.joint_mask(joints) if joints else None
-    return Key(pose=x[min(idx, len(x) - 1)], mask=mask, frame=target_frame, label=f"{motion.source}:{frame}")
+    return Key(pose=x[min(idx, len(x) - 1)], mask=mask, frame=target_frame, label=f"{motion.source}:{frame}",
+               joints=list(joints) if joints else None, local_rot=lrot[frame], local_pos=lpos[frame],
+               group=f"{motion.source}:{frame}")
 
 
 # ---- interpolation and transition (paper 4.3) ---------------------------------------------------

@@ -60,13 +60,12 @@ def load_latent(path: str | os.PathLike, latent_dim: int | None = None) -> np.nd
     return load_code(path, latent_dim)[0]
 
 
-def clip_to_motion(spec: FeatureSpec, x: np.ndarray, fps: float | None = None, start=(0.0, 0.0, 0.0),
-                   source: str = "<generated>", cleanup: bool = False):
-    """Decode a normalised clip (T, D) to a BVH motion, optionally with foot-contact clean-up
-    (:mod:`dcmm.cleanup`, at the model's frame rate) and resampled to ``fps`` (slerp)."""
+def clip_to_local(spec: FeatureSpec, x: np.ndarray, fps: float | None = None, start=(0.0, 0.0, 0.0),
+                  cleanup: bool = False) -> tuple[np.ndarray, np.ndarray, float]:
+    """Decode a normalised clip (T, D) to local poses, optionally with foot-contact clean-up
+    (:mod:`dcmm.cleanup`, at the model's frame rate) and resampled to ``fps`` (slerp): (lrot, lpos, fps)."""
     from dcmm.features import decode
-    from dcmm.io.bvh import Motion
-    from dcmm.kinematics import local_to_values, resample_local
+    from dcmm.kinematics import resample_local
 
     lrot, lpos = decode(spec, x, start)
     if cleanup:
@@ -76,8 +75,24 @@ def clip_to_motion(spec: FeatureSpec, x: np.ndarray, fps: float | None = None, s
     out_fps = fps or spec.fps
     if out_fps != spec.fps:
         lrot, lpos = resample_local(lrot, lpos, spec.fps, out_fps)
-    return Motion(skeleton=spec.skeleton, frame_time=1.0 / out_fps, values=local_to_values(spec.skeleton, lrot, lpos),
+    return lrot, lpos, out_fps
+
+
+def local_to_motion(spec: FeatureSpec, lrot: np.ndarray, lpos: np.ndarray, fps: float, source: str = "<generated>"):
+    """A BVH motion of the model's skeleton from local poses at ``fps``."""
+    from dcmm.io.bvh import Motion
+    from dcmm.kinematics import local_to_values
+
+    return Motion(skeleton=spec.skeleton, frame_time=1.0 / fps, values=local_to_values(spec.skeleton, lrot, lpos),
                   source=source)
+
+
+def clip_to_motion(spec: FeatureSpec, x: np.ndarray, fps: float | None = None, start=(0.0, 0.0, 0.0),
+                   source: str = "<generated>", cleanup: bool = False):
+    """Decode a normalised clip (T, D) to a BVH motion, optionally with foot-contact clean-up
+    (:mod:`dcmm.cleanup`, at the model's frame rate) and resampled to ``fps`` (slerp)."""
+    lrot, lpos, out_fps = clip_to_local(spec, x, fps, start, cleanup)
+    return local_to_motion(spec, lrot, lpos, out_fps, source)
 
 
 def write_motion(path: str | os.PathLike, spec: FeatureSpec, x: np.ndarray, fps: float | None = None,

@@ -649,8 +649,47 @@ def test_ordered_search_keeps_the_keys_order(G, spec, clip_true):
         free, strict = KeyObjective(G, keys, w, 0.0)(z)[0], KeyObjective(G, keys, w, 0.0, ordered=True)(z)[0]
     assert float(err[0]) == pytest.approx(ordered.error, rel=1e-5)  # the reported error is the ordered one
     assert torch.all(free <= strict + 1e-6) and torch.any(free < strict - 1e-3)  # a constraint: never lower
-    with pytest.raises(ValueError, match="cannot appear in the order given"):
-        search_keys(G, spec, [Key(pose=clip_true[3], frame=20), Key(pose=clip_true[9], frame=10)],
-                    SearchConfig(ordered=True, max_iter=2))
+    timed = search_keys(G, spec, [Key(pose=clip_true[3], frame=20), Key(pose=clip_true[9], frame=10)],
+                        SearchConfig(ordered=True, max_iter=2))  # timed keys are exempt from the order
+    assert timed.key_frames == [20, 10]
     with pytest.raises(ValueError, match="cannot appear in the order given"):  # more keys than frames
         KeyObjective(G, [Key(pose=clip_true[0])] * (T + 1), channel_weights(spec, "normalised"), 0.0, ordered=True)
+
+
+def test_ordered_landing_lets_keys_of_one_source_frame_share_it():
+    import itertools
+
+    from dcmm.edit import ordered_landing
+
+    rng = np.random.default_rng(1)
+    for trial in range(20):
+        K, T = int(rng.integers(2, 5)), int(rng.integers(2, 6))
+        tie = [False] + [bool(b) for b in rng.integers(0, 2, K - 1)]
+        d = torch.tensor(rng.random((1, K, T)))
+        per_key, frames = ordered_landing(d, tie)
+
+        def allowed(fs):
+            return all(fs[k] > fs[k - 1] or (tie[k] and fs[k] == fs[k - 1]) for k in range(1, K))
+
+        totals = [sum(float(d[0, k, f]) for k, f in enumerate(fs))
+                  for fs in itertools.product(range(T), repeat=K) if allowed(fs)]
+        if not totals:
+            assert torch.isinf(per_key).all()
+            continue
+        assert allowed(frames[0].tolist()) and float(per_key.sum()) == pytest.approx(min(totals))
+    # Two keys of one source frame on a clip of one frame: feasible only as a tie.
+    d = torch.zeros(1, 2, 1)
+    assert torch.isinf(ordered_landing(d)[0]).all() and ordered_landing(d, [False, True])[1].tolist() == [[0, 0]]
+
+
+def test_keys_of_one_group_may_land_together(G, spec, clip_true):
+    w = channel_weights(spec, "normalised")
+    same = [Key(pose=clip_true[7], group="a.bvh:7"), Key(pose=clip_true[7], group="a.bvh:7")]
+    other = [Key(pose=clip_true[7]), Key(pose=clip_true[7])]
+    z = torch.tensor(np.stack([latent(3), latent(4)]), dtype=torch.float32)
+    with torch.no_grad():
+        _, _, _, d = KeyObjective(G, same, w, 0.0, ordered=True)(z)
+        f_same = KeyObjective(G, same, w, 0.0, ordered=True).landing(d)[1]
+        f_other = KeyObjective(G, other, w, 0.0, ordered=True).landing(d)[1]
+    assert torch.all(f_same[:, 0] == f_same[:, 1])  # one pose twice: the best frame for both
+    assert torch.all(f_other[:, 1] > f_other[:, 0])  # without a shared source frame: strictly later
