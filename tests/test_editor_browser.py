@@ -125,7 +125,7 @@ def test_editor_end_to_end(page, server, upload_file, tmp_path):
 
     # search with live progress
     page.fill("#max-iter", "25")
-    page.check("#ordered")  # the keys land in the order marked
+    assert not page.is_checked("#any-order")  # the keys land in the order marked (the default)
     page.click("#run-search")
     wait_for(page, "ed.job !== null")
     wait_for(page, "ed.job.status === 'done' && ed.current.kind === 'keypose'")

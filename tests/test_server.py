@@ -393,17 +393,20 @@ def test_keypose_job(client, samples, uploaded):
 
 def test_keypose_ordered_keys(client, samples):
     keys = [{"clip_id": samples[0], "frame": f} for f in (25, 5, 15)]
-    job = client.post("/api/keypose", json={"keys": keys, "ordered": True, **FAST}).json()
+    job = client.post("/api/keypose", json={"keys": keys, **FAST}).json()  # ordered: the default
     s = wait_job(client, job["id"])
     assert s["status"] == "done", s
     f = client.get(f"/api/results/{s['result_id']}").json()["key_frames"]
     assert f[0] < f[1] < f[2]  # in the order given, not the sample's
+    free = wait_job(client, client.post("/api/keypose", json={"keys": keys, "any_order": True, **FAST}).json()["id"])
+    f = client.get(f"/api/results/{free['result_id']}").json()["key_frames"]
+    assert f != sorted(f)  # the paper's objective: each key at its nearest frame (the sample's order)
     plain = wait_job(client, client.post("/api/keypose", json={"keys": keys[:1], "detail_steps": 0, **FAST}).json()["id"])
     assert plain["iteration"] == 20  # z only
     assert client.get(f"/api/results/{plain['result_id']}").json()["detail"] is None
-    bad = [{"clip_id": samples[0], "frame": 3, "target_frame": 20}, {"clip_id": samples[0], "frame": 9, "target_frame": 10}]
-    r = client.post("/api/keypose", json={"keys": bad, "ordered": True, **FAST})
-    assert r.status_code == 422 and "cannot appear in the order given" in r.text
+    timed = [{"clip_id": samples[0], "frame": 3, "target_frame": 20}, {"clip_id": samples[0], "frame": 9, "target_frame": 10}]
+    s = wait_job(client, client.post("/api/keypose", json={"keys": timed, **FAST}).json()["id"])
+    assert client.get(f"/api/results/{s['result_id']}").json()["key_frames"] == [20, 10]  # timed keys: exempt
 
 
 def test_keypose_progress_is_reported(client, samples):

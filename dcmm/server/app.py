@@ -102,7 +102,9 @@ class KeyposeRequest(_Strict):
                                         description="weight of the detail code's mean square (precise: 200)")
     weighting: Literal["normalised", "degrees"] = "normalised"
     prior: float = Field(1e-3, ge=0.0, le=10.0, allow_inf_nan=False)
-    ordered: bool = Field(False, description="keys land at increasing frames in the order given (paper: any frames)")
+    any_order: bool = Field(False, description="keys may land at any frames (the paper's objective); default: free "
+                                               "keys land at non-decreasing frames in the order given")
+    ordered: bool | None = Field(None, description="older switch: false is any_order; the order given is the default")
 
 
 class InterpolateRequest(_Strict):
@@ -712,7 +714,8 @@ def create_app(model_path: str | os.PathLike | None = None, data_root: str | os.
         if req.max_iter > max_iter_limit:
             raise HTTPException(422, f"max_iter {req.max_iter} is over this server's limit of {max_iter_limit}")
         keys = [make_key(i, k) for i, k in enumerate(req.keys)]
-        if req.ordered:
+        ordered = not req.any_order and req.ordered is not False
+        if ordered:
             try:  # refuse an order the keys cannot take now rather than fail the job later
                 KeyObjective(G, keys, channel_weights(spec, req.weighting), 0.0, spec, ordered=True)
             except ValueError as e:
@@ -720,7 +723,7 @@ def create_app(model_path: str | os.PathLike | None = None, data_root: str | os.
         given = dict(popsize=req.popsize, sigma=req.sigma, restarts=req.restarts, refine_steps=req.refine_steps,
                      detail_steps=req.detail_steps, detail_weight=req.detail_weight)
         cfg = method_config(req.method, max_iter=req.max_iter, tol=req.tol, weighting=req.weighting, prior=req.prior,
-                            ordered=req.ordered,
+                            ordered=ordered,
                             seed=req.seed, threads=1, **{k: v for k, v in given.items() if v is not None})
         job = Job(id=_new_id("j"), max_iter=cfg.budget, time_limit=job_time_limit_s)
         with jobs_lock:

@@ -493,7 +493,7 @@ async function runSearch() {
     method: $('method').value || 'precise',
     max_iter: Number($('max-iter').value) || 200,
     seed: Number($('search-seed').value) || 0,
-    ordered: $('ordered').checked,
+    any_order: $('any-order').checked,
   };
   if ($('restarts').value) body.restarts = Number($('restarts').value);  // empty: the method's own
   const job = await api('POST', '/api/keypose', body);
