@@ -26,7 +26,6 @@ import math
 import time
 from dataclasses import dataclass, field, replace
 
-import cma
 import numpy as np
 import torch
 
@@ -283,6 +282,8 @@ def _screen(obj: KeyObjective, cfg: SearchConfig, rng: np.random.Generator) -> n
 
 def _cma_search(obj: KeyObjective, cfg: SearchConfig, rng: np.random.Generator, callback=None):
     """K CMA-ES runs whose populations go through the generator as one batch."""
+    import cma  # here: importing it (and scipy.stats with it) costs ~1.5 s that the default method never needs
+
     starts = _screen(obj, cfg, rng) if cfg.screen else [rng.standard_normal(obj.N) for _ in range(cfg.restarts)]
     es = [cma.CMAEvolutionStrategy(x0, cfg.sigma,
                                    {"popsize": cfg.popsize, "maxiter": cfg.max_iter, "seed": int(rng.integers(1, 2**31)),
