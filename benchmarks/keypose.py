@@ -18,8 +18,16 @@ key error in degrees, and realism: the distance (whole window, normalised featur
 its nearest training window (every 10th), and smoothness: the clip's peak joint acceleration (cm/s^2,
 world space) and mean jerk (cm/s^3), each next to the same figure for the query windows themselves.
 
+Exact keys (dcmm.warp): every result is also warped so that its keys hold exactly (at the model's
+rate); per method, before and after: the key error (mean rotation angle of the pinned joints against
+the key pose, degrees), the warp size (largest offset per key, mean, and the largest anywhere),
+the jerk the warp adds (%) and realism, peak acceleration and jerk after it. Retrieval plus the same
+warp is the baseline a motion-matching user could build. ``--edit 10 20 40`` runs every query once per
+angle with edited keys: each key pose with 2-4 seeded joints turned by that many degrees about a
+seeded axis (an animator's edit: poses the model never saw).
+
     python benchmarks/keypose.py --data dataset.safetensors [--model model.safetensors] [--queries 100]
-        [--methods precise fast retrieval] [--set detail_weight=1000 --label w1000]
+        [--methods precise fast retrieval] [--set detail_weight=1000 --label w1000] [--edit 10 20 40]
 """
 from __future__ import annotations
 
@@ -47,6 +55,7 @@ from dcmm.evaluate import (clip_positions, joint_motion_stats, key_errors_deg, k
 from dcmm.io.files import atomic_write_text  # noqa: E402
 from dcmm.modelfile import load_model  # noqa: E402
 from dcmm.retrieval import Retrieval  # noqa: E402
+from dcmm.warp import KERNELS, WarpConfig  # noqa: E402
 
 DEFAULT_OUT = Path(__file__).parent / "results" / "keypose.json"
 KEY_KINDS = ("free", "timed", "partial", "position")
@@ -72,6 +81,60 @@ def make_keys(kind: str, spec, ds: MotionDataset, q: dict, poses: np.ndarray) ->
         keys += [Key(pose=None, joint=j, position=pos[spec.skeleton.index(j)], frame=f, label=f"{j}@w{w}:{f}")
                  for j in joints]
     return keys
+
+
+def edited_keys(spec, window: np.ndarray, frames: list[int], degrees: float, rng: np.random.Generator,
+                labels: list[str]) -> tuple[list[Key], np.ndarray]:
+    """Keys at ``frames`` of a normalised window (T, D) with 2-4 joints of each pose turned by ``degrees``
+    about random axes (exact local targets for the warp), and their normalised poses (K, D)."""
+    from scipy.spatial.transform import Rotation
+
+    from dcmm.features import decode, encode
+
+    lrot, lpos = decode(spec, window.astype(np.float64))
+    for f in frames:
+        for j in rng.choice(spec.joints, int(rng.integers(2, 5)), replace=False):
+            axis = rng.normal(size=3)
+            turn = Rotation.from_rotvec(np.radians(degrees) * axis / np.linalg.norm(axis))
+            lrot[f, j] = (turn * Rotation.from_quat(lrot[f, j])).as_quat()
+    x = encode(spec, lrot, lpos)[0]
+    keys = [Key(pose=x[f], label=lab, local_rot=lrot[f], local_pos=lpos[f]) for f, lab in zip(frames, labels)]
+    return keys, x[frames]
+
+
+def warp_record(spec, clip: np.ndarray, keys: list[Key], frames: list[int], reference: np.ndarray, cfg=None) -> dict:
+    """Before/after figures of the exact-key warp of one result (at the model's rate)."""
+    from dcmm.features import decode, encode
+    from dcmm.warp import WarpConfig, pins_from_keys, warp_to_pins
+
+    lrot, lpos = decode(spec, clip)
+    pins = pins_from_keys(spec, keys, frames, spec.fps, len(clip))
+    w_rot, w_pos, rep = warp_to_pins(spec, lrot, lpos, spec.fps, pins, cfg or WarpConfig())
+    warped = encode(spec, w_rot, w_pos)[0]
+    _, jerk, peak = joint_motion_stats(spec, warped[None])
+    pose = [k for k in rep.keys if np.isfinite(k.error_before_deg)]
+    return {"warp_key_error_before_deg": float(np.mean([k.error_before_deg for k in pose])),
+            "warp_key_error_after_deg": float(np.max([k.max_error_after_deg for k in pose])),
+            "warp_size_mean_deg": float(np.mean([k.max_offset_deg for k in rep.keys])),
+            "warp_size_max_deg": rep.max_offset_deg, "warp_jerk_added_pct": rep.jerk_added_pct,
+            "warp_realism": float(nearest_distances(warped[None], reference)[0]),
+            "warp_jerk": jerk, "warp_peak_accel": peak}
+
+
+WARP_FIELDS = ("warp_key_error_before_deg", "warp_key_error_after_deg", "warp_size_mean_deg", "warp_size_max_deg",
+               "warp_jerk_added_pct", "realism", "warp_realism", "peak_accel", "warp_peak_accel", "jerk", "warp_jerk")
+
+
+def format_warp_table(rows: dict) -> str:
+    head = ("| method | keys | edit deg | n | key err before | key err after (max) | warp mean deg | warp max deg "
+            "| jerk added % | realism before / after | peak accel before / after | jerk before / after |")
+    lines = [head, "|" + "---|" * 12]
+    for (name, k, e), s in rows.items():
+        lines.append(f"| {name} | {k} | {e:g} | {s['n']} | {s['warp_key_error_before_deg']:.2f} | "
+                     f"{s['warp_key_error_after_deg']:.4f} | {s['warp_size_mean_deg']:.1f} | {s['warp_size_max_deg']:.1f} | "
+                     f"{s['warp_jerk_added_pct']:+.1f} | {s['realism']:.2f} / {s['warp_realism']:.2f} | "
+                     f"{s['peak_accel']:.0f} / {s['warp_peak_accel']:.0f} | {s['jerk']:.0f} / {s['warp_jerk']:.0f} |")
+    return "\n".join(lines)
 
 
 def methods(max_iter: int) -> dict[str, dict]:
@@ -130,7 +193,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--keys", choices=KEY_KINDS, default="free", help="kind of keys (see above)")
     p.add_argument("--mixed", type=int, default=0,
                    help="extra queries whose 3 keys come from 3 different test files (no window holds them all)")
+    p.add_argument("--edit", type=float, nargs="+", default=[0.0],
+                   help="edited keys: run each query once per angle, 2-4 joints of each key pose turned by it (0 = as recorded)")
+    p.add_argument("--warp-kernel", choices=KERNELS, default=WarpConfig.kernel, help="offset blending kernel of the warp")
+    p.add_argument("--warp-fade", type=float, default=WarpConfig.fade, help="seconds the warp fades out beyond the keys")
     a = p.parse_args(argv)
+    warp_cfg = WarpConfig(fade=a.warp_fade, kernel=a.warp_kernel)
 
     m = load_model(a.model)
     ds = MotionDataset.load(a.data)
@@ -170,9 +238,15 @@ def main(argv: list[str] | None = None) -> int:
 
     records = []
     t_start = time.perf_counter()
-    for q in queries:
+    for q, edit in [(q, e) for e in a.edit for q in queries]:
         poses = np.stack([ds.windows(np.array([w]))[0][f] for w, f in zip(q["windows"], q["frames"])]).astype(np.float64)
         keys = make_keys(a.keys, spec, ds, q, poses)
+        if edit:
+            if a.keys != "free" or len(set(q["windows"])) > 1:
+                raise SystemExit("--edit applies to free keys of one window (no --mixed, --keys free)")
+            rng = np.random.default_rng([a.seed, q["query"], int(edit * 1000)])
+            keys, poses = edited_keys(spec, ds.windows(np.array([q["window"]]))[0], q["frames"], edit, rng,
+                                      [k.label for k in keys])
         for name in names:
             if name == "retrieval":
                 w, err, frames, sec = retrieval.search(poses)
@@ -185,21 +259,31 @@ def main(argv: list[str] | None = None) -> int:
                 rec = r.to_json()
             rec["realism"] = float(nearest_distances(clip[None], reference)[0])
             _, rec["jerk"], rec["peak_accel"] = joint_motion_stats(spec, clip[None])
+            if a.keys in ("free", "timed", "partial"):
+                rec |= warp_record(spec, clip.astype(np.float64), keys, rec["key_frames"], reference, warp_cfg)
             records.append({"method": name + (f" {a.label}" if a.label and name != "retrieval" else ""),
-                            "key_kind": a.keys, **q, **rec})
-        done = [r for r in records if r["query"] == q["query"]]
+                            "key_kind": a.keys, "edit_deg": edit, **q, **rec})
+        done = [r for r in records if r["query"] == q["query"] and r["edit_deg"] == edit]
         print(f"query {q['query'] + 1}/{len(queries)} ({q['n_keys']} keys, {time.perf_counter() - t_start:.0f} s): "
               + ", ".join(f"{r['method']} {r['error']:.3f}" for r in done),
               file=sys.stderr, flush=True)
 
-    summary = {}
+    summary, warp = {}, {}
     for name in dict.fromkeys(r["method"] for r in records):
         for k in dict.fromkeys(q["n_keys"] for q in queries):
-            rows = [r for r in records if r["method"] == name and r["n_keys"] == k]
-            summary[(name, k)] = summarise_search(rows, tol)
+            for e in a.edit:
+                rows = [r for r in records if r["method"] == name and r["n_keys"] == k and r["edit_deg"] == e]
+                label = name if len(a.edit) == 1 and not e else f"{name} edit {e:g}"
+                summary[(label, k)] = summarise_search(rows, tol)
+                if "warp_realism" in rows[0]:
+                    warp[(name, k, e)] = {"n": len(rows), **{f: float(np.mean([r[f] for r in rows])) for f in WARP_FIELDS}}
+                    warp[(name, k, e)]["warp_key_error_after_deg"] = float(np.max([r["warp_key_error_after_deg"] for r in rows]))
+                    warp[(name, k, e)]["warp_size_max_deg"] = float(np.max([r["warp_size_max_deg"] for r in rows]))
     real = {"mean": float(real_nn.mean()), "median": float(np.median(real_nn)), "jerk": real_jerk,
             "peak_accel": real_peak}
     print(format_table(summary, real))
+    if warp:
+        print("\nexact keys (dcmm.warp, at the model's rate): before / after the warp\n" + format_warp_table(warp))
     result = {
         "command": " ".join(sys.argv),
         "model": str(a.model or "shipped"), "model_info": {"steps": m.info.get("steps")},
@@ -207,6 +291,8 @@ def main(argv: list[str] | None = None) -> int:
         "tol": tol,
         "methods": {k: v for k, v in todo.items() if k in names}, "overrides": overrides,
         "summary": [{"method": n, "n_keys": k, **s} for (n, k), s in summary.items()],
+        "edit_deg": a.edit, "warp_config": dataclasses.asdict(warp_cfg),
+        "warp": [{"method": n, "n_keys": k, "edit_deg": e, **s} for (n, k, e), s in warp.items()],
         "query_realism": real,
         "records": records,
         "seconds_total": time.perf_counter() - t_start,

@@ -170,3 +170,22 @@ def test_position_keys_root_and_ik(setup, tmp_path, capsys):
     assert _errors(spec, out, src, [(rep["warp"]["keys"][0]["frame"], 37)])[0][0] < 0.01  # the pose key still holds
     rep = _keypose(capsys, model, out, *base, "--pos", f"Foot_L:{g}:{xyz(far)}")
     assert rep["warp"]["keys"][1]["position_after_cm"] > 100  # the distance left is reported
+
+
+def test_pose_vector_keys_hold_as_decoded(setup, tmp_path, capsys):
+    """A pose .json key (normalised values, no source frame) holds as its decoded pose, values outside
+    the training range included."""
+    from dcmm.features import decode, encode_motion
+
+    spec, model, src, _ = setup
+    pose = encode_motion(spec, read_bvh(src))[0][12].copy()
+    pose[spec.channel("Spine.X") if "Spine.X" in spec.names else 6] += 1.5  # beyond the training range [-1, 1]
+    key = tmp_path / "pose.json"
+    key.write_text(json.dumps({"pose": pose.tolist()}))
+    out = tmp_path / "out.bvh"
+    rep = _keypose(capsys, model, out, "--key", key, "--fps", 60)
+    f = rep["warp"]["keys"][0]["frame"]
+    target = decode(spec, pose[None])[0][0]
+    lr, _ = motion_to_local(read_bvh(out))
+    assert rotation_angle_deg(lr[f, spec.joints], target[spec.joints]).max() < 0.01
+    assert rep["warp"]["keys"][0]["error_before_deg"] > 0.1
