@@ -205,12 +205,15 @@ class KeyObjective:
         """(B, K) distance of each key at its landing frame and (B, K) those frames: the nearest frame
         per key (the paper), or with ``ordered`` the best frames f_1 <= f_2 <= ... of the free keys
         in their order (timed keys at their frames)."""
-        best = d.min(dim=-1)
-        per_key, frames = best.values, best.indices
-        if self.ordered and len(self.free) > 1:
-            per_key, frames = per_key.clone(), frames.clone()
-            per_key[:, self.free], frames[:, self.free] = ordered_landing(d[:, self.free], self.tie)
-        return per_key, frames
+        if not (self.ordered and len(self.free) > 1):
+            best = d.min(dim=-1)
+            return best.values, best.indices
+        with torch.no_grad():  # the frames are discrete: no autograd graph through the programme (2 ms a step)
+            frames = d.argmin(dim=-1)
+            free_d, frames[:, self.free] = ordered_landing(d[:, self.free], self.tie)
+        per_key = d.gather(2, frames[:, :, None])[:, :, 0]  # (B, K), differentiable
+        infeasible = torch.isinf(free_d).any(dim=-1, keepdim=True)
+        return torch.where(infeasible, torch.full_like(per_key, float("inf")), per_key), frames
 
     def distances(self, clips: torch.Tensor) -> torch.Tensor:
         """(B, K, T) weighted distance of every frame to every key (poses, then joint positions)."""
