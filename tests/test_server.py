@@ -699,3 +699,40 @@ schema = schemathesis.openapi.from_asgi("/openapi.json", _fuzz_app())
 @settings(max_examples=20, deadline=None, suppress_health_check=list(HealthCheck))
 def test_api_fuzz_no_server_errors(case):
     case.call_and_validate(checks=[not_a_server_error])
+
+
+def test_keypose_results_meet_their_keys_exactly(client, model):
+    """A key from an uploaded clip, edited by 40 degrees on two joints, holds in the result's BVH at
+    30 fps and after clean-up; exact=false gives the generator's result as it is."""
+    from scipy.spatial.transform import Rotation
+
+    from dcmm.kinematics import local_to_values, motion_to_local, rotation_angle_deg
+
+    spec = model.spec
+    src = parse_bvh(model_bvh(model, 6))
+    lrot, lpos = motion_to_local(src)
+    for name, axis in (("Spine", [1.0, 0, 0]), ("UpperArm_R", [0, 0, 1.0])):
+        j = src.skeleton.index(name)
+        lrot[37, j] = (Rotation.from_rotvec(np.radians(40.0) * np.array(axis)) * Rotation.from_quat(lrot[37, j])).as_quat()
+    src.values = local_to_values(src.skeleton, lrot, lpos)
+    clip = client.post("/api/clips", files={"file": ("edited.bvh", format_bvh(src), "text/plain")}).json()
+    errors = {}
+    for exact in (True, False):
+        job = client.post("/api/keypose", json={"keys": [{"clip_id": clip["id"], "frame": 37}], "exact": exact,
+                                                "method": "fast", **FAST}).json()
+        s = wait_job(client, job["id"])
+        res = client.get(f"/api/results/{s['result_id']}").json()
+        f = res["key_frames"][0]
+        for what, text in (("30 fps", client.get(f"/api/results/{res['id']}/bvh", params={"fps": 30}).text),
+                           ("clean", None)):
+            if text is None:
+                cleaned = client.post(f"/api/results/{res['id']}/cleanup").json()
+                text, frame = client.get(f"/api/results/{cleaned['id']}/bvh").text, f
+            else:
+                frame = 3 * f
+            out = motion_to_local(parse_bvh(text))[0]
+            errors[exact, what] = float(rotation_angle_deg(out[frame, spec.joints], lrot[37, spec.joints]).max())
+        if exact:
+            assert res["meta"]["warp"]["keys"][0]["error_before_deg"] > 0.1
+    assert errors[True, "30 fps"] < 0.01 and errors[True, "clean"] < 0.01
+    assert errors[False, "30 fps"] > 1.0

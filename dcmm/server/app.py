@@ -105,6 +105,8 @@ class KeyposeRequest(_Strict):
     any_order: bool = Field(False, description="keys may land at any frames (the paper's objective); default: free "
                                                "keys land at non-decreasing frames in the order given")
     ordered: bool | None = Field(None, description="older switch: false is any_order; the order given is the default")
+    exact: bool = Field(True, description="the result's BVH is warped so that every key holds exactly (false: the "
+                                          "generator's result as it is)")
 
 
 class InterpolateRequest(_Strict):
@@ -219,6 +221,7 @@ class Item:
     meta: dict = field(default_factory=dict)
     source: str = ""
     bvh_text: str | None = None  # the item as BVH at its own rate (original text for uploads)
+    warp_keys: list | None = None  # key-pose result: its keys, met exactly in its BVH (dcmm.warp); None: raw
 
 
 class Store:
@@ -458,6 +461,7 @@ def create_app(model_path: str | os.PathLike | None = None, data_root: str | os.
     from dcmm.edit import (Key, KeyObjective, SearchConfig, channel_weights, compose, interpolate, key_from_motion,
                            lerp_details, method_config, search_keys, slerp, transition)
     from dcmm.generate import clip_to_motion, generate, sample_latents
+    from dcmm.warp import exact_motion
     from dcmm.modelfile import DEFAULT_MODEL, load_model
 
     m = model if model is not None else load_model(model_path)
@@ -519,13 +523,19 @@ def create_app(model_path: str | os.PathLike | None = None, data_root: str | os.
                     z=None if z is None else np.asarray(z, np.float64), **extra)
         return store.add(item, scratch=scratch)
 
+    def motion_of(item: Item, fps: float | None = None, cleanup: bool = False, source: str | None = None) -> Motion:
+        """A generated item decoded (clean-up, resampling), warped to meet its keys where it has them."""
+        if item.warp_keys is None:
+            return clip_to_motion(spec, item.x, fps, source=source or item.label, cleanup=cleanup)
+        return exact_motion(spec, item.x, item.warp_keys, item.key_frames, fps, cleanup, source=source or item.label)[0]
+
     def bvh_of(item: Item, fps: float | None = None) -> str:
         if item.x is not None:
             if fps is None or abs(fps - spec.fps) < 1e-9:
                 if item.bvh_text is None:
-                    item.bvh_text = format_bvh(clip_to_motion(spec, item.x, source=item.label))
+                    item.bvh_text = format_bvh(motion_of(item))
                 return item.bvh_text
-            return format_bvh(clip_to_motion(spec, item.x, fps, source=item.label))
+            return format_bvh(motion_of(item, fps))
         if fps is None or abs(fps - item.motion.fps) < 1e-6 * fps:
             if item.bvh_text is None:
                 item.bvh_text = format_bvh(item.motion)
@@ -591,7 +601,7 @@ def create_app(model_path: str | os.PathLike | None = None, data_root: str | os.
     def clip_response(item: Item) -> dict:
         return summary(item) | {"source": item.source, "bvh": item.bvh_text}
 
-    def run_job(job: Job, keys: list[Key], cfg: SearchConfig, parents: list[str]) -> None:
+    def run_job(job: Job, keys: list[Key], cfg: SearchConfig, parents: list[str], exact: bool = True) -> None:
         if job.cancel.is_set():
             job.status, job.stop_reason, job.finished = "cancelled", "cancelled", time.monotonic()
             return
@@ -618,10 +628,12 @@ def create_app(model_path: str | os.PathLike | None = None, data_root: str | os.
         job.stop_reason = job.stop_reason or ("converged" if r.error < cfg.tol else "max_iter")
         item = generated("keypose", f"keypose {len(keys)} key{'s' if len(keys) != 1 else ''} seed {cfg.seed}",
                          r.clip, r.z, detail=r.detail, key_frames=[int(f) for f in r.key_frames], parents=parents,
+                         warp_keys=keys if exact else None,
                          meta={"error": _finite(r.error), "key_errors_deg": [_finite(e) for e in r.key_errors_deg],
                                "iterations": r.iterations, "evaluations": r.evaluations,
                                "seconds": r.seconds, "stop_reason": job.stop_reason,
-                               "keys": [k.label for k in keys], "job_id": job.id})
+                               "keys": [k.label for k in keys], "job_id": job.id,
+                               "warp": exact_motion(spec, r.clip, keys, r.key_frames)[1].to_json() if exact else None})
         job.iteration, job.best_error = r.iterations, _finite(r.error)
         job.result_id, job.status, job.finished = item.id, "done", time.monotonic()
 
@@ -737,7 +749,7 @@ def create_app(model_path: str | os.PathLike | None = None, data_root: str | os.
                     break
                 del jobs[old]
         parents = list(dict.fromkeys(k.clip_id for k in req.keys))
-        executor.submit(run_job, job, keys, cfg, parents)
+        executor.submit(run_job, job, keys, cfg, parents, req.exact)
         return job.to_json()
 
     @app.get("/api/jobs/{job_id}", response_model=JobStatus, tags=["search"])
@@ -815,14 +827,13 @@ def create_app(model_path: str | os.PathLike | None = None, data_root: str | os.
         @app.post("/api/results/{item_id}/cleanup", response_model=ItemSummary, tags=["edit"])
         def cleanup(item_id: str):
             """A copy with planted feet pinned (foot-contact clean-up with two-bone IK); it has no latent."""
-            from dcmm.generate import clip_to_motion
             from dcmm.kinematics import local_to_values, motion_to_local
 
             item = store.get(item_id)
             with warnings.catch_warnings(record=True) as caught:
                 warnings.simplefilter("always")
                 if item.x is not None:  # a generated clip: the same decoding + clean-up as the CLI's --cleanup
-                    motion = clip_to_motion(spec, item.x, source=f"{item.label} (clean)", cleanup=True)
+                    motion = motion_of(item, cleanup=True, source=f"{item.label} (clean)")  # the keys win
                 else:  # an uploaded motion, at its own frame rate
                     sk, fps = item.motion.skeleton, item.motion.fps
                     lrot, lpos = clean_foot_contacts(sk, *motion_to_local(item.motion), fps)
