@@ -366,7 +366,7 @@ def test_data_open_validation(client, body):
 # ---------------------------------------------------------------- key-pose search
 
 
-def test_keypose_job(client, samples, uploaded):
+def test_keypose_job(client, samples, uploaded, model):
     keys = [{"clip_id": samples[0], "frame": 5},
             {"clip_id": uploaded["id"], "frame": 40, "target_frame": 20},
             {"clip_id": samples[1], "frame": 12, "joints": ["root", "UpperArm_L"]}]
@@ -382,8 +382,13 @@ def test_keypose_job(client, samples, uploaded):
     assert res["kind"] == "keypose" and res["frames"] == 30 and len(res["latent"]) == 50
     assert np.shape(res["detail"]) == (96, 30)
     start = client.post("/api/interpolate", json={"a": s["result_id"], "b": samples[0], "t": 0.0}).json()
-    same = parse_bvh(client.get(f"/api/results/{s['result_id']}/bvh").text).values
+    from dcmm.edit import decode
+
+    raw = decode(model.net, np.asarray(res["latent"]), np.asarray(res["detail"]))[0]  # G(z, detail), before the warp
+    same = clip_to_motion(model.spec, raw).values
     assert np.allclose(parse_bvh(start["bvh"]).values, same, atol=1e-3)  # edits carry the detail code
+    warped = parse_bvh(client.get(f"/api/results/{s['result_id']}/bvh").text).values
+    assert not np.allclose(warped, same, atol=1e-3)  # the result's own BVH meets its keys (dcmm.warp)
     assert len(res["key_frames"]) == 3 and res["key_frames"][1] == 20  # the timed key lands on its frame
     assert set(res["parents"]) == {samples[0], samples[1], uploaded["id"]}
     assert res["meta"]["error"] == pytest.approx(s["best_error"])
