@@ -375,7 +375,7 @@ def test_data_open_validation(client, body):
 # ---------------------------------------------------------------- key-pose search
 
 
-def test_keypose_job(client, samples, uploaded):
+def test_keypose_job(client, samples, uploaded, model):
     keys = [{"clip_id": samples[0], "frame": 5},
             {"clip_id": uploaded["id"], "frame": 40, "target_frame": 20},
             {"clip_id": samples[1], "frame": 12, "joints": ["root", "UpperArm_L"]}]
@@ -391,8 +391,13 @@ def test_keypose_job(client, samples, uploaded):
     assert res["kind"] == "keypose" and res["frames"] == 30 and len(res["latent"]) == 50
     assert np.shape(res["detail"]) == (96, 30)
     start = client.post("/api/interpolate", json={"a": s["result_id"], "b": samples[0], "t": 0.0}).json()
-    same = parse_bvh(client.get(f"/api/results/{s['result_id']}/bvh").text).values
+    from dcmm.edit import decode
+
+    raw = decode(model.net, np.asarray(res["latent"]), np.asarray(res["detail"]))[0]  # G(z, detail), before the warp
+    same = clip_to_motion(model.spec, raw).values
     assert np.allclose(parse_bvh(start["bvh"]).values, same, atol=1e-3)  # edits carry the detail code
+    warped = parse_bvh(client.get(f"/api/results/{s['result_id']}/bvh").text).values
+    assert not np.allclose(warped, same, atol=1e-3)  # the result's own BVH meets its keys (dcmm.warp)
     assert len(res["key_frames"]) == 3 and res["key_frames"][1] == 20  # the timed key lands on its frame
     assert set(res["parents"]) == {samples[0], samples[1], uploaded["id"]}
     assert res["meta"]["error"] == pytest.approx(s["best_error"])
@@ -402,17 +407,20 @@ def test_keypose_job(client, samples, uploaded):
 
 def test_keypose_ordered_keys(client, samples):
     keys = [{"clip_id": samples[0], "frame": f} for f in (25, 5, 15)]
-    job = client.post("/api/keypose", json={"keys": keys, "ordered": True, **FAST}).json()
+    job = client.post("/api/keypose", json={"keys": keys, **FAST}).json()  # ordered: the default
     s = wait_job(client, job["id"])
     assert s["status"] == "done", s
     f = client.get(f"/api/results/{s['result_id']}").json()["key_frames"]
     assert f[0] < f[1] < f[2]  # in the order given, not the sample's
+    free = wait_job(client, client.post("/api/keypose", json={"keys": keys, "any_order": True, **FAST}).json()["id"])
+    f = client.get(f"/api/results/{free['result_id']}").json()["key_frames"]
+    assert f != sorted(f)  # the paper's objective: each key at its nearest frame (the sample's order)
     plain = wait_job(client, client.post("/api/keypose", json={"keys": keys[:1], "detail_steps": 0, **FAST}).json()["id"])
     assert plain["iteration"] == 20  # z only
     assert client.get(f"/api/results/{plain['result_id']}").json()["detail"] is None
-    bad = [{"clip_id": samples[0], "frame": 3, "target_frame": 20}, {"clip_id": samples[0], "frame": 9, "target_frame": 10}]
-    r = client.post("/api/keypose", json={"keys": bad, "ordered": True, **FAST})
-    assert r.status_code == 422 and "cannot appear in the order given" in r.text
+    timed = [{"clip_id": samples[0], "frame": 3, "target_frame": 20}, {"clip_id": samples[0], "frame": 9, "target_frame": 10}]
+    s = wait_job(client, client.post("/api/keypose", json={"keys": timed, **FAST}).json()["id"])
+    assert client.get(f"/api/results/{s['result_id']}").json()["key_frames"] == [20, 10]  # timed keys: exempt
 
 
 def test_keypose_progress_is_reported(model):
@@ -728,3 +736,40 @@ schema = schemathesis.openapi.from_asgi("/openapi.json", _fuzz_app())
 @settings(max_examples=20, deadline=None, suppress_health_check=list(HealthCheck))
 def test_api_fuzz_no_server_errors(case):
     case.call_and_validate(checks=[not_a_server_error], headers={"X-DCMM-Token": FUZZ_TOKEN})
+
+
+def test_keypose_results_meet_their_keys_exactly(client, model):
+    """A key from an uploaded clip, edited by 40 degrees on two joints, holds in the result's BVH at
+    30 fps and after clean-up; exact=false gives the generator's result as it is."""
+    from scipy.spatial.transform import Rotation
+
+    from dcmm.kinematics import local_to_values, motion_to_local, rotation_angle_deg
+
+    spec = model.spec
+    src = parse_bvh(model_bvh(model, 6))
+    lrot, lpos = motion_to_local(src)
+    for name, axis in (("Spine", [1.0, 0, 0]), ("UpperArm_R", [0, 0, 1.0])):
+        j = src.skeleton.index(name)
+        lrot[37, j] = (Rotation.from_rotvec(np.radians(40.0) * np.array(axis)) * Rotation.from_quat(lrot[37, j])).as_quat()
+    src.values = local_to_values(src.skeleton, lrot, lpos)
+    clip = client.post("/api/clips", files={"file": ("edited.bvh", format_bvh(src), "text/plain")}).json()
+    errors = {}
+    for exact in (True, False):
+        job = client.post("/api/keypose", json={"keys": [{"clip_id": clip["id"], "frame": 37}], "exact": exact,
+                                                "method": "fast", **FAST}).json()
+        s = wait_job(client, job["id"])
+        res = client.get(f"/api/results/{s['result_id']}").json()
+        f = res["key_frames"][0]
+        for what, text in (("30 fps", client.get(f"/api/results/{res['id']}/bvh", params={"fps": 30}).text),
+                           ("clean", None)):
+            if text is None:
+                cleaned = client.post(f"/api/results/{res['id']}/cleanup").json()
+                text, frame = client.get(f"/api/results/{cleaned['id']}/bvh").text, f
+            else:
+                frame = 3 * f
+            out = motion_to_local(parse_bvh(text))[0]
+            errors[exact, what] = float(rotation_angle_deg(out[frame, spec.joints], lrot[37, spec.joints]).max())
+        if exact:
+            assert res["meta"]["warp"]["keys"][0]["error_before_deg"] > 0.1
+    assert errors[True, "30 fps"] < 0.01 and errors[True, "clean"] < 0.01
+    assert errors[False, "30 fps"] > 1.0
