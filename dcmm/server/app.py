@@ -113,7 +113,11 @@ class KeyposeRequest(_Strict):
                                         description="weight of the detail code's mean square (precise: 200)")
     weighting: Literal["normalised", "degrees"] = "normalised"
     prior: float = Field(1e-3, ge=0.0, le=10.0, allow_inf_nan=False)
-    ordered: bool = Field(False, description="keys land at increasing frames in the order given (paper: any frames)")
+    any_order: bool = Field(False, description="keys may land at any frames (the paper's objective); default: free "
+                                               "keys land at non-decreasing frames in the order given")
+    ordered: bool | None = Field(None, description="older switch: false is any_order; the order given is the default")
+    exact: bool = Field(True, description="the result's BVH is warped so that every key holds exactly (false: the "
+                                          "generator's result as it is)")
 
 
 class InterpolateRequest(_Strict):
@@ -234,6 +238,7 @@ class Item:
     meta: dict = field(default_factory=dict)
     source: str = ""
     bvh_text: str | None = None  # the item as BVH at its own rate (original text for uploads)
+    warp_keys: list | None = None  # key-pose result: its keys, met exactly in its BVH (dcmm.warp); None: raw
 
 
 def item_bytes(item: Item) -> int:
@@ -726,6 +731,7 @@ def create_app(model_path: str | os.PathLike | None = None, data_root: str | os.
     from dcmm.edit import (Key, KeyObjective, SearchConfig, channel_weights, compose, interpolate, key_from_motion,
                            lerp_details, method_config, search_keys, slerp, transition)
     from dcmm.generate import clip_to_motion, generate, sample_latents
+    from dcmm.warp import exact_motion
     from dcmm.modelfile import DEFAULT_MODEL, load_model
 
     m = model if model is not None else load_model(model_path)
@@ -791,13 +797,19 @@ def create_app(model_path: str | os.PathLike | None = None, data_root: str | os.
                     z=None if z is None else np.asarray(z, np.float64), **extra)
         return store.add(item, scratch=scratch)
 
+    def motion_of(item: Item, fps: float | None = None, cleanup: bool = False, source: str | None = None) -> Motion:
+        """A generated item decoded (clean-up, resampling), warped to meet its keys where it has them."""
+        if item.warp_keys is None:
+            return clip_to_motion(spec, item.x, fps, source=source or item.label, cleanup=cleanup)
+        return exact_motion(spec, item.x, item.warp_keys, item.key_frames, fps, cleanup, source=source or item.label)[0]
+
     def bvh_of(store: Store, item: Item, fps: float | None = None) -> str:
-        """The item as BVH at its own rate (cached) or resampled to ``fps`` (at most MAX_EXPORT_FRAMES)."""
+        """The item as BVH at its own rate (cached) or resampled to ``fps`` (at most MAX_EXPORT_FRAMES);
+        a key-pose result is warped to meet its keys exactly at that rate."""
         own_fps, frames = (spec.fps, len(item.x)) if item.x is not None else (item.motion.fps, item.motion.num_frames)
         if fps is None or abs(fps - own_fps) < 1e-6 * fps:
             if item.bvh_text is None:
-                motion = clip_to_motion(spec, item.x, source=item.label) if item.x is not None else item.motion
-                item.bvh_text = format_bvh(motion)
+                item.bvh_text = format_bvh(motion_of(item) if item.x is not None else item.motion)
                 store.resized(item)
             return item.bvh_text
         out_frames = math.floor(frames / own_fps * fps) + 1  # checked before anything is allocated
@@ -806,7 +818,7 @@ def create_app(model_path: str | os.PathLike | None = None, data_root: str | os.
                                      f"{out_frames} frames, over the export limit of {MAX_EXPORT_FRAMES}; "
                                      f"choose fps <= {math.floor(MAX_EXPORT_FRAMES * own_fps / frames)}")
         if item.x is not None:
-            return format_bvh(clip_to_motion(spec, item.x, fps, source=item.label))
+            return format_bvh(motion_of(item, fps))
         from dcmm.kinematics import local_to_values, motion_to_local, resample_local
 
         lrot, lpos = resample_local(*motion_to_local(item.motion), item.motion.fps, fps)
@@ -874,7 +886,7 @@ def create_app(model_path: str | os.PathLike | None = None, data_root: str | os.
     def clip_response(item: Item) -> dict:
         return summary(item) | {"source": item.source, "bvh": item.bvh_text}
 
-    def run_job(job: Job, keys: list[Key], cfg: SearchConfig, parents: list[str]) -> None:
+    def run_job(job: Job, keys: list[Key], cfg: SearchConfig, parents: list[str], exact: bool = True) -> None:
         if job.cancel.is_set():
             job.status, job.stop_reason, job.finished = "cancelled", "cancelled", time.monotonic()
             return
@@ -904,10 +916,12 @@ def create_app(model_path: str | os.PathLike | None = None, data_root: str | os.
         job.stop_reason = job.stop_reason or ("converged" if r.error < cfg.tol else "max_iter")
         item = generated(job.owner.store, "keypose", f"keypose {len(keys)} key{'s' if len(keys) != 1 else ''} seed {cfg.seed}",
                          r.clip, r.z, detail=r.detail, key_frames=[int(f) for f in r.key_frames], parents=parents,
+                         warp_keys=keys if exact else None,
                          meta={"error": _finite(r.error), "key_errors_deg": [_finite(e) for e in r.key_errors_deg],
                                "iterations": r.iterations, "evaluations": r.evaluations,
                                "seconds": r.seconds, "stop_reason": job.stop_reason,
-                               "keys": [k.label for k in keys], "job_id": job.id})
+                               "keys": [k.label for k in keys], "job_id": job.id,
+                               "warp": exact_motion(spec, r.clip, keys, r.key_frames)[1].to_json() if exact else None})
         job.iteration, job.best_error = r.iterations, _finite(r.error)
         job.result_id, job.status, job.finished = item.id, "done", time.monotonic()
 
@@ -1020,7 +1034,8 @@ def create_app(model_path: str | os.PathLike | None = None, data_root: str | os.
         if req.max_iter > max_iter_limit:
             raise HTTPException(422, f"max_iter {req.max_iter} is over this server's limit of {max_iter_limit}")
         keys = [make_key(session.store, i, k) for i, k in enumerate(req.keys)]
-        if req.ordered:
+        ordered = not req.any_order and req.ordered is not False
+        if ordered:
             try:  # refuse an order the keys cannot take now rather than fail the job later
                 KeyObjective(G, keys, channel_weights(spec, req.weighting), 0.0, spec, ordered=True)
             except ValueError as e:
@@ -1028,7 +1043,7 @@ def create_app(model_path: str | os.PathLike | None = None, data_root: str | os.
         given = dict(popsize=req.popsize, sigma=req.sigma, restarts=req.restarts, refine_steps=req.refine_steps,
                      detail_steps=req.detail_steps, detail_weight=req.detail_weight)
         cfg = method_config(req.method, max_iter=req.max_iter, tol=req.tol, weighting=req.weighting, prior=req.prior,
-                            ordered=req.ordered,
+                            ordered=ordered,
                             seed=req.seed, threads=1, **{k: v for k, v in given.items() if v is not None})
         job = Job(id=_new_id("j"), max_iter=cfg.budget, time_limit=job_time_limit_s, owner=session)
         with jobs_lock:
@@ -1042,7 +1057,7 @@ def create_app(model_path: str | os.PathLike | None = None, data_root: str | os.
                     break
                 del jobs[old]
         parents = list(dict.fromkeys(k.clip_id for k in req.keys))
-        executor.submit(run_job, job, keys, cfg, parents)
+        executor.submit(run_job, job, keys, cfg, parents, req.exact)
         return job.to_json()
 
     @app.get("/api/jobs/{job_id}", response_model=JobStatus, tags=["search"])
@@ -1126,14 +1141,13 @@ def create_app(model_path: str | os.PathLike | None = None, data_root: str | os.
         @app.post("/api/results/{item_id}/cleanup", response_model=ItemSummary, tags=["edit"])
         def cleanup(item_id: str, session: Sess):
             """A copy with planted feet pinned (foot-contact clean-up with two-bone IK); it has no latent."""
-            from dcmm.generate import clip_to_motion
             from dcmm.kinematics import local_to_values, motion_to_local
 
             item = session.store.get(item_id)
             with warnings.catch_warnings(record=True) as caught:
                 warnings.simplefilter("always")
                 if item.x is not None:  # a generated clip: the same decoding + clean-up as the CLI's --cleanup
-                    motion = clip_to_motion(spec, item.x, source=f"{item.label} (clean)", cleanup=True)
+                    motion = motion_of(item, cleanup=True, source=f"{item.label} (clean)")  # the keys win
                 else:  # an uploaded motion, at its own frame rate
                     sk, fps = item.motion.skeleton, item.motion.fps
                     lrot, lpos = clean_foot_contacts(sk, *motion_to_local(item.motion), fps)
