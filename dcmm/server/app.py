@@ -120,6 +120,40 @@ class KeyposeRequest(_Strict):
                                           "generator's result as it is)")
 
 
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+
+
+class PoseKeySpec(_Strict):
+    time: float | None = Field(None, ge=0.0, le=MAX_CLIP_SECONDS, allow_inf_nan=False,
+                               description="seconds from the start of the generated clip (or give frame)")
+    frame: float | None = Field(None, ge=0.0, le=MAX_EXPORT_FRAMES, allow_inf_nan=False,
+                                description="or: frame number at the request's fps (may be fractional)")
+    rotations: dict[Annotated[str, Field(max_length=128)], list[Finite]] = Field(
+        max_length=256, description="every joint's local rotation, by joint name: quaternion [x, y, z, w] or Euler "
+                                    "degrees in the joint's BVH channel order (see rotation); joints above the "
+                                    "model's root (a fixed top joint) are not used")
+    root_location: list[Finite] = Field(min_length=3, max_length=3,
+                                        description="world position of the model's root joint (GET /api/info "
+                                                    "joint_names; cm, Y up, as in the model's BVH)")
+    label: str = Field("", max_length=120)
+
+
+class PoseKeysRequest(_Strict):
+    keys: list[PoseKeySpec] = Field(min_length=1, max_length=MAX_KEYS, description="in increasing time order")
+    rotation: Literal["quaternion", "euler"] = Field("quaternion", description="quaternion: [x, y, z, w] "
+                                                     "(scalar last); euler: degrees, intrinsic, in each joint's "
+                                                     "BVH channel order (Zrotation Xrotation Yrotation: [z, x, y])")
+    fps: float | None = Field(None, ge=MIN_EXPORT_FPS, le=MAX_EXPORT_FPS, allow_inf_nan=False,
+                              description="rate that key frames are counted at (default: out_fps)")
+    out_fps: float | None = Field(None, ge=MIN_EXPORT_FPS, le=MAX_EXPORT_FPS, allow_inf_nan=False,
+                                  description="frame rate of the result's BVH (default: the model's); each key "
+                                              "holds exactly at output frame round(time * out_fps)")
+    seed: int = Field(0, ge=0, le=SEED_MAX)
+    method: Literal["precise", "fast", "paper", "restarts", "refine", "gradient"] = "precise"
+    max_iter: int = Field(300, ge=1, le=MAX_ITER, description="search budget (as for /api/keypose)")
+    cleanup: bool = Field(False, description="foot-contact clean-up before the warp (the keys still win)")
+
+
 class InterpolateRequest(_Strict):
     a: ItemId
     b: ItemId
@@ -187,6 +221,16 @@ class InfoResponse(BaseModel):
     limits: dict
     data_root: str | None
     cleanup: bool
+
+
+class SkeletonResponse(BaseModel):
+    joint_names: list[str]
+    parents: list[int] = Field(description="parent index of each joint (-1: the top joint)")
+    offsets: list[list[float]] = Field(description="each joint's OFFSET from its parent (cm, Y up)")
+    channels: list[list[str]] = Field(description="each joint's BVH channels, in file order")
+    root: str = Field(description="the model's root joint: root_location of /api/keypose/poses is its position")
+    fps: float = Field(description="the model's frame rate")
+    clip_seconds: float = Field(description="how long one generated clip lasts (keys must fall within it)")
 
 
 class SessionResponse(BaseModel):
@@ -732,6 +776,8 @@ def create_app(model_path: str | os.PathLike | None = None, data_root: str | os.
                            lerp_details, method_config, search_keys, slerp, transition)
     from dcmm.generate import clip_to_motion, generate, sample_latents
     from dcmm.warp import exact_motion
+    from dcmm.generate import local_to_motion
+    from dcmm.posekeys import exact_pose_keys, search_keys_of
     from dcmm.modelfile import DEFAULT_MODEL, load_model
 
     m = model if model is not None else load_model(model_path)
@@ -886,7 +932,10 @@ def create_app(model_path: str | os.PathLike | None = None, data_root: str | os.
     def clip_response(item: Item) -> dict:
         return summary(item) | {"source": item.source, "bvh": item.bvh_text}
 
-    def run_job(job: Job, keys: list[Key], cfg: SearchConfig, parents: list[str], exact: bool = True) -> None:
+    def run_job(job: Job, keys: list[Key], cfg: SearchConfig, parents: list[str], exact: bool = True,
+                finish: Callable | None = None) -> None:
+        """Run a search as ``job``; ``finish(job, result) -> Item`` stores its result (default: a key-pose
+        result warped to ``keys`` when ``exact``)."""
         if job.cancel.is_set():
             job.status, job.stop_reason, job.finished = "cancelled", "cancelled", time.monotonic()
             return
@@ -914,7 +963,7 @@ def create_app(model_path: str | os.PathLike | None = None, data_root: str | os.
             job.status, job.stop_reason, job.finished = "cancelled", "cancelled", time.monotonic()
             return
         job.stop_reason = job.stop_reason or ("converged" if r.error < cfg.tol else "max_iter")
-        item = generated(job.owner.store, "keypose", f"keypose {len(keys)} key{'s' if len(keys) != 1 else ''} seed {cfg.seed}",
+        item = finish(job, r) if finish is not None else generated(job.owner.store, "keypose", f"keypose {len(keys)} key{'s' if len(keys) != 1 else ''} seed {cfg.seed}",
                          r.clip, r.z, detail=r.detail, key_frames=[int(f) for f in r.key_frames], parents=parents,
                          warp_keys=keys if exact else None,
                          meta={"error": _finite(r.error), "key_errors_deg": [_finite(e) for e in r.key_errors_deg],
@@ -957,6 +1006,11 @@ def create_app(model_path: str | os.PathLike | None = None, data_root: str | os.
                     "max_clip_seconds": MAX_CLIP_SECONDS, "max_export_frames": MAX_EXPORT_FRAMES,
                     "export_fps": [MIN_EXPORT_FPS, MAX_EXPORT_FPS], "token_header": TOKEN_HEADER},
             data_root=str(data.path) if data else None, cleanup=clean_foot_contacts is not None)
+
+    @app.get("/api/skeleton", response_model=SkeletonResponse, tags=["model"])
+    async def skeleton(session: Sess):
+        """The model's skeleton (what a DCC client checks its bones against and measures its scale by)."""
+        return skeleton_response(spec, T)
 
     @app.get("/api/session", response_model=SessionResponse, tags=["session"],
              responses={403: {"description": "a request from another site"},
@@ -1045,7 +1099,13 @@ def create_app(model_path: str | os.PathLike | None = None, data_root: str | os.
         cfg = method_config(req.method, max_iter=req.max_iter, tol=req.tol, weighting=req.weighting, prior=req.prior,
                             ordered=ordered,
                             seed=req.seed, threads=1, **{k: v for k, v in given.items() if v is not None})
-        job = Job(id=_new_id("j"), max_iter=cfg.budget, time_limit=job_time_limit_s, owner=session)
+        job = enqueue(Job(id=_new_id("j"), max_iter=cfg.budget, time_limit=job_time_limit_s, owner=session))
+        parents = list(dict.fromkeys(k.clip_id for k in req.keys))
+        executor.submit(run_job, job, keys, cfg, parents, req.exact)
+        return job.to_json()
+
+    def enqueue(job: Job) -> Job:
+        """Register a new job (429 when too many wait), forgetting the oldest finished ones."""
         with jobs_lock:
             if sum(j.active for j in jobs.values()) >= max_pending_jobs:
                 raise HTTPException(429, f"{max_pending_jobs} searches are already waiting or running; "
@@ -1056,8 +1116,36 @@ def create_app(model_path: str | os.PathLike | None = None, data_root: str | os.
                 if old is None:
                     break
                 del jobs[old]
-        parents = list(dict.fromkeys(k.clip_id for k in req.keys))
-        executor.submit(run_job, job, keys, cfg, parents, req.exact)
+        return job
+
+    @app.post("/api/keypose/poses", response_model=JobStatus, status_code=202, tags=["search"],
+              responses={422: {"description": "joints missing, times out of order or beyond one clip"},
+                         429: {"description": "too many searches waiting"}})
+    def keypose_poses(req: PoseKeysRequest, session: Sess):
+        """Search through keys given as raw poses (a DCC's keyframes: per key a time, every joint's local
+        rotation, the root's location); poll ``GET /api/jobs/{id}``. The result's BVH, at ``out_fps``,
+        starts where the first key stands (its root location and heading) and meets every key exactly
+        (motion warping, :mod:`dcmm.posekeys`). All keys must fall within one generated clip."""
+        if req.max_iter > max_iter_limit:
+            raise HTTPException(422, f"max_iter {req.max_iter} is over this server's limit of {max_iter_limit}")
+        try:
+            pose_keys, out_fps = pose_keys_of(spec, T, req)
+        except InputError as e:
+            raise HTTPException(422, str(e)) from None
+        keys = search_keys_of(spec, pose_keys, T)
+        cfg = method_config(req.method, max_iter=req.max_iter, seed=req.seed, threads=1, ordered=True)
+        job = enqueue(Job(id=_new_id("j"), max_iter=cfg.budget, time_limit=job_time_limit_s, owner=session))
+
+        def finish(job: Job, r) -> Item:
+            lrot, lpos, frames, report = exact_pose_keys(spec, r.clip, pose_keys, out_fps, cleanup=req.cleanup)
+            label = f"keyframes {len(keys)} key{'s' if len(keys) != 1 else ''} seed {req.seed}"
+            return job.owner.store.add(Item(
+                id=_new_id("r"), kind="keyframes", label=label, motion=local_to_motion(spec, lrot, lpos, out_fps, label),
+                z=np.asarray(r.z, np.float64), detail=r.detail, key_frames=frames,
+                meta={"error": _finite(r.error), "search_key_frames": [int(f) for f in r.key_frames],
+                      "stop_reason": job.stop_reason, "job_id": job.id, "warp": report.to_json()}))
+
+        executor.submit(run_job, job, keys, cfg, [], finish=finish)
         return job.to_json()
 
     @app.get("/api/jobs/{job_id}", response_model=JobStatus, tags=["search"])
@@ -1159,3 +1247,27 @@ def create_app(model_path: str | os.PathLike | None = None, data_root: str | os.
             return summary(new)
 
     return app
+
+
+def pose_keys_of(spec, frames: int, req: PoseKeysRequest):
+    """The request's keys as :class:`dcmm.posekeys.PoseKey` (times in seconds) and the output rate;
+    InputError naming the key and the problem."""
+    from dcmm.posekeys import PoseKey, check_times, rotations_from
+
+    out_fps = req.out_fps or spec.fps
+    keys = []
+    for i, k in enumerate(req.keys):
+        if (k.time is None) == (k.frame is None):
+            raise InputError(f"key {i}: give either time (seconds) or frame (at fps), not {'both' if k.time else 'neither'}")
+        t = k.time if k.time is not None else k.frame / (req.fps or out_fps)
+        keys.append(PoseKey(time=float(t), lrot=rotations_from(spec, k.rotations, req.rotation, f"key {i}"),
+                            root_pos=np.asarray(k.root_location, np.float64), label=k.label or f"key {i}"))
+    check_times(spec, keys, frames)
+    return keys, out_fps
+
+
+def skeleton_response(spec, frames: int) -> SkeletonResponse:
+    sk = spec.skeleton
+    return SkeletonResponse(joint_names=list(sk.names), parents=[int(p) for p in sk.parents],
+                            offsets=np.asarray(sk.offsets, float).tolist(), channels=[list(c) for c in sk.channels],
+                            root=sk.names[spec.root], fps=spec.fps, clip_seconds=(frames - 1) / spec.fps)
