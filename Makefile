@@ -7,7 +7,13 @@ STAMP  := $(VENV)/.installed
 # any torch>=2.1 (pyproject.toml) and get their platform's normal build.
 TORCH  ?= torch==2.13.0
 
-.PHONY: demo test chromium clean
+# Blender as a Python module for the add-on's headless test: bpy 4.5 needs Python 3.11 and pins
+# numpy < 2, so it has a virtual environment of its own (the test skips, saying why, without it).
+BLENDER_VENV ?= .venv-blender
+BLENDER_PY   ?= python3.11
+BPY          ?= bpy==4.5.*
+
+.PHONY: demo test chromium blender clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || python3 -m venv $(VENV)
@@ -25,7 +31,13 @@ chromium:
 	  { (apt-get update -qq && apt-get install -y -qq chromium) >/dev/null 2>&1 || \
 	    echo "chromium could not be installed: browser tests will skip"; }
 
-test: $(STAMP) chromium
+blender:
+	@test -x $(BLENDER_VENV)/bin/python && $(BLENDER_VENV)/bin/python -c "import bpy" 2>/dev/null || \
+	  { command -v $(BLENDER_PY) >/dev/null 2>&1 && $(BLENDER_PY) -m venv $(BLENDER_VENV) && \
+	    $(BLENDER_VENV)/bin/pip install -q --disable-pip-version-check '$(BPY)'; } || \
+	  echo "$(BPY) could not be installed in $(BLENDER_VENV) (needs $(BLENDER_PY)): the Blender add-on test will skip"
+
+test: $(STAMP) chromium blender
 	$(PY) -m pytest -q
 
 clean:

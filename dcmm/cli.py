@@ -531,6 +531,17 @@ def _add_out_flags(s) -> None:
     s.add_argument("--cleanup", action="store_true", help="remove foot sliding (contacts + two-bone leg IK)")
 
 
+def _cmd_blender_addon(a: argparse.Namespace) -> None:
+    from dcmm.blender import write_addon_zip
+
+    try:
+        path = write_addon_zip(a.out)
+    except ValueError as e:
+        raise InputError(str(e)) from None
+    print(f"wrote {path}: in Blender 4.2-4.5, Preferences > Add-ons > Install from Disk, enable "
+          "'DCMM motion in-betweening', start `dcmm serve`, then 3D View > Sidebar > DCMM")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="dcmm", description="Generate and edit motion through a compact GAN latent space.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -672,6 +683,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="a host name clients use to reach a server on the network (checked against Host); repeat")
     s.add_argument("--threads", type=int, default=1, help="torch threads (leave cores free for other work)")
     s.set_defaults(fn=_cmd_serve)
+
+    s = sub.add_parser("blender-addon", help="write the Blender add-on (a zip to install in Blender 4.2-4.5)")
+    s.add_argument("--out", default="dcmm_blender.zip", help="zip file to write (default dcmm_blender.zip)")
+    s.set_defaults(fn=_cmd_blender_addon)
     return p
 
 
