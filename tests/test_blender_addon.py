@@ -108,7 +108,7 @@ def test_fill_keys_headless(tmp_path):
         server.terminate()
         server.wait(30)
     res = json.loads(out.read_text())
-    print(json.dumps({k: res[k] for k in ("scale", "key_errors", "frame_range")}, indent=1))
+    print(json.dumps({k: res[k] for k in ("scale", "source_rotation_deg", "key_errors", "frame_range", "server_warp")}, indent=1))
     # The errors, one line each, naming the problem.
     assert "refused the token" in res["error_token"]
     assert "no DCMM server answers" in res["error_no_server"]
@@ -120,6 +120,7 @@ def test_fill_keys_headless(tmp_path):
     # The fill: a new action, the old kept, keyed on every frame from the first to the last key.
     assert res["result"] == ["FINISHED"] and res["old_kept"] and res["new_action"] != res["old_action"]
     assert abs(res["scale"] - 0.01) < 1e-6
+    assert max(res["source_rotation_deg"]) < 0.01  # keys read = the BVH's rotations (Blender's axes undone)
     first, last = res["keys"][0], res["keys"][-1]
     assert res["frame_range"] == [first, last] and res["keyed_frames"] == list(range(first, last + 1))
     for k in res["key_errors"]:  # every joint's local rotation and the root's location meet the key

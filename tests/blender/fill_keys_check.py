@@ -45,9 +45,9 @@ def setup():
     return arm, scene
 
 
-def pose_at(arm, scene, frame, posing, skel, scale):
+def pose_at(arm, scene, frame, posing, skel, scale, axes):
     scene.frame_set(frame)
-    rot, root = posing.read_pose(arm, skel["joint_names"], skel["parents"], skel["root"], scale)
+    rot, root = posing.read_pose(arm, skel["joint_names"], skel["parents"], skel["root"], scale, axes)
     world = arm.matrix_world @ arm.pose.bones[skel["root"]].head
     return rot, root, list(world)
 
@@ -70,9 +70,16 @@ def main():
     api = client.Client(URL, client.find_token(URL))
     skel = api.call("GET", "/api/skeleton")
     scale = posing.import_scale(arm, skel["joint_names"], skel["parents"], skel["offsets"])
-    keys = [pose_at(arm, scene, f, posing, skel, scale) for f in KEEP]
+    axes = posing.import_axes(arm, skel["joint_names"], skel["parents"], skel["offsets"])
+    keys = [pose_at(arm, scene, f, posing, skel, scale, axes) for f in KEEP]
+    # The keys as read are the source BVH's own local rotations (Blender's import and our reading agree).
+    names, _, offsets, channels, _, rows = posing.parse_bvh(open(BVH).read())
+    source = []
+    for f, (rot, _, _) in zip(KEEP, keys):
+        lr, _ = posing.local_pose(offsets, channels, rows[f - 1])
+        source.append(max(angle_deg(rot[n], [q.x, q.y, q.z, q.w]) for n, q in zip(names, lr)))
     old = arm.animation_data.action
-    out = {"scale": scale, "fps": scene.render.fps / scene.render.fps_base, "keys": KEEP}
+    out = {"source_rotation_deg": source, "scale": scale, "fps": scene.render.fps / scene.render.fps_base, "keys": KEEP}
 
     # Errors first (each one line): they leave the scene as it is.
     prefs = bpy.context.preferences.addons["dcmm_blender"].preferences
@@ -106,7 +113,7 @@ def main():
                server_warp=json.loads(new["dcmm_warp"]))
     key_errors = []
     for f, (rot, root, world) in zip(KEEP, keys):
-        rot2, root2, world2 = pose_at(arm, scene, f, posing, skel, scale)
+        rot2, root2, world2 = pose_at(arm, scene, f, posing, skel, scale, axes)
         key_errors.append({"frame": f, "max_rotation_deg": max(angle_deg(rot[n], rot2[n]) for n in rot),
                            "root_cm": max(abs(a - b) for a, b in zip(root, root2)),
                            "root_world": max(abs(a - b) for a, b in zip(world, world2))})

@@ -56,7 +56,7 @@ def set_frame(scene, frame: float) -> None:
     scene.frame_set(whole, subframe=frame - whole)
 
 
-def write_action(arm, name: str, skel: dict, bvh: str, start: float, count: int, scale: float):
+def write_action(arm, name: str, skel: dict, bvh: str, start: float, count: int, scale: float, axes):
     """A new action keyed on every frame ``start .. start + count - 1`` from the first ``count``
     frames of a BVH of the model's skeleton (the old action stays, with a fake user)."""
     names, parents, offsets, channels, _, rows = posing.parse_bvh(bvh)
@@ -70,7 +70,7 @@ def write_action(arm, name: str, skel: dict, bvh: str, start: float, count: int,
     prev = {}
     for i, row in enumerate(rows[:count]):
         grot, gpos = posing.forward(parents, *posing.local_pose(offsets, channels, row))
-        basis = posing.basis_matrices(arm, names, parents, grot, gpos, scale)
+        basis = posing.basis_matrices(arm, names, parents, grot, gpos, scale, axes)
         for n in names:
             pb, loc, rot, _ = arm.pose.bones[n], *basis[n].decompose()
             path = _set_rotation(pb, rot, prev.get(n))
@@ -126,10 +126,11 @@ class ANIM_OT_dcmm_fill_keys(bpy.types.Operator):
                                 f"clip lasts {skel['clip_seconds']:.2f} s and longer spans are not yet supported: "
                                 "key a shorter range")
         scale = posing.import_scale(arm, names, parents, skel["offsets"])
+        axes = posing.import_axes(arm, names, parents, skel["offsets"])
         keys, here = [], scene.frame_current
         for f in frames:
             set_frame(scene, f)
-            rotations, root = posing.read_pose(arm, names, parents, skel["root"], scale)
+            rotations, root = posing.read_pose(arm, names, parents, skel["root"], scale, axes)
             keys.append({"time": (f - frames[0]) / fps, "rotations": rotations, "root_location": root,
                          "label": f"frame {f:g}"})
         scene.frame_set(here)
@@ -152,7 +153,7 @@ class ANIM_OT_dcmm_fill_keys(bpy.types.Operator):
             wm.progress_end()
         count = int(round((frames[-1] - frames[0]))) + 1
         old = arm.animation_data.action.name
-        action = write_action(arm, f"{old}.dcmm", skel, bvh, frames[0], count, scale)
+        action = write_action(arm, f"{old}.dcmm", skel, bvh, frames[0], count, scale, axes)
         warp = result["meta"]["warp"]
         action["dcmm_warp"] = json.dumps(warp)  # the server's keys-met figures, kept with the action
         before = max(k["error_before_deg"] or 0.0 for k in warp["keys"])

@@ -1,20 +1,22 @@
 """Poses between Blender's armature and the model's BVH skeleton (mathutils only).
 
-An armature made by Blender's BVH importer has one bone per BVH joint, its rest pose the BVH's
-zero-channel pose, and the axis change on the object (armature space = BVH space x import scale,
-Y up). So for a pose bone with rest matrix ``A_j`` (``bone.matrix_local``) and pose matrix
-``P_j`` (``pose_bone.matrix``), both in armature space:
+An armature made by Blender's BVH importer has one bone per BVH joint and its rest pose is the
+BVH's zero-channel pose; armature space is the BVH's space turned to Blender's axes (Z up with the
+importer's defaults) and scaled. The turn ``C`` (armature -> BVH vectors, one of the 24 axis-aligned
+rotations) and the scale are measured from the rest bones against the model's offsets. For a pose
+bone with rest matrix ``A_j`` (``bone.matrix_local``) and pose matrix ``P_j`` (``pose_bone.matrix``):
 
-    D_j = rot(P_j) rot(A_j)^-1        the joint's world rotation (BVH: the product of local rotations)
-    q_j = D_parent^-1 D_j             its BVH local rotation
-    p_root = head(P_root) / scale     the root's world position in the BVH's units (cm)
+    D_j = C rot(P_j) rot(A_j)^-1 C^-1   the joint's world rotation (BVH: the product of local rotations)
+    q_j = D_parent^-1 D_j               its BVH local rotation
+    p_root = C head(P_root) / scale     the root's world position in the BVH's units (cm)
 
 and back, for a pose given as BVH local rotations and translations: forward kinematics gives D_j
-and the heads, ``P_j = T(scale * head_j) D_j rot(A_j)`` and the bone's own (basis) matrix is
-``(P_parent A_parent^-1 A_j)^-1 P_j`` (``A_j^-1 P_j`` for a bone without a parent).
+and the heads, ``P_j = T(scale C^-1 head_j) C^-1 D_j C rot(A_j)`` and the bone's own (basis) matrix
+is ``(P_parent A_parent^-1 A_j)^-1 P_j`` (``A_j^-1 P_j`` for a bone without a parent).
 """
 from __future__ import annotations
 
+import itertools
 import statistics
 
 from mathutils import Matrix, Quaternion, Vector
@@ -102,28 +104,52 @@ def import_scale(arm, names, parents, offsets) -> float:
     return statistics.median(ratios) if ratios else 1.0
 
 
-def read_pose(arm, names, parents, root: str, scale: float) -> tuple[dict, list[float]]:
+def axis_turns() -> list[Matrix]:
+    """The 24 rotations that map axes onto signed axes."""
+    out = []
+    for perm in itertools.permutations(range(3)):
+        for signs in itertools.product((1.0, -1.0), repeat=3):
+            m = Matrix([[signs[r] if c == perm[r] else 0.0 for c in range(3)] for r in range(3)])
+            if m.determinant() > 0:
+                out.append(m)
+    return out
+
+
+def import_axes(arm, names, parents, offsets) -> Matrix:
+    """``C``: the axis-aligned rotation taking armature vectors to BVH vectors that best maps the
+    rest bones onto the model's offsets."""
+    pairs = [(arm.data.bones[names[j]].head_local - arm.data.bones[names[p]].head_local, Vector(offsets[j]))
+             for j, p in enumerate(parents) if p >= 0 and Vector(offsets[j]).length >= 1.0]
+
+    def misfit(c: Matrix) -> float:
+        return sum(((c @ a).normalized() - b.normalized()).length for a, b in pairs if a.length > 0)
+    return min(axis_turns(), key=misfit)
+
+
+def read_pose(arm, names, parents, root: str, scale: float, axes: Matrix) -> tuple[dict, list[float]]:
     """The armature's evaluated pose as BVH local quaternions ``{name: [x, y, z, w]}`` and the root's
     world position in BVH units."""
     world = {}
     for n in names:
         pb = arm.pose.bones[n]
-        world[n] = (pb.matrix.to_3x3() @ pb.bone.matrix_local.to_3x3().inverted()).to_quaternion().normalized()
+        d = pb.matrix.to_3x3() @ pb.bone.matrix_local.to_3x3().inverted()
+        world[n] = (axes @ d @ axes.transposed()).to_quaternion().normalized()
     out = {}
     for n, p in zip(names, parents):
         q = world[n] if p < 0 else world[names[p]].inverted() @ world[n]
         out[n] = [q.x, q.y, q.z, q.w]
-    head = arm.pose.bones[root].head / scale
+    head = axes @ arm.pose.bones[root].head / scale
     return out, [head.x, head.y, head.z]
 
 
-def basis_matrices(arm, names, parents, grot, gpos, scale: float) -> dict[str, Matrix]:
-    """Each bone's basis (local) matrix that puts it at world rotation ``grot`` and head ``gpos``."""
-    pose, out = {}, {}
+def basis_matrices(arm, names, parents, grot, gpos, scale: float, axes: Matrix) -> dict[str, Matrix]:
+    """Each bone's basis (local) matrix that puts it at BVH world rotation ``grot`` and head ``gpos``."""
+    pose, out, back = {}, {}, axes.transposed()
     for n, q, p in zip(names, grot, gpos):
         bone = arm.data.bones[n]
         rest = bone.matrix_local
-        pose[n] = Matrix.Translation(p * scale) @ (q.to_matrix() @ rest.to_3x3()).to_4x4()
+        rot = back @ q.to_matrix() @ axes @ rest.to_3x3()
+        pose[n] = Matrix.Translation(back @ (p * scale)) @ rot.to_4x4()
         if bone.parent is None:
             out[n] = rest.inverted() @ pose[n]
         else:
