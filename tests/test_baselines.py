@@ -26,7 +26,9 @@ def test_train_and_search(tmp_path):
     dec = ManifoldDecoder(m.net)
     key = Key(pose=x[0, 10].numpy(), label="k")
     r = search_keys(dec, m.spec, [key], SearchConfig(max_iter=20, diagonal=True, prior=0.0))
-    assert r.z.shape == (3840,) and np.isfinite(r.error)
+    first = search_keys(dec, m.spec, [key], SearchConfig(max_iter=1, diagonal=True, prior=0.0))
+    assert r.z.shape == (3840,) and r.iterations == 20
+    assert r.error < 0.9 * first.error  # the search moves towards the key, not only stays finite
     with torch.no_grad():
         assert np.allclose(dec(torch.tensor(r.z[None], dtype=torch.float32))[0].numpy(), r.clip, atol=1e-5)
     # A latent file with a DCMM detail code is refused for this model, with the reason

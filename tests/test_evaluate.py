@@ -14,11 +14,11 @@ from tests.tinydata import tiny_dataset
 
 
 def test_nearest_distances_golden():
-    a = np.random.default_rng(0).standard_normal((20, 5, 3))
+    a = 20.0 * np.random.default_rng(0).standard_normal((20, 5, 3))  # windows far apart (typical distance ~110)
     assert np.allclose(nearest_distances(a, a), 0.0, atol=1e-5)
     shifted = a + np.array([3.0, 0, 0])  # every element moved by 3 along one axis: distance 3 * sqrt(5)
     far = nearest_distances(shifted, a)
-    assert far.min() > 0
+    assert np.allclose(far, 3.0 * np.sqrt(5.0), atol=1e-4)  # each one's nearest is its own source
     b = np.stack([a[0], a[0] + 0.5])
     assert np.allclose(nearest_distances(b, b, exclude_self=True), 0.5 * np.sqrt(15), atol=1e-5)
 
