@@ -249,12 +249,19 @@ def _cmd_interpolate(a: argparse.Namespace) -> None:
 
 
 def _cmd_transition(a: argparse.Namespace) -> None:
-    from dcmm.edit import transition
+    from dcmm.edit import decode
     from dcmm.generate import write_motion
+    from dcmm.transition import TransitionConfig, make_transition
 
     m, (z0, d0), (z1, d1) = _load_pair(a)
-    write_motion(a.out, m.spec, transition(m.generator, z0, z1, d0, d1), a.fps, a.cleanup)
-    print(f"wrote {a.out}")
+    cfg = TransitionConfig(via=a.via, frames=a.frames, leave=a.leave, enter=a.enter, match=a.match, blend=a.blend,
+                           seed=a.seed)
+    tr = make_transition(m.net, m.spec, z0, z1, d0, d1, cfg)
+    x = tr.motion(decode(m.net, z0, d0)[0], decode(m.net, z1, d1)[0]) if a.whole else tr.clip
+    write_motion(a.out, m.spec, x, a.fps, a.cleanup)
+    err = f", key error {tr.key_error_deg:.2f} deg before inertialization" if a.via == "search" else ""
+    print(f"wrote {a.out}: {len(x)} frames (--via {a.via}: leaves A at frame {tr.leave}, enters B at frame "
+          f"{tr.enter}{err})")
 
 
 def _cmd_compose(a: argparse.Namespace) -> None:
@@ -287,9 +294,19 @@ def _cmd_compose(a: argparse.Namespace) -> None:
     if mode == "continuous":
         x, seams = compose_continuous(m.generator, m.spec, segments, overlap, cfg)
         print(f"seam continuity errors: {', '.join(f'{e:.3f}' for e in seams) or 'none'}")
-    else:  # the paper's transitions between segment latents, seams crossfaded
+    else:  # transitions between segment latents: searched and inertialized, or the paper's crossfaded
+        from dcmm.transition import TransitionConfig
+        from dcmm.transition import compose as compose_search
+
+        via = timeline.get("via", "search")
+        if via not in ("search", "paper"):
+            raise ValueError(f"{a.timeline}: via must be 'search' or 'paper', not {via!r}")
         found = [s if s.z is not None else search_keys(m.generator, m.spec, s.keys, cfg) for s in segments]
-        x = compose(m.generator, [f.z for f in found], hold, overlap=overlap, details=[f.detail for f in found])
+        latents, details = [f.z for f in found], [f.detail for f in found]
+        if via == "paper":
+            x = compose(m.generator, latents, hold, overlap=overlap, details=details)
+        else:
+            x, _ = compose_search(m.net, m.spec, latents, hold, details, TransitionConfig(seed=a.seed))
     write_motion(a.out, m.spec, x, a.fps, a.cleanup)
     print(f"wrote {a.out}: {len(x)} frames ({len(x) / m.spec.fps:.1f} s) from {len(segments)} segments ({mode})")
 
@@ -353,6 +370,26 @@ def _add_out_flags(s) -> None:
     s.add_argument("--out", required=True, help="BVH file to write")
     s.add_argument("--fps", type=float, default=None, help="export frame rate (e.g. 30 or 60; slerp)")
     s.add_argument("--cleanup", action="store_true", help="remove foot sliding (contacts + two-bone leg IK)")
+
+
+def _add_transition_flags(s: argparse.ArgumentParser) -> None:
+    from dcmm.transition import DEFAULT_VIA, VIAS, TransitionConfig
+
+    d = TransitionConfig()
+    s.add_argument("--via", choices=VIAS, default=DEFAULT_VIA,
+                   help="search (default): a searched clip continuing A and leading into B, seams inertialized; "
+                        "paper: frame t of G(z(s_t)), linear s_t (paper 4.3); eased: smoothstep s_t; path: a latent "
+                        "path optimised for low acceleration (benchmarks/transitions.py measures each)")
+    s.add_argument("--frames", type=int, default=None, help="transition length in frames (search; default one clip)")
+    s.add_argument("--leave", type=int, default=None, help="frame of A where the transition begins "
+                                                            "(search default: T - match; paper: 0)")
+    s.add_argument("--enter", type=int, default=None, help="frame of B where it ends (search default: match - 1; "
+                                                            "paper: T - 1)")
+    s.add_argument("--match", type=int, default=d.match, help="frames pinned to A and to B at each end (search)")
+    s.add_argument("--blend", type=float, default=d.blend, help="frames over which each seam's offset decays "
+                                                                 "(search; 0 = no inertialization)")
+    s.add_argument("--seed", type=int, default=0, help="seed of the search")
+    s.add_argument("--whole", action="store_true", help="write A up to the transition, the transition and B after it")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -427,6 +464,8 @@ def build_parser() -> argparse.ArgumentParser:
         s.add_argument("b", help="latent file B")
         if name == "interpolate":
             s.add_argument("--t", type=float, required=True, help="position between A (0) and B (1)")
+        else:
+            _add_transition_flags(s)
         _add_out_flags(s)
         s.set_defaults(fn=fn)
 

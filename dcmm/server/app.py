@@ -116,13 +116,17 @@ class InterpolateRequest(_Strict):
 class TransitionRequest(_Strict):
     a: ItemId
     b: ItemId
+    via: Literal["search", "paper"] = Field("search", description="search: a searched clip, seams inertialized "
+                                                                  "(smooth); paper: frame t of G(z(s_t))")
 
 
 class ComposeRequest(_Strict):
     segments: list[ItemId] = Field(min_length=1, max_length=MAX_SEGMENTS, description="result ids, in order")
     hold: bool | list[bool] | None = Field(None, description="play each segment's whole clip before its "
                                                              "transition (one flag, or one per segment)")
-    overlap: int = Field(4, ge=0, le=29, description="frames crossfaded at each seam")
+    overlap: int = Field(4, ge=0, le=29, description="frames crossfaded at each seam (via paper)")
+    via: Literal["search", "paper"] = Field("search", description="transitions: searched and inertialized "
+                                                                  "(smooth), or the paper's, crossfaded")
 
 
 class DataOpenRequest(_Strict):
@@ -454,7 +458,9 @@ def create_app(model_path: str | os.PathLike | None = None, data_root: str | os.
     (``dcmm serve`` passes the loopback names when it listens on loopback, against DNS rebinding).
     """
     from dcmm.edit import (Key, KeyObjective, SearchConfig, channel_weights, compose, interpolate, key_from_motion,
-                           lerp_details, method_config, search_keys, slerp, transition)
+                           lerp_details, method_config, search_keys, slerp)
+    from dcmm.transition import TransitionConfig, make_transition
+    from dcmm.transition import compose as compose_search
     from dcmm.generate import clip_to_motion, generate, sample_latents
     from dcmm.modelfile import DEFAULT_MODEL, load_model
 
@@ -773,7 +779,8 @@ def create_app(model_path: str | os.PathLike | None = None, data_root: str | os.
     def transition_(req: TransitionRequest):
         """A transition clip that starts like ``a`` and ends like ``b`` (paper 4.3)."""
         (za, da), (zb, db) = latent_of(req.a, "a"), latent_of(req.b, "b")
-        return summary(generated("transition", "transition", transition(G, za, zb, da, db), parents=[req.a, req.b]))
+        x = make_transition(G, spec, za, zb, da, db, TransitionConfig(via=req.via)).clip
+        return summary(generated("transition", "transition", x, parents=[req.a, req.b], meta={"via": req.via}))
 
     @app.post("/api/compose", response_model=ItemSummary, tags=["edit"])
     def compose_(req: ComposeRequest):
@@ -784,9 +791,13 @@ def create_app(model_path: str | os.PathLike | None = None, data_root: str | os.
         hold_list = hold if isinstance(hold, list) else [bool(hold)] * len(req.segments)
         codes = [latent_of(s, f"segment {i}") for i, s in enumerate(req.segments)]
         latents = [z for z, _ in codes]
-        x = compose(G, latents, hold_list, overlap=req.overlap, details=[d for _, d in codes])
+        details = [d for _, d in codes]
+        if req.via == "paper":
+            x = compose(G, latents, hold_list, overlap=req.overlap, details=details)
+        else:
+            x, _ = compose_search(G, spec, latents, hold_list, details)
         return summary(generated("compose", f"timeline of {len(latents)}", x, parents=list(req.segments),
-                                 meta={"hold": hold_list, "overlap": req.overlap}))
+                                 meta={"hold": hold_list, "overlap": req.overlap, "via": req.via}))
 
     # ---- results out ---------------------------------------------------------------------------
 

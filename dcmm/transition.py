@@ -1,0 +1,314 @@
+"""Transitions from one clip to another, and long motions joined by them (paper 4.3 and beyond).
+
+Notation. ``A`` and ``B`` are normalised clips (T, D). A transition ``X`` (L, D) *leaves* A at frame
+``leave`` (X[0] stands where A[leave] stood) and *enters* B at frame ``enter`` (X[L-1] stands where
+B[enter] stands); the motion it makes is
+
+    A[:leave] ++ X ++ B[enter + 1:]                                                        (1)
+
+Ways to make X (``via``; benchmarks/transitions.py measures each, the README has the table):
+- ``"paper"``: frame t of G(z(s_t)) with s_t = t / (T - 1) along the slerp from z_A to z_B (paper
+  4.3). Every frame comes from a different latent's clip, so the motion shakes; it always leaves A at
+  frame 0 and enters B at frame T - 1, over T frames.
+- ``"eased"``: the same with smoothstep s_t = 3u^2 - 2u^3, u = t / (T - 1).
+- ``"path"``: the latent path z_1..z_{T-2} (ends fixed) optimised with Adam for low acceleration
+  and jerk of the diagonal clip, starting from the slerp.
+- ``"search"`` (the default): one clip of one latent, found by the key-pose search, whose first
+  ``match`` frames are A[leave:leave + match] and whose last ``match`` frames are
+  B[enter - match + 1:enter + 1] (timed keys), so the transition is a generated clip like any other;
+  the keys are met only approximately, so both seams are then *inertialized* (Bollo 2016): the
+  offset of X from A at frame 0 (value and velocity) decays to zero over ``blend`` frames along a
+  quintic, and so does the offset from B at frame L - 1, backwards in time. The motion (1) then
+  equals A up to ``leave`` and B from ``enter`` with continuous velocity at both seams.
+  It needs no latents: any two clips (real motion too) can be joined.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+import torch
+
+from dcmm.features import FeatureSpec
+
+VIAS = ("search", "paper", "eased", "path")
+DEFAULT_VIA = "search"
+
+
+@dataclass
+class TransitionConfig:
+    """How a transition is made (defaults: the best measured in benchmarks/transitions.py)."""
+
+    via: str = DEFAULT_VIA  # one of VIAS
+    frames: int | None = None  # L: transition length in frames (search); None = the model's clip (3 s at 10 fps)
+    leave: int | None = None  # frame of A where it begins; None: paper 0, search T - match (A plays almost whole)
+    enter: int | None = None  # frame of B where it ends; None: paper T - 1, search match - 1 (B plays almost whole)
+    match: int = 2  # search: frames pinned to A and to B at each end (2 carry pose and velocity)
+    blend: float = 6.0  # search: frames over which a seam's offset decays (0.6 s at 10 fps); 0 = no inertialization
+    method: str = "fast"  # search: key-pose search method (dcmm.edit.METHODS); fast measured smoother than precise
+    path_steps: int = 50  # path: Adam steps on the latent path
+    path_lr: float = 0.01  # path: Adam learning rate
+    seed: int = 0  # search: seed of the key-pose search
+
+
+@dataclass
+class Transition:
+    """A transition X and where it joins its two clips (eq. (1))."""
+
+    clip: np.ndarray  # (L, D) normalised
+    leave: int  # X[0] stands at A[leave]
+    enter: int  # X[L-1] stands at B[enter]
+    z: np.ndarray | None = None  # search: the latent whose clip is the transition (before inertialization)
+    key_error_deg: float = 0.0  # search: mean joint-angle error at the pinned frames before inertialization
+
+    def motion(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """The whole motion A[:leave] ++ X ++ B[enter + 1:] (eq. (1))."""
+        return np.concatenate([a[:self.leave], self.clip, b[self.enter + 1:]])
+
+
+def resolve(cfg: TransitionConfig, T: int) -> tuple[int, int, int]:
+    """(L, leave, enter) of a config for clips of T frames; ValueError naming the bad option."""
+    if cfg.via not in VIAS:
+        raise ValueError(f"unknown transition --via {cfg.via!r}; choose from {list(VIAS)}")
+    if cfg.via != "search":
+        if cfg.frames not in (None, T) or cfg.leave not in (None, 0) or cfg.enter not in (None, T - 1):
+            raise ValueError(f"--via {cfg.via} plays frame t of G(z(s_t)) for t = 0..{T - 1}: it leaves A at frame 0 "
+                             f"and enters B at frame {T - 1} over {T} frames; use --via search for other "
+                             "lengths or frames")
+        return T, 0, T - 1
+    k = cfg.match
+    L = T if cfg.frames is None else cfg.frames
+    if not 1 <= k <= T // 2:
+        raise ValueError(f"match must be between 1 and {T // 2} frames, not {k}")
+    if not 2 * k <= L <= T:
+        raise ValueError(f"transition length must be between {2 * k} (2 x match) and {T} frames (one clip), not {L}")
+    leave = T - k if cfg.leave is None else cfg.leave
+    enter = k - 1 if cfg.enter is None else cfg.enter
+    if not 0 <= leave <= T - k:
+        raise ValueError(f"leave must be a frame of A in 0..{T - k} (the {k} matched frames must fit), not {leave}")
+    if not k - 1 <= enter <= T - 1:
+        raise ValueError(f"enter must be a frame of B in {k - 1}..{T - 1} (the {k} matched frames must fit), not {enter}")
+    if cfg.blend < 0:
+        raise ValueError(f"blend must be >= 0 frames, not {cfg.blend}")
+    return L, leave, enter
+
+
+# ---- latent paths (paper 4.3 and variants) ------------------------------------------------------
+
+
+def _diagonal(clips: np.ndarray) -> np.ndarray:
+    """Frame t of clip t: (T, T, D) -> (T, D)."""
+    T = len(clips)
+    return clips[np.arange(T), np.arange(T)]
+
+
+def eased_transition(G: torch.nn.Module, z0, z1, d0=None, d1=None) -> np.ndarray:
+    """Frame t of G(z(s_t)) with smoothstep s_t (slow near both ends)."""
+    from dcmm.edit import decode, lerp_details, slerp
+
+    u = np.linspace(0.0, 1.0, G.cfg.frames)
+    s = u * u * (3.0 - 2.0 * u)
+    return _diagonal(decode(G, slerp(z0, z1, s), lerp_details(G, d0, d1, s)))
+
+
+def path_transition(G: torch.nn.Module, z0, z1, d0=None, d1=None, steps: int = 50, lr: float = 0.01) -> np.ndarray:
+    """Frame t of G(z_t), the inner latents z_1..z_{T-2} optimised (Adam, from the slerp) for low
+    mean squared acceleration plus 0.1 x jerk of that diagonal clip; z_0 = z_A, z_{T-1} = z_B."""
+    from dcmm.edit import lerp_details, slerp
+    from dcmm.models import project_latent
+
+    T = G.cfg.frames
+    s = np.linspace(0.0, 1.0, T)
+    base = torch.tensor(slerp(z0, z1, s), dtype=torch.float32)  # (T, N)
+    dd = lerp_details(G, d0, d1, s)
+    detail = None if dd is None else torch.tensor(dd, dtype=torch.float32)
+    delta = torch.zeros(T - 2, base.shape[1], requires_grad=True)
+    idx = torch.arange(T)
+
+    def diagonal() -> torch.Tensor:
+        z = project_latent(torch.cat([base[:1], base[1:-1] + delta, base[-1:]]))
+        return (G(z) if detail is None else G(z, detail=detail))[idx, idx]  # (T, D)
+
+    opt = torch.optim.Adam([delta], lr=lr)
+    for _ in range(steps):
+        x = diagonal()
+        loss = torch.diff(x, n=2, dim=0).pow(2).sum(-1).mean() + 0.1 * torch.diff(x, n=3, dim=0).pow(2).sum(-1).mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    with torch.no_grad():
+        return diagonal().numpy()
+
+
+# ---- search and inertialization -----------------------------------------------------------------
+
+
+def quintic_offset(x0: np.ndarray, v0: np.ndarray, t1: float, t: np.ndarray) -> np.ndarray:
+    """Inertialization offset (Bollo 2016), per channel: the quintic x(t) with x(0) = x0, x'(0) = v0,
+    x(t1) = x'(t1) = x''(t1) = 0 (and zero after t1), for x0, v0 (D,) and times t (F,) -> (F, D).
+    As in the talk, a velocity heading away from zero is dropped and t1 is shortened to -5 x0 / v0
+    where the offset would overshoot zero."""
+    x0, v0 = np.asarray(x0, float), np.asarray(v0, float)
+    v0 = np.where(v0 * x0 > 0, 0.0, v0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        limit = np.where(v0 != 0, -5.0 * x0 / v0, t1)
+    t1 = np.clip(np.minimum(t1, limit), 1e-6, None)  # (D,)
+    a0 = (-8.0 * v0 * t1 - 20.0 * x0) / t1 ** 2
+    c5 = -(a0 * t1 ** 2 + 6.0 * v0 * t1 + 12.0 * x0) / (2.0 * t1 ** 5)
+    c4 = (3.0 * a0 * t1 ** 2 + 16.0 * v0 * t1 + 30.0 * x0) / (2.0 * t1 ** 4)
+    c3 = -(3.0 * a0 * t1 ** 2 + 12.0 * v0 * t1 + 20.0 * x0) / (2.0 * t1 ** 3)
+    t = np.asarray(t, float)[:, None]  # (F, 1)
+    x = c5 * t ** 5 + c4 * t ** 4 + c3 * t ** 3 + 0.5 * a0 * t ** 2 + v0 * t + x0
+    return np.where(t < t1, x, 0.0)
+
+
+def _velocity(c: np.ndarray, f: int) -> np.ndarray:
+    """Velocity of clip ``c`` at frame ``f`` (backward difference; forward at frame 0)."""
+    return c[f] - c[f - 1] if f > 0 else c[1] - c[0]
+
+
+def inertialize(x: np.ndarray, a: np.ndarray, leave: int, b: np.ndarray, enter: int, blend: float) -> np.ndarray:
+    """``x`` (L, D) with both seams of eq. (1) inertialized: X[0] = A[leave] and X[L-1] = B[enter],
+    and the velocities there A's and B's, the offsets decaying over ``blend`` frames."""
+    if blend <= 0:
+        return x.copy()
+    L = len(x)
+    t = np.arange(L)
+    v_b = b[enter + 1] - b[enter] if enter + 1 < len(b) else b[enter] - b[enter - 1]
+    start = quintic_offset(a[leave] - x[0], _velocity(a, leave) - (x[1] - x[0]), blend, t)
+    end = quintic_offset(b[enter] - x[-1], (x[-1] - x[-2]) - v_b, blend, t)[::-1]  # backwards from L - 1
+    return x + start + end
+
+
+def transition_keys(a: np.ndarray, leave: int, b: np.ndarray, enter: int, L: int, k: int) -> list:
+    """Timed keys: frames 0..k-1 of the transition are A[leave:leave+k], frames L-k..L-1 are
+    B[enter-k+1:enter+1]."""
+    from dcmm.edit import Key
+
+    head = [Key(pose=np.asarray(a[leave + f], float), frame=f, label=f"A {leave + f}") for f in range(k)]
+    tail = [Key(pose=np.asarray(b[enter - k + 1 + f], float), frame=L - k + f, label=f"B {enter - k + 1 + f}")
+            for f in range(k)]
+    return head + tail
+
+
+def search_transition(G: torch.nn.Module, spec: FeatureSpec, a: np.ndarray, b: np.ndarray,
+                      cfg: TransitionConfig = TransitionConfig()) -> Transition:
+    """The searched, inertialized transition from clip ``a`` to clip ``b`` (T, D) (module docstring)."""
+    from dcmm.edit import method_config, search_keys
+
+    T = G.cfg.frames
+    if a.shape[0] != T or b.shape[0] != T:
+        raise ValueError(f"clips to join must have the model's {T} frames, not {a.shape[0]} and {b.shape[0]}")
+    L, leave, enter = resolve(replace(cfg, via="search"), T)
+    r = search_keys(G, spec, transition_keys(a, leave, b, enter, L, cfg.match), method_config(cfg.method, seed=cfg.seed))
+    x = inertialize(r.clip[:L].astype(np.float64), a, leave, b, enter, cfg.blend)
+    return Transition(clip=x, leave=leave, enter=enter, z=r.z, key_error_deg=float(np.nanmean(r.key_errors_deg)))
+
+
+def make_transition(G: torch.nn.Module, spec: FeatureSpec, z0: np.ndarray, z1: np.ndarray,
+                    d0: np.ndarray | None = None, d1: np.ndarray | None = None,
+                    cfg: TransitionConfig = TransitionConfig()) -> Transition:
+    """The transition from latent z0's clip to z1's (with detail codes, if any) made ``cfg.via``."""
+    from dcmm.edit import decode, transition
+
+    T = G.cfg.frames
+    L, leave, enter = resolve(cfg, T)
+    if cfg.via == "search":
+        a, b = decode(G, z0, d0)[0].astype(np.float64), decode(G, z1, d1)[0].astype(np.float64)
+        return search_transition(G, spec, a, b, cfg)
+    if cfg.via == "paper":
+        x = transition(G, z0, z1, d0, d1)
+    elif cfg.via == "eased":
+        x = eased_transition(G, z0, z1, d0, d1)
+    else:
+        x = path_transition(G, z0, z1, d0, d1, cfg.path_steps, cfg.path_lr)
+    return Transition(clip=np.asarray(x, np.float64), leave=leave, enter=enter)
+
+
+# ---- long motions -------------------------------------------------------------------------------
+
+
+def compose(G: torch.nn.Module, spec: FeatureSpec, latents: list[np.ndarray], hold: list[bool] | None = None,
+            details: list[np.ndarray | None] | None = None,
+            cfg: TransitionConfig = TransitionConfig()) -> tuple[np.ndarray, list[int]]:
+    """One long motion through segment latents z_1..z_n joined by searched transitions (eq. (1) at
+    each join), and the frames where each seam falls (the first frame after a join).
+
+    Segment i plays frames [enter_{i-1} + 1, leave_i) of its clip. ``hold[i]``: its whole clip
+    (leave = T - match, enter = match - 1); otherwise it is passed through: the first segment is left
+    at frame 0, the last entered at frame T - 1 (as the paper's transitions), a middle one entered at
+    match - 1 and left at once. ``cfg.via`` must be "search"; :func:`dcmm.edit.compose` is the paper's.
+    """
+    if not latents:
+        raise ValueError("a timeline needs at least one segment")
+    if cfg.via != "search":
+        raise ValueError(f"compose joins clips by searched transitions; --via {cfg.via} is dcmm.edit.compose's")
+    from dcmm.edit import decode
+
+    T, k, n = G.cfg.frames, cfg.match, len(latents)
+    hold = hold or [False] * n
+    details = details or [None] * n
+    clips = [decode(G, z, d)[0].astype(np.float64) for z, d in zip(latents, details)]
+    if n == 1:
+        return clips[0], []
+    parts, seams, start, at = [], [], 0, 0
+    for i in range(n - 1):
+        leave = T - k if hold[i] else (0 if i == 0 else start)
+        nxt_hold = hold[i + 1]
+        enter = k - 1 if nxt_hold or i + 1 < n - 1 else T - 1
+        tr = search_transition(G, spec, clips[i], clips[i + 1],
+                               replace(cfg, leave=leave, enter=enter, frames=None, seed=cfg.seed + i))
+        parts += [clips[i][start:leave], tr.clip]
+        at += leave - start
+        seams.append(at)
+        at += len(tr.clip)
+        seams.append(at)
+        start = enter + 1
+    parts.append(clips[-1][start:])
+    return np.concatenate(parts), [s for s in seams if 0 < s < at + T - start]
+
+
+# ---- seam figures -------------------------------------------------------------------------------
+
+
+@dataclass
+class FrameChange:
+    """Frame-to-frame change of a motion, per step t -> t + 1 (arrays of T - 1)."""
+
+    root_cm: np.ndarray  # root (world) displacement, cm
+    root_deg: np.ndarray  # root (world) rotation, degrees
+    joint_cm: np.ndarray  # largest world displacement of any joint, cm
+    joint_deg: np.ndarray  # largest local rotation of any non-root joint, degrees
+
+    FIELDS = ("root_cm", "root_deg", "joint_cm", "joint_deg")
+
+
+def frame_changes(spec: FeatureSpec, x: np.ndarray) -> FrameChange:
+    """Frame-to-frame root and joint changes of a normalised motion (T, D)."""
+    from dcmm.features import decode
+    from dcmm.kinematics import forward_kinematics, rotation_angle_deg
+
+    lrot, lpos = decode(spec, x)
+    grot, gpos = forward_kinematics(spec.skeleton.parents, lrot, lpos)  # (T, J, 4), (T, J, 3)
+    r = spec.root
+    others = [j for j in range(spec.skeleton.num_joints) if j != r]
+    return FrameChange(root_cm=np.linalg.norm(np.diff(gpos[:, r], axis=0), axis=-1),
+                       root_deg=rotation_angle_deg(grot[1:, r], grot[:-1, r]),
+                       joint_cm=np.linalg.norm(np.diff(gpos, axis=0), axis=-1).max(-1),
+                       joint_deg=rotation_angle_deg(lrot[1:, others], lrot[:-1, others]).max(-1))
+
+
+def real_change_percentile(spec: FeatureSpec, windows: np.ndarray, q: float = 99.0) -> dict[str, float]:
+    """The q-th percentile of each frame-to-frame change over real windows (W, T, D)."""
+    ch = [frame_changes(spec, w) for w in windows]
+    return {f: float(np.percentile(np.concatenate([getattr(c, f) for c in ch]), q)) for f in FrameChange.FIELDS}
+
+
+def seam_changes(spec: FeatureSpec, x: np.ndarray, seams: list[int], radius: int = 2) -> dict[str, float]:
+    """The largest frame-to-frame change in steps within ``radius`` frames of each seam (a seam at
+    frame s is the step s - 1 -> s)."""
+    ch = frame_changes(spec, x)
+    steps = sorted({t for s in seams for t in range(s - radius, s + radius) if 0 <= t < len(x) - 1})
+    if not steps:
+        return {f: float("nan") for f in FrameChange.FIELDS}
+    return {f: float(getattr(ch, f)[steps].max()) for f in FrameChange.FIELDS}
