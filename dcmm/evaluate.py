@@ -462,12 +462,16 @@ def inbetween_section(G: torch.nn.Module | None, kind: str, ds: MotionDataset, c
 # ---- transitions -------------------------------------------------------------------------------
 
 
-def transition_section(G: torch.nn.Module, spec: FeatureSpec, n: int, seed: int, world: int = 200) -> dict:
-    """DCMM's transition between two random latents against a linear crossfade of the same two
-    clips over the same frames (feature space, weight s_t = (t - 1) / (T - 1)): foot sliding and
-    peak joint acceleration over the transition, next to the source clips themselves."""
+def transition_section(G: torch.nn.Module, spec: FeatureSpec, n: int, seed: int, world: int = 200,
+                       reference: np.ndarray | None = None) -> dict:
+    """Transitions between two random latents: the default (a searched clip, seams inertialized:
+    :mod:`dcmm.transition`) and the paper's (frame t of G(z(s_t))), against a linear crossfade of the
+    same two clips over the same frames (feature space, weight s_t = (t - 1) / (T - 1)): foot sliding,
+    peak joint acceleration, jerk and realism (distance to the nearest of the given real windows) over
+    the transition, next to the source clips themselves."""
     from dcmm.edit import transition
     from dcmm.generate import generate, sample_latents
+    from dcmm.transition import DEFAULT_VIA, TransitionConfig, search_transition
 
     z = sample_latents(2 * n, G.cfg.latent_dim, seed + 11).numpy()
     z0, z1 = z[:n], z[n:]
@@ -475,12 +479,16 @@ def transition_section(G: torch.nn.Module, spec: FeatureSpec, n: int, seed: int,
     T = a.shape[1]
     s = np.linspace(0.0, 1.0, T)[None, :, None]
     fade = (1.0 - s) * a + s * b
-    dcmm = np.stack([transition(G, p, q) for p, q in zip(z0, z1)])
+    paper = np.stack([transition(G, p, q) for p, q in zip(z0, z1)])
+    searched = np.stack([search_transition(G, spec, p.astype(np.float64), q.astype(np.float64),
+                                           TransitionConfig(seed=seed + i)).clip for i, (p, q) in enumerate(zip(a, b))])
     rows = {}
-    for name, clips in (("dcmm transition", dcmm), ("linear crossfade", fade), ("source clips", np.concatenate([a, b]))):
+    for name, clips in ((f"dcmm transition ({DEFAULT_VIA}, default)", searched), ("dcmm transition (paper)", paper),
+                        ("linear crossfade", fade), ("source clips", np.concatenate([a, b]))):
         speed, jerk, peak = joint_motion_stats(spec, clips[:world])
         rows[name] = {"foot_sliding": foot_sliding_fraction(spec, clips[:world]), "peak_acceleration": peak,
-                      "joint_jerk": jerk, "acceleration": float(np.abs(np.diff(clips, n=2, axis=1)).mean())}
+                      "joint_jerk": jerk, "acceleration": float(np.abs(np.diff(clips, n=2, axis=1)).mean()),
+                      "realism": float("nan") if reference is None else float(nearest_distances(clips, reference).mean())}
     return {"pairs": n, "rows": rows}
 
 
@@ -545,7 +553,8 @@ def run_evaluation(m, ds: MotionDataset, cfg: EvalConfig = EvalConfig(), encoder
     log(f"in-betweening: {timings['inbetween']:.0f} s")
 
     t = time.perf_counter()
-    trans = transition_section(m.net, ds.spec, cfg.transitions, cfg.seed, cfg.world_clips) if m.kind == "dcmm" else None
+    trans = (transition_section(m.net, ds.spec, cfg.transitions, cfg.seed, cfg.world_clips, reference=ref)
+             if m.kind == "dcmm" else None)
     timings["transition"] = time.perf_counter() - t
     timings["total"] = time.perf_counter() - t0
     enc_info = None
@@ -612,10 +621,11 @@ def format_inbetween(ib: dict) -> str:
 
 
 def format_transition(tr: dict) -> str:
-    lines = ["| clip | foot sliding | peak joint accel cm/s^2 | jerk cm/s^3 | feature accel |", "|---|---|---|---|---|"]
+    lines = ["| clip | foot sliding | peak joint accel cm/s^2 | jerk cm/s^3 | feature accel | realism (nn test) |",
+             "|---|---|---|---|---|---|"]
     for name, r in tr["rows"].items():
         lines.append(f"| {name} | {r['foot_sliding']:.3f} | {r['peak_acceleration']:.0f} | {r['joint_jerk']:.0f} | "
-                     f"{r['acceleration']:.4f} |")
+                     f"{r['acceleration']:.4f} | {_fmt(r.get('realism'), '.2f')} |")
     return "\n".join(lines)
 
 

@@ -359,7 +359,7 @@ def test_cli_end_to_end(G, spec, clip_true, tmp_path, capsys):
 
     timeline = tmp_path / "timeline.json"
     segments = [{"latent": latent_a.name}, {"keys": [f"{clip.name}:12"], "hold": True}, {"latent": latent_b.name}]
-    timeline.write_text(json.dumps({"mode": "transitions", "overlap": 4, "segments": segments}))
+    timeline.write_text(json.dumps({"mode": "transitions", "via": "paper", "overlap": 4, "segments": segments}))
     dst = tmp_path / "long.bvh"
     r = _cli("compose", timeline, "--model", model, "--max-iter", 20, "--out", dst)
     frames = compose_length(3, [False, True, False], 4)

@@ -64,7 +64,9 @@ def test_cli_evaluate(tmp_path):
     gaps = res["inbetween"]["gaps"]
     assert set(gaps) == {"5", "10", "15", "29"} and set(gaps["5"]["scores"]) == {"dcmm", "slerp", "zero-velocity"}
     assert gaps["29"]["key_frames"] == [0, 29]
-    assert set(res["transition"]["rows"]) == {"dcmm transition", "linear crossfade", "source clips"}
+    assert set(res["transition"]["rows"]) == {"dcmm transition (search, default)", "dcmm transition (paper)",
+                                              "linear crossfade", "source clips"}
+    assert all(np.isfinite(r["realism"]) for r in res["transition"]["rows"].values())
     report = (tmp_path / "ev" / "report.md").read_text()
     for title in ("Sample quality", "Support", "Key-pose search", "In-betweening", "Transitions"):
         assert f"## {title}" in report
@@ -118,9 +120,12 @@ def test_transition_section_ends_match_sources(tmp_path):
 
     ds = tiny_dataset(tmp_path)
     G = _tiny_model(tmp_path, ds)
-    tr = transition_section(G, ds.spec, n=4, seed=0, world=4)
+    tr = transition_section(G, ds.spec, n=4, seed=0, world=4, reference=ds.windows(ds.window_indices("test")))
     for row in tr["rows"].values():
-        assert 0.0 <= row["foot_sliding"] <= 1.0 and row["peak_acceleration"] > 0
+        assert 0.0 <= row["foot_sliding"] <= 1.0 and row["peak_acceleration"] > 0 and row["realism"] > 0
+    assert set(tr["rows"]) == {"dcmm transition (search, default)", "dcmm transition (paper)", "linear crossfade",
+                               "source clips"}
+    assert np.isnan(transition_section(G, ds.spec, n=2, seed=0, world=2)["rows"]["source clips"]["realism"])
 
 
 def test_summarise_search_counts_degrees_and_centimetres_apart():

@@ -1,0 +1,223 @@
+"""Transitions (dcmm.transition): inertialization, the searched transition, latent paths, compose,
+seam figures and the CLI flags, on the tiny random generator of tests/test_edit.py."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from dcmm.edit import transition as paper_transition
+from dcmm.generate import sample_latents, save_latent
+from dcmm.models import Generator, GeneratorConfig
+from dcmm.transition import (Transition, TransitionConfig, compose, frame_changes, inertialize, make_transition,
+                             quintic_offset, resolve, search_transition, seam_changes)
+from tests.tinydata import tiny_dataset
+
+N, T = 8, 30
+FAST = TransitionConfig(method="fast")
+
+
+@pytest.fixture(scope="module")
+def spec(tmp_path_factory):
+    return tiny_dataset(tmp_path_factory.mktemp("tiny")).spec
+
+
+@pytest.fixture(scope="module")
+def G(spec):
+    torch.manual_seed(0)
+    return Generator(GeneratorConfig(latent_dim=N, frames=T, pose_dim=spec.dim, widths=(16, 16, 8, 8, 8))).eval()
+
+
+def latent(seed: int) -> np.ndarray:
+    return sample_latents(1, N, seed)[0].numpy().astype(np.float64)
+
+
+def gen(G, z) -> np.ndarray:
+    with torch.no_grad():
+        return G(torch.tensor(z[None], dtype=torch.float32))[0].numpy().astype(np.float64)
+
+
+# ---- inertialization ----------------------------------------------------------------------------
+
+
+def test_quintic_offset_boundary_conditions():
+    x0, v0, t1 = np.array([1.0, -2.0, 0.5]), np.array([-0.1, 0.3, 0.0]), 6.0
+    t = np.linspace(0.0, 8.0, 801)
+    x = quintic_offset(x0, v0, t1, t)
+    np.testing.assert_allclose(x[0], x0)
+    np.testing.assert_allclose(np.diff(x[:2], axis=0)[0] / 0.01, v0, atol=1e-2)  # x'(0) = v0
+    assert np.all(x[t >= t1] == 0.0)
+    near = np.searchsorted(t, t1) - 1  # x, x' and x'' reach zero at t1: no step where it stops
+    assert np.abs(x[near]).max() < 1e-6
+    # a velocity heading away from zero is dropped; zero offset and velocity give zero everywhere
+    away = quintic_offset(np.array([1.0]), np.array([0.5]), t1, t)
+    np.testing.assert_allclose(away, quintic_offset(np.array([1.0]), np.array([0.0]), t1, t))
+    assert not quintic_offset(np.zeros(2), np.zeros(2), t1, t).any()
+
+
+def test_inertialize_meets_both_clips(G):
+    a, b, x = gen(G, latent(1)), gen(G, latent(2)), gen(G, latent(3))
+    leave, enter, blend = 20, 4, 6.0
+    y = inertialize(x, a, leave, b, enter, blend)
+    np.testing.assert_allclose(y[0], a[leave], atol=1e-9)
+    np.testing.assert_allclose(y[-1], b[enter], atol=1e-9)
+    np.testing.assert_allclose(y[7:T - 7], x[7:T - 7])  # frames further than blend from both seams are X's
+    np.testing.assert_allclose(inertialize(x, a, leave, b, enter, 0.0), x)
+    # the first step into the transition is near A's own step (offset velocity matched), unlike X's
+    step_a = a[leave] - a[leave - 1]
+    assert np.linalg.norm((y[1] - y[0]) - step_a) < np.linalg.norm((x[1] - x[0]) - step_a)
+
+
+# ---- configuration ------------------------------------------------------------------------------
+
+
+def test_resolve_defaults_and_errors():
+    assert resolve(TransitionConfig(), T) == (T, T - 2, 1)
+    assert resolve(TransitionConfig(via="paper"), T) == (T, 0, T - 1)
+    assert resolve(TransitionConfig(frames=12, leave=5, enter=20, match=3), T) == (12, 5, 20)
+    for bad, word in ((TransitionConfig(via="paper", leave=3), "--via search"), (TransitionConfig(via="nope"), "via"),
+                      (TransitionConfig(match=0), "match"), (TransitionConfig(frames=T + 1), "length"),
+                      (TransitionConfig(frames=3), "length"), (TransitionConfig(leave=T - 1), "leave"),
+                      (TransitionConfig(enter=0), "enter"), (TransitionConfig(blend=-1), "blend")):
+        with pytest.raises(ValueError, match=word):
+            resolve(bad, T)
+
+
+# ---- transitions --------------------------------------------------------------------------------
+
+
+def test_search_transition_joins_the_clips(G, spec):
+    a, b = gen(G, latent(4)), gen(G, latent(5))
+    tr = search_transition(G, spec, a, b, FAST)
+    assert tr.clip.shape == (T, spec.dim) and (tr.leave, tr.enter) == (T - 2, 1)
+    np.testing.assert_allclose(tr.clip[0], a[tr.leave], atol=1e-9)
+    np.testing.assert_allclose(tr.clip[-1], b[tr.enter], atol=1e-9)
+    assert np.isfinite(tr.key_error_deg) and tr.z.shape == (N,)
+    whole = tr.motion(a, b)
+    assert len(whole) == tr.leave + T + (T - tr.enter - 1)
+    np.testing.assert_allclose(whole[:tr.leave], a[:tr.leave])
+    np.testing.assert_allclose(whole[-(T - tr.enter - 1):], b[tr.enter + 1:])
+    short = search_transition(G, spec, a, b, TransitionConfig(method="fast", frames=12, leave=5, enter=20))
+    assert short.clip.shape == (12, spec.dim)
+    np.testing.assert_allclose(short.clip[0], a[5], atol=1e-9)
+    np.testing.assert_allclose(short.clip[-1], b[20], atol=1e-9)
+    same = search_transition(G, spec, a, b, FAST)
+    np.testing.assert_allclose(same.clip, tr.clip)  # seeded: same settings, same transition
+    with pytest.raises(ValueError, match="frames"):
+        search_transition(G, spec, a[:10], b, FAST)
+
+
+def test_search_transition_is_smoother_than_the_paper(G, spec):
+    """The searched clip is one latent's clip; the paper's takes each frame from a different clip."""
+    accel = {"search": [], "paper": []}
+    for i in range(4):
+        z0, z1 = latent(20 + i), latent(40 + i)
+        for via in accel:
+            x = make_transition(G, spec, z0, z1, cfg=TransitionConfig(via=via, method="fast", seed=i)).clip
+            accel[via].append(np.abs(np.diff(x, n=2, axis=0)).mean())
+    assert np.mean(accel["search"]) < np.mean(accel["paper"])
+
+
+def test_latent_paths_keep_the_paper_ends(G, spec):
+    z0, z1 = latent(6), latent(7)
+    paper = make_transition(G, spec, z0, z1, cfg=TransitionConfig(via="paper"))
+    np.testing.assert_allclose(paper.clip, paper_transition(G, z0, z1))
+    assert (paper.leave, paper.enter, paper.z) == (0, T - 1, None)
+    for via in ("eased", "path"):
+        x = make_transition(G, spec, z0, z1, cfg=TransitionConfig(via=via, path_steps=5)).clip
+        assert x.shape == (T, spec.dim)
+        np.testing.assert_allclose(x[0], gen(G, z0)[0], atol=1e-5)
+        np.testing.assert_allclose(x[-1], gen(G, z1)[T - 1], atol=1e-5)
+        assert not np.allclose(x, paper.clip, atol=1e-4)
+
+
+# ---- compose ------------------------------------------------------------------------------------
+
+
+def search_compose_length(hold: list[bool], k: int = 2) -> int:
+    """Played frames per segment (eq. (1) at each join) plus T per transition."""
+    n, total, start = len(hold), 0, 0
+    for i in range(n - 1):
+        leave = T - k if hold[i] else (0 if i == 0 else start)
+        total += leave - start + T
+        start = k if hold[i + 1] or i + 1 < n - 1 else T
+    return total + T - start
+
+
+def test_compose_lengths_and_seams(G, spec):
+    zs = [latent(s) for s in (8, 9, 10)]
+    for hold in ([False, False, False], [True, False, True], [True, True, True]):
+        x, seams = compose(G, spec, zs, hold, cfg=FAST)
+        assert x.shape == (search_compose_length(hold), spec.dim), hold
+        assert seams and all(0 < s < len(x) for s in seams)
+    x, seams = compose(G, spec, zs, [True, False, True], cfg=FAST)
+    np.testing.assert_allclose(x[:T - 2], gen(G, zs[0])[:T - 2])  # the held first clip plays unchanged
+    np.testing.assert_allclose(x[-(T - 2):], gen(G, zs[2])[2:])  # and the held last one
+    one, none = compose(G, spec, zs[:1], cfg=FAST)
+    np.testing.assert_allclose(one, gen(G, zs[0]))
+    assert none == []
+    with pytest.raises(ValueError, match="at least one"):
+        compose(G, spec, [], cfg=FAST)
+    with pytest.raises(ValueError, match="paper"):
+        compose(G, spec, zs, cfg=TransitionConfig(via="paper"))
+
+
+# ---- seam figures -------------------------------------------------------------------------------
+
+
+def test_frame_changes_of_a_still_pose(G, spec):
+    x = np.repeat(gen(G, latent(11))[:1], 6, axis=0)  # one pose held: the root still moves at its velocity
+    ch = frame_changes(spec, x)
+    assert ch.root_cm.shape == (5,)
+    np.testing.assert_allclose(ch.joint_deg, 0.0, atol=1e-4)
+    np.testing.assert_allclose(ch.root_cm, ch.root_cm[0], rtol=1e-6, atol=1e-9)
+    jumped = x.copy()
+    jumped[3:] = gen(G, latent(12))[:1]  # a different pose from frame 3 on: the change sits at step 2 -> 3
+    ch2 = frame_changes(spec, jumped)
+    assert ch2.joint_deg.argmax() == 2 and ch2.joint_deg[2] > 1.0
+    at = seam_changes(spec, jumped, [3], radius=1)
+    assert at["joint_deg"] == pytest.approx(ch2.joint_deg[2])
+    assert seam_changes(spec, jumped, [1], radius=1)["joint_deg"] < 1e-3  # steps 0 -> 1 and 1 -> 2 only
+
+
+# ---- command line -------------------------------------------------------------------------------
+
+
+def test_cli_transition_via(G, spec, tmp_path):
+    from dcmm.cli import main
+    from dcmm.io.bvh import read_bvh
+    from dcmm.modelfile import save_model
+
+    model = tmp_path / "m.safetensors"
+    save_model(model, "dcmm", G, spec, {"steps": 0})
+    a, b = tmp_path / "a.latent.json", tmp_path / "b.latent.json"
+    save_latent(a, latent(13))
+    save_latent(b, latent(14))
+    common = ["--model", str(model)]
+    for extra, frames in (([], T), (["--via", "paper"], T), (["--frames", "12", "--leave", "4", "--enter", "9"], 12),
+                          (["--whole"], (T - 2) + T + (T - 2))):
+        out = tmp_path / "t.bvh"
+        r = subprocess.run([sys.executable, "-m", "dcmm.cli", "transition", str(a), str(b), *common, *extra,
+                            "--out", str(out)], capture_output=True, text=True)
+        assert r.returncode == 0, r.stderr
+        assert read_bvh(out).num_frames == frames, extra
+    assert main(["transition", str(a), str(b), *common, "--via", "paper", "--leave", "3",
+                 "--out", str(tmp_path / "bad.bvh")]) == 2
+    timeline = tmp_path / "timeline.json"
+    timeline.write_text(json.dumps({"mode": "transitions", "segments": [{"latent": a.name, "hold": True},
+                                                                        {"latent": b.name, "hold": True}]}))
+    out = tmp_path / "long.bvh"
+    assert main(["compose", str(timeline), *common, "--out", str(out)]) == 0
+    assert read_bvh(out).num_frames == search_compose_length([True, True])
+    timeline.write_text(json.dumps({"mode": "transitions", "via": "sideways", "segments": [{"latent": a.name}]}))
+    assert main(["compose", str(timeline), *common, "--out", str(out)]) == 2
+
+
+def test_transition_record_is_a_dataclass():
+    tr = Transition(clip=np.zeros((4, 2)), leave=1, enter=0)
+    whole = tr.motion(np.ones((3, 2)), 2 * np.ones((3, 2)))
+    assert whole.shape == (1 + 4 + 2, 2) and whole[0, 0] == 1 and whole[-1, 0] == 2
