@@ -131,7 +131,7 @@ def searched_rows(G, spec, A, B, reference, p99, method: str, seed: int, default
     raw, trs = [], []
     for i, (a, b) in enumerate(zip(A, B)):
         tr = search_transition(G, spec, a, b, replace(cfg, seed=seed + i))
-        raw.append(tr.clip)
+        raw.append(tr.raw)
         trs.append(tr)
     rows = {}
     for blend in (0.0,) + BLENDS:

@@ -10,9 +10,10 @@ from pathlib import Path
 
 import numpy as np
 
-from dcmm.edit import Key, Segment, method_config, compose_continuous, interpolate, search_keys, transition
+from dcmm.edit import Key, Segment, method_config, compose_continuous, interpolate, search_keys
 from dcmm.generate import generate, sample_latents, save_latent, write_motion
 from dcmm.modelfile import load_model
+from dcmm.transition import TransitionConfig, make_transition
 
 EXPORT_FPS = 30.0  # what animation tools expect; generation runs at the model's 10 fps
 
@@ -39,7 +40,8 @@ def run_demo(model: str | None, out: str, seed: int = 0) -> list[Path]:
     save_latent(out_dir / "keypose.latent.json", r.z, r.detail, error=r.error)
 
     results.append(("interpolate_0_1_t0.5", interpolate(m.net, z[0], z[1], 0.5), []))
-    results.append(("transition_0_to_1", transition(m.net, z[0], z[1]), []))
+    tr = make_transition(m.net, m.spec, z[0], z[1], cfg=TransitionConfig(seed=seed))  # the default: searched
+    results.append(("transition_0_to_1", tr.clip, []))
     segments = [Segment(z=z[0]), Segment(z=z[1]), Segment(keys=keys), Segment(z=z[2])]
     long, seams = compose_continuous(m.net, m.spec, segments, cfg=method_config(seed=seed))
     results.append(("compose_4_segments", long, []))

@@ -607,10 +607,14 @@ def compose_continuous(G: torch.nn.Module, spec: FeatureSpec, segments: list[Seg
     first ``overlap`` frames repeat the motion's last ``overlap`` frames (timed continuity keys):
     - a key segment adds its own keys to that search, so its clip both continues the motion and
       contains the keys;
-    - a latent segment is reached by the paper's transition from the continuing latent to its z.
-    The new clip's frames replace the overlap with a crossfade. Returns the clip and the continuity
-    error of each seam (the search objective's continuity part, normalised units).
+    - a latent segment is reached by the searched transition of :mod:`dcmm.transition` (its default):
+      a clip that leaves the motion ``overlap`` frames before its end and ends at the segment's last
+      frame, both seams inertialized.
+    A key segment's frames replace the overlap with a crossfade. Returns the clip and the continuity
+    error of each seam (normalised units: the search's continuity part; for a latent segment, its
+    transition's distance to the motion's frames it is matched to, before inertialization).
     """
+    from dcmm.transition import TransitionConfig, search_transition
     if not segments:
         raise ValueError("a timeline needs at least one segment")
     cfg = cfg or method_config()
@@ -622,10 +626,17 @@ def compose_continuous(G: torch.nn.Module, spec: FeatureSpec, segments: list[Seg
     else:
         out = search_keys(G, spec, first.keys, cfg).clip
     seam_errors = []
+    T = G.cfg.frames
     for i, seg in enumerate(segments[1:], start=1):
+        if seg.z is not None:  # eq. (1) of dcmm.transition with A = the motion's last T frames
+            tcfg = TransitionConfig(leave=T - overlap, enter=T - 1, match=min(2, overlap), seed=cfg.seed + i)
+            tr = search_transition(G, spec, out[-T:].astype(np.float64), decode(G, seg.z, seg.detail)[0], tcfg)
+            seam_errors.append(float(sum(np.linalg.norm(tr.raw[f] - out[len(out) - overlap + f])
+                                         for f in range(tcfg.match))))
+            out = np.concatenate([out[:len(out) - overlap], tr.clip])
+            continue
         cont = continuity_keys(out[-overlap:])
-        r = search_keys(G, spec, cont + (seg.keys if seg.z is None else []), replace(cfg, seed=cfg.seed + i))
+        r = search_keys(G, spec, cont + seg.keys, replace(cfg, seed=cfg.seed + i))
         seam_errors.append(float(sum(np.linalg.norm(r.clip[f] - k.pose) for f, k in enumerate(cont))))
-        nxt = r.clip if seg.z is None else transition(G, r.z, seg.z, r.detail, seg.detail)
-        out = crossfade_concat([out, nxt], overlap)
+        out = crossfade_concat([out, r.clip], overlap)
     return out, seam_errors

@@ -60,6 +60,7 @@ class Transition:
     enter: int  # X[L-1] stands at B[enter]
     z: np.ndarray | None = None  # search: the latent whose clip is the transition (before inertialization)
     key_error_deg: float = 0.0  # search: mean joint-angle error at the pinned frames before inertialization
+    raw: np.ndarray | None = None  # search: (L, D) the searched clip before inertialization
 
     def motion(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
         """The whole motion A[:leave] ++ X ++ B[enter + 1:] (eq. (1))."""
@@ -202,7 +203,8 @@ def search_transition(G: torch.nn.Module, spec: FeatureSpec, a: np.ndarray, b: n
     L, leave, enter = resolve(replace(cfg, via="search"), T)
     r = search_keys(G, spec, transition_keys(a, leave, b, enter, L, cfg.match), method_config(cfg.method, seed=cfg.seed))
     x = inertialize(r.clip[:L].astype(np.float64), a, leave, b, enter, cfg.blend)
-    return Transition(clip=x, leave=leave, enter=enter, z=r.z, key_error_deg=float(np.nanmean(r.key_errors_deg)))
+    return Transition(clip=x, leave=leave, enter=enter, z=r.z, key_error_deg=float(np.nanmean(r.key_errors_deg)),
+                      raw=r.clip[:L].astype(np.float64))
 
 
 def make_transition(G: torch.nn.Module, spec: FeatureSpec, z0: np.ndarray, z1: np.ndarray,

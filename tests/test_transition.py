@@ -97,6 +97,8 @@ def test_search_transition_joins_the_clips(G, spec):
     np.testing.assert_allclose(tr.clip[0], a[tr.leave], atol=1e-9)
     np.testing.assert_allclose(tr.clip[-1], b[tr.enter], atol=1e-9)
     assert np.isfinite(tr.key_error_deg) and tr.z.shape == (N,)
+    np.testing.assert_allclose(tr.raw, gen(G, tr.z), atol=1e-5)  # the searched clip is one latent's clip
+    np.testing.assert_allclose(inertialize(tr.raw, a, tr.leave, b, tr.enter, FAST.blend), tr.clip)
     whole = tr.motion(a, b)
     assert len(whole) == tr.leave + T + (T - tr.enter - 1)
     np.testing.assert_allclose(whole[:tr.leave], a[:tr.leave])
