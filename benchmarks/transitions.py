@@ -8,8 +8,9 @@ Two sets of seeded pairs (A, B):
   join G(z_A) and G(z_B), which are near A and B but not equal (the encoding error is reported).
 Rows: the source clips, a linear crossfade of A and B over the same frames (weight t / (T - 1)), and
 each candidate: paper (linear s_t), eased (smoothstep s_t), path (latent path optimised for low
-acceleration), search without seam correction (blend 0), search with inertialized seams (several
-blend times; the default marked), the same with the precise search method.
+acceleration), the search without and with the foot-skating refinement (weights 0, 1, 3), each
+without seam correction (blend 0) and with inertialized seams (several blend times; the default
+marked), and with --precise the same with the precise search method.
 Figures, per row: mean joint jerk (cm/s^3), mean per-clip peak joint acceleration (cm/s^2), foot
 sliding (fraction of frames a planted foot skates), realism (distance of the transition window to the
 nearest real test window, normalised features; test windows of files no pair uses). For transitions
@@ -54,7 +55,8 @@ from dcmm.transition import (FrameChange, TransitionConfig, compose, eased_trans
                              inertialize, path_transition, real_change_percentile, search_transition)
 
 DEFAULT_OUT = Path(__file__).parent / "results" / "transitions.json"
-BLENDS = (4.0, 6.0, 8.0, 12.0)  # inertialization times measured (frames)
+# Searched variants measured: (search method, foot-skating weight, inertialization times in frames; 0 = none)
+SEARCHED = [("fast", 0.0, (0.0, 4.0, 6.0, 8.0, 12.0)), ("fast", 1.0, (0.0, 6.0, 8.0)), ("fast", 3.0, (0.0, 6.0, 8.0))]
 SEAM_RADIUS = 2  # a seam at frame s: the steps s-2 -> s-1 .. s+1 -> s+2 (4 steps)
 CONTEXT = 3  # frames of A and B around a searched transition in the "whole motion" figures
 
@@ -125,18 +127,21 @@ def seam_ok(spec, motion: np.ndarray, seams: list[int], radius: int, p99: dict) 
     return all(worst[f] <= p99[f] for f in FrameChange.FIELDS), worst
 
 
-def searched_rows(G, spec, A, B, reference, p99, method: str, seed: int, default_blend: float) -> dict:
-    """Rows of the searched transition (one search per pair, then each blend time)."""
-    cfg = TransitionConfig(method=method, blend=0.0)
+def searched_rows(G, spec, A, B, reference, p99, method: str, feet: float, blends: tuple, seed: int) -> dict:
+    """Rows of the searched transition with foot weight ``feet`` (one search per pair, then each
+    blend time; blend 0 = no seam correction)."""
+    default = TransitionConfig()
+    cfg = replace(default, method=method, feet=feet, blend=0.0)
     raw, trs = [], []
     for i, (a, b) in enumerate(zip(A, B)):
         tr = search_transition(G, spec, a, b, replace(cfg, seed=seed + i))
         raw.append(tr.raw)
         trs.append(tr)
     rows = {}
-    for blend in (0.0,) + BLENDS:
-        name = f"search ({method}" + (", no seam correction)" if blend == 0 else f", inertialized {blend:g} frames)")
-        if method == "fast" and blend == default_blend:
+    for blend in blends:
+        name = f"search ({method}, feet {feet:g}, " + ("no seam correction)" if blend == 0 else
+                                                      f"inertialized {blend:g} frames)")
+        if (method, feet, blend) == (default.method, default.feet, default.blend):
             name += " [default]"
         X = np.stack([inertialize(x, a, tr.leave, b, tr.enter, blend) for x, a, b, tr in zip(raw, A, B, trs)])
         row = figures(spec, X, reference)
@@ -149,15 +154,15 @@ def searched_rows(G, spec, A, B, reference, p99, method: str, seed: int, default
             ok.append(good)
             worst.append(w)
         w = figures(spec, np.stack(whole), reference)
-        row |= {"whole_jerk": w["jerk"], "whole_peak_accel": w["peak_accel"], "seams_within_p99": float(np.mean(ok)),
+        row |= {"whole_jerk": w["jerk"], "whole_peak_accel": w["peak_accel"], "whole_foot_sliding": w["foot_sliding"],
+                "seams_within_p99": float(np.mean(ok)),
                 "seam_worst_mean": {f: float(np.mean([x[f] for x in worst])) for f in FrameChange.FIELDS},
                 "key_error_deg": float(np.mean([t.key_error_deg for t in trs]))}
         rows[name] = row
     return rows
 
 
-def pair_rows(G, spec, A, B, zA, zB, reference, p99, seed: int, methods: list[str], default_blend: float,
-              path_steps: int) -> tuple[dict, dict]:
+def pair_rows(G, spec, A, B, zA, zB, reference, p99, seed: int, precise: bool, path_steps: int) -> tuple[dict, dict]:
     """(transition rows, interpolation rows) for pairs of clips A, B with latents zA, zB."""
     T = A.shape[1]
     s = np.linspace(0.0, 1.0, T)[None, :, None]
@@ -170,10 +175,10 @@ def pair_rows(G, spec, A, B, zA, zB, reference, p99, seed: int, methods: list[st
     rows["path (low acceleration)"] = figures(
         spec, np.stack([path_transition(G, a, b, steps=path_steps) for a, b in zip(zA, zB)]), reference)
     print(f"  latent paths: {time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
-    for method in methods:
+    for method, feet, blends in SEARCHED + [("precise", TransitionConfig().feet, (0.0, 6.0))] * precise:
         t0 = time.perf_counter()
-        rows |= searched_rows(G, spec, A, B, reference, p99, method, seed, default_blend)
-        print(f"  search ({method}): {time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
+        rows |= searched_rows(G, spec, A, B, reference, p99, method, feet, blends, seed)
+        print(f"  search ({method}, feet {feet:g}): {time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
     interp = {"source clips": rows["source clips"]}
     for t in (0.25, 0.5, 0.75):
         interp[f"interpolate t={t}"] = figures(spec, np.stack([interpolate(G, a, b, t) for a, b in zip(zA, zB)]),
@@ -224,11 +229,12 @@ def baseline_seams(spec, clips: np.ndarray, p99: dict, seams_per_clip: int = 3) 
 
 def format_rows(title: str, rows: dict) -> str:
     lines = [f"\n{title}\n", "| method | jerk cm/s^3 | peak accel cm/s^2 | foot sliding | realism | whole jerk | "
-             "whole peak | seams within p99 | key err deg |", "|---|" + "---|" * 8]
+             "whole peak | whole foot sliding | seams within p99 | key err deg |", "|---|" + "---|" * 9]
     f = lambda r, k, spec: "-" if k not in r or r[k] != r[k] else format(r[k], spec)  # noqa: E731
     for name, r in rows.items():
         lines.append(f"| {name} | {r['jerk']:.0f} | {r['peak_accel']:.0f} | {r['foot_sliding']:.3f} | "
                      f"{f(r, 'realism', '.2f')} | {f(r, 'whole_jerk', '.0f')} | {f(r, 'whole_peak_accel', '.0f')} | "
+                     f"{f(r, 'whole_foot_sliding', '.3f')} | "
                      f"{f(r, 'seams_within_p99', '.0%')} | {f(r, 'key_error_deg', '.2f')} |")
     return "\n".join(lines)
 
@@ -263,8 +269,6 @@ def main(argv: list[str] | None = None) -> int:
     ds = MotionDataset.load(a.data)
     m.spec.check_layout(ds.spec, a.data)
     G, spec = m.net, m.spec
-    default_blend = TransitionConfig().blend
-    methods = ["fast"] + (["precise"] if a.precise else [])
 
     pair_windows, ref_windows = split_test(ds, a.seed)
     reference = ds.windows(ref_windows[::5])
@@ -278,8 +282,7 @@ def main(argv: list[str] | None = None) -> int:
     zA, zB = z[:a.pairs], z[a.pairs:]
     A, B = decode(G, zA).astype(np.float64), decode(G, zB).astype(np.float64)
     print("latent pairs", file=sys.stderr, flush=True)
-    latent_rows, latent_interp = pair_rows(G, spec, A, B, zA, zB, reference, p99, a.seed, methods, default_blend,
-                                           path_steps)
+    latent_rows, latent_interp = pair_rows(G, spec, A, B, zA, zB, reference, p99, a.seed, a.precise, path_steps)
 
     RA, RB = real_pairs(ds, pair_windows, a.pairs, a.seed + 3)
     t0 = time.perf_counter()
@@ -288,8 +291,8 @@ def main(argv: list[str] | None = None) -> int:
     enc_err = float(np.mean([e[1] for e in enc]))
     print(f"real pairs (encoded by search in {time.perf_counter() - t0:.0f} s, mean error {enc_err:.2f} deg)",
           file=sys.stderr, flush=True)
-    real_rows, real_interp = pair_rows(G, spec, RA, RB, zRA, zRB, reference, p99, a.seed + 1000, methods,
-                                       default_blend, path_steps)
+    real_rows, real_interp = pair_rows(G, spec, RA, RB, zRA, zRB, reference, p99, a.seed + 1000, a.precise,
+                                       path_steps)
     t0 = time.perf_counter()
     comp = compose_rows(G, spec, a.timelines, a.seed, p99)
     comp["real test windows (3 spots each, no seam)"] = baseline_seams(spec, RA, p99)

@@ -16,6 +16,7 @@ Ways to make X (``via``; benchmarks/transitions.py measures each, the README has
 - ``"search"`` (the default): one clip of one latent, found by the key-pose search, whose first
   ``match`` frames are A[leave:leave + match] and whose last ``match`` frames are
   B[enter - match + 1:enter + 1] (timed keys), so the transition is a generated clip like any other;
+  z is then refined (Adam) with a foot-skating penalty added to the keys (:func:`foot_skate`), and
   the keys are met only approximately, so both seams are then *inertialized* (Bollo 2016): the
   offset of X from A at frame 0 (value and velocity) decays to zero over ``blend`` frames along a
   quintic, and so does the offset from B at frame L - 1, backwards in time. The motion (1) then
@@ -24,6 +25,7 @@ Ways to make X (``via``; benchmarks/transitions.py measures each, the README has
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -46,6 +48,9 @@ class TransitionConfig:
     match: int = 2  # search: frames pinned to A and to B at each end (2 carry pose and velocity)
     blend: float = 6.0  # search: frames over which a seam's offset decays (0.6 s at 10 fps); 0 = no inertialization
     method: str = "fast"  # search: key-pose search method (dcmm.edit.METHODS); fast measured smoother than precise
+    feet: float = 1.0  # search: weight of the foot-skating penalty in the refinement of z (0 = none)
+    feet_steps: int = 60  # search: Adam steps of that refinement
+    feet_lr: float = 0.05  # search: its learning rate
     path_steps: int = 50  # path: Adam steps on the latent path
     path_lr: float = 0.01  # path: Adam learning rate
     seed: int = 0  # search: seed of the key-pose search
@@ -195,16 +200,67 @@ def transition_keys(a: np.ndarray, leave: int, b: np.ndarray, enter: int, L: int
 def search_transition(G: torch.nn.Module, spec: FeatureSpec, a: np.ndarray, b: np.ndarray,
                       cfg: TransitionConfig = TransitionConfig()) -> Transition:
     """The searched, inertialized transition from clip ``a`` to clip ``b`` (T, D) (module docstring)."""
-    from dcmm.edit import method_config, search_keys
+    from dcmm.edit import decode, method_config, pose_error_deg, search_keys
 
     T = G.cfg.frames
     if a.shape[0] != T or b.shape[0] != T:
         raise ValueError(f"clips to join must have the model's {T} frames, not {a.shape[0]} and {b.shape[0]}")
     L, leave, enter = resolve(replace(cfg, via="search"), T)
-    r = search_keys(G, spec, transition_keys(a, leave, b, enter, L, cfg.match), method_config(cfg.method, seed=cfg.seed))
-    x = inertialize(r.clip[:L].astype(np.float64), a, leave, b, enter, cfg.blend)
-    return Transition(clip=x, leave=leave, enter=enter, z=r.z, key_error_deg=float(np.nanmean(r.key_errors_deg)),
-                      raw=r.clip[:L].astype(np.float64))
+    keys = transition_keys(a, leave, b, enter, L, cfg.match)
+    search = method_config(cfg.method, seed=cfg.seed)
+    r = search_keys(G, spec, keys, search)
+    z, detail = r.z, r.detail
+    if cfg.feet > 0 and cfg.feet_steps > 0:
+        z = refine_feet(G, spec, keys, z, detail, cfg.feet, cfg.feet_steps, cfg.feet_lr, search.prior)
+    raw = decode(G, z, detail)[0, :L].astype(np.float64)
+    err = np.mean([pose_error_deg(spec, raw[k.frame], k.pose) for k in keys])
+    x = inertialize(raw, a, leave, b, enter, cfg.blend)
+    return Transition(clip=x, leave=leave, enter=enter, z=z, key_error_deg=float(err), raw=raw)
+
+
+def foot_skate(clips: torch.Tensor, positions, feet: list[int], fps: float, height: float = 5.0,
+               speed: float = 15.0) -> torch.Tensor:
+    """Differentiable foot skating of clips (B, T, D): the mean over steps and foot points of
+    w_t w_{t+1} (v_t / speed)^2, where v_t is the point's horizontal speed (cm/s) and
+    w = sigmoid((floor + height - y) / 1 cm) says it is low (floor: the lowest foot point over the
+    clip, as :func:`dcmm.cleanup.detect_contacts` measures it). ``positions``: a
+    :class:`dcmm.features_torch.PositionDecoder`."""
+    pos = positions(clips, None, feet)  # (B, T, F, 3)
+    y = pos[..., 1]
+    floor = y.amin(dim=(1, 2), keepdim=True).detach()
+    low = torch.sigmoid((floor + height - y) / 1.0)  # (B, T, F)
+    v = (pos[:, 1:, :, [0, 2]] - pos[:, :-1, :, [0, 2]]).norm(dim=-1) * fps  # (B, T-1, F)
+    return (low[:, 1:] * low[:, :-1] * (v / speed) ** 2).mean()
+
+
+def refine_feet(G: torch.nn.Module, spec: FeatureSpec, keys: list, z: np.ndarray, detail: np.ndarray | None,
+                weight: float, steps: int, lr: float, prior: float) -> np.ndarray:
+    """z after Adam on the key objective plus ``weight`` x :func:`foot_skate` (generated clips slide
+    their feet in about half of their frames; real motion in a fifth): the best z by that loss,
+    projected onto the latent sphere."""
+    from dcmm.cleanup import CleanupConfig, find_leg_chains
+    from dcmm.edit import KeyObjective, channel_weights
+    from dcmm.features_torch import PositionDecoder
+    from dcmm.models import project_latent
+
+    chains = find_leg_chains(spec.skeleton)
+    feet = [c.ankle for c in chains] + [c.toe for c in chains if c.toe >= 0]
+    if not feet:
+        return z
+    obj = KeyObjective(G, keys, channel_weights(spec, "normalised"), prior, spec)
+    positions = PositionDecoder(spec)
+    d = None if detail is None else torch.tensor(np.asarray(detail)[None], dtype=torch.float32)
+    zt = torch.tensor(np.asarray(z)[None], dtype=torch.float32, requires_grad=True)
+    opt = torch.optim.Adam([zt], lr=lr)
+    best, best_z = math.inf, np.asarray(z)
+    for _ in range(steps):
+        _, total, clips, _ = obj(zt, detail=d)
+        loss = total[0] + weight * foot_skate(clips, positions, feet, spec.fps, CleanupConfig().contact_height)
+        if float(loss.detach()) < best:
+            best, best_z = float(loss.detach()), zt.detach()[0].numpy().astype(np.float64)
+        (zt.grad,) = torch.autograd.grad(loss, zt)  # gradient on z only: the generator's weights stay as they are
+        opt.step()
+    return project_latent(torch.tensor(best_z[None]))[0].numpy()
 
 
 def make_transition(G: torch.nn.Module, spec: FeatureSpec, z0: np.ndarray, z1: np.ndarray,
