@@ -13,8 +13,9 @@ import torch
 from dcmm.edit import transition as paper_transition
 from dcmm.generate import sample_latents, save_latent
 from dcmm.models import Generator, GeneratorConfig
-from dcmm.transition import (Transition, TransitionConfig, compose, frame_changes, inertialize, make_transition,
-                             quintic_offset, resolve, search_transition, seam_changes)
+from dcmm.transition import (Transition, TransitionConfig, compose, foot_skate, frame_changes, inertialize,
+                             make_transition, quintic_offset, refine_feet, resolve, search_transition, seam_changes,
+                             transition_keys)
 from tests.tinydata import tiny_dataset
 
 N, T = 8, 30
@@ -137,6 +138,30 @@ def test_latent_paths_keep_the_paper_ends(G, spec):
         assert not np.allclose(x, paper.clip, atol=1e-4)
 
 
+def test_refine_feet_reduces_foot_skating(G, spec):
+    from dcmm.features_torch import PositionDecoder
+
+    a, b = gen(G, latent(15)), gen(G, latent(16))
+    keys = transition_keys(a, T - 2, b, 1, T, 2)
+    z0 = latent(17)
+    feet = [spec.skeleton.index("Foot_L"), spec.skeleton.index("Foot_R")]
+    positions = PositionDecoder(spec)
+
+    def skate(z):
+        with torch.no_grad():
+            return float(foot_skate(torch.tensor(gen(G, z)[None], dtype=torch.float32), positions, feet, spec.fps))
+
+    z1 = refine_feet(G, spec, keys, z0, None, weight=10.0, steps=30, lr=0.05, prior=1e-3)
+    assert z1.shape == (N,) and np.linalg.norm(z1) == pytest.approx(np.sqrt(N))
+    assert skate(z1) < skate(z0)
+    # one pose held with the root standing still: nothing moves, nothing skates
+    raw = spec.denormalise(np.repeat(gen(G, z0)[:1], 6, axis=0))
+    for ch in ("root.vel_x", "root.vel_z", "root.yaw_rate"):
+        raw[:, spec.channel(ch)] = 0.0
+    still = torch.tensor(spec.normalise(raw)[None], dtype=torch.float32)
+    assert float(foot_skate(still, positions, feet, spec.fps)) == pytest.approx(0.0, abs=1e-6)
+
+
 # ---- compose ------------------------------------------------------------------------------------
 
 
@@ -200,12 +225,14 @@ def test_cli_transition_via(G, spec, tmp_path):
     save_latent(a, latent(13))
     save_latent(b, latent(14))
     common = ["--model", str(model)]
-    for extra, frames in (([], T), (["--via", "paper"], T), (["--frames", "12", "--leave", "4", "--enter", "9"], 12),
+    out = tmp_path / "t.bvh"
+    r = subprocess.run([sys.executable, "-m", "dcmm.cli", "transition", str(a), str(b), *common, "--out", str(out)],
+                       capture_output=True, text=True)  # once as a user runs it; in-process below (imports cost)
+    assert r.returncode == 0, r.stderr
+    assert "--via search" in r.stdout and read_bvh(out).num_frames == T
+    for extra, frames in ((["--via", "paper"], T), (["--frames", "12", "--leave", "4", "--enter", "9"], 12),
                           (["--whole"], (T - 2) + T + (T - 2))):
-        out = tmp_path / "t.bvh"
-        r = subprocess.run([sys.executable, "-m", "dcmm.cli", "transition", str(a), str(b), *common, *extra,
-                            "--out", str(out)], capture_output=True, text=True)
-        assert r.returncode == 0, r.stderr
+        assert main(["transition", str(a), str(b), *common, *extra, "--out", str(out)]) == 0
         assert read_bvh(out).num_frames == frames, extra
     assert main(["transition", str(a), str(b), *common, "--via", "paper", "--leave", "3",
                  "--out", str(tmp_path / "bad.bvh")]) == 2
