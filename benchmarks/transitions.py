@@ -56,7 +56,7 @@ from dcmm.transition import (FrameChange, TransitionConfig, compose, eased_trans
 
 DEFAULT_OUT = Path(__file__).parent / "results" / "transitions.json"
 # Searched variants measured: (search method, foot-skating weight, inertialization times in frames; 0 = none)
-SEARCHED = [("fast", 0.0, (0.0, 4.0, 6.0, 8.0, 12.0)), ("fast", 1.0, (0.0, 6.0, 8.0)), ("fast", 3.0, (0.0, 6.0, 8.0))]
+SEARCHED = [("fast", 0.0, (0.0, 4.0, 6.0, 8.0, 12.0)), ("fast", 1.0, (0.0, 6.0, 8.0)), ("fast", 3.0, (0.0, 6.0, 8.0, 12.0))]
 SEAM_RADIUS = 2  # a seam at frame s: the steps s-2 -> s-1 .. s+1 -> s+2 (4 steps)
 CONTEXT = 3  # frames of A and B around a searched transition in the "whole motion" figures
 
@@ -175,7 +175,7 @@ def pair_rows(G, spec, A, B, zA, zB, reference, p99, seed: int, precise: bool, p
     rows["path (low acceleration)"] = figures(
         spec, np.stack([path_transition(G, a, b, steps=path_steps) for a, b in zip(zA, zB)]), reference)
     print(f"  latent paths: {time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
-    for method, feet, blends in SEARCHED + [("precise", TransitionConfig().feet, (0.0, 6.0))] * precise:
+    for method, feet, blends in SEARCHED + [("precise", TransitionConfig().feet, (0.0, TransitionConfig().blend))] * precise:
         t0 = time.perf_counter()
         rows |= searched_rows(G, spec, A, B, reference, p99, method, feet, blends, seed)
         print(f"  search ({method}, feet {feet:g}): {time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)

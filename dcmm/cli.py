@@ -255,7 +255,7 @@ def _cmd_transition(a: argparse.Namespace) -> None:
 
     m, (z0, d0), (z1, d1) = _load_pair(a)
     cfg = TransitionConfig(via=a.via, frames=a.frames, leave=a.leave, enter=a.enter, match=a.match, blend=a.blend,
-                           seed=a.seed)
+                           feet=a.feet, seed=a.seed)
     tr = make_transition(m.net, m.spec, z0, z1, d0, d1, cfg)
     x = tr.motion(decode(m.net, z0, d0)[0], decode(m.net, z1, d1)[0]) if a.whole else tr.clip
     write_motion(a.out, m.spec, x, a.fps, a.cleanup)
@@ -388,6 +388,8 @@ def _add_transition_flags(s: argparse.ArgumentParser) -> None:
     s.add_argument("--match", type=int, default=d.match, help="frames pinned to A and to B at each end (search)")
     s.add_argument("--blend", type=float, default=d.blend, help="frames over which each seam's offset decays "
                                                                  "(search; 0 = no inertialization)")
+    s.add_argument("--feet", type=float, default=d.feet, help="weight of the foot-skating penalty on the searched "
+                                                               "clip (search; 0 = none)")
     s.add_argument("--seed", type=int, default=0, help="seed of the search")
     s.add_argument("--whole", action="store_true", help="write A up to the transition, the transition and B after it")
 

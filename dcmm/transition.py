@@ -46,9 +46,10 @@ class TransitionConfig:
     leave: int | None = None  # frame of A where it begins; None: paper 0, search T - match (A plays almost whole)
     enter: int | None = None  # frame of B where it ends; None: paper T - 1, search match - 1 (B plays almost whole)
     match: int = 2  # search: frames pinned to A and to B at each end (2 carry pose and velocity)
-    blend: float = 6.0  # search: frames over which a seam's offset decays (0.6 s at 10 fps); 0 = no inertialization
+    blend: float = 8.0  # search: frames over which a seam's offset decays (0.8 s at 10 fps); 0 = no inertialization
     method: str = "fast"  # search: key-pose search method (dcmm.edit.METHODS); fast measured smoother than precise
-    feet: float = 1.0  # search: weight of the foot-skating penalty in the refinement of z (0 = none)
+    feet: float = 3.0  # search: weight of the foot-skating penalty in the refinement of z (0 = none; 3 measured
+    #                    the least foot sliding over the whole motion, seams included)
     feet_steps: int = 60  # search: Adam steps of that refinement
     feet_lr: float = 0.05  # search: its learning rate
     path_steps: int = 50  # path: Adam steps on the latent path
