@@ -46,7 +46,8 @@ import torch  # noqa: E402
 torch.set_num_threads(1)
 
 from dcmm.data import MotionDataset  # noqa: E402
-from dcmm.edit import Key, compose as compose_paper, crossfade_concat, decode, interpolate, method_config, search_keys, transition  # noqa: E402,E501
+from dcmm.edit import Key, decode, interpolate, method_config, search_keys, transition  # noqa: E402
+from dcmm.edit import compose as compose_paper  # noqa: E402
 from dcmm.evaluate import foot_sliding_fraction, joint_motion_stats, nearest_distances  # noqa: E402
 from dcmm.generate import sample_latents  # noqa: E402
 from dcmm.io.files import atomic_write_text  # noqa: E402
@@ -56,7 +57,8 @@ from dcmm.transition import (FrameChange, TransitionConfig, compose, eased_trans
 
 DEFAULT_OUT = Path(__file__).parent / "results" / "transitions.json"
 # Searched variants measured: (search method, foot-skating weight, inertialization times in frames; 0 = none)
-SEARCHED = [("fast", 0.0, (0.0, 4.0, 6.0, 8.0, 12.0)), ("fast", 1.0, (0.0, 6.0, 8.0)), ("fast", 3.0, (0.0, 6.0, 8.0, 12.0))]
+SEARCHED = [("fast", 0.0, (0.0, 4.0, 6.0, 8.0, 12.0)), ("fast", 1.0, (0.0, 6.0, 8.0)),
+            ("fast", 3.0, (0.0, 6.0, 8.0, 12.0))]
 SEAM_RADIUS = 2  # a seam at frame s: the steps s-2 -> s-1 .. s+1 -> s+2 (4 steps)
 CONTEXT = 3  # frames of A and B around a searched transition in the "whole motion" figures
 
@@ -175,7 +177,8 @@ def pair_rows(G, spec, A, B, zA, zB, reference, p99, seed: int, precise: bool, p
     rows["path (low acceleration)"] = figures(
         spec, np.stack([path_transition(G, a, b, steps=path_steps) for a, b in zip(zA, zB)]), reference)
     print(f"  latent paths: {time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
-    for method, feet, blends in SEARCHED + [("precise", TransitionConfig().feet, (0.0, TransitionConfig().blend))] * precise:
+    default = TransitionConfig()
+    for method, feet, blends in SEARCHED + [("precise", default.feet, (0.0, default.blend))] * precise:
         t0 = time.perf_counter()
         rows |= searched_rows(G, spec, A, B, reference, p99, method, feet, blends, seed)
         print(f"  search ({method}, feet {feet:g}): {time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
@@ -242,7 +245,8 @@ def format_rows(title: str, rows: dict) -> str:
 def format_compose(rows: dict, p99: dict) -> str:
     lines = ["\ncompose, 3 segments (hold, pass, hold): worst seam change (mean / max over timelines) against "
              "the real 99th percentile\n",
-             "| method | within p99 (all seams of a timeline / clip) | root cm | root deg | joint cm | joint deg |", "|---|---|---|---|---|---|",
+             "| method | within p99 (all seams of a timeline / clip) | root cm | root deg | joint cm | joint deg |",
+             "|---|---|---|---|---|---|",
              "| real motion, 99th percentile | - | " + " | ".join(f"{p99[f]:.2f}" for f in FrameChange.FIELDS) + " |"]
     for name, r in rows.items():
         cells = " | ".join(f"{r['seam_worst_mean'][f]:.2f} / {r['seam_worst_max'][f]:.2f}" for f in FrameChange.FIELDS)
@@ -265,6 +269,7 @@ def main(argv: list[str] | None = None) -> int:
         a.pairs, a.timelines = 8, 3
     path_steps = 20 if a.quick else TransitionConfig().path_steps
     t_start = time.perf_counter()
+    commit = git_commit()  # the code that runs, before anything can change the checkout
     m = load_model(a.model)
     ds = MotionDataset.load(a.data)
     m.spec.check_layout(ds.spec, a.data)
@@ -306,7 +311,7 @@ def main(argv: list[str] | None = None) -> int:
     print(format_rows("interpolation, latent pairs", latent_interp))
     print(format_rows("interpolation, real pairs (encoded)", real_interp))
     result = {
-        "command": " ".join(sys.argv), "git_commit": git_commit(), "model": str(a.model or "shipped"),
+        "command": " ".join(sys.argv), "git_commit": commit, "model": str(a.model or "shipped"),
         "model_info": {"steps": m.info.get("steps")}, "data": str(a.data), "data_sha256": sha256(a.data),
         "seed": a.seed, "seeds": {"latent_pairs": a.seed + 11, "real_pairs": a.seed + 3, "searches": a.seed,
                                   "real_searches": a.seed + 1000, "timelines": a.seed + 23},

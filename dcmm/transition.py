@@ -94,7 +94,8 @@ def resolve(cfg: TransitionConfig, T: int) -> tuple[int, int, int]:
     if not 0 <= leave <= T - k:
         raise ValueError(f"leave must be a frame of A in 0..{T - k} (the {k} matched frames must fit), not {leave}")
     if not k - 1 <= enter <= T - 1:
-        raise ValueError(f"enter must be a frame of B in {k - 1}..{T - 1} (the {k} matched frames must fit), not {enter}")
+        raise ValueError(f"enter must be a frame of B in {k - 1}..{T - 1} (the {k} matched frames must fit), "
+                         f"not {enter}")
     if cfg.blend < 0:
         raise ValueError(f"blend must be >= 0 frames, not {cfg.blend}")
     return L, leave, enter
