@@ -392,12 +392,19 @@ def _cmd_interpolate(a: argparse.Namespace) -> None:
 
 
 def _cmd_transition(a: argparse.Namespace) -> None:
-    from dcmm.edit import transition
+    from dcmm.edit import decode
     from dcmm.generate import write_motion
+    from dcmm.transition import TransitionConfig, make_transition
 
     m, (z0, d0), (z1, d1) = _load_pair(a)
-    write_motion(a.out, m.spec, transition(m.generator, z0, z1, d0, d1), a.fps, a.cleanup)
-    print(f"wrote {a.out}")
+    cfg = TransitionConfig(via=a.via, frames=a.frames, leave=a.leave, enter=a.enter, match=a.match, blend=a.blend,
+                           feet=a.feet, seed=a.seed)
+    tr = make_transition(m.net, m.spec, z0, z1, d0, d1, cfg)
+    x = tr.motion(decode(m.net, z0, d0)[0], decode(m.net, z1, d1)[0]) if a.whole else tr.clip
+    write_motion(a.out, m.spec, x, a.fps, a.cleanup)
+    err = f", key error {tr.key_error_deg:.2f} deg before inertialization" if a.via == "search" else ""
+    print(f"wrote {a.out}: {len(x)} frames (--via {a.via}: leaves A at frame {tr.leave}, enters B at frame "
+          f"{tr.enter}{err})")
 
 
 def _read_timeline(path: str) -> dict:
@@ -459,9 +466,19 @@ def _cmd_compose(a: argparse.Namespace) -> None:
     if mode == "continuous":
         x, seams = compose_continuous(m.generator, m.spec, segments, overlap, cfg)
         print(f"seam continuity errors: {', '.join(f'{e:.3f}' for e in seams) or 'none'}")
-    else:  # the paper's transitions between segment latents, seams crossfaded
+    else:  # transitions between segment latents: searched and inertialized, or the paper's crossfaded
+        from dcmm.transition import TransitionConfig
+        from dcmm.transition import compose as compose_search
+
+        via = timeline.get("via", "search")
+        if via not in ("search", "paper"):
+            raise ValueError(f"{a.timeline}: via must be 'search' or 'paper', not {via!r}")
         found = [s if s.z is not None else search_keys(m.generator, m.spec, s.keys, cfg) for s in segments]
-        x = compose(m.generator, [f.z for f in found], hold, overlap=overlap, details=[f.detail for f in found])
+        latents, details = [f.z for f in found], [f.detail for f in found]
+        if via == "paper":
+            x = compose(m.generator, latents, hold, overlap=overlap, details=details)
+        else:
+            x, _ = compose_search(m.net, m.spec, latents, hold, details, TransitionConfig(seed=a.seed))
     write_motion(a.out, m.spec, x, a.fps, a.cleanup)
     print(f"wrote {a.out}: {len(x)} frames ({len(x) / m.spec.fps:.1f} s) from {len(segments)} segments ({mode})")
 
@@ -540,6 +557,28 @@ def _cmd_blender_addon(a: argparse.Namespace) -> None:
         raise InputError(str(e)) from None
     print(f"wrote {path}: in Blender 4.2-4.5, Preferences > Add-ons > Install from Disk, enable "
           "'DCMM motion in-betweening', start `dcmm serve`, then 3D View > Sidebar > DCMM")
+
+
+def _add_transition_flags(s: argparse.ArgumentParser) -> None:
+    from dcmm.transition import DEFAULT_VIA, VIAS, TransitionConfig
+
+    d = TransitionConfig()
+    s.add_argument("--via", choices=VIAS, default=DEFAULT_VIA,
+                   help="search (default): a searched clip continuing A and leading into B, seams inertialized; "
+                        "paper: frame t of G(z(s_t)), linear s_t (paper 4.3); eased: smoothstep s_t; path: a latent "
+                        "path optimised for low acceleration (benchmarks/transitions.py measures each)")
+    s.add_argument("--frames", type=_count(1), default=None, help="transition length in frames (search; default one clip)")
+    s.add_argument("--leave", type=_count(0), default=None, help="frame of A where the transition begins "
+                                                            "(search default: T - match; paper: 0)")
+    s.add_argument("--enter", type=_count(0), default=None, help="frame of B where it ends (search default: match - 1; "
+                                                            "paper: T - 1)")
+    s.add_argument("--match", type=_count(1), default=d.match, help="frames pinned to A and to B at each end (search)")
+    s.add_argument("--blend", type=_non_negative, default=d.blend, help="frames over which each seam's offset decays "
+                                                                 "(search; 0 = no inertialization)")
+    s.add_argument("--feet", type=_non_negative, default=d.feet, help="weight of the foot-skating penalty on the searched "
+                                                               "clip (search; 0 = none)")
+    s.add_argument("--seed", type=int, default=0, help="seed of the search")
+    s.add_argument("--whole", action="store_true", help="write A up to the transition, the transition and B after it")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -635,6 +674,8 @@ def build_parser() -> argparse.ArgumentParser:
         s.add_argument("b", help="latent file B")
         if name == "interpolate":
             s.add_argument("--t", type=_finite, required=True, help="position between A (0) and B (1)")
+        else:
+            _add_transition_flags(s)
         _add_out_flags(s)
         s.set_defaults(fn=fn)
 
