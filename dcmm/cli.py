@@ -125,7 +125,8 @@ def _cmd_train(a: argparse.Namespace) -> None:
     import torch
 
     from dcmm.data import MotionDataset
-    from dcmm.train import TrainConfig, check_resume_config, checkpoint_config, init_distributed, train
+    from dcmm.train import (TrainConfig, check_resume_config, checkpoint_config, checkpoint_step, init_distributed,
+                            train)
 
     torch.set_num_threads(a.threads)
     init_distributed(a.device)  # no-op unless launched with torchrun
@@ -162,8 +163,9 @@ def _cmd_train(a: argparse.Namespace) -> None:
                           bf16=a.bf16, ema=a.ema, ckpt_every=a.ckpt_every, preview_every=a.preview_every,
                           r1_weight=a.r1, init_from=a.init_from,
                           **{k: tuple(v) if isinstance(v, list) else v for k, v in arch.items() if v is not None})
-    if a.dry_run:
-        cfg.steps, cfg.ckpt_every, cfg.preview_every, cfg.log_every = 4, 2, 4, 1
+    if a.dry_run:  # 4 more steps (after a resumed checkpoint's), so that the model file named is written
+        done = checkpoint_step(ckpt) if a.resume and ckpt.exists() else 0
+        cfg.steps, cfg.ckpt_every, cfg.preview_every, cfg.log_every = done + 4, 2, 4, 1
     t0 = time.time()
     st = train(ds, a.out, cfg, resume=a.resume, device=a.device)
     if int(os.environ.get("RANK", "0")) == 0:  # torchrun: one summary, once rank 0 has written the model

@@ -127,19 +127,34 @@ def write_motion(path: str | os.PathLike, spec: FeatureSpec, x: np.ndarray, fps:
 def write_clips(spec: FeatureSpec, clips: np.ndarray, out_dir: str | os.PathLike, prefix: str = "clip",
                 latents: np.ndarray | None = None, page: bool = True, fps: float | None = None,
                 cleanup: bool = False, model=None) -> list[Path]:
-    """Decode normalised clips ``(B, T, D)`` to BVH files in ``out_dir`` (+ latents, + viewer page)."""
+    """Decode normalised clips ``(B, T, D)`` to BVH files in ``out_dir`` (+ latents, + viewer page).
+
+    Everything is written to a temporary folder first and moved in only when all of it succeeded,
+    replacing an earlier run's ``prefix_*`` files and page: a failure midway leaves ``out_dir`` as it
+    was, never a mix of two runs."""
+    import tempfile
+
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    paths, texts = [], []
-    for i, x in enumerate(clips):
-        p = out_dir / f"{prefix}_{i:03d}.bvh"
-        text = write_motion(p, spec, x, fps, cleanup)
-        paths.append(p)
-        texts.append((p.stem, text))
-        if latents is not None:
-            save_latent(out_dir / f"{prefix}_{i:03d}.latent.json", latents[i], model=model)
-    if page:
-        from dcmm.viewer import write_viewer_page
+    names, texts = [], []
+    with tempfile.TemporaryDirectory(dir=out_dir, prefix=".writing-") as tmp:
+        tmp = Path(tmp)
+        for i, x in enumerate(clips):
+            stem = f"{prefix}_{i:03d}"
+            text = write_motion(tmp / f"{stem}.bvh", spec, x, fps, cleanup)
+            names.append(f"{stem}.bvh")
+            texts.append((stem, text))
+            if latents is not None:
+                save_latent(tmp / f"{stem}.latent.json", latents[i], model=model)
+                names.append(f"{stem}.latent.json")
+        if page:
+            from dcmm.viewer import write_viewer_page
 
-        write_viewer_page(texts, out_dir / "index.html", title=f"DCMM - {out_dir.name}")
-    return paths
+            write_viewer_page(texts, tmp / "index.html", title=f"DCMM - {out_dir.name}")
+            names.append("index.html")
+        for old in out_dir.glob(f"{prefix}_*"):  # an earlier run's clips that this run does not replace
+            if old.name not in names and old.suffix in (".bvh", ".json"):
+                old.unlink()
+        for name in names:
+            os.replace(tmp / name, out_dir / name)  # same file system: each move is atomic
+    return [out_dir / n for n in names if n.endswith(".bvh")]

@@ -155,6 +155,11 @@ def _checkpoint_meta(path: Path) -> dict:
         raise InputError(f"{path}: damaged or not a DCMM training checkpoint ({e})") from e
 
 
+def checkpoint_step(path: str | os.PathLike) -> int:
+    """The generator step a checkpoint was written at."""
+    return int(_checkpoint_meta(Path(path))["step"])
+
+
 def checkpoint_config(path: Path) -> TrainConfig:
     """The TrainConfig a checkpoint was written with (to resume with identical settings)."""
     meta = _checkpoint_meta(path)

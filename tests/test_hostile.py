@@ -515,3 +515,84 @@ def test_keypose_json_report_is_strict_json(tmp_path):
     assert r.returncode == 0, r.stderr
     report = json.loads(r.stdout.strip().splitlines()[-1], parse_constant=lambda c: pytest.fail(c))
     assert report["bvh"] == "k.bvh"
+
+
+# ---------------------------------------------------------------- 6. smaller findings
+
+
+@pytest.mark.parametrize("text, needle", [("HIERARCHY\nMOTION\n", "line 1"),
+                                          ("HIERARCHY\nROOT Hips\n{\n  OFFSET 0 0 0\n", "line"),
+                                          (b"HIERARCHY\n\xff\xfe ROOT", "line")])
+def test_view_refuses_a_broken_file_and_names_it(tmp_path, capsys, text, needle):
+    path = tmp_path / "broken.bvh"
+    path.write_bytes(text if isinstance(text, bytes) else text.encode())
+    assert cli.main(["view", str(path), "--out", str(tmp_path / "v.html")]) == 2
+    err = capsys.readouterr().err
+    assert "broken.bvh" in err and needle in err and not (tmp_path / "v.html").exists()
+
+
+def test_a_utf8_byte_order_mark_reads_like_the_server_reads_it(tmp_path, bvh30):
+    from dcmm.io.bvh import read_bvh
+
+    path = tmp_path / "bom.bvh"
+    path.write_bytes(b"\xef\xbb\xbf" + bvh30.encode())
+    assert read_bvh(path).num_frames == parse_bvh(bvh30).num_frames
+
+
+def test_a_damaged_zip_member_in_the_data_root_is_422(model, tmp_path, bvh30):
+    import zipfile
+
+    archive = tmp_path / "root.zip"
+    with zipfile.ZipFile(archive, "w", zipfile.ZIP_DEFLATED) as zf:
+        zf.writestr("a.bvh", bvh30)
+    raw = bytearray(archive.read_bytes())
+    start = raw.index(b"a.bvh") + len(b"a.bvh")  # first bytes of the compressed data after the local header
+    raw[start + 20] ^= 0xFF  # flip a byte of the compressed data: the CRC (or inflate) fails on reading
+    archive.write_bytes(bytes(raw))
+    with authed(create_app(model=model, data_root=archive)) as c:
+        r = c.post("/api/data/open", json={"path": "a.bvh"})
+        assert r.status_code == 422, r.text
+        assert "cannot be read" in r.text or "line" in r.text
+        assert c.get("/api/results").status_code == 200
+
+
+def test_sample_into_an_earlier_runs_folder_is_all_new_or_all_old(tmp_path, monkeypatch):
+    from dcmm import generate
+
+    out = tmp_path / "s"
+    assert cli.main(["sample", "--n", "3", "--seed", "1", "--out", str(out)]) == 0
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    real = generate.write_motion
+    calls = [0]
+
+    def failing(*a, **kw):
+        calls[0] += 1
+        if calls[0] == 2:
+            raise OSError("disk full")
+        return real(*a, **kw)
+
+    monkeypatch.setattr(generate, "write_motion", failing)
+    assert cli.main(["sample", "--n", "2", "--seed", "2", "--out", str(out)]) == 2  # fails at its second clip
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before  # the earlier run, untouched
+    monkeypatch.undo()
+    assert cli.main(["sample", "--n", "2", "--seed", "2", "--out", str(out)]) == 0
+    names = sorted(p.name for p in out.iterdir())
+    assert names == ["index.html", "sample_000.bvh", "sample_000.latent.json", "sample_001.bvh",
+                     "sample_001.latent.json"]  # the third clip of the earlier run is gone with it
+
+
+def test_dry_run_resume_past_four_steps_writes_the_model_it_names(tmp_path, capsys):
+    from dcmm.train import checkpoint_step
+    from tests.tinydata import tiny_dataset
+
+    ds = tiny_dataset(tmp_path)
+    data = tmp_path / "ds.safetensors"
+    ds.save(data)
+    run = tmp_path / "run"
+    small = ["--g-widths", "16", "16", "8", "8", "8", "--d-widths", "8", "8"]
+    assert cli.main(["train", "--data", str(data), "--out", str(run), "--steps", "10", "--preview-every", "0",
+                     *small]) == 0
+    model = run / "model.safetensors"
+    stamp = model.stat().st_mtime_ns
+    assert cli.main(["train", "--data", str(data), "--out", str(run), "--resume", "--dry-run"]) == 0
+    assert checkpoint_step(run / "checkpoint.safetensors") == 14 and model.stat().st_mtime_ns != stamp

@@ -73,5 +73,8 @@ def read_source_text(name: str) -> str:
     if "::" in name:
         archive, member = name.split("::", 1)
         with zipfile.ZipFile(archive) as zf:
-            return zf.read(member).decode("utf-8", errors="replace")
-    return Path(name).read_text(encoding="utf-8", errors="replace")
+            data = zf.read(member)
+    else:
+        data = Path(name).read_bytes()
+    # utf-8-sig: a UTF-8 byte-order mark (as some exporters write) is not part of the text
+    return data.decode("utf-8-sig", errors="replace")

@@ -26,6 +26,7 @@ import threading
 import time
 import warnings
 import zipfile
+import zlib
 from collections import OrderedDict
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
@@ -506,7 +507,10 @@ class DataRoot:
                 except KeyError:
                     raise HTTPException(404, f"{rel!r}: no such clip in the data root") from None
                 self._check_size(rel, info.file_size)
-                data = zf.read(info)
+                try:
+                    data = zf.read(info)
+                except (zipfile.BadZipFile, zlib.error, EOFError) as e:  # bad CRC, truncated or corrupt member
+                    raise HTTPException(422, f"{rel!r}: the archive member cannot be read ({e})") from None
         else:
             p = self._resolve(outer, rel)
             if not p.is_file():

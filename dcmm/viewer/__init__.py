@@ -29,6 +29,8 @@ from importlib import resources
 from pathlib import Path
 from typing import Union
 
+from dcmm.io.files import read_source_text
+
 from dcmm.io.files import atomic_write_text
 
 __all__ = ["render_viewer_html", "write_viewer_page", "write_viewer_page_from_files"]
@@ -127,6 +129,16 @@ def write_viewer_page(clips: Sequence[Clip], out_path: str | os.PathLike, title:
 def write_viewer_page_from_files(
     paths: Iterable[str | os.PathLike], out_path: str | os.PathLike, title: str = "DCMM"
 ) -> Path:
-    """Like :func:`write_viewer_page`, reading BVH files; each clip is named by its file stem."""
-    clips = [(Path(p).stem, Path(p).read_text(encoding="utf-8")) for p in paths]
+    """Like :func:`write_viewer_page`, reading BVH files; each clip is named by its file stem.
+
+    Every file is parsed first (:func:`dcmm.io.bvh.read_bvh`): a file that is not a sound BVH raises
+    a BVHError naming it, its line and the problem, and no page is written."""
+    from dcmm.io.bvh import BVHError, read_bvh
+
+    clips = []
+    for p in paths:
+        motion = read_bvh(p)
+        if motion.num_frames == 0:
+            raise BVHError(str(p), None, "the file has no frames to show")
+        clips.append((Path(p).stem, read_source_text(str(p))))
     return write_viewer_page(clips, out_path, title=title)
