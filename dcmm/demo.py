@@ -12,6 +12,9 @@ import numpy as np
 
 from dcmm.edit import Key, Segment, method_config, compose_continuous, interpolate, search_keys
 from dcmm.errors import InputError
+from dcmm.io.bvh import format_bvh
+from dcmm.io.files import atomic_write_text
+from dcmm.warp import exact_motion
 from dcmm.generate import generate, sample_latents, save_latent, write_motion
 from dcmm.modelfile import load_model
 from dcmm.transition import TransitionConfig, make_transition
@@ -59,7 +62,14 @@ def run_demo(model: str | None, out: str, seed: int = 0) -> list[Path]:
     page, paths = [], []
     for name, x, marks in results:
         p = out_dir / f"{name}.bvh"
-        text = write_motion(p, m.spec, x, EXPORT_FPS, cleanup=True)
+        if name == "keypose":  # the keys hold exactly in the file (warped after clean-up, at the export rate)
+            motion, warp = exact_motion(m.spec, x, keys, r.key_frames, EXPORT_FPS, cleanup=True, source=name)
+            text = format_bvh(motion)
+            atomic_write_text(p, text)
+            print(f"keypose.bvh: keys met within {max(k.max_error_after_deg for k in warp.keys):.4f} deg "
+                  f"(largest offset {warp.max_offset_deg:.1f} deg, jerk {warp.jerk_added_pct:+.1f} %)")
+        else:
+            text = write_motion(p, m.spec, x, EXPORT_FPS, cleanup=True)
         paths.append(p)
         page.append((name, text, [int(f * EXPORT_FPS / m.spec.fps) for f in marks]))
     write_viewer_page(page, out_dir / "index.html", title="DCMM demo")
