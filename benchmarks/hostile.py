@@ -21,6 +21,9 @@ from pathlib import Path
 
 import httpx
 
+from dcmm.io.files import atomic_write_text
+from dcmm.provenance import provenance
+
 ROOT = Path(__file__).resolve().parents[1]
 MULTIPART_HEAD = (b'--XX\r\nContent-Disposition: form-data; name="file"; filename="big.bvh"\r\n'
                   b"Content-Type: text/plain\r\n\r\n")
@@ -174,7 +177,7 @@ def main() -> None:
         proc.wait(30)
         log.close()
     Path(a.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(a.out).write_text(json.dumps({"token": bool(token), "rows": rows}, indent=1))
+    atomic_write_text(a.out, json.dumps({"token": bool(token), "rows": rows, "provenance": provenance()}, indent=1))
     print(f"wrote {a.out}")
 
 

@@ -21,6 +21,8 @@ import numpy as np
 import torch
 
 from dcmm.data import MotionDataset, parse_name
+from dcmm.io.files import atomic_write_text
+from dcmm.provenance import provenance
 from dcmm.evaluate import quality_report
 from dcmm.modelfile import DEFAULT_ENCODER, DEFAULT_MODEL, load_model
 from dcmm.train import FINETUNE_LR, TrainConfig, train
@@ -118,8 +120,9 @@ def main() -> None:
               f"nn {g['nn_train']:.3f} div {g['diversity']:.3f} | real: FD {r['fd']:.2f} cov {r['coverage']:.3f} "
               f"nn {r['nn_train']:.3f} div {r['diversity']:.3f}", flush=True)
         Path(a.out).parent.mkdir(parents=True, exist_ok=True)
-        Path(a.out).write_text(json.dumps({"style": a.style, "minutes": a.minutes, "small_minutes": a.small_minutes,
-                                           "threads": 1, "results": results}, indent=1))
+        atomic_write_text(a.out, json.dumps({"style": a.style, "minutes": a.minutes, "small_minutes": a.small_minutes,
+                                             "threads": 1, "results": results,
+                                             "provenance": provenance(data=[a.data])}, indent=1))
 
 
 if __name__ == "__main__":

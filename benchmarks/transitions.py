@@ -45,6 +45,7 @@ import torch  # noqa: E402
 
 torch.set_num_threads(1)
 
+from dcmm.provenance import provenance  # noqa: E402
 from dcmm.data import MotionDataset  # noqa: E402
 from dcmm.edit import Key, decode, interpolate, method_config, search_keys, transition  # noqa: E402
 from dcmm.edit import compose as compose_paper  # noqa: E402
@@ -321,6 +322,7 @@ def main(argv: list[str] | None = None) -> int:
         "latent_pairs": latent_rows, "real_pairs": real_rows, "compose": comp,
         "interpolation": {"latent_pairs": latent_interp, "real_pairs": real_interp},
         "seconds_total": time.perf_counter() - t_start,
+        "provenance": provenance(seeds={"seed": a.seed}, data=[a.data, a.model], started_at_commit=commit),
     }
     atomic_write_text(a.out, json.dumps(result, indent=1))
     print(f"wrote {a.out} ({result['seconds_total']:.0f} s)", file=sys.stderr)
