@@ -109,7 +109,7 @@ def _spec_from(a: argparse.Namespace, cfg):
     wanted = {"--fps": (a.fps, m.spec.fps), "--rotation": (a.rotation, m.spec.rotation), "--window": (a.window, frames)}
     for flag, (given, model) in wanted.items():
         if given is not None and given != model:
-            raise ValueError(f"{flag} {given} contradicts --spec-from {a.spec_from} (the model uses {model}); "
+            raise InputError(f"{flag} {given} contradicts --spec-from {a.spec_from} (the model uses {model}); "
                              f"leave {flag} out")
     return m.spec, replace(cfg, fps=m.spec.fps, rotation=m.spec.rotation, window=frames)
 
@@ -474,7 +474,7 @@ def _cmd_compose(a: argparse.Namespace) -> None:
 
         via = timeline.get("via", "search")
         if via not in ("search", "paper"):
-            raise ValueError(f"{a.timeline}: via must be 'search' or 'paper', not {via!r}")
+            raise InputError(f"{a.timeline}: via must be 'search' or 'paper', not {via!r}")
         found = [s if s.z is not None else search_keys(m.generator, m.spec, s.keys, cfg) for s in segments]
         latents, details = [f.z for f in found], [f.detail for f in found]
         if via == "paper":

@@ -208,7 +208,7 @@ def choose_split(requested: str, n_files: int) -> str:
     """The split mode for ``n_files`` files: ``requested``, or for "auto" by file from
     ``SPLIT_FILES_FROM`` files up (enough for a test file per ~10) and by time below."""
     if requested not in SPLITS:
-        raise ValueError(f"split must be one of {', '.join(SPLITS)}, not {requested!r}")
+        raise InputError(f"split must be one of {', '.join(SPLITS)}, not {requested!r}")
     if requested != "auto":
         return requested
     return "files" if n_files >= SPLIT_FILES_FROM else "time"
@@ -298,7 +298,7 @@ def prepare(sources: list[str | os.PathLike], cfg: PrepareConfig = PrepareConfig
     workers = workers or min(8, os.cpu_count() or 1)
     given_spec = spec is not None
     if spec is not None and (spec.fps != cfg.fps or spec.rotation != cfg.rotation):
-        raise ValueError(f"the given feature spec is {spec.rotation} at {spec.fps:g} fps but the settings ask for "
+        raise InputError(f"the given feature spec is {spec.rotation} at {spec.fps:g} fps but the settings ask for "
                          f"{cfg.rotation} at {cfg.fps:g} fps: use the spec's frame rate and rotation features")
     loaded, skipped = _load_all(sources, cfg, progress, workers)
     if not loaded:

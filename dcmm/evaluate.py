@@ -246,7 +246,7 @@ def shift_threshold(ds: MotionDataset, pairs: int = 500, seed: int = 0) -> float
         seq = a["win_seq"][test]
         ok = idx[:, -1] + 1 < a["seq_start"][seq] + a["seq_len"][seq]  # the shifted window stays in its sequence
         if not ok.any():
-            raise ValueError("no test window has a frame after it; cannot calibrate the duplicate threshold")
+            raise InputError("no test window has a frame after it; cannot calibrate the duplicate threshold")
         rows = idx[ok][rng.choice(int(ok.sum()), min(pairs, int(ok.sum())), replace=False)]
         x, y = ds.frames[rows], ds.frames[rows + 1]
     return float(np.median(np.linalg.norm((x - y).reshape(len(x), -1), axis=1)))

@@ -195,12 +195,12 @@ def _init_kind(path: str | os.PathLike) -> tuple[str, dict]:
         with safe_open(str(path), framework="pt") as f:
             header = f.metadata() or {}
     except Exception as e:  # safetensors raises several types for damaged files
-        raise ValueError(f"--init-from {path}: not readable as a model file or training checkpoint ({e})") from e
+        raise InputError(f"--init-from {path}: not readable as a model file or training checkpoint ({e})") from e
     if "dcmm_checkpoint" in header:
         return "checkpoint", json.loads(header["dcmm_checkpoint"])
     meta = read_metadata(path)
     if meta["kind"] != "dcmm":
-        raise ValueError(f"--init-from {path}: a {meta['kind']} model; fine-tuning starts from a DCMM generator")
+        raise InputError(f"--init-from {path}: a {meta['kind']} model; fine-tuning starts from a DCMM generator")
     return "model", meta
 
 
@@ -223,7 +223,7 @@ def _check_init_layout(path, kind: str, meta: dict, ds: MotionDataset) -> None:
                                         f"differ ({ds.spec.dim} vs {theirs.dim} channels); {fix}")
     frames = meta["config"]["frames"] if kind == "model" else ds.config.window
     if frames != ds.config.window:
-        raise ValueError(f"--init-from {path}: the model makes {frames}-frame windows, the dataset has "
+        raise InputError(f"--init-from {path}: the model makes {frames}-frame windows, the dataset has "
                          f"{ds.config.window}; {fix}")
 
 
@@ -319,7 +319,7 @@ class WindowSampler:
         self.frames = torch.from_numpy(np.ascontiguousarray(ds.frames)).to(device)  # (N, D), on the device
         ids = ds.window_indices(split)
         if not len(ids):
-            raise ValueError(f"the dataset has no {split} windows ({ds.summary.get('files')} files, all shorter than "
+            raise InputError(f"the dataset has no {split} windows ({ds.summary.get('files')} files, all shorter than "
                              f"one {ds.config.window}-frame window or held out): give longer takes, or prepare with "
                              "--split none")
         self.first = torch.from_numpy(ds.frame_index(ids)[:, 0])  # (W,)

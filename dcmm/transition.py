@@ -31,6 +31,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 import torch
 
+from dcmm.errors import InputError
 from dcmm.features import FeatureSpec
 
 VIAS = ("search", "paper", "eased", "path")
@@ -76,28 +77,28 @@ class Transition:
 def resolve(cfg: TransitionConfig, T: int) -> tuple[int, int, int]:
     """(L, leave, enter) of a config for clips of T frames; ValueError naming the bad option."""
     if cfg.via not in VIAS:
-        raise ValueError(f"unknown transition --via {cfg.via!r}; choose from {list(VIAS)}")
+        raise InputError(f"unknown transition --via {cfg.via!r}; choose from {list(VIAS)}")
     if cfg.via != "search":
         if cfg.frames not in (None, T) or cfg.leave not in (None, 0) or cfg.enter not in (None, T - 1):
-            raise ValueError(f"--via {cfg.via} plays frame t of G(z(s_t)) for t = 0..{T - 1}: it leaves A at frame 0 "
+            raise InputError(f"--via {cfg.via} plays frame t of G(z(s_t)) for t = 0..{T - 1}: it leaves A at frame 0 "
                              f"and enters B at frame {T - 1} over {T} frames; use --via search for other "
                              "lengths or frames")
         return T, 0, T - 1
     k = cfg.match
     L = T if cfg.frames is None else cfg.frames
     if not 1 <= k <= T // 2:
-        raise ValueError(f"match must be between 1 and {T // 2} frames, not {k}")
+        raise InputError(f"match must be between 1 and {T // 2} frames, not {k}")
     if not 2 * k <= L <= T:
-        raise ValueError(f"transition length must be between {2 * k} (2 x match) and {T} frames (one clip), not {L}")
+        raise InputError(f"transition length must be between {2 * k} (2 x match) and {T} frames (one clip), not {L}")
     leave = T - k if cfg.leave is None else cfg.leave
     enter = k - 1 if cfg.enter is None else cfg.enter
     if not 0 <= leave <= T - k:
-        raise ValueError(f"leave must be a frame of A in 0..{T - k} (the {k} matched frames must fit), not {leave}")
+        raise InputError(f"leave must be a frame of A in 0..{T - k} (the {k} matched frames must fit), not {leave}")
     if not k - 1 <= enter <= T - 1:
-        raise ValueError(f"enter must be a frame of B in {k - 1}..{T - 1} (the {k} matched frames must fit), "
+        raise InputError(f"enter must be a frame of B in {k - 1}..{T - 1} (the {k} matched frames must fit), "
                          f"not {enter}")
     if cfg.blend < 0:
-        raise ValueError(f"blend must be >= 0 frames, not {cfg.blend}")
+        raise InputError(f"blend must be >= 0 frames, not {cfg.blend}")
     return L, leave, enter
 
 
@@ -206,7 +207,7 @@ def search_transition(G: torch.nn.Module, spec: FeatureSpec, a: np.ndarray, b: n
 
     T = G.cfg.frames
     if a.shape[0] != T or b.shape[0] != T:
-        raise ValueError(f"clips to join must have the model's {T} frames, not {a.shape[0]} and {b.shape[0]}")
+        raise InputError(f"clips to join must have the model's {T} frames, not {a.shape[0]} and {b.shape[0]}")
     L, leave, enter = resolve(replace(cfg, via="search"), T)
     keys = transition_keys(a, leave, b, enter, L, cfg.match)
     search = method_config(cfg.method, seed=cfg.seed)
