@@ -7,7 +7,7 @@ STAMP  := $(VENV)/.installed
 # any torch>=2.1 (pyproject.toml) and get their platform's normal build.
 TORCH  ?= torch==2.13.0
 
-.PHONY: demo test chromium clean
+.PHONY: demo test chromium clean mutation
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || python3 -m venv $(VENV)
@@ -30,3 +30,10 @@ test: $(STAMP) chromium
 
 clean:
 	rm -rf out .pytest_cache
+
+# Mutation testing of the core modules (not part of `make test`): mutmut over each module's own
+# tests, on one low-priority core; prints the score per module and the surviving mutants. About an
+# hour of one core; `make mutation GROUPS="kinematics bvh"` runs some groups only.
+GROUPS ?=
+mutation: $(STAMP)
+	OMP_NUM_THREADS=1 nice -n 19 $(PY) scripts/mutation.py $(GROUPS) --json build/mutation/scores.json

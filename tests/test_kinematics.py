@@ -7,7 +7,8 @@ from scipy.spatial.transform import Rotation, Slerp
 
 from dcmm.io.bvh import parse_bvh
 from dcmm.kinematics import (end_site_positions, forward_kinematics, integer_ratio, local_to_values,
-                             motion_to_local, quat_apply, quat_mul, resample_local, rotation_angle_deg)
+                             motion_to_local, quat_apply, quat_inv, quat_mul, resample_local,
+                             rotation_angle_deg)
 from tests.synthetic import make_bvh_text
 
 
@@ -260,3 +261,74 @@ def test_resample_short_and_empty_clips():
     np.testing.assert_array_equal(r, lrot)
     r, p = resample_local(lrot[:0], lpos[:0], 30.0, 10.0)
     assert r.shape == (0, 3, 4) and p.shape == (0, 3, 3)
+
+
+POSITION_ONLY_BVH = """HIERARCHY
+ROOT A
+{
+ OFFSET 0 0 0
+ CHANNELS 3 Zrotation Xrotation Yrotation
+ JOINT B
+ {
+  OFFSET 0 4 0
+  CHANNELS 3 Xposition Yposition Zposition
+  End Site
+  {
+   OFFSET 0 1 0
+  }
+ }
+}
+MOTION
+Frames: 2
+Frame Time: 0.0333333
+10 20 30 1 2 3
+0 0 0 4 5 6
+"""
+
+
+def test_joint_without_rotation_channels_is_identity_both_ways():
+    """A joint with only position channels gets an identity rotation and keeps its positions."""
+    m = parse_bvh(POSITION_ONLY_BVH)
+    assert m.skeleton.rotation_order(1) is None
+    lrot, lpos = motion_to_local(m)
+    np.testing.assert_array_equal(lrot[:, 1], [[0, 0, 0, 1], [0, 0, 0, 1]])
+    np.testing.assert_array_equal(lpos[:, 1], [[1, 2, 3], [4, 5, 6]])
+    np.testing.assert_allclose(local_to_values(m.skeleton, lrot, lpos), m.values, atol=1e-9)
+
+
+def test_resample_integer_ratio_starts_at_the_first_frame_by_default():
+    lrot, lpos = _smooth_local(12)
+    r, p = resample_local(lrot, lpos, 30.0, 10.0)
+    np.testing.assert_array_equal(r, lrot[0::3])
+    np.testing.assert_array_equal(p, lpos[0::3])
+
+
+def test_integer_ratio_tolerance_grows_with_the_ratio():
+    """The tolerance is 1e-3 * k: 120 fps printed as 0.00833 s is 4.0016 x 30 fps (4e-4 per unit off)."""
+    assert integer_ratio(1 / 0.00833, 30.0) == 4
+    assert integer_ratio(4.0 * (1 + 1.5e-3), 1.0) is None  # off by 1.5e-3 per unit: outside
+    # the bound itself is excluded: find a ratio exactly 1e-3 * k away from k in floating point
+    for k in range(1, 200):
+        r = k + 1e-3 * k
+        if abs(r - k) == 1e-3 * k:
+            assert integer_ratio(r, 1.0) is None
+            break
+    else:
+        pytest.fail("no exactly representable boundary ratio found")
+
+
+def test_rotation_angle_deg_normalises_and_broadcasts():
+    """Non-unit quaternions are normalised, and batched inputs give one angle per quaternion pair."""
+    qa = Rotation.from_euler("z", [[0.0], [30.0], [60.0]], degrees=True).as_quat()
+    qb = Rotation.from_euler("z", [[90.0], [90.0], [90.0]], degrees=True).as_quat()
+    np.testing.assert_allclose(rotation_angle_deg(3.0 * qa, 0.5 * qb), [90.0, 60.0, 30.0], atol=ATOL_DEG)
+    np.testing.assert_allclose(rotation_angle_deg(qa[:, None], qb[None, :2]).shape, (3, 2))
+    np.testing.assert_allclose(rotation_angle_deg(qa[:, None], qb[None, :2])[:, 0], [90.0, 60.0, 30.0],
+                               atol=ATOL_DEG)
+
+
+def test_quat_inv_undoes_the_rotation():
+    q = Rotation.random(20, random_state=3).as_quat()
+    assert rotation_angle_deg(quat_inv(q), Rotation.from_quat(q).inv().as_quat()).max() < ATOL_DEG
+    np.testing.assert_array_equal(quat_inv(q)[:, 3], q[:, 3])  # the conjugate: the same scalar part
+    np.testing.assert_allclose(quat_mul(q, quat_inv(q)), np.broadcast_to([0, 0, 0, 1.0], q.shape), atol=1e-12)

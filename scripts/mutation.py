@@ -1,0 +1,246 @@
+"""Mutation testing of the core modules with mutmut, one group at a time, and the score of each.
+
+A group is a module (or a few functions of one) and the test files that are *its* tests: each group
+runs in its own folder under ``build/mutation/<group>`` (links to ``dcmm`` and ``tests`` and a
+generated ``pyproject.toml``), so that a mutant of ``io/bvh.py`` is judged by ``tests/test_bvh.py``
+alone and not by whatever other test happens to parse a file. mutmut runs, for each mutant, only
+the tests of the group that reach the mutated function.
+
+Score per group = killed / (total - equivalent - message strings), where
+- *killed* counts mutants a test failed on or that timed out (a hang is caught);
+- *equivalent* are listed with the reason in ``scripts/mutation_equivalent.txt``;
+- *message strings* are found here: mutants whose only change is a string inside a ``raise``, a
+  warning or a print (the wording of an error is not behaviour a test should pin letter by letter).
+A mutant no test reaches counts as surviving.
+
+    python scripts/mutation.py                 # every group (``make mutation``)
+    python scripts/mutation.py kinematics bvh  # some groups
+    python scripts/mutation.py --report        # scores of what has run, without running
+"""
+from __future__ import annotations
+
+import argparse
+import ast
+import json
+import os
+import subprocess
+import sys
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+WORK = ROOT / "build" / "mutation"
+EQUIVALENT_FILE = ROOT / "scripts" / "mutation_equivalent.txt"
+KILLED_CODES = {1, 3, -24, 24, 36, 152, 255, -11, -9}  # mutmut's killed, timeout and crash codes
+MESSAGE_CALLS = {"warn", "print", "HTTPException", "info", "warning", "error", "debug"}
+
+
+@dataclass
+class Group:
+    name: str            # folder name and the name on the command line
+    module: str          # source file mutated, relative to the repository
+    tests: list[str]     # its tests: files or pytest node ids
+    mutants: list[str]   # mutmut name globs of the functions under test ("dcmm.edit.x_slerp*")
+    note: str = ""       # what the group covers, for the report
+
+
+GROUPS = [
+    Group("kinematics", "dcmm/kinematics.py", ["tests/test_kinematics.py"], ["dcmm.kinematics.*"]),
+    # test_bvh_fuzz.py draws hundreds of examples per test: too slow to run once per mutant
+    Group("bvh", "dcmm/io/bvh.py", ["tests/test_bvh.py"], ["dcmm.io.bvh.*"]),
+    Group("export", "dcmm/export.py", ["tests/test_export.py"], ["dcmm.export.*"]),
+    Group("features", "dcmm/features.py", ["tests/test_features.py"], ["dcmm.features.*"]),
+    Group("edit", "dcmm/edit.py", ["tests/test_edit.py"],
+          ["dcmm.edit.xǁKeyObjectiveǁ*", "dcmm.edit.x_ordered_landing__*", "dcmm.edit.x_key_from_motion__*",
+           "dcmm.edit.x_slerp__*", "dcmm.edit.x_transition__*", "dcmm.edit.x_interpolate__*"],
+          note="the key objective and ordering, key_from_motion, slerp/interpolate/transition"),
+    Group("sandbox", "dcmm/server/app.py",
+          [f"tests/test_server.py::{t}" for t in (
+              "test_data_list_folder", "test_data_open", "test_data_open_malformed_422",
+              "test_data_open_missing_404", "test_path_traversal_rejected", "test_data_zip_root",
+              "test_no_data_root_404", "test_data_open_validation")],
+          ["dcmm.server.app.xǁDataRootǁ*", "dcmm.server.app.x__check_rel__*", "dcmm.server.app.x__safe_rel__*"],
+          note="class DataRoot and its path checks"),
+]
+
+
+def prepare(group: Group) -> Path:
+    """The group's folder: links to the code and tests and a pyproject.toml of its own."""
+    d = WORK / group.name
+    d.mkdir(parents=True, exist_ok=True)
+    for name in ("dcmm", "tests"):
+        link = d / name
+        if not link.exists():
+            link.symlink_to(ROOT / name)
+    pytest_ini = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["pytest"]["ini_options"]
+    lines = ["[tool.mutmut]", 'source_paths = ["dcmm"]', f"only_mutate = {json.dumps([group.module])}",
+             f"pytest_add_cli_args_test_selection = {json.dumps(group.tests)}",
+             "", "[tool.pytest.ini_options]"]
+    lines += [f"{k} = {json.dumps(v)}" for k, v in pytest_ini.items() if k != "testpaths"]
+    text = "\n".join(lines) + "\n"
+    if not (d / "pyproject.toml").exists() or (d / "pyproject.toml").read_text() != text:
+        (d / "pyproject.toml").write_text(text)
+    return d
+
+
+def run(group: Group) -> int:
+    d = prepare(group)
+    env = dict(os.environ)
+    # the real data is found next to the repository, not next to the mutants' copy of the tests
+    env.setdefault("DCMM_DATA", str(ROOT.parent / "shared" / "data"))
+    mutmut = Path(sys.executable).with_name("mutmut")
+    cmd = [str(mutmut), "run", "--max-children", "1", *group.mutants]
+    print(f"== {group.name}: {' '.join(cmd)}  (in {d}, log in mutmut.log)", flush=True)
+    with open(d / "mutmut.log", "w") as log:
+        return subprocess.call(cmd, cwd=d, env=env, stdout=log, stderr=subprocess.STDOUT)
+
+
+def load_equivalent() -> dict[str, str]:
+    """``mutant name -> reason`` from the equivalents file (``name  # reason`` lines)."""
+    out = {}
+    for line in EQUIVALENT_FILE.read_text().splitlines():
+        name, _, reason = line.partition("#")
+        if name.strip():
+            if not reason.strip():
+                raise SystemExit(f"{EQUIVALENT_FILE}: {name.strip()} has no reason; write one after '#'")
+            out[name.strip()] = reason.strip()
+    return out
+
+
+class _MaskMessages(ast.NodeTransformer):
+    """Blanks every string inside raise statements, warnings, prints and docstrings."""
+
+    def __init__(self):
+        self.depth = 0
+
+    def _masked(self, node):
+        self.depth += 1
+        self.generic_visit(node)
+        self.depth -= 1
+        return node
+
+    def visit_Raise(self, node):
+        return self._masked(node)
+
+    def visit_Call(self, node):
+        f = node.func
+        name = f.attr if isinstance(f, ast.Attribute) else getattr(f, "id", "")
+        return self._masked(node) if name in MESSAGE_CALLS else self.generic_visit(node)
+
+    def visit_Expr(self, node):  # a docstring or a bare string statement
+        if isinstance(node.value, ast.Constant) and isinstance(node.value.value, str):
+            return ast.Expr(ast.Constant(""))
+        return self.generic_visit(node)
+
+    def visit_Constant(self, node):
+        return ast.Constant("") if self.depth and isinstance(node.value, str) else node
+
+    def visit_JoinedStr(self, node):
+        return ast.Constant("") if self.depth else self.generic_visit(node)
+
+
+def function_bodies(path: Path) -> dict[str, str]:
+    """Name -> masked AST dump of every function in mutmut's copy of a module."""
+    out = {}
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+            masked = _MaskMessages().visit(ast.parse(ast.unparse(node)))
+            body = masked.body[0]
+            body.name = ""
+            out[node.name] = ast.dump(body)
+    return out
+
+
+def message_string_mutants(mutated: Path, names: list[str]) -> set[str]:
+    bodies = function_bodies(mutated)
+    out = set()
+    for full in names:
+        short = full.rsplit(".", 1)[1]
+        orig = short.rsplit("__mutmut_", 1)[0] + "__mutmut_orig"
+        if short in bodies and orig in bodies and bodies[short] == bodies[orig]:
+            out.add(full)
+    return out
+
+
+@dataclass
+class Score:
+    group: str
+    total: int = 0
+    killed: int = 0
+    equivalent: list[str] = field(default_factory=list)
+    messages: list[str] = field(default_factory=list)
+    surviving: list[str] = field(default_factory=list)
+    not_run: int = 0
+
+    @property
+    def counted(self) -> int:
+        return self.total - len(self.equivalent) - len(self.messages)
+
+    def line(self) -> str:
+        pct = 100.0 * self.killed / self.counted if self.counted else float("nan")
+        extra = f", {self.not_run} not run yet" if self.not_run else ""
+        return (f"{self.group:11s} {self.killed:4d} / {self.counted:4d} killed = {pct:5.1f} %  "
+                f"({self.total} mutants, {len(self.equivalent)} equivalent, {len(self.messages)} message "
+                f"strings, {len(self.surviving)} surviving{extra})")
+
+
+def score(group: Group, equivalent: dict[str, str]) -> Score | None:
+    import fnmatch
+    meta = WORK / group.name / "mutants" / (group.module + ".meta")
+    if not meta.exists():
+        return None
+    codes = json.loads(meta.read_text())["exit_code_by_key"]
+    names = sorted(k for k in codes if any(fnmatch.fnmatch(k, g) for g in group.mutants))
+    messages = message_string_mutants(WORK / group.name / "mutants" / group.module, names)
+    s = Score(group.name, total=len(names))
+    for n in names:
+        code = codes[n]
+        if n in messages:
+            s.messages.append(n)
+        elif n in equivalent:
+            s.equivalent.append(n)
+        elif code is None:
+            s.not_run += 1
+            s.surviving.append(n)
+        elif code in KILLED_CODES:
+            s.killed += 1
+        else:
+            s.surviving.append(n)
+    return s
+
+
+def main(argv=None) -> int:
+    names = [g.name for g in GROUPS]
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("groups", nargs="*", help=f"groups to run (default: all of {names})")
+    ap.add_argument("--report", action="store_true", help="only print the scores of what has run")
+    ap.add_argument("--json", type=Path, help="also write the scores and surviving mutants here")
+    args = ap.parse_args(argv)
+    unknown = sorted(set(args.groups) - set(names))
+    if unknown:
+        ap.error(f"unknown group(s) {unknown}; choose from {names}")
+    chosen = [g for g in GROUPS if not args.groups or g.name in args.groups]
+    if not args.report:
+        for g in chosen:
+            run(g)
+    equivalent = load_equivalent()
+    out = {}
+    for g in chosen:
+        s = score(g, equivalent)
+        if s is None:
+            print(f"{g.name:11s} not run")
+            continue
+        print(s.line())
+        for n in s.surviving:
+            print(f"    surviving: {n}")
+        out[g.name] = {"module": g.module, "tests": g.tests, "mutants": g.mutants, "total": s.total,
+                       "killed": s.killed, "counted": s.counted, "equivalent": s.equivalent,
+                       "message_strings": len(s.messages), "surviving": s.surviving, "not_run": s.not_run}
+    if args.json:
+        args.json.write_text(json.dumps(out, indent=1) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
