@@ -33,6 +33,7 @@ ROOT = Path(__file__).resolve().parents[1]
 WORK = ROOT / "build" / "mutation"
 EQUIVALENT_FILE = ROOT / "scripts" / "mutation_equivalent.txt"
 KILLED_CODES = {1, 3, -24, 24, 36, 152, 255, -11, -9}  # mutmut's killed, timeout and crash codes
+# calls whose string arguments are only words of a message (warnings, prints, errors)
 MESSAGE_CALLS = {"warn", "print", "HTTPException", "info", "warning", "error", "debug"}
 
 
@@ -43,12 +44,14 @@ class Group:
     tests: list[str]     # its tests: files or pytest node ids
     mutants: list[str]   # mutmut name globs of the functions under test ("dcmm.edit.x_slerp*")
     note: str = ""       # what the group covers, for the report
+    message_calls: tuple[str, ...] = ()  # more calls whose string arguments only word an error
 
 
 GROUPS = [
     Group("kinematics", "dcmm/kinematics.py", ["tests/test_kinematics.py"], ["dcmm.kinematics.*"]),
     # test_bvh_fuzz.py draws hundreds of examples per test: too slow to run once per mutant
-    Group("bvh", "dcmm/io/bvh.py", ["tests/test_bvh.py"], ["dcmm.io.bvh.*"]),
+    # the tokenizer's next(what) / number(what): ``what`` is only the error's "expected ..." wording
+    Group("bvh", "dcmm/io/bvh.py", ["tests/test_bvh.py"], ["dcmm.io.bvh.*"], message_calls=("next", "number")),
     Group("export", "dcmm/export.py", ["tests/test_export.py"], ["dcmm.export.*"]),
     Group("features", "dcmm/features.py", ["tests/test_features.py"], ["dcmm.features.*"]),
     Group("edit", "dcmm/edit.py", ["tests/test_edit.py"],
@@ -109,9 +112,10 @@ def load_equivalent() -> dict[str, str]:
 
 
 class _MaskMessages(ast.NodeTransformer):
-    """Blanks every string inside raise statements, warnings, prints and docstrings."""
+    """Blanks every string (or None put in its place) inside raise statements, message calls and docstrings."""
 
-    def __init__(self):
+    def __init__(self, calls: set[str]):
+        self.calls = calls
         self.depth = 0
 
     def _masked(self, node):
@@ -126,7 +130,7 @@ class _MaskMessages(ast.NodeTransformer):
     def visit_Call(self, node):
         f = node.func
         name = f.attr if isinstance(f, ast.Attribute) else getattr(f, "id", "")
-        return self._masked(node) if name in MESSAGE_CALLS else self.generic_visit(node)
+        return self._masked(node) if name in self.calls else self.generic_visit(node)
 
     def visit_Expr(self, node):  # a docstring or a bare string statement
         if isinstance(node.value, ast.Constant) and isinstance(node.value.value, str):
@@ -134,26 +138,26 @@ class _MaskMessages(ast.NodeTransformer):
         return self.generic_visit(node)
 
     def visit_Constant(self, node):
-        return ast.Constant("") if self.depth and isinstance(node.value, str) else node
+        return ast.Constant("") if self.depth and (node.value is None or isinstance(node.value, str)) else node
 
     def visit_JoinedStr(self, node):
         return ast.Constant("") if self.depth else self.generic_visit(node)
 
 
-def function_bodies(path: Path) -> dict[str, str]:
+def function_bodies(path: Path, calls: set[str]) -> dict[str, str]:
     """Name -> masked AST dump of every function in mutmut's copy of a module."""
     out = {}
     for node in ast.walk(ast.parse(path.read_text())):
         if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
-            masked = _MaskMessages().visit(ast.parse(ast.unparse(node)))
+            masked = _MaskMessages(calls).visit(ast.parse(ast.unparse(node)))
             body = masked.body[0]
             body.name = ""
             out[node.name] = ast.dump(body)
     return out
 
 
-def message_string_mutants(mutated: Path, names: list[str]) -> set[str]:
-    bodies = function_bodies(mutated)
+def message_string_mutants(mutated: Path, names: list[str], calls: set[str]) -> set[str]:
+    bodies = function_bodies(mutated, calls)
     out = set()
     for full in names:
         short = full.rsplit(".", 1)[1]
@@ -192,7 +196,8 @@ def score(group: Group, equivalent: dict[str, str]) -> Score | None:
         return None
     codes = json.loads(meta.read_text())["exit_code_by_key"]
     names = sorted(k for k in codes if any(fnmatch.fnmatch(k, g) for g in group.mutants))
-    messages = message_string_mutants(WORK / group.name / "mutants" / group.module, names)
+    messages = message_string_mutants(WORK / group.name / "mutants" / group.module, names,
+                                      MESSAGE_CALLS | set(group.message_calls))
     s = Score(group.name, total=len(names))
     for n in names:
         code = codes[n]

@@ -1,6 +1,7 @@
 """BVH reader/writer: lossless round trips, zip members, precise errors, atomic writes."""
 from __future__ import annotations
 
+import json
 import os
 import re
 import zipfile
@@ -103,6 +104,78 @@ def test_zero_channel_skeleton_round_trips():
     m = parse_bvh(text)
     assert m.values.shape == (3, 0)
     assert_same_motion(m, parse_bvh(format_bvh(m)))
+
+
+# ------------------------------------------------------------------ skeleton helpers
+
+def test_skeleton_dict_round_trip_keeps_every_field():
+    m = parse_bvh(make_bvh_text(**SYNTHETIC_CASES["inner-end-sites-first"]))
+    sk = m.skeleton
+    d = sk.to_dict()
+    assert d["names"] == sk.names and d["parents"] == sk.parents.tolist()
+    assert d["channels"] == [list(c) for c in sk.channels]
+    assert [e is None for e in d["end_sites"]] == [e is None for e in sk.end_sites]
+    back = type(sk).from_dict(json.loads(json.dumps(d)))  # through JSON, as model files store it
+    assert back.names == sk.names and back.channels == sk.channels
+    assert back.parents.dtype.kind == "i"
+    np.testing.assert_array_equal(back.parents, sk.parents)
+    assert back.offsets.dtype == np.float64 and back.offsets.shape == (sk.num_joints, 3)
+    np.testing.assert_array_equal(back.offsets, sk.offsets)
+    for e, f in zip(back.end_sites, sk.end_sites):
+        assert (e is None) == (f is None)
+        if e is not None:
+            assert e.dtype == np.float64
+            np.testing.assert_array_equal(e, f)
+    assert back.layout_signature() == sk.layout_signature()
+
+
+def test_skeleton_layout_signature_index_and_channel_columns():
+    m = parse_bvh(make_bvh_text(4, frames=3, channels=[6, 3, 6, 3], seed=1))
+    sk = m.skeleton
+    np.testing.assert_array_equal(sk.channel_offsets(), [0, 6, 9, 15, 18])
+    assert sk.layout_signature() == (tuple(sk.names), tuple(sk.parents.tolist()), tuple(sk.channels))
+    other = parse_bvh(make_bvh_text(4, frames=3, channels=[6, 3, 3, 3], seed=1)).skeleton
+    assert other.layout_signature() != sk.layout_signature()
+    assert sk.index(sk.names[2]) == 2
+    with pytest.raises(KeyError, match="no joint named 'nope'"):
+        sk.index("nope")
+    np.testing.assert_array_equal(m.joint_channels(2), m.values[:, 9:15])
+    np.testing.assert_array_equal(m.joint_channels(0), m.values[:, 0:6])
+
+
+def _two_joint_motion(values, frame_time=1 / 30) -> Motion:
+    sk = bvh_mod.Skeleton(names=["Hips", "Chest"], parents=np.array([-1, 0]),
+                          offsets=np.array([[0.0, 0.0, 0.0], [1.23456789012, 10.0, -0.5]]),
+                          channels=[("Xposition", "Yposition", "Zposition", "Zrotation", "Xrotation", "Yrotation"),
+                                    ("Zrotation", "Xrotation", "Yrotation")],
+                          end_sites=[None, np.array([0.0, 2.5, 0.0])])
+    return Motion(sk, frame_time, np.asarray(values, dtype=np.float64))
+
+
+def test_writer_text_is_exactly_the_usual_layout():
+    """Tabs per depth, offsets with at most 9 decimals and no trailing zeros, values as %.10g."""
+    m = _two_joint_motion([[1, 2, 3, 4, 5, 6, 7, 8, 9.5], [0.1234567891, -2, 0, 0, 0, 0, 0, 0, 1e-7]])
+    want = ("HIERARCHY\nROOT Hips\n{\n\tOFFSET 0 0 0\n"
+            "\tCHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation\n"
+            "\tJOINT Chest\n\t{\n\t\tOFFSET 1.23456789 10 -0.5\n\t\tCHANNELS 3 Zrotation Xrotation Yrotation\n"
+            "\t\tEnd Site\n\t\t{\n\t\t\tOFFSET 0 2.5 0\n\t\t}\n\t}\n}\n"
+            "MOTION\nFrames: 2\nFrame Time: 0.0333333333\n"
+            "1 2 3 4 5 6 7 8 9.5\n0.1234567891 -2 0 0 0 0 0 0 1e-07\n")
+    assert format_bvh(m) == want
+
+
+def test_writer_zero_channels_writes_one_blank_line_per_frame():
+    sk = bvh_mod.Skeleton(names=["A"], parents=np.array([-1]), offsets=np.zeros((1, 3)), channels=[()],
+                          end_sites=[None])
+    text = format_bvh(Motion(sk, 0.1, np.zeros((3, 0))))
+    assert text.endswith("Frames: 3\nFrame Time: 0.1\n\n\n\n")
+    assert format_bvh(Motion(sk, 0.1, np.zeros((0, 0)))).endswith("Frames: 0\nFrame Time: 0.1\n")
+
+
+@pytest.mark.parametrize("ft", [0.0, -0.1, float("inf"), float("nan")])
+def test_writer_refuses_a_frame_time_that_is_not_positive(ft):
+    with pytest.raises(ValueError, match="frame time must be positive"):
+        format_bvh(_two_joint_motion(np.zeros((1, 9)), frame_time=ft))
 
 
 # ------------------------------------------------------------------ round trips (real data)
@@ -263,6 +336,24 @@ MALFORMED = {
     "no-hierarchy-keyword": (edit(1, "HIERARCHIE"), 1, "expected 'HIERARCHY'"),
     "no-root": (edit(2, "JOINT J0"), 2, "expected 'ROOT'"),
     "missing-open-brace": (edit(line_no("JOINT J1") + 1, "\t"), line_no("JOINT J1") + 2, "expected '{'"),
+    # a token that starts its own line is reported on that line, not on the previous token's
+    "offset-nan-on-next-line": (edit(OFFSET_J1, "\tOFFSET\nnan 0 0"), OFFSET_J1 + 1, "not a finite number"),
+    "offset-too-few-over-two-lines": (edit(OFFSET_J1, "\tOFFSET 0\n1"), OFFSET_J1, "OFFSET has 2 values"),
+    "channel-count-on-next-line": (edit(CHANNELS_J1, "\tCHANNELS\n9 Zrotation Xrotation Yrotation"),
+                                   CHANNELS_J1 + 1, "channel count must be 0-6, found '9'"),
+    "channel-repeated-on-next-line": (edit(CHANNELS_J1, "\tCHANNELS 3 Zrotation Xrotation\nZrotation"),
+                                      CHANNELS_J1 + 1, "repeated channel 'Zrotation'"),
+    "channel-list-short-over-two-lines": (edit(CHANNELS_J1, "\tCHANNELS 3\nZrotation Xrotation"), CHANNELS_J1,
+                                          "declares 3 channels for joint 'J1' but lists 2"),
+    "joint-name-missing-before-open": (edit(J3_LINE, "\tJOINT"), J3_LINE + 1, "missing joint name"),
+    "joint-name-missing-before-close": (edit(LAST_HIER, insert="\tJOINT"), LAST_HIER + 1, "missing joint name"),
+    "frames-at-the-limit-are-not-absurd": (edit(FIRST_FRAME - 2, f"Frames: {bvh_mod.MAX_FRAMES}"), FIRST_FRAME + 4,
+                                           f"ends after 5 of the {bvh_mod.MAX_FRAMES} frames"),
+    "frame-hash-is-not-a-comment": (frame_edit(1, lambda t: set_value(t, 2, "#5")), FIRST_FRAME + 1,
+                                    "value 3 of frame 2, '#5', is not a number"),
+    "frame-values-without-channels": (
+        "HIERARCHY\nROOT A\n{\n OFFSET 0 0 0\n CHANNELS 0\n}\nMOTION\nFrames: 2\nFrame Time: 0.1\n\n1\n", 11,
+        "frame values given but the skeleton has no channels"),
 }
 
 
@@ -277,6 +368,28 @@ def test_malformed_input_names_source_line_and_problem(case):
     assert e.line == line, f"{case}: reported line {e.line}, expected {line}: {e}"
     assert phrase in e.problem, f"{case}: {phrase!r} not in {e.problem!r}"
     assert str(e).startswith(f"bad.bvh, line {line}: ")
+
+
+def test_error_without_a_line_names_only_the_source():
+    assert str(BVHError("a.bvh", None, "broken")) == "a.bvh: broken"
+    assert str(BVHError("a.bvh", 3, "broken")) == "a.bvh, line 3: broken"
+
+
+def test_unexpected_loadtxt_error_is_a_bvh_error(monkeypatch):
+    """A frame-table error that names no value still says which file it is in."""
+    def fail(*args, **kwargs):
+        raise ValueError("something else went wrong")
+    monkeypatch.setattr(bvh_mod.np, "loadtxt", fail)
+    with pytest.raises(BVHError) as info:
+        parse_bvh(BASE, "bad.bvh")
+    assert info.value.source == "bad.bvh" and info.value.line is None
+    assert str(info.value) == "bad.bvh: bad frame values: something else went wrong"
+
+
+@pytest.mark.parametrize("ft", [bvh_mod.MIN_FRAME_TIME, bvh_mod.MAX_FRAME_TIME])
+def test_frame_time_limits_are_accepted(ft):
+    m = parse_bvh(edit(FIRST_FRAME - 1, f"Frame Time: {ft!r}"))
+    assert m.frame_time == ft
 
 
 def test_base_text_is_valid():
