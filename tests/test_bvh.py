@@ -351,6 +351,12 @@ MALFORMED = {
                                            f"ends after 5 of the {bvh_mod.MAX_FRAMES} frames"),
     "frame-hash-is-not-a-comment": (frame_edit(1, lambda t: set_value(t, 2, "#5")), FIRST_FRAME + 1,
                                     "value 3 of frame 2, '#5', is not a number"),
+    "unexpected-token-on-its-own-line": (edit(line_no("End Site", 1), insert="\t\tFOO"), line_no("End Site", 1),
+                                         "expected 'JOINT', 'End Site' or '}', found 'FOO'"),
+    "hierarchy-ends-after-root-keyword": ("HIERARCHY\nROOT\nMOTION\nFrames: 0\nFrame Time: 0.1\n", 2,
+                                          "unexpected end of hierarchy, expected joint name"),
+    "hierarchy-empty": ("MOTION\nFrames: 0\nFrame Time: 0.1\n", 1, "expected 'HIERARCHY'"),
+    "empty-file": ("", 1, "no MOTION section"),
     "frame-values-without-channels": (
         "HIERARCHY\nROOT A\n{\n OFFSET 0 0 0\n CHANNELS 0\n}\nMOTION\nFrames: 2\nFrame Time: 0.1\n\n1\n", 11,
         "frame values given but the skeleton has no channels"),
@@ -368,6 +374,20 @@ def test_malformed_input_names_source_line_and_problem(case):
     assert e.line == line, f"{case}: reported line {e.line}, expected {line}: {e}"
     assert phrase in e.problem, f"{case}: {phrase!r} not in {e.problem!r}"
     assert str(e).startswith(f"bad.bvh, line {line}: ")
+
+
+def test_text_without_a_name_is_called_string():
+    assert parse_bvh(BASE).source == "<string>"
+    with pytest.raises(BVHError, match="^<string>, line 1: "):
+        parse_bvh("HIERARCHIE\n" + BASE)
+
+
+def test_frame_counts_saturate_past_18_digits():
+    assert bvh_mod._non_negative_int("9" * 18) == 10**18 - 1
+    assert bvh_mod._non_negative_int("9" * 19) == 10**18
+    assert bvh_mod._non_negative_int("9" * 5000) == 10**18
+    assert bvh_mod._non_negative_int("0") == 0
+    assert bvh_mod._non_negative_int("-1") is None
 
 
 def test_error_without_a_line_names_only_the_source():
