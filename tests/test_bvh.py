@@ -376,6 +376,11 @@ def test_malformed_input_names_source_line_and_problem(case):
     assert str(e).startswith(f"bad.bvh, line {line}: ")
 
 
+def test_offset_values_may_continue_on_the_next_line():
+    m = parse_bvh(edit(OFFSET_J1, "\tOFFSET 0.5\n1 -2"))
+    np.testing.assert_array_equal(m.skeleton.offsets[1], [0.5, 1, -2])
+
+
 def test_text_without_a_name_is_called_string():
     assert parse_bvh(BASE).source == "<string>"
     with pytest.raises(BVHError, match="^<string>, line 1: "):
