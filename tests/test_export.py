@@ -194,3 +194,40 @@ def test_engine_decoder_notices_a_wrong_json(model_file, tmp_path):
         rots, root = engine_decode(bad, x)
         diff = max(float(np.degrees((a.inv() * b).magnitude()).max()) for a, b in zip(rots, good))
         assert diff > 1.0 or np.abs(root - good_root).max() > 1.0
+
+
+def test_graph_and_json_declare_the_engine_facing_interface(model_file, tmp_path):
+    """What an engine reads before running anything: names, dynamic batch axis, opset, shapes, fps."""
+    import json
+
+    import onnx
+
+    from dcmm.export import NOTATION
+    m = load_model(model_file)
+    path = export_onnx(m, tmp_path / "g.onnx")
+    graph = onnx.load(str(path))
+    assert [o.version for o in graph.opset_import if o.domain in ("", "ai.onnx")] == [17]
+
+    def dims(v):
+        return [d.dim_param or d.dim_value for d in v.type.tensor_type.shape.dim]
+    assert [i.name for i in graph.graph.input] == ["z"] and [o.name for o in graph.graph.output] == ["motion"]
+    assert dims(graph.graph.input[0]) == ["batch", 12]
+    out_dims = dims(graph.graph.output[0])  # the exporter leaves the frame axis symbolic; the JSON gives 30
+    assert len(out_dims) == 3 and out_dims[0] == "batch" and out_dims[2] == m.spec.dim
+    meta = json.loads(path.with_suffix(".json").read_text())
+    assert meta["inputs"] == {"z": ["batch", 12]}
+    assert meta["outputs"] == {"motion": ["batch", 30, m.spec.dim]}
+    assert meta["fps"] == m.spec.fps and meta["notation"] == NOTATION
+    assert meta["channels"] == m.spec.names and meta["all_channels"] == m.spec.all_names
+    assert meta["spec"] == json.loads(json.dumps(m.spec.to_dict()))
+
+
+def test_onnx_session_threads_and_provider(model_file, tmp_path):
+    from dcmm.export import OnnxGenerator
+    path = export_onnx(load_model(model_file), tmp_path / "g.onnx")
+    for sess, threads in ((onnx_session(path), 1), (onnx_session(path, threads=3), 3),
+                          (OnnxGenerator(load_model(model_file), path).session, 1),
+                          (OnnxGenerator(load_model(model_file), path, threads=2).session, 2)):
+        opts = sess.get_session_options()
+        assert (opts.intra_op_num_threads, opts.inter_op_num_threads) == (threads, 1)
+        assert sess.get_providers() == ["CPUExecutionProvider"]
