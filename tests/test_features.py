@@ -393,3 +393,100 @@ def test_position_decoder_matches_numpy_fk_for_both_rotation_kinds(syn, rotation
     np.testing.assert_allclose(pos, clip_positions(spec, x), atol=1e-2)  # cm; float32 against float64
     some = PositionDecoder(spec)(torch.tensor(x[None], dtype=torch.float32), frames=[0, 29], joints=[2, 1])[0].numpy()
     np.testing.assert_allclose(some, pos[[0, 29]][:, [2, 1]], atol=1e-4)
+
+
+# ------------------------------------------------------------------ partial keys and layouts
+
+def test_joint_mask_selects_exactly_the_named_joints(syn):
+    from dcmm.errors import InputError
+    motions, clips, spec = syn
+    sk = spec.skeleton
+    a, b = sk.names[spec.joints[0]], sk.names[spec.joints[3]]
+    mask = spec.joint_mask([a, "root"])
+    want = np.zeros(spec.dim)
+    want[spec.joint_channels(a) + spec.joint_channels("root")] = 1.0
+    np.testing.assert_array_equal(mask, want)
+    assert set(np.unique(mask)) == {0.0, 1.0} and mask.shape == (spec.dim,)
+    assert spec.joint_mask([b]).sum() == len(spec.joint_channels(b))
+    with pytest.raises(InputError, match="^no joint 'Nope'"):  # the KeyError's quotes are stripped
+        spec.joint_mask(["Nope"])
+    dropped = _dropping(spec, a)
+    with pytest.raises(InputError, match="have no channels the model uses"):
+        dropped.joint_mask([a])
+    np.testing.assert_array_equal(dropped.joint_mask([a, b]), dropped.joint_mask([b]))
+
+
+def _dropping(spec, joint):
+    """``spec`` with every channel of ``joint`` dropped (as if it never moved in the data)."""
+    d = json.loads(spec.to_json())
+    keep = np.array(spec.keep)
+    gone = [i for i, n in enumerate(spec.all_names) if n.startswith(f"{joint}.")]
+    kept_gone = [spec.names.index(spec.all_names[i]) for i in gone if keep[i]]
+    keep[gone] = False
+    d.update(keep=keep.astype(int).tolist(), lo=np.delete(spec.lo, kept_gone).tolist(),
+             hi=np.delete(spec.hi, kept_gone).tolist())
+    return FeatureSpec.from_dict(d)
+
+
+def test_joint_channels_of_a_joint_without_used_channels_is_empty(syn):
+    motions, clips, spec = syn
+    name = spec.skeleton.names[spec.joints[1]]
+    assert spec.joint_channels(name) != [] and _dropping(spec, name).joint_channels(name) == []
+    with pytest.raises(KeyError, match="no joint 'Nope'"):
+        spec.joint_channels("Nope")
+
+
+def _with(spec, **changes):
+    d = json.loads(spec.to_json())
+    d.update(changes)
+    return FeatureSpec.from_dict(d)
+
+
+def test_same_layout_and_check_layout_compare_every_part(syn):
+    motions, clips, spec = syn
+    same = FeatureSpec.from_dict(json.loads(spec.to_json()))
+    assert spec.same_layout(same)
+    spec.check_layout(same)
+    lo, hi = np.array(spec.lo), np.array(spec.hi)
+    lo[2] -= 0.5
+    hi[5] += 0.5
+    keep = np.array(spec.keep)
+    keep[np.flatnonzero(keep)[-1]] = False
+    changed = {"lo": _with(spec, lo=lo.tolist()), "hi": _with(spec, hi=hi.tolist()),
+               "names": _with(spec, keep=keep.astype(int).tolist(), lo=spec.lo[:-1].tolist(),
+                              hi=spec.hi[:-1].tolist())}
+    for what, other in changed.items():
+        assert not spec.same_layout(other), what
+        assert not other.same_layout(spec), what
+        with pytest.raises(SkeletonMismatchError, match=f"^{what}: same skeleton, but its feature channels"):
+            spec.check_layout(other, what)
+    other_skeleton = fit_spec(parse_bvh(make_bvh_text(12, channels=3, orders="ZYX", seed=21)).skeleton,
+                              *_first_values_and_clips(12))
+    assert not spec.same_layout(other_skeleton)
+    with pytest.raises(SkeletonMismatchError, match="^dataset has a different skeleton"):
+        spec.check_layout(other_skeleton)
+
+
+def _first_values_and_clips(num_joints):
+    ms = [parse_bvh(make_bvh_text(num_joints, channels=3, orders="ZYX", seed=21, motion_seed=k, frames=60))
+          for k in range(2)]
+    return ms[0].values[0], to_clips(ms), FPS
+
+
+def test_spec_dict_keeps_types_and_every_field(syn):
+    motions, clips, spec = syn
+    d = json.loads(spec.to_json())
+    assert d["keep"] == spec.keep.astype(int).tolist() and set(d["keep"]) <= {0, 1}
+    assert d["names"] == spec.names and d["diagnostics"] == json.loads(json.dumps(spec.diagnostics))
+    assert d["diagnostics"], "fit_spec records channel ranges"
+    back = FeatureSpec.from_dict(d)
+    assert isinstance(back.fps, float) and back.fps == spec.fps
+    assert back.diagnostics == d["diagnostics"]
+    for k in ("reference_values", "root_ref", "branch_centers", "fill", "lo", "hi"):
+        assert getattr(back, k).dtype == np.float64, k
+    d["fps"] = 10  # an integer in the JSON still gives a float rate
+    d["lo"] = [int(v) for v in np.floor(spec.lo)]
+    back = FeatureSpec.from_dict(d)
+    assert isinstance(back.fps, float) and back.lo.dtype == np.float64
+    del d["diagnostics"]
+    assert FeatureSpec.from_dict(d).diagnostics == {}
