@@ -45,6 +45,7 @@ class Group:
     mutants: list[str]   # mutmut name globs of the functions under test ("dcmm.edit.x_slerp*")
     note: str = ""       # what the group covers, for the report
     message_calls: tuple[str, ...] = ()  # more calls whose string arguments only word an error
+    select: str = ""     # pytest -k expression leaving out tests too slow to run once per mutant
 
 
 GROUPS = [
@@ -53,11 +54,14 @@ GROUPS = [
     # the tokenizer's next(what) / number(what): ``what`` is only the error's "expected ..." wording
     Group("bvh", "dcmm/io/bvh.py", ["tests/test_bvh.py"], ["dcmm.io.bvh.*"], message_calls=("next", "number")),
     Group("export", "dcmm/export.py", ["tests/test_export.py"], ["dcmm.export.*"]),
-    Group("features", "dcmm/features.py", ["tests/test_features.py"], ["dcmm.features.*"]),
-    Group("edit", "dcmm/edit.py", ["tests/test_edit.py"],
+    # the real-data cases read and fit 40 clips per test: minutes per mutant; the synthetic ones stay
+    Group("features", "dcmm/features.py", ["tests/test_features.py"], ["dcmm.features.*"], select="not real"),
+    # test_cli_end_to_end runs the CLI in subprocesses (half a minute): the other edit tests stay
+    Group("edit", "dcmm/edit.py", ["tests/test_edit.py", "tests/test_keys_from_files.py"],
           ["dcmm.edit.xǁKeyObjectiveǁ*", "dcmm.edit.x_ordered_landing__*", "dcmm.edit.x_key_from_motion__*",
            "dcmm.edit.x_slerp__*", "dcmm.edit.x_transition__*", "dcmm.edit.x_interpolate__*"],
-          note="the key objective and ordering, key_from_motion, slerp/interpolate/transition"),
+          note="the key objective and ordering, key_from_motion, slerp/interpolate/transition",
+          select="not cli_end_to_end"),
     Group("sandbox", "dcmm/server/app.py",
           [f"tests/test_server.py::{t}" for t in (
               "test_data_list_folder", "test_data_open", "test_data_open_malformed_422",
@@ -76,9 +80,10 @@ def prepare(group: Group) -> Path:
         link = d / name
         if not link.exists():
             link.symlink_to(ROOT / name)
+    select = ["-k", group.select] if group.select else []
     pytest_ini = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["pytest"]["ini_options"]
     lines = ["[tool.mutmut]", 'source_paths = ["dcmm"]', f"only_mutate = {json.dumps([group.module])}",
-             f"pytest_add_cli_args_test_selection = {json.dumps(group.tests)}",
+             f"pytest_add_cli_args_test_selection = {json.dumps(group.tests + select)}",
              "", "[tool.pytest.ini_options]"]
     lines += [f"{k} = {json.dumps(v)}" for k, v in pytest_ini.items() if k != "testpaths"]
     text = "\n".join(lines) + "\n"
