@@ -161,6 +161,24 @@ def function_bodies(path: Path, calls: set[str]) -> dict[str, str]:
     return out
 
 
+def changed_line(mutated: Path, name: str, context: int = 25) -> str:
+    """``...old...  ->  ...new...``: the text a mutant changes, with a little context."""
+    funcs = {n.name: ast.unparse(n) for n in ast.walk(ast.parse(mutated.read_text()))
+             if isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef))}
+    short = name.rsplit(".", 1)[1]
+    orig_name = short.rsplit("__mutmut_", 1)[0] + "__mutmut_orig"
+    old, new = funcs.get(orig_name, ""), funcs.get(short, "").replace(short, orig_name, 1)
+    a = 0
+    while a < min(len(old), len(new)) and old[a] == new[a]:
+        a += 1
+    b = 0
+    while b < min(len(old), len(new)) - a and old[-1 - b] == new[-1 - b]:
+        b += 1
+    lo = max(0, a - context)
+    cut = lambda t: " ".join(t[lo:len(t) - b + context].split())  # noqa: E731
+    return f"{cut(old)}  ->  {cut(new)}"
+
+
 def message_string_mutants(mutated: Path, names: list[str], calls: set[str]) -> set[str]:
     bodies = function_bodies(mutated, calls)
     out = set()
@@ -187,7 +205,7 @@ class Score:
         return self.total - len(self.equivalent) - len(self.messages)
 
     def line(self) -> str:
-        pct = 100.0 * self.killed / self.counted if self.counted else float("nan")
+        pct = 100.0 * self.killed / self.counted if self.counted else float("nan")  # not-run ones count as survivors
         extra = f", {self.not_run} not run yet" if self.not_run else ""
         return (f"{self.group:11s} {self.killed:4d} / {self.counted:4d} killed = {pct:5.1f} %  "
                 f"({self.total} mutants, {len(self.equivalent)} equivalent, {len(self.messages)} message "
@@ -210,9 +228,8 @@ def score(group: Group, equivalent: dict[str, str]) -> Score | None:
             s.messages.append(n)
         elif n in equivalent:
             s.equivalent.append(n)
-        elif code is None:
+        elif code is None:  # not run yet: counted as surviving until it is
             s.not_run += 1
-            s.surviving.append(n)
         elif code in KILLED_CODES:
             s.killed += 1
         else:
@@ -242,8 +259,9 @@ def main(argv=None) -> int:
             print(f"{g.name:11s} not run")
             continue
         print(s.line())
+        mutated = WORK / g.name / "mutants" / g.module
         for n in s.surviving:
-            print(f"    surviving: {n}")
+            print(f"    surviving: {n}: {changed_line(mutated, n)}")
         out[g.name] = {"module": g.module, "tests": g.tests, "mutants": g.mutants, "total": s.total,
                        "killed": s.killed, "counted": s.counted, "equivalent": s.equivalent,
                        "message_strings": len(s.messages), "surviving": s.surviving, "not_run": s.not_run}
