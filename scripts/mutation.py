@@ -23,6 +23,7 @@ import argparse
 import ast
 import json
 import os
+import shutil
 import subprocess
 import sys
 import tomllib
@@ -44,7 +45,7 @@ class Group:
     tests: list[str]     # its tests: files or pytest node ids
     mutants: list[str]   # mutmut name globs of the functions under test ("dcmm.edit.x_slerp*")
     note: str = ""       # what the group covers, for the report
-    message_calls: tuple[str, ...] = ()  # more calls whose string arguments only word an error
+    message_calls: tuple[str, ...] = ()  # calls whose arguments only word an error message
     select: str = ""     # pytest -k expression leaving out tests too slow to run once per mutant
 
 
@@ -94,6 +95,8 @@ def prepare(group: Group) -> Path:
 
 def run(group: Group) -> int:
     d = prepare(group)
+    # mutmut copies the tests once and never refreshes the copy: start from a fresh one
+    shutil.rmtree(d / "mutants", ignore_errors=True)
     env = dict(os.environ)
     # the real data is found next to the repository, not next to the mutants' copy of the tests
     env.setdefault("DCMM_DATA", str(ROOT.parent / "shared" / "data"))
@@ -119,8 +122,9 @@ def load_equivalent() -> dict[str, str]:
 class _MaskMessages(ast.NodeTransformer):
     """Blanks every string (or None put in its place) inside raise statements, message calls and docstrings."""
 
-    def __init__(self, calls: set[str]):
-        self.calls = calls
+    def __init__(self, calls: set[str], wording_calls: set[str]):
+        self.calls = calls                  # their string arguments are message text
+        self.wording_calls = wording_calls  # every argument is message text (the tokenizer's ``what``)
         self.depth = 0
 
     def _masked(self, node):
@@ -135,6 +139,9 @@ class _MaskMessages(ast.NodeTransformer):
     def visit_Call(self, node):
         f = node.func
         name = f.attr if isinstance(f, ast.Attribute) else getattr(f, "id", "")
+        if name in self.wording_calls:
+            node.args = [ast.Constant("") for _ in node.args]
+            return self.generic_visit(node)
         return self._masked(node) if name in self.calls else self.generic_visit(node)
 
     def visit_Expr(self, node):  # a docstring or a bare string statement
@@ -149,12 +156,12 @@ class _MaskMessages(ast.NodeTransformer):
         return ast.Constant("") if self.depth else self.generic_visit(node)
 
 
-def function_bodies(path: Path, calls: set[str]) -> dict[str, str]:
+def function_bodies(path: Path, calls: set[str], wording_calls: set[str]) -> dict[str, str]:
     """Name -> masked AST dump of every function in mutmut's copy of a module."""
     out = {}
     for node in ast.walk(ast.parse(path.read_text())):
         if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
-            masked = _MaskMessages(calls).visit(ast.parse(ast.unparse(node)))
+            masked = _MaskMessages(calls, wording_calls).visit(ast.parse(ast.unparse(node)))
             body = masked.body[0]
             body.name = ""
             out[node.name] = ast.dump(body)
@@ -179,8 +186,8 @@ def changed_line(mutated: Path, name: str, context: int = 25) -> str:
     return f"{cut(old)}  ->  {cut(new)}"
 
 
-def message_string_mutants(mutated: Path, names: list[str], calls: set[str]) -> set[str]:
-    bodies = function_bodies(mutated, calls)
+def message_string_mutants(mutated: Path, names: list[str], wording_calls: set[str]) -> set[str]:
+    bodies = function_bodies(mutated, MESSAGE_CALLS, wording_calls)
     out = set()
     for full in names:
         short = full.rsplit(".", 1)[1]
@@ -219,8 +226,7 @@ def score(group: Group, equivalent: dict[str, str]) -> Score | None:
         return None
     codes = json.loads(meta.read_text())["exit_code_by_key"]
     names = sorted(k for k in codes if any(fnmatch.fnmatch(k, g) for g in group.mutants))
-    messages = message_string_mutants(WORK / group.name / "mutants" / group.module, names,
-                                      MESSAGE_CALLS | set(group.message_calls))
+    messages = message_string_mutants(WORK / group.name / "mutants" / group.module, names, set(group.message_calls))
     s = Score(group.name, total=len(names))
     for n in names:
         code = codes[n]
