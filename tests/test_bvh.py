@@ -129,6 +129,16 @@ def test_skeleton_dict_round_trip_keeps_every_field():
     assert back.layout_signature() == sk.layout_signature()
 
 
+def test_skeleton_from_dict_gives_float_offsets_and_int_parents_for_any_json_numbers():
+    d = {"names": ["A", "B"], "parents": [-1, 0], "offsets": [[0, 1, 2], [3, 4, 5]],
+         "channels": [["Zrotation"], []], "end_sites": [None, [0, 1, 0]]}
+    sk = bvh_mod.Skeleton.from_dict(d)
+    assert sk.offsets.dtype == np.float64 and sk.end_sites[1].dtype == np.float64
+    assert sk.parents.dtype.kind == "i" and sk.channels == [("Zrotation",), ()]
+    empty = bvh_mod.Skeleton.from_dict({"names": [], "parents": [], "offsets": [], "channels": [], "end_sites": []})
+    assert empty.parents.dtype.kind == "i" and empty.offsets.shape == (0, 3)
+
+
 def test_skeleton_layout_signature_index_and_channel_columns():
     m = parse_bvh(make_bvh_text(4, frames=3, channels=[6, 3, 6, 3], seed=1))
     sk = m.skeleton
