@@ -27,6 +27,7 @@ import shutil
 import subprocess
 import sys
 import tomllib
+from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -156,15 +157,17 @@ class _MaskMessages(ast.NodeTransformer):
         return ast.Constant("") if self.depth else self.generic_visit(node)
 
 
-def function_bodies(path: Path, calls: set[str], wording_calls: set[str]) -> dict[str, str]:
-    """Name -> masked AST dump of every function in mutmut's copy of a module."""
+def function_bodies(path: Path, calls: set[str], wording_calls: set[str]) -> dict[str, tuple[str, Counter]]:
+    """Name -> (masked AST dump, the values interpolated into f-strings) of every function in
+    mutmut's copy of a module."""
     out = {}
     for node in ast.walk(ast.parse(path.read_text())):
         if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+            values = Counter(ast.dump(v.value) for v in ast.walk(node) if isinstance(v, ast.FormattedValue))
             masked = _MaskMessages(calls, wording_calls).visit(ast.parse(ast.unparse(node)))
             body = masked.body[0]
             body.name = ""
-            out[node.name] = ast.dump(body)
+            out[node.name] = (ast.dump(body), values)
     return out
 
 
@@ -192,7 +195,9 @@ def message_string_mutants(mutated: Path, names: list[str], wording_calls: set[s
     for full in names:
         short = full.rsplit(".", 1)[1]
         orig = short.rsplit("__mutmut_", 1)[0] + "__mutmut_orig"
-        if short in bodies and orig in bodies and bodies[short] == bodies[orig]:
+        # only the words changed, and no value a message shows (a frame number, a name) was altered
+        if short in bodies and orig in bodies and bodies[short][0] == bodies[orig][0] \
+                and not bodies[short][1] - bodies[orig][1]:
             out.add(full)
     return out
 

@@ -367,6 +367,13 @@ MALFORMED = {
                                           "unexpected end of hierarchy, expected joint name"),
     "hierarchy-empty": ("MOTION\nFrames: 0\nFrame Time: 0.1\n", 1, "expected 'HIERARCHY'"),
     "empty-file": ("", 1, "no MOTION section"),
+    "ends-inside-a-nested-joint": ("HIERARCHY\nROOT A\n{\n OFFSET 0 0 0\n CHANNELS 0\n JOINT B\n {\n  OFFSET 0 0 0\n"
+                                   "  CHANNELS 0\nMOTION\nFrames: 0\nFrame Time: 0.1\n", 9,
+                                   "hierarchy ends inside joint 'B': missing '}'"),
+    "frame-time-states-the-range": (edit(FIRST_FRAME - 1, "Frame Time: 20"), FIRST_FRAME - 1,
+                                    "within 0.0001-10 s (0.1-10000 fps), found '20'"),
+    "header-quotes-40-characters": (edit(FIRST_FRAME - 2, "Frame: " + "x" * 60), FIRST_FRAME - 2,
+                                    f"expected 'Frames:', found {('Frame: ' + 'x' * 60)[:40]!r}"),
     "frame-values-without-channels": (
         "HIERARCHY\nROOT A\n{\n OFFSET 0 0 0\n CHANNELS 0\n}\nMOTION\nFrames: 2\nFrame Time: 0.1\n\n1\n", 11,
         "frame values given but the skeleton has no channels"),
