@@ -61,7 +61,8 @@ GROUPS = [
     # test_cli_end_to_end runs the CLI in subprocesses (half a minute): the other edit tests stay
     Group("edit", "dcmm/edit.py", ["tests/test_edit.py", "tests/test_keys_from_files.py"],
           ["dcmm.edit.xǁKeyObjectiveǁ*", "dcmm.edit.x_ordered_landing__*", "dcmm.edit.x_key_from_motion__*",
-           "dcmm.edit.x_slerp__*", "dcmm.edit.x_transition__*", "dcmm.edit.x_interpolate__*"],
+           "dcmm.edit.x_slerp__*", "dcmm.edit.x__orthogonal__*", "dcmm.edit.x_lerp_details__*",
+           "dcmm.edit.x_transition__*", "dcmm.edit.x_interpolate__*"],
           note="the key objective and ordering, key_from_motion, slerp/interpolate/transition",
           select="not cli_end_to_end"),
     Group("sandbox", "dcmm/server/app.py",

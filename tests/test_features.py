@@ -476,7 +476,7 @@ def _first_values_and_clips(num_joints):
 def test_spec_dict_keeps_types_and_every_field(syn):
     motions, clips, spec = syn
     d = json.loads(spec.to_json())
-    assert d["keep"] == spec.keep.astype(int).tolist() and set(d["keep"]) <= {0, 1}
+    assert d["keep"] == spec.keep.astype(int).tolist() and all(type(v) is int for v in d["keep"])
     assert d["names"] == spec.names and d["diagnostics"] == json.loads(json.dumps(spec.diagnostics))
     assert d["diagnostics"], "fit_spec records channel ranges"
     back = FeatureSpec.from_dict(d)
@@ -490,3 +490,69 @@ def test_spec_dict_keeps_types_and_every_field(syn):
     assert isinstance(back.fps, float) and back.lo.dtype == np.float64
     del d["diagnostics"]
     assert FeatureSpec.from_dict(d).diagnostics == {}
+
+
+# ------------------------------------------------------------------ helpers of the fit
+
+def test_rot6d_to_quat_orthonormalises_like_gram_schmidt():
+    """Stored columns of any length, the second leaning on the first, give the rotation they span."""
+    from dcmm.features import _rot6d_to_quat
+    R = Rotation.random(8, random_state=5).as_matrix()  # (8, 3, 3)
+    a = R[:, :, 0] * np.linspace(0.2, 3.0, 8)[:, None]
+    b = 0.5 * R[:, :, 1] + 2.0 * R[:, :, 0]
+    q = _rot6d_to_quat(np.concatenate([a, b], axis=-1).reshape(2, 4, 6))
+    assert q.shape == (2, 4, 4)
+    assert rotation_angle_deg(q.reshape(8, 4), Rotation.from_matrix(R).as_quat()).max() < 1e-6
+
+
+def _static_root_skeleton_and_clips(move: float, frames: int = 5):
+    m = parse_bvh(make_bvh_text(5, frames=frames, static_root=True, channels=6, seed=3))
+    lrot, lpos = motion_to_local(m)
+    lpos = lpos.copy()
+    lpos[:, 0] = 0.0  # joint 0: position channels that never move
+    lpos[:, 1] = 0.0
+    lpos[:, 1, 0] = move * (np.arange(frames) % 2)  # joint 1 moves by `move` along x
+    for j in range(2, 5):
+        lpos[:, j] = lpos[0, j]
+    return m.skeleton, [(lrot[:0], lpos[:0]), (lrot, lpos)]  # an empty clip first: it is skipped
+
+
+def test_find_moving_root_takes_the_first_joint_that_moves():
+    from dcmm.features import find_moving_root
+    sk, clips = _static_root_skeleton_and_clips(0.5)
+    assert find_moving_root(sk, clips) == 1
+    sk, clips = _static_root_skeleton_and_clips(1e-6)  # moving by 1e-6 is not moving
+    assert find_moving_root(sk, clips) == 0  # no joint moves: the first root
+
+
+def test_descendants_stay_below_their_root():
+    from dcmm.features import _descendants
+    parents = np.array([-1, 0, 1, -1, 3, 3, 1])
+    assert _descendants(parents, 0) == [1, 2, 6]
+    assert _descendants(parents, 3) == [4, 5]
+    assert _descendants(parents, 1) == [2, 6]
+
+
+def test_choose_order_keeps_the_file_order_within_the_tie_margin():
+    from dcmm.features import _choose_order
+    # rotations about Y only: orders with Y in the middle score the largest |Y| angle, others 0
+    small = Rotation.from_euler("Y", np.linspace(-0.5, 0.5, 50)[:, None] * ORDER_TIE_DEG, degrees=True).as_quat()
+    order, score = _choose_order(small, "XYZ")
+    assert order == "XYZ" and score == pytest.approx(0.5 * ORDER_TIE_DEG, rel=1e-3)  # within the margin
+    large = Rotation.from_euler("Y", np.linspace(-40, 40, 50)[:, None], degrees=True).as_quat()
+    order, score = _choose_order(large, "XYZ")
+    assert order[1] != "Y" and score < 1e-6  # 40 degrees worse: another order
+    assert _choose_order(large, "")[0] == order  # a joint without a file order gets the best one
+
+
+def test_diagnostics_compare_each_euler_channel_with_the_file_order(syn):
+    motions, clips, spec = syn
+    name = spec.all_names[6]  # the first joint channel, after the 6 root ones
+    before = spec.diagnostics["channels"][name]["before"]
+    assert before is not None and len(before) == 2 and before[0] < before[1]
+    assert spec.diagnostics["channels"]["root.vel_x"]["before"] is None
+
+
+def test_root_segment_without_used_channels_is_empty_not_an_error(syn):
+    motions, clips, spec = syn
+    assert _dropping(spec, "root").joint_channels("root") == []
