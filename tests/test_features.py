@@ -556,3 +556,39 @@ def test_diagnostics_compare_each_euler_channel_with_the_file_order(syn):
 def test_root_segment_without_used_channels_is_empty_not_an_error(syn):
     motions, clips, spec = syn
     assert _dropping(spec, "root").joint_channels("root") == []
+
+
+def test_fit_records_orders_branch_centres_and_ranges(syn):
+    """Every fitted quantity is what its definition says, recomputed here from the clips."""
+    motions, clips, spec = syn
+    sk = spec.skeleton
+    for j, o in zip(spec.joints, spec.orders):
+        d = spec.diagnostics["joints"][sk.names[j]]
+        assert d["file_order"] == sk.rotation_order(j) and d["order"] == o and d["middle_p999_deg"] >= 0
+    # branch centre = circular mean of each fitted Euler channel over every frame
+    ang = np.stack([Rotation.from_quat(np.concatenate([lr[:, j] for lr, _ in clips])).as_euler(o)
+                    for j, o in zip(spec.joints, spec.orders)], axis=1)  # (N, J', 3)
+    want = np.arctan2(np.sin(ang).mean(0), np.cos(ang).mean(0)).reshape(-1)
+    np.testing.assert_allclose(spec.branch_centers, want, atol=1e-9)
+    # the "after" range of each channel is its 0.1-99.9 percentile range in the features
+    raw = np.concatenate([encode_raw(spec, lr, lp)[0] for lr, lp in clips])
+    for i, name in enumerate(spec.all_names[:8]):
+        conv = np.degrees if spec.is_angle(name) else float
+        want = [float(conv(np.percentile(raw[:, i], 0.1))), float(conv(np.percentile(raw[:, i], 99.9)))]
+        np.testing.assert_allclose(spec.diagnostics["channels"][name]["after"], want, rtol=1e-9, atol=1e-9)
+
+
+def test_fit_does_not_depend_on_the_seed_when_every_frame_is_used(syn):
+    """Below ``max_fit_frames`` the fit sees every frame exactly once, whatever the seed."""
+    motions, clips, spec = syn
+    other = fit_spec(motions[0].skeleton, motions[0].values[0], clips, FPS, seed=7)
+    assert other.orders == spec.orders
+    np.testing.assert_allclose(other.branch_centers, spec.branch_centers, rtol=0, atol=1e-12)  # summation order only
+
+
+def test_6d_fit_keeps_the_file_orders_and_has_no_branch_centres(syn):
+    motions, clips, _ = syn
+    spec = fit_spec(motions[0].skeleton, motions[0].values[0], clips, FPS, rotation="6d")
+    sk = spec.skeleton
+    assert spec.orders == [sk.rotation_order(j) for j in spec.joints]
+    np.testing.assert_array_equal(spec.branch_centers, np.zeros(3 * len(spec.joints)))
