@@ -592,3 +592,61 @@ def test_6d_fit_keeps_the_file_orders_and_has_no_branch_centres(syn):
     sk = spec.skeleton
     assert spec.orders == [sk.rotation_order(j) for j in spec.joints]
     np.testing.assert_array_equal(spec.branch_centers, np.zeros(3 * len(spec.joints)))
+
+
+def test_parent_world_is_the_forward_kinematics_of_the_reference_frame():
+    """The moving root's static parent chain, posed by the reference frame (here: not the identity)."""
+    from dcmm.features import _parent_world
+    m = parse_bvh(make_bvh_text(6, static_root=True, channels=6, seed=6))
+    ref = m.values[0].copy()
+    ref[:6] = [12.0, -3.0, 40.0, 30.0, -20.0, 50.0]  # joint 0 (the static root): position, then ZXY angles
+    ref[6:9] = [1.0, 2.0, 3.0]  # joint 1's own position does not belong to its parent chain
+    lrot, lpos = motion_to_local(Motion(m.skeleton, 1 / 30, ref[None]))
+    grot, gpos = forward_kinematics(m.skeleton.parents, lrot, lpos)
+    root = 1
+    prot, ppos = _parent_world(m.skeleton, ref, root)
+    assert rotation_angle_deg(prot, grot[0, 0]) < 1e-9
+    np.testing.assert_allclose(ppos, gpos[0, 0], atol=1e-12)
+    np.testing.assert_allclose(quat_apply(prot, lpos[0, 1]) + ppos, gpos[0, 1], atol=1e-9)
+    deeper = _parent_world(m.skeleton, ref, 2)  # a root two levels down: the chain 0 -> 1
+    assert rotation_angle_deg(deeper[0], grot[0, 1]) < 1e-9
+    np.testing.assert_allclose(deeper[1], gpos[0, 1], atol=1e-9)
+
+
+def test_float32_features_are_scaled_in_float64(syn):
+    """Generator output is float32; scaling it back must not round in float32."""
+    motions, clips, spec = syn
+    x32 = np.random.default_rng(0).uniform(-1, 1, (4, spec.dim)).astype(np.float32)
+    np.testing.assert_array_equal(spec.denormalise(x32), spec.denormalise(x32.astype(np.float64)))
+    a, b = decode(spec, x32), decode(spec, x32.astype(np.float64))
+    np.testing.assert_array_equal(a[0], b[0])
+    np.testing.assert_array_equal(a[1], b[1])
+
+
+def test_which_channels_are_angles(syn):
+    motions, clips, spec = syn
+    angles = {n for n in spec.all_names if spec.is_angle(n)}
+    assert {"root.yaw_rate", "root.tilt_x", "root.tilt_z"} <= angles
+    assert not angles & {"root.vel_x", "root.vel_z", "root.height"}
+    assert all(spec.is_angle(n) for n in spec.all_names[6:])  # Euler joint channels
+    six = _with(spec, rotation="6d")
+    assert not six.is_angle("J1.r0") and six.is_angle("root.tilt_z")
+
+
+def test_skeleton_mismatch_message_names_the_source_and_the_difference(syn):
+    motions, clips, spec = syn
+    renamed = syn_motion(0)
+    renamed.skeleton.names = [n.replace("J1", "K1") for n in renamed.skeleton.names]
+    renamed.source = "walk_07.bvh"
+    mine, theirs = spec.skeleton.names, renamed.skeleton.names
+    diff = sorted(set(mine) ^ set(theirs))
+    assert len(diff) > 6
+    with pytest.raises(SkeletonMismatchError) as e:
+        encode_motion(spec, renamed)
+    assert str(e.value) == (f"walk_07.bvh has a different skeleton from the model (joints differ: {diff[:6]}); "
+                            f"the model expects {len(mine)} joints {mine[:4]}...; retarget the motion or use a "
+                            "model trained on this skeleton")
+    reordered = parse_bvh(make_bvh_text(13, channels=3, orders="ZXY", seed=21))
+    with pytest.raises(SkeletonMismatchError, match=r"^motion has a different skeleton from the model \(same "
+                                                    r"joints, different parents or channels\)"):
+        spec.check_skeleton(reordered.skeleton)
