@@ -650,3 +650,42 @@ def test_skeleton_mismatch_message_names_the_source_and_the_difference(syn):
     with pytest.raises(SkeletonMismatchError, match=r"^motion has a different skeleton from the model \(same "
                                                     r"joints, different parents or channels\)"):
         spec.check_skeleton(reordered.skeleton)
+
+
+def test_one_frame_clip_has_zero_root_velocities(syn):
+    motions, clips, spec = syn
+    lr, lp = clips[0]
+    raw, start = encode_raw(spec, lr[:1], lp[:1])
+    assert raw.shape == (1, len(spec.all_names))
+    np.testing.assert_array_equal(raw[0, :3], [0.0, 0.0, 0.0])  # vel_x, vel_z, yaw_rate
+    np.testing.assert_allclose(raw[0, 3:], encode_raw(spec, lr[:3], lp[:3])[0][0, 3:], atol=1e-12)  # the pose
+
+
+def test_a_constant_root_channel_gets_a_tiny_positive_range(syn):
+    """The root segment is always kept; a channel that never moves (height here) still scales finitely."""
+    motions, clips, _ = syn
+    flat = []
+    for lr, lp in clips:
+        lp = lp.copy()
+        lp[:, 0, 1] = 90.0  # the root (joint 0, no parent chain) at a constant height
+        flat.append((lr, lp))
+    spec = fit_spec(motions[0].skeleton, motions[0].values[0], flat, FPS)
+    i = spec.channel("root.height")
+    assert spec.lo[i] == pytest.approx(90.0) and spec.hi[i] - spec.lo[i] == pytest.approx(1e-9, rel=1e-3)
+    others = [k for k in range(spec.dim) if k != i]
+    raw = np.concatenate([encode_raw(spec, lr, lp)[0][:, spec.keep] for lr, lp in flat])
+    np.testing.assert_array_equal(spec.hi[others], raw[:, others].max(0))
+    np.testing.assert_array_equal(spec.lo, raw.min(0))
+    x = encode(spec, *flat[0])[0]
+    assert np.isfinite(x).all() and np.all(x[:, i] == -1.0)
+
+
+def test_fitted_orders_are_the_choice_over_every_frame(syn):
+    from dcmm.features import _choose_order
+    motions, clips, spec = syn
+    sk = spec.skeleton
+    for j, o in zip(spec.joints, spec.orders):
+        q = np.concatenate([lr[:, j] for lr, _ in clips])
+        assert o == _choose_order(q, sk.rotation_order(j))[0]
+    assert spec.orders != [_choose_order(np.concatenate([lr[:, j] for lr, _ in clips]), "")[0]
+                           for j in spec.joints], "the file's own order wins some ties on this skeleton"
