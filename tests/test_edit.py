@@ -693,3 +693,52 @@ def test_keys_of_one_group_may_land_together(G, spec, clip_true):
         f_other = KeyObjective(G, other, w, 0.0, ordered=True).landing(d)[1]
     assert torch.all(f_same[:, 0] == f_same[:, 1])  # one pose twice: the best frame for both
     assert torch.all(f_other[:, 1] > f_other[:, 0])  # without a shared source frame: strictly later
+
+
+def test_slerp_follows_the_great_circle_at_any_angle():
+    """Small (0.5 rad) and wide (2.5 rad) angles: constant norm and angle s * theta, no special branch."""
+    rng = np.random.default_rng(4)
+    z0 = rng.standard_normal(N)
+    u = rng.standard_normal(N)
+    u -= np.dot(u, z0) / np.dot(z0, z0) * z0
+    u *= np.linalg.norm(z0) / np.linalg.norm(u)
+    s = np.linspace(0, 1, 9)
+    for theta in (0.5, 2.5):
+        z1 = math.cos(theta) * z0 + math.sin(theta) * u
+        path = slerp(z0, z1, s)
+        np.testing.assert_allclose(np.linalg.norm(path, axis=1), np.linalg.norm(z0), rtol=1e-12)
+        np.testing.assert_allclose([_angle(z0, p) for p in path], s * theta, atol=1e-9)
+
+
+def test_slerp_opposite_latents_move_at_constant_speed():
+    z0 = np.random.default_rng(5).standard_normal(N)
+    s = np.linspace(0, 1, 9)
+    path = slerp(z0, -z0, s)
+    np.testing.assert_allclose([_angle(z0, p) for p in path], s * math.pi, atol=1e-9)
+
+
+def test_slerp_survives_rounding_past_plus_minus_one():
+    """Parallel or opposite latents of different norms can give cos(theta) just outside [-1, 1]."""
+    found = {1: False, -1: False}
+    for seed in range(200):
+        z0 = np.random.default_rng(seed).standard_normal(N)
+        for sign in (1, -1):
+            z1 = sign * 3.0 * z0
+            cos = np.dot(z0, z1) / (np.linalg.norm(z0) * np.linalg.norm(z1))
+            if abs(cos) > 1.0:
+                found[sign] = True
+                path = slerp(z0, z1, np.linspace(0, 1, 5))
+                assert np.isfinite(path).all()
+                np.testing.assert_allclose(path[-1], z1, atol=1e-9)
+    assert all(found.values()), "no seed rounds past +-1; pick other latents"
+
+
+def test_interpolation_and_transition_reach_the_second_detail_code(G):
+    from dcmm.edit import decode
+    z0, z1 = latent(10), latent(11)
+    rng = np.random.default_rng(2)
+    d0, d1 = rng.normal(0.0, 0.3, G.detail_shape), rng.normal(0.0, 0.3, G.detail_shape)
+    end1 = decode(G, z1, d1[None])[0]
+    np.testing.assert_allclose(interpolate(G, z0, z1, 1.0, d0, d1), end1, atol=1e-6)
+    np.testing.assert_allclose(transition(G, z0, z1, d0, d1)[-1], end1[T - 1], atol=1e-5)
+    np.testing.assert_allclose(transition(G, z0, z1, None, d1)[-1], end1[T - 1], atol=1e-5)

@@ -54,3 +54,39 @@ def test_key_tilt_and_height_are_the_files(spec, tmp_path):
         want, _ = bvh_rotations(path, spec.root)
         yaw = [R.from_quat(want[spec.root][f].as_quat()).as_euler("YXZ")[0] for f in (12, 13)]
         assert yaw_rate == pytest.approx(np.angle(np.exp(1j * (yaw[1] - yaw[0]))), abs=1e-4)
+
+
+def test_key_fields_mask_timing_and_labels(spec):
+    from dcmm.errors import InputError
+    from dcmm.features import SkeletonMismatchError, encode
+    from dcmm.kinematics import motion_to_local, resample_local
+    motion = walking_motion(7, frames=30, fps=30.0)
+    motion.source = "walk.bvh"
+    lrot, lpos = motion_to_local(motion)
+    joint = spec.skeleton.names[spec.joints[0]]
+    key = key_from_motion(spec, motion, 13, joints=[joint], target_frame=4)
+    np.testing.assert_array_equal(key.mask, spec.joint_mask([joint]))
+    assert key.frame == 4 and key.joints == [joint]
+    assert key.label == key.group == "walk.bvh:13"
+    np.testing.assert_array_equal(key.local_rot, lrot[13])
+    np.testing.assert_array_equal(key.local_pos, lpos[13])
+    whole = key_from_motion(spec, motion, 13)
+    assert whole.mask is None and whole.joints is None and whole.frame is None
+    np.testing.assert_array_equal(whole.pose, key.pose)
+    with pytest.raises(InputError, match=r"^walk.bvh: frame 30 is outside 0..29$"):
+        key_from_motion(spec, motion, 30)
+    with pytest.raises(InputError, match="outside 0..29"):
+        key_from_motion(spec, motion, -1)
+    other = walking_motion(7, frames=30, fps=30.0)
+    other.skeleton.names = [n + "_x" for n in other.skeleton.names]
+    other.source = "other.bvh"
+    with pytest.raises(SkeletonMismatchError, match="^other.bvh has a different skeleton"):
+        key_from_motion(spec, other, 0)
+    # a rate that is no multiple of the model's: the nearest resampled frame, the last one at the end
+    m24 = walking_motion(8, frames=48, fps=24.0)
+    lr, lp = resample_local(*motion_to_local(m24), m24.fps, spec.fps)
+    x, _ = encode(spec, lr, lp)
+    for frame in (0, 5, 17, 47):
+        want = x[min(int(round(frame * spec.fps / m24.fps)), len(x) - 1)]
+        np.testing.assert_array_equal(key_from_motion(spec, m24, frame).pose, want)
+    assert not np.array_equal(key_from_motion(spec, m24, 17).pose, key_from_motion(spec, m24, 5).pose)
