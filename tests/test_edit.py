@@ -742,3 +742,37 @@ def test_interpolation_and_transition_reach_the_second_detail_code(G):
     np.testing.assert_allclose(interpolate(G, z0, z1, 1.0, d0, d1), end1, atol=1e-6)
     np.testing.assert_allclose(transition(G, z0, z1, d0, d1)[-1], end1[T - 1], atol=1e-5)
     np.testing.assert_allclose(transition(G, z0, z1, None, d1)[-1], end1[T - 1], atol=1e-5)
+
+
+def test_objective_adds_exactly_the_sphere_prior(G, spec, clip_true):
+    """full = error + prior * (|z| - sqrt(N))^2, per latent, for latents on and off the sphere."""
+    keys = [Key(pose=clip_true[5]), Key(pose=clip_true[20], frame=20)]
+    obj = KeyObjective(G, keys, channel_weights(spec, "normalised"), prior=0.7)
+    z = sample_latents(4, N, seed=3) * torch.tensor([[1.0], [0.5], [1.5], [2.0]])
+    with torch.no_grad():
+        err, full, clips, d = obj(z)
+    want = 0.7 * (z.norm(dim=-1) - math.sqrt(N)) ** 2
+    torch.testing.assert_close(full - err, want, rtol=1e-5, atol=1e-6)
+    assert (full - err)[0] < 1e-4 and (full - err)[3] > 1.0
+    torch.testing.assert_close(err, obj.landing(d)[0].sum(-1))
+
+
+def test_objective_calls_a_decoder_without_detail_codes_plainly(G, spec, clip_true):
+    """Decoders that take no ``detail`` argument (e.g. other baselines) are called as G(z)."""
+    class Plain(torch.nn.Module):
+        cfg = G.cfg
+
+        def forward(self, z):
+            return G(z)
+    keys = [Key(pose=clip_true[5])]
+    w = channel_weights(spec, "normalised")
+    z = sample_latents(2, N, seed=4)
+    with torch.no_grad():
+        torch.testing.assert_close(KeyObjective(Plain(), keys, w, 0.0)(z)[0], KeyObjective(G, keys, w, 0.0)(z)[0])
+
+
+def test_joint_position_keys_need_a_joint_and_three_numbers(G, spec, clip_true):
+    w = channel_weights(spec, "normalised")
+    for bad in (Key(pose=None, joint="J1", position=np.zeros(2)), Key(pose=None, joint=None, position=np.zeros(3))):
+        with pytest.raises(ValueError, match="a joint-position key needs a joint and an"):
+            KeyObjective(G, [bad], w, 0.0, spec)
