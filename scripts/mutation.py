@@ -259,7 +259,8 @@ def main(argv=None) -> int:
     unknown = sorted(set(args.groups) - set(names))
     if unknown:
         ap.error(f"unknown group(s) {unknown}; choose from {names}")
-    chosen = [g for g in GROUPS if not args.groups or g.name in args.groups]
+    by_name = {g.name: g for g in GROUPS}
+    chosen = [by_name[n] for n in args.groups] if args.groups else GROUPS  # in the order given
     if not args.report:
         for g in chosen:
             run(g)
