@@ -367,6 +367,54 @@ def test_no_data_root_404(model):
         assert c.post("/api/data/open", json={"path": "a.bvh"}).status_code == 404
 
 
+def test_data_root_lists_only_safe_bvh_members_of_every_archive(tmp_path):
+    """Archive members with absolute, drive, NUL or '..' names, folders and non-BVH files are never
+    listed; every archive of the folder is (not only the last); a file named .zip that is not one is skipped."""
+    from dcmm.server.app import DataRoot
+    root = tmp_path / "root"
+    root.mkdir()
+    (root / "a.bvh").write_text("x")
+    with zipfile.ZipFile(root / "one.zip", "w") as zf:
+        for name in ("ok/b.bvh", "/abs.bvh", "\\win.bvh", "C:/drive.bvh", "up/../../c.bvh", "dir.bvh/", "n.txt"):
+            zf.writestr(zipfile.ZipInfo(name), "x")
+    with zipfile.ZipFile(root / "two.zip", "w") as zf:
+        zf.writestr("d.bvh", "x")
+    (root / "fake.zip").write_text("not an archive")
+    paths = [p for p, _ in DataRoot(root).entries()]
+    assert paths == ["a.bvh", "one.zip::ok/b.bvh", "two.zip::d.bvh"]
+    import dcmm.server.app as app_mod
+    for bad in ("", "/a.bvh", "\\a.bvh", "a\x00.bvh", "C:x.bvh", "a/../b.bvh", "a\\..\\b.bvh"):
+        assert not app_mod._safe_rel(bad), bad
+    assert app_mod._safe_rel("ok/b.bvh") and app_mod._safe_rel("a..b.bvh")
+
+
+def test_data_root_listing_is_cached_for_30_seconds(tmp_path, monkeypatch):
+    from dcmm.server import app as app_mod
+    root = tmp_path / "root"
+    root.mkdir()
+    (root / "a.bvh").write_text("x")
+    now = [1000.0]
+    monkeypatch.setattr(app_mod.time, "monotonic", lambda: now[0])
+    dr = app_mod.DataRoot(root)
+    assert dr._cache is None
+    assert [p for p, _ in dr.entries()] == ["a.bvh"]
+    (root / "b.bvh").write_text("x")
+    now[0] += 29.9
+    assert [p for p, _ in dr.entries()] == ["a.bvh"]  # still the cached listing
+    now[0] += 0.2  # 30.1 s after the listing
+    assert [p for p, _ in dr.entries()] == ["a.bvh", "b.bvh"]
+
+
+def test_data_root_path_that_cannot_be_resolved_is_outside(tmp_path, monkeypatch):
+    from dcmm.server.app import DataRoot
+    dr = DataRoot(tmp_path)
+
+    def fail(self, strict=False):
+        raise OSError("loop")
+    monkeypatch.setattr(Path, "resolve", fail)
+    assert dr._inside(tmp_path / "x.bvh") is False
+
+
 @pytest.mark.parametrize("body", [{}, {"path": ""}, {"path": "x" * 1025}, {"path": 3}])
 def test_data_open_validation(client, body):
     assert client.post("/api/data/open", json=body).status_code == 422
