@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import ast
+import functools
 import json
 import os
 import shutil
@@ -174,10 +175,15 @@ def function_bodies(path: Path, calls: set[str], wording_calls: set[str]) -> dic
     return out
 
 
+@functools.lru_cache(maxsize=8)
+def _function_sources(mutated: Path) -> dict[str, str]:
+    return {n.name: ast.unparse(n) for n in ast.walk(ast.parse(mutated.read_text()))
+            if isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef))}
+
+
 def changed_line(mutated: Path, name: str, context: int = 25) -> str:
     """``...old...  ->  ...new...``: the text a mutant changes, with a little context."""
-    funcs = {n.name: ast.unparse(n) for n in ast.walk(ast.parse(mutated.read_text()))
-             if isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef))}
+    funcs = _function_sources(mutated)
     short = name.rsplit(".", 1)[1]
     orig_name = short.rsplit("__mutmut_", 1)[0] + "__mutmut_orig"
     old, new = funcs.get(orig_name, ""), funcs.get(short, "").replace(short, orig_name, 1)
