@@ -13,7 +13,7 @@ BLENDER_VENV ?= .venv-blender
 BLENDER_PY   ?= python3.11
 BPY          ?= bpy==4.5.*
 
-.PHONY: demo test chromium blender clean
+.PHONY: demo test chromium blender clean mutation
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || python3 -m venv $(VENV)
@@ -42,3 +42,10 @@ test: $(STAMP) chromium blender
 
 clean:
 	rm -rf out .pytest_cache
+
+# Mutation testing of the core modules (not part of `make test`): mutmut over each module's own
+# tests, on one low-priority core; prints the score per module and the surviving mutants. About an
+# hour of one core; `make mutation GROUPS="kinematics bvh"` runs some groups only.
+GROUPS ?=
+mutation: $(STAMP)
+	OMP_NUM_THREADS=1 nice -n 19 $(PY) scripts/mutation.py $(GROUPS) --json build/mutation/scores.json

@@ -693,3 +693,86 @@ def test_keys_of_one_group_may_land_together(G, spec, clip_true):
         f_other = KeyObjective(G, other, w, 0.0, ordered=True).landing(d)[1]
     assert torch.all(f_same[:, 0] == f_same[:, 1])  # one pose twice: the best frame for both
     assert torch.all(f_other[:, 1] > f_other[:, 0])  # without a shared source frame: strictly later
+
+
+def test_slerp_follows_the_great_circle_at_any_angle():
+    """Small (0.5 rad) and wide (2.5 rad) angles: constant norm and angle s * theta, no special branch."""
+    rng = np.random.default_rng(4)
+    z0 = rng.standard_normal(N)
+    u = rng.standard_normal(N)
+    u -= np.dot(u, z0) / np.dot(z0, z0) * z0
+    u *= np.linalg.norm(z0) / np.linalg.norm(u)
+    s = np.linspace(0, 1, 9)
+    for theta in (0.5, 2.5):
+        z1 = math.cos(theta) * z0 + math.sin(theta) * u
+        path = slerp(z0, z1, s)
+        np.testing.assert_allclose(np.linalg.norm(path, axis=1), np.linalg.norm(z0), rtol=1e-12)
+        np.testing.assert_allclose([_angle(z0, p) for p in path], s * theta, atol=1e-9)
+
+
+def test_slerp_opposite_latents_move_at_constant_speed():
+    z0 = np.random.default_rng(5).standard_normal(N)
+    s = np.linspace(0, 1, 9)
+    path = slerp(z0, -z0, s)
+    np.testing.assert_allclose([_angle(z0, p) for p in path], s * math.pi, atol=1e-9)
+
+
+def test_slerp_survives_rounding_past_plus_minus_one():
+    """Parallel or opposite latents of different norms can give cos(theta) just outside [-1, 1]."""
+    found = {1: False, -1: False}
+    for seed in range(200):
+        z0 = np.random.default_rng(seed).standard_normal(N)
+        for sign in (1, -1):
+            z1 = sign * 3.0 * z0
+            cos = np.dot(z0, z1) / (np.linalg.norm(z0) * np.linalg.norm(z1))
+            if abs(cos) > 1.0:
+                found[sign] = True
+                path = slerp(z0, z1, np.linspace(0, 1, 5))
+                assert np.isfinite(path).all()
+                np.testing.assert_allclose(path[-1], z1, atol=1e-9)
+    assert all(found.values()), "no seed rounds past +-1; pick other latents"
+
+
+def test_interpolation_and_transition_reach_the_second_detail_code(G):
+    from dcmm.edit import decode
+    z0, z1 = latent(10), latent(11)
+    rng = np.random.default_rng(2)
+    d0, d1 = rng.normal(0.0, 0.3, G.detail_shape), rng.normal(0.0, 0.3, G.detail_shape)
+    end1 = decode(G, z1, d1[None])[0]
+    np.testing.assert_allclose(interpolate(G, z0, z1, 1.0, d0, d1), end1, atol=1e-6)
+    np.testing.assert_allclose(transition(G, z0, z1, d0, d1)[-1], end1[T - 1], atol=1e-5)
+    np.testing.assert_allclose(transition(G, z0, z1, None, d1)[-1], end1[T - 1], atol=1e-5)
+
+
+def test_objective_adds_exactly_the_sphere_prior(G, spec, clip_true):
+    """full = error + prior * (|z| - sqrt(N))^2, per latent, for latents on and off the sphere."""
+    keys = [Key(pose=clip_true[5]), Key(pose=clip_true[20], frame=20)]
+    obj = KeyObjective(G, keys, channel_weights(spec, "normalised"), prior=0.7)
+    z = sample_latents(4, N, seed=3) * torch.tensor([[1.0], [0.5], [1.5], [2.0]])
+    with torch.no_grad():
+        err, full, clips, d = obj(z)
+    want = 0.7 * (z.norm(dim=-1) - math.sqrt(N)) ** 2
+    torch.testing.assert_close(full - err, want, rtol=1e-5, atol=1e-6)
+    assert (full - err)[0] < 1e-4 and (full - err)[3] > 1.0
+    torch.testing.assert_close(err, obj.landing(d)[0].sum(-1))
+
+
+def test_objective_calls_a_decoder_without_detail_codes_plainly(G, spec, clip_true):
+    """Decoders that take no ``detail`` argument (e.g. other baselines) are called as G(z)."""
+    class Plain(torch.nn.Module):
+        cfg = G.cfg
+
+        def forward(self, z):
+            return G(z)
+    keys = [Key(pose=clip_true[5])]
+    w = channel_weights(spec, "normalised")
+    z = sample_latents(2, N, seed=4)
+    with torch.no_grad():
+        torch.testing.assert_close(KeyObjective(Plain(), keys, w, 0.0)(z)[0], KeyObjective(G, keys, w, 0.0)(z)[0])
+
+
+def test_joint_position_keys_need_a_joint_and_three_numbers(G, spec, clip_true):
+    w = channel_weights(spec, "normalised")
+    for bad in (Key(pose=None, joint="J1", position=np.zeros(2)), Key(pose=None, joint=None, position=np.zeros(3))):
+        with pytest.raises(ValueError, match="a joint-position key needs a joint and an"):
+            KeyObjective(G, [bad], w, 0.0, spec)

@@ -393,3 +393,299 @@ def test_position_decoder_matches_numpy_fk_for_both_rotation_kinds(syn, rotation
     np.testing.assert_allclose(pos, clip_positions(spec, x), atol=1e-2)  # cm; float32 against float64
     some = PositionDecoder(spec)(torch.tensor(x[None], dtype=torch.float32), frames=[0, 29], joints=[2, 1])[0].numpy()
     np.testing.assert_allclose(some, pos[[0, 29]][:, [2, 1]], atol=1e-4)
+
+
+# ------------------------------------------------------------------ partial keys and layouts
+
+def test_joint_mask_selects_exactly_the_named_joints(syn):
+    from dcmm.errors import InputError
+    motions, clips, spec = syn
+    sk = spec.skeleton
+    a, b = sk.names[spec.joints[0]], sk.names[spec.joints[3]]
+    mask = spec.joint_mask([a, "root"])
+    want = np.zeros(spec.dim)
+    want[spec.joint_channels(a) + spec.joint_channels("root")] = 1.0
+    np.testing.assert_array_equal(mask, want)
+    assert set(np.unique(mask)) == {0.0, 1.0} and mask.shape == (spec.dim,)
+    assert spec.joint_mask([b]).sum() == len(spec.joint_channels(b))
+    with pytest.raises(InputError, match="^no joint 'Nope'"):  # the KeyError's quotes are stripped
+        spec.joint_mask(["Nope"])
+    dropped = _dropping(spec, a)
+    with pytest.raises(InputError, match="have no channels the model uses"):
+        dropped.joint_mask([a])
+    np.testing.assert_array_equal(dropped.joint_mask([a, b]), dropped.joint_mask([b]))
+
+
+def _dropping(spec, joint):
+    """``spec`` with every channel of ``joint`` dropped (as if it never moved in the data)."""
+    d = json.loads(spec.to_json())
+    keep = np.array(spec.keep)
+    gone = [i for i, n in enumerate(spec.all_names) if n.startswith(f"{joint}.")]
+    kept_gone = [spec.names.index(spec.all_names[i]) for i in gone if keep[i]]
+    keep[gone] = False
+    d.update(keep=keep.astype(int).tolist(), lo=np.delete(spec.lo, kept_gone).tolist(),
+             hi=np.delete(spec.hi, kept_gone).tolist())
+    return FeatureSpec.from_dict(d)
+
+
+def test_joint_channels_of_a_joint_without_used_channels_is_empty(syn):
+    motions, clips, spec = syn
+    name = spec.skeleton.names[spec.joints[1]]
+    assert spec.joint_channels(name) != [] and _dropping(spec, name).joint_channels(name) == []
+    with pytest.raises(KeyError, match="no joint 'Nope'"):
+        spec.joint_channels("Nope")
+
+
+def _with(spec, **changes):
+    d = json.loads(spec.to_json())
+    d.update(changes)
+    return FeatureSpec.from_dict(d)
+
+
+def test_same_layout_and_check_layout_compare_every_part(syn):
+    motions, clips, spec = syn
+    same = FeatureSpec.from_dict(json.loads(spec.to_json()))
+    assert spec.same_layout(same)
+    spec.check_layout(same)
+    lo, hi = np.array(spec.lo), np.array(spec.hi)
+    lo[2] -= 0.5
+    hi[5] += 0.5
+    keep = np.array(spec.keep)
+    keep[np.flatnonzero(keep)[-1]] = False
+    changed = {"lo": _with(spec, lo=lo.tolist()), "hi": _with(spec, hi=hi.tolist()),
+               "names": _with(spec, keep=keep.astype(int).tolist(), lo=spec.lo[:-1].tolist(),
+                              hi=spec.hi[:-1].tolist())}
+    for what, other in changed.items():
+        assert not spec.same_layout(other), what
+        assert not other.same_layout(spec), what
+        with pytest.raises(SkeletonMismatchError, match=f"^{what}: same skeleton, but its feature channels"):
+            spec.check_layout(other, what)
+    other_skeleton = fit_spec(parse_bvh(make_bvh_text(12, channels=3, orders="ZYX", seed=21)).skeleton,
+                              *_first_values_and_clips(12))
+    assert not spec.same_layout(other_skeleton)
+    with pytest.raises(SkeletonMismatchError, match="^dataset has a different skeleton"):
+        spec.check_layout(other_skeleton)
+
+
+def _first_values_and_clips(num_joints):
+    ms = [parse_bvh(make_bvh_text(num_joints, channels=3, orders="ZYX", seed=21, motion_seed=k, frames=60))
+          for k in range(2)]
+    return ms[0].values[0], to_clips(ms), FPS
+
+
+def test_spec_dict_keeps_types_and_every_field(syn):
+    motions, clips, spec = syn
+    d = json.loads(spec.to_json())
+    assert d["keep"] == spec.keep.astype(int).tolist() and all(type(v) is int for v in d["keep"])
+    assert d["names"] == spec.names and d["diagnostics"] == json.loads(json.dumps(spec.diagnostics))
+    assert d["diagnostics"], "fit_spec records channel ranges"
+    back = FeatureSpec.from_dict(d)
+    assert isinstance(back.fps, float) and back.fps == spec.fps
+    assert back.diagnostics == d["diagnostics"]
+    for k in ("reference_values", "root_ref", "branch_centers", "fill", "lo", "hi"):
+        assert getattr(back, k).dtype == np.float64, k
+    d["fps"] = 10  # an integer in the JSON still gives a float rate
+    d["lo"] = [int(v) for v in np.floor(spec.lo)]
+    back = FeatureSpec.from_dict(d)
+    assert isinstance(back.fps, float) and back.lo.dtype == np.float64
+    del d["diagnostics"]
+    assert FeatureSpec.from_dict(d).diagnostics == {}
+
+
+# ------------------------------------------------------------------ helpers of the fit
+
+def test_rot6d_to_quat_orthonormalises_like_gram_schmidt():
+    """Stored columns of any length, the second leaning on the first, give the rotation they span."""
+    from dcmm.features import _rot6d_to_quat
+    R = Rotation.random(8, random_state=5).as_matrix()  # (8, 3, 3)
+    a = R[:, :, 0] * np.linspace(0.2, 3.0, 8)[:, None]
+    b = 0.5 * R[:, :, 1] + 2.0 * R[:, :, 0]
+    q = _rot6d_to_quat(np.concatenate([a, b], axis=-1).reshape(2, 4, 6))
+    assert q.shape == (2, 4, 4)
+    assert rotation_angle_deg(q.reshape(8, 4), Rotation.from_matrix(R).as_quat()).max() < 1e-6
+
+
+def _static_root_skeleton_and_clips(move: float, frames: int = 5):
+    m = parse_bvh(make_bvh_text(5, frames=frames, static_root=True, channels=6, seed=3))
+    lrot, lpos = motion_to_local(m)
+    lpos = lpos.copy()
+    lpos[:, 0] = 0.0  # joint 0: position channels that never move
+    lpos[:, 1] = 0.0
+    lpos[:, 1, 0] = move * (np.arange(frames) % 2)  # joint 1 moves by `move` along x
+    for j in range(2, 5):
+        lpos[:, j] = lpos[0, j]
+    return m.skeleton, [(lrot[:0], lpos[:0]), (lrot, lpos)]  # an empty clip first: it is skipped
+
+
+def test_find_moving_root_takes_the_first_joint_that_moves():
+    from dcmm.features import find_moving_root
+    sk, clips = _static_root_skeleton_and_clips(0.5)
+    assert find_moving_root(sk, clips) == 1
+    sk, clips = _static_root_skeleton_and_clips(1e-6)  # moving by 1e-6 is not moving
+    assert find_moving_root(sk, clips) == 0  # no joint moves: the first root
+
+
+def test_descendants_stay_below_their_root():
+    from dcmm.features import _descendants
+    parents = np.array([-1, 0, 1, -1, 3, 3, 1])
+    assert _descendants(parents, 0) == [1, 2, 6]
+    assert _descendants(parents, 3) == [4, 5]
+    assert _descendants(parents, 1) == [2, 6]
+
+
+def test_choose_order_keeps_the_file_order_within_the_tie_margin():
+    from dcmm.features import _choose_order
+    # rotations about Y only: orders with Y in the middle score the largest |Y| angle, others 0
+    small = Rotation.from_euler("Y", np.linspace(-0.5, 0.5, 50)[:, None] * ORDER_TIE_DEG, degrees=True).as_quat()
+    order, score = _choose_order(small, "XYZ")
+    assert order == "XYZ" and score == pytest.approx(0.5 * ORDER_TIE_DEG, rel=1e-3)  # within the margin
+    large = Rotation.from_euler("Y", np.linspace(-40, 40, 50)[:, None], degrees=True).as_quat()
+    order, score = _choose_order(large, "XYZ")
+    assert order[1] != "Y" and score < 1e-6  # 40 degrees worse: another order
+    assert _choose_order(large, "")[0] == order  # a joint without a file order gets the best one
+
+
+def test_diagnostics_compare_each_euler_channel_with_the_file_order(syn):
+    motions, clips, spec = syn
+    name = spec.all_names[6]  # the first joint channel, after the 6 root ones
+    before = spec.diagnostics["channels"][name]["before"]
+    assert before is not None and len(before) == 2 and before[0] < before[1]
+    assert spec.diagnostics["channels"]["root.vel_x"]["before"] is None
+
+
+def test_root_segment_without_used_channels_is_empty_not_an_error(syn):
+    motions, clips, spec = syn
+    assert _dropping(spec, "root").joint_channels("root") == []
+
+
+def test_fit_records_orders_branch_centres_and_ranges(syn):
+    """Every fitted quantity is what its definition says, recomputed here from the clips."""
+    motions, clips, spec = syn
+    sk = spec.skeleton
+    for j, o in zip(spec.joints, spec.orders):
+        d = spec.diagnostics["joints"][sk.names[j]]
+        assert d["file_order"] == sk.rotation_order(j) and d["order"] == o and d["middle_p999_deg"] >= 0
+    # branch centre = circular mean of each fitted Euler channel over every frame
+    ang = np.stack([Rotation.from_quat(np.concatenate([lr[:, j] for lr, _ in clips])).as_euler(o)
+                    for j, o in zip(spec.joints, spec.orders)], axis=1)  # (N, J', 3)
+    want = np.arctan2(np.sin(ang).mean(0), np.cos(ang).mean(0)).reshape(-1)
+    np.testing.assert_allclose(spec.branch_centers, want, atol=1e-9)
+    # the "after" range of each channel is its 0.1-99.9 percentile range in the features
+    raw = np.concatenate([encode_raw(spec, lr, lp)[0] for lr, lp in clips])
+    for i, name in enumerate(spec.all_names[:8]):
+        conv = np.degrees if spec.is_angle(name) else float
+        want = [float(conv(np.percentile(raw[:, i], 0.1))), float(conv(np.percentile(raw[:, i], 99.9)))]
+        np.testing.assert_allclose(spec.diagnostics["channels"][name]["after"], want, rtol=1e-9, atol=1e-9)
+
+
+def test_fit_does_not_depend_on_the_seed_when_every_frame_is_used(syn):
+    """Below ``max_fit_frames`` the fit sees every frame exactly once, whatever the seed."""
+    motions, clips, spec = syn
+    other = fit_spec(motions[0].skeleton, motions[0].values[0], clips, FPS, seed=7)
+    assert other.orders == spec.orders
+    np.testing.assert_allclose(other.branch_centers, spec.branch_centers, rtol=0, atol=1e-12)  # summation order only
+
+
+def test_6d_fit_keeps_the_file_orders_and_has_no_branch_centres(syn):
+    motions, clips, _ = syn
+    spec = fit_spec(motions[0].skeleton, motions[0].values[0], clips, FPS, rotation="6d")
+    sk = spec.skeleton
+    assert spec.orders == [sk.rotation_order(j) for j in spec.joints]
+    np.testing.assert_array_equal(spec.branch_centers, np.zeros(3 * len(spec.joints)))
+
+
+def test_parent_world_is_the_forward_kinematics_of_the_reference_frame():
+    """The moving root's static parent chain, posed by the reference frame (here: not the identity)."""
+    from dcmm.features import _parent_world
+    m = parse_bvh(make_bvh_text(6, static_root=True, channels=6, seed=6))
+    ref = m.values[0].copy()
+    ref[:6] = [12.0, -3.0, 40.0, 30.0, -20.0, 50.0]  # joint 0 (the static root): position, then ZXY angles
+    ref[6:9] = [1.0, 2.0, 3.0]  # joint 1's own position does not belong to its parent chain
+    lrot, lpos = motion_to_local(Motion(m.skeleton, 1 / 30, ref[None]))
+    grot, gpos = forward_kinematics(m.skeleton.parents, lrot, lpos)
+    root = 1
+    prot, ppos = _parent_world(m.skeleton, ref, root)
+    assert rotation_angle_deg(prot, grot[0, 0]) < 1e-9
+    np.testing.assert_allclose(ppos, gpos[0, 0], atol=1e-12)
+    np.testing.assert_allclose(quat_apply(prot, lpos[0, 1]) + ppos, gpos[0, 1], atol=1e-9)
+    deeper = _parent_world(m.skeleton, ref, 2)  # a root two levels down: the chain 0 -> 1
+    assert rotation_angle_deg(deeper[0], grot[0, 1]) < 1e-9
+    np.testing.assert_allclose(deeper[1], gpos[0, 1], atol=1e-9)
+
+
+def test_float32_features_are_scaled_in_float64(syn):
+    """Generator output is float32; scaling it back must not round in float32."""
+    motions, clips, spec = syn
+    x32 = np.random.default_rng(0).uniform(-1, 1, (4, spec.dim)).astype(np.float32)
+    np.testing.assert_array_equal(spec.denormalise(x32), spec.denormalise(x32.astype(np.float64)))
+    a, b = decode(spec, x32), decode(spec, x32.astype(np.float64))
+    np.testing.assert_array_equal(a[0], b[0])
+    np.testing.assert_array_equal(a[1], b[1])
+
+
+def test_which_channels_are_angles(syn):
+    motions, clips, spec = syn
+    angles = {n for n in spec.all_names if spec.is_angle(n)}
+    assert {"root.yaw_rate", "root.tilt_x", "root.tilt_z"} <= angles
+    assert not angles & {"root.vel_x", "root.vel_z", "root.height"}
+    assert all(spec.is_angle(n) for n in spec.all_names[6:])  # Euler joint channels
+    six = _with(spec, rotation="6d")
+    assert not six.is_angle("J1.r0") and six.is_angle("root.tilt_z")
+
+
+def test_skeleton_mismatch_message_names_the_source_and_the_difference(syn):
+    motions, clips, spec = syn
+    renamed = syn_motion(0)
+    renamed.skeleton.names = [n.replace("J1", "K1") for n in renamed.skeleton.names]
+    renamed.source = "walk_07.bvh"
+    mine, theirs = spec.skeleton.names, renamed.skeleton.names
+    diff = sorted(set(mine) ^ set(theirs))
+    assert len(diff) > 6
+    with pytest.raises(SkeletonMismatchError) as e:
+        encode_motion(spec, renamed)
+    assert str(e.value) == (f"walk_07.bvh has a different skeleton from the model (joints differ: {diff[:6]}); "
+                            f"the model expects {len(mine)} joints {mine[:4]}...; retarget the motion or use a "
+                            "model trained on this skeleton")
+    reordered = parse_bvh(make_bvh_text(13, channels=3, orders="ZXY", seed=21))
+    with pytest.raises(SkeletonMismatchError, match=r"^motion has a different skeleton from the model \(same "
+                                                    r"joints, different parents or channels\)"):
+        spec.check_skeleton(reordered.skeleton)
+
+
+def test_one_frame_clip_has_zero_root_velocities(syn):
+    motions, clips, spec = syn
+    lr, lp = clips[0]
+    raw, start = encode_raw(spec, lr[:1], lp[:1])
+    assert raw.shape == (1, len(spec.all_names))
+    np.testing.assert_array_equal(raw[0, :3], [0.0, 0.0, 0.0])  # vel_x, vel_z, yaw_rate
+    np.testing.assert_allclose(raw[0, 3:], encode_raw(spec, lr[:3], lp[:3])[0][0, 3:], atol=1e-12)  # the pose
+
+
+def test_a_constant_root_channel_gets_a_tiny_positive_range(syn):
+    """The root segment is always kept; a channel that never moves (height here) still scales finitely."""
+    motions, clips, _ = syn
+    flat = []
+    for lr, lp in clips:
+        lp = lp.copy()
+        lp[:, 0, 1] = 90.0  # the root (joint 0, no parent chain) at a constant height
+        flat.append((lr, lp))
+    spec = fit_spec(motions[0].skeleton, motions[0].values[0], flat, FPS)
+    i = spec.channel("root.height")
+    assert spec.lo[i] == pytest.approx(90.0) and spec.hi[i] - spec.lo[i] == pytest.approx(1e-9, rel=1e-3)
+    others = [k for k in range(spec.dim) if k != i]
+    raw = np.concatenate([encode_raw(spec, lr, lp)[0][:, spec.keep] for lr, lp in flat])
+    np.testing.assert_array_equal(spec.hi[others], raw[:, others].max(0))
+    np.testing.assert_array_equal(spec.lo, raw.min(0))
+    x = encode(spec, *flat[0])[0]
+    assert np.isfinite(x).all() and np.all(x[:, i] == -1.0)
+
+
+def test_fitted_orders_are_the_choice_over_every_frame(syn):
+    from dcmm.features import _choose_order
+    motions, clips, spec = syn
+    sk = spec.skeleton
+    for j, o in zip(spec.joints, spec.orders):
+        q = np.concatenate([lr[:, j] for lr, _ in clips])
+        assert o == _choose_order(q, sk.rotation_order(j))[0]
+    assert spec.orders != [_choose_order(np.concatenate([lr[:, j] for lr, _ in clips]), "")[0]
+                           for j in spec.joints], "the file's own order wins some ties on this skeleton"
