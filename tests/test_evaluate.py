@@ -126,6 +126,15 @@ def test_transition_section_ends_match_sources(tmp_path):
     assert set(tr["rows"]) == {"dcmm transition (search, default)", "dcmm transition (paper)", "linear crossfade",
                                "source clips"}
     assert np.isnan(transition_section(G, ds.spec, n=2, seed=0, world=2)["rows"]["source clips"]["realism"])
+    # the paper's transition starts on A's first frame and ends on B's last (frame t of G(z(s_t)))
+    from dcmm.edit import transition
+    from dcmm.generate import generate, sample_latents
+
+    z = sample_latents(2, G.cfg.latent_dim, 3).numpy().astype(np.float64)
+    a, b = generate(G, z)
+    x = transition(G, z[0], z[1])
+    assert np.allclose(x[0], a[0], atol=1e-5) and np.allclose(x[-1], b[-1], atol=1e-5)
+    assert not np.allclose(x[-1], a[-1], atol=1e-3)  # and is not A throughout
 
 
 def test_summarise_search_counts_degrees_and_centimetres_apart():
