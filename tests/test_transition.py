@@ -11,30 +11,13 @@ import pytest
 import torch
 
 from dcmm.edit import transition as paper_transition
-from dcmm.generate import sample_latents, save_latent
-from dcmm.models import Generator, GeneratorConfig
+from dcmm.generate import save_latent
 from dcmm.transition import (Transition, TransitionConfig, compose, foot_skate, frame_changes, inertialize,
                              make_transition, quintic_offset, refine_feet, resolve, search_transition, seam_changes,
                              transition_keys)
-from tests.tinydata import tiny_dataset
+from tests.test_edit import G, N, T, latent, spec  # noqa: F401  (the tiny seeded generator and its fixtures)
 
-N, T = 8, 30
 FAST = TransitionConfig(method="fast")
-
-
-@pytest.fixture(scope="module")
-def spec(tmp_path_factory):
-    return tiny_dataset(tmp_path_factory.mktemp("tiny")).spec
-
-
-@pytest.fixture(scope="module")
-def G(spec):
-    torch.manual_seed(0)
-    return Generator(GeneratorConfig(latent_dim=N, frames=T, pose_dim=spec.dim, widths=(16, 16, 8, 8, 8))).eval()
-
-
-def latent(seed: int) -> np.ndarray:
-    return sample_latents(1, N, seed)[0].numpy().astype(np.float64)
 
 
 def gen(G, z) -> np.ndarray:
