@@ -7,10 +7,12 @@ import numpy as np
 import pytest
 import torch
 
-from dcmm.evaluate import coverage, foot_sliding_fraction, nearest_distances
+from dcmm.evaluate import FootConfig, coverage, foot_sliding_fraction, nearest_distances
+from dcmm.features import encode_motion
+from dcmm.io.bvh import Motion
 from dcmm.modelfile import save_model
 from dcmm.models import Generator, GeneratorConfig
-from tests.tinydata import tiny_dataset
+from tests.tinydata import tiny_dataset, tiny_skeleton
 
 
 def test_nearest_distances_golden():
@@ -29,11 +31,24 @@ def test_coverage_golden():
     assert coverage(a + 100.0, a) == 0.0
 
 
-def test_real_clips_slide_less_than_shuffled(tmp_path):
+def _standing_clip(ds, drift_cm_s: float) -> np.ndarray:
+    """(1, T, C) features of the tiny skeleton standing with both feet on the floor while the root
+    glides forward at ``drift_cm_s``: the feet are planted (low) and move at the root's speed."""
+    sk, fps = tiny_skeleton(), ds.spec.fps
+    values = np.zeros((30, sk.num_channels))
+    values[:, 1] = 85.0  # legs are 80 cm: ankles 5 cm above the floor, toes on it
+    values[:, 0] = np.arange(30) * drift_cm_s / fps
+    x, _ = encode_motion(ds.spec, Motion(skeleton=sk, frame_time=1.0 / fps, values=values))
+    return x[None].astype(np.float32)
+
+
+def test_foot_sliding_counts_planted_feet_that_move(tmp_path):
     ds = tiny_dataset(tmp_path)
-    x = ds.windows(ds.window_indices("train")[:6])
-    noisy = np.clip(x + np.random.default_rng(0).normal(0, 0.3, x.shape), -1, 1).astype(np.float32)
-    assert foot_sliding_fraction(ds.spec, x) <= foot_sliding_fraction(ds.spec, noisy)
+    slide = FootConfig().slide_speed  # 15 cm/s; contacts end at 60 cm/s (CleanupConfig.contact_speed)
+    assert foot_sliding_fraction(ds.spec, _standing_clip(ds, 0.0)) == 0.0  # planted and still
+    assert foot_sliding_fraction(ds.spec, _standing_clip(ds, slide / 3)) == 0.0  # below the threshold
+    assert foot_sliding_fraction(ds.spec, _standing_clip(ds, 2 * slide)) == 1.0  # planted, skating
+    assert foot_sliding_fraction(ds.spec, _standing_clip(ds, 100.0)) == 0.0  # too fast to be a contact
 
 
 def _tiny_model(tmp_path, ds):
