@@ -1,0 +1,229 @@
+"""Pinned outputs: the search, interpolation, transition and compose commands give bit-identical BVH
+text and latents from one release to the next.
+
+Every case runs a ``dcmm`` command in-process, on the tiny seeded generator of tests/test_edit.py (saved
+as a model file) or on the shipped model, and compares the SHA-256 of what it wrote (the BVH text, the
+latent file's z and detail code) with a constant captured from the code before the search API was
+reorganised. A refactor that changes any number a user gets fails here. Torch runs on one thread, so
+that the constants do not depend on the machine's core count (the searches set one thread anyway).
+
+To recapture after a deliberate change of results: ``DCMM_PIN_CAPTURE=FILE pytest tests/test_search_pinned.py``
+writes the new hashes to FILE as JSON; say in the commit why the numbers changed.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from dcmm.cli import main
+from dcmm.generate import sample_latents, save_latent, write_motion
+from dcmm.modelfile import DEFAULT_MODEL, save_model
+from tests.test_edit import G, N, T, latent, spec  # noqa: F401  (the tiny seeded generator and its fixtures)
+
+# The tiny model's clip is G(latent(3)); keys are its frames. Latent A carries a detail code.
+TINY_KEYS = ["--key", "{clip}:3", "--key", "{clip}:20", "--key", "{clip}:9@4"]
+SHIPPED_KEYS = ["--key", "{clip}:5", "--key", "{clip}:22"]
+
+# name -> (model: "tiny" or "shipped", command line; {clip}, {a}, {b}, {timeline_*} name fixture files)
+CASES: dict[str, tuple[str, list[str]]] = {
+    **{f"tiny keypose {m}": ("tiny", ["keypose", *TINY_KEYS, "--method", m, "--max-iter", "20", "--seed", "1",
+                                                  "--detail-weight", "1"])  # a light penalty: this G uses the code
+       for m in ("precise", "fast", "paper", "restarts", "refine", "gradient")},
+    "tiny keypose default": ("tiny", ["keypose", *TINY_KEYS, "--max-iter", "20"]),
+    "tiny keypose overrides": ("tiny", ["keypose", *TINY_KEYS, "--method", "precise", "--restarts", "2",
+                                        "--screen", "32", "--grad-steps", "15", "--detail-steps", "10",
+                                        "--detail-weight", "1", "--detail-accel", "0", "--weighting", "degrees",
+                                        "--seed", "4", "--prior", "0.01"]),
+    "tiny keypose cma flags": ("tiny", ["keypose", *TINY_KEYS, "--method", "paper", "--popsize", "6", "--sigma",
+                                        "0.7", "--max-iter", "12", "--tol", "0", "--restarts", "2", "--refine", "5",
+                                        "--patience", "4", "--diagonal", "--seed", "2"]),
+    "tiny keypose any order, position key, raw": (
+        "tiny", ["keypose", "--key", "{clip}:20", "--key", "{clip}:3", "--pos", "Head:*:5,120,3", "--any-order",
+                 "--joints", "UpperLeg_L", "LowerLeg_L", "root", "--method", "fast", "--max-iter", "25",
+                 "--no-exact", "--fps", "30", "--seed", "3"]),
+    "tiny interpolate": ("tiny", ["interpolate", "{a}", "{b}", "--t", "0.3"]),
+    "tiny interpolate 24 fps cleanup": ("tiny", ["interpolate", "{a}", "{b}", "--t", "0.8", "--fps", "24",
+                                                 "--cleanup"]),
+    "tiny transition paper": ("tiny", ["transition", "{a}", "{b}", "--via", "paper"]),
+    "tiny transition default": ("tiny", ["transition", "{a}", "{b}", "--seed", "2"]),
+    "tiny transition default whole": ("tiny", ["transition", "{a}", "{b}", "--whole", "--fps", "30"]),
+    "tiny compose continuous": ("tiny", ["compose", "{timeline_continuous}", "--max-iter", "15", "--seed", "1"]),
+    "tiny compose transitions paper": ("tiny", ["compose", "{timeline_paper}", "--max-iter", "15"]),
+    "tiny compose transitions search": ("tiny", ["compose", "{timeline_search}", "--method", "fast",
+                                                 "--max-iter", "15"]),
+    "shipped keypose default": ("shipped", ["keypose", *SHIPPED_KEYS]),
+    "shipped keypose fast": ("shipped", ["keypose", *SHIPPED_KEYS, "--key", "{clip}:14@14", "--method", "fast",
+                                         "--seed", "5", "--fps", "30"]),
+    "shipped keypose paper": ("shipped", ["keypose", *SHIPPED_KEYS, "--method", "paper", "--max-iter", "15"]),
+    "shipped interpolate": ("shipped", ["interpolate", "{a}", "{b}", "--t", "0.5"]),
+    "shipped transition paper": ("shipped", ["transition", "{a}", "{b}", "--via", "paper"]),
+    "shipped transition default": ("shipped", ["transition", "{a}", "{b}"]),
+    "shipped compose continuous": ("shipped", ["compose", "{timeline_continuous}"]),
+    "shipped compose transitions paper": ("shipped", ["compose", "{timeline_paper}", "--method", "fast"]),
+}
+
+# SHA-256 (first 24 hex digits) of each case's outputs, captured at commit 61a57a8.
+EXPECTED: dict[str, str] = {
+    "server keypose cma": "cf7e59cf39d010cd50061745",
+    "server keypose default": "29901573a2f450c8b66cb7d4",
+    "server keypose fields": "67c6757fedae447c64a80f4f",
+    "shipped compose continuous": "605aed1c8a77b98f0cd178ed",
+    "shipped compose transitions paper": "63db0a71d8c579f6b5bbefd1",
+    "shipped interpolate": "a7fec021a4a58962db4845c1",
+    "shipped keypose default": "216a8b870d2285ed4319060d",
+    "shipped keypose fast": "8453681b7436e77437b3cf8e",
+    "shipped keypose paper": "0296ec6e4f568259344fb105",
+    "shipped transition default": "2111f3600066d8ec07c2bcb2",
+    "shipped transition paper": "00fba0f12bd79c6a5a0003d9",
+    "tiny compose continuous": "310f12b5c1a25ee6fd76e592",
+    "tiny compose transitions paper": "d7a64b5b318f9b7325238669",
+    "tiny compose transitions search": "0dac69b142b21830a7c11d4e",
+    "tiny interpolate": "02e4509033ed27f089d9996e",
+    "tiny interpolate 24 fps cleanup": "25cd82c3f894cca6f981f59e",
+    "tiny keypose any order, position key, raw": "929eea62ae4637335fd355f6",
+    "tiny keypose cma flags": "29d97175be1fbaf2f6651c1e",
+    "tiny keypose default": "08ce1eb2962e985443cedd39",
+    "tiny keypose fast": "3c6670ae58dc3623abafe088",
+    "tiny keypose gradient": "cff3b3d40e4edaef8c929d3b",
+    "tiny keypose overrides": "4666cd89887d2679293d40b5",
+    "tiny keypose paper": "a8c94c20d71072e5c684dab6",
+    "tiny keypose precise": "e867382a894db1d98b3146f5",
+    "tiny keypose refine": "3795218d0441fa921a5c4ff3",
+    "tiny keypose restarts": "0fc96142670d4e47fe51c65b",
+    "tiny transition default": "011a9989cc69766cde1950e4",
+    "tiny transition default whole": "166d15fec36be79efef8472c",
+    "tiny transition paper": "9ea5a27baceaa7c1ed296cb9",
+}
+
+
+@pytest.fixture(scope="module", autouse=True)
+def one_thread():
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+def _timelines(folder: Path, clip: str) -> dict[str, str]:
+    """Timeline files over latents a, b and keys of ``clip``, one per compose mode."""
+    segments = [{"latent": "a.latent.json"}, {"keys": [f"{clip}:12", f"{clip}:25"]}, {"latent": "b.latent.json"}]
+    files = {}
+    for name, extra in (("continuous", {}), ("paper", {"mode": "transitions", "via": "paper"}),
+                        ("search", {"mode": "transitions", "via": "search"})):
+        segs = [dict(s) for s in segments]
+        if name != "continuous":
+            segs[1]["hold"] = True
+        path = folder / f"timeline_{name}.json"
+        path.write_text(json.dumps({"overlap": 4, **extra, "segments": segs}))
+        files[f"timeline_{name}"] = str(path)
+    return files
+
+
+@pytest.fixture(scope="module")
+def workspaces(G, spec, tmp_path_factory):  # noqa: F811
+    """Per model: its file and the fixture files its commands name."""
+    from dcmm.modelfile import load_model
+
+    out = {}
+    tiny = tmp_path_factory.mktemp("pinned_tiny")
+    model = tiny / "tiny.safetensors"
+    save_model(model, "dcmm", G, spec, {"steps": 0})
+    with torch.no_grad():
+        clip = G(torch.tensor(latent(3)[None], dtype=torch.float32))[0].numpy().astype(np.float64)
+    write_motion(tiny / "clip.bvh", spec, clip)
+    detail = np.random.default_rng(0).normal(0.0, 0.3, G.detail_shape)
+    save_latent(tiny / "a.latent.json", latent(10), detail)
+    save_latent(tiny / "b.latent.json", latent(11))
+    out["tiny"] = {"model": str(model), "clip": str(tiny / "clip.bvh"), "a": str(tiny / "a.latent.json"),
+                   "b": str(tiny / "b.latent.json"), **_timelines(tiny, "clip.bvh")}
+
+    shipped = tmp_path_factory.mktemp("pinned_shipped")
+    m = load_model(DEFAULT_MODEL)
+    z = sample_latents(3, m.latent_dim, seed=7).numpy().astype(np.float64)
+    with torch.no_grad():
+        clips = m.net(torch.tensor(z, dtype=torch.float32)).numpy().astype(np.float64)
+    write_motion(shipped / "clip.bvh", m.spec, clips[2])
+    save_latent(shipped / "a.latent.json", z[0], model=m)
+    save_latent(shipped / "b.latent.json", z[1], model=m)
+    out["shipped"] = {"model": str(DEFAULT_MODEL), "clip": str(shipped / "clip.bvh"),
+                      "a": str(shipped / "a.latent.json"), "b": str(shipped / "b.latent.json"),
+                      **_timelines(shipped, "clip.bvh")}
+    return out
+
+
+def _digest(bvh: Path) -> str:
+    """SHA-256 of the BVH text and, when the command wrote one, its latent file's z and detail code."""
+    h = hashlib.sha256(bvh.read_bytes())
+    latent_file = bvh.with_suffix(".latent.json")
+    if latent_file.exists():
+        d = json.loads(latent_file.read_text())
+        h.update(np.asarray(d["z"], np.float64).tobytes())
+        if d.get("detail") is not None:
+            h.update(np.asarray(d["detail"], np.float64).tobytes())
+    return h.hexdigest()[:24]
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_outputs_are_pinned(case, workspaces, tmp_path, capsys):
+    model, argv = CASES[case]
+    files = workspaces[model]
+    out = tmp_path / "out.bvh"
+    args = [a.format(**files) for a in argv] + ["--model", files["model"], "--out", str(out)]
+    assert main(args) == 0, capsys.readouterr().err
+    got = _digest(out)
+    _check(case, got)
+
+
+def _check(case: str, got: str) -> None:
+    capture = os.environ.get("DCMM_PIN_CAPTURE")
+    if capture:
+        path = Path(capture)
+        known = json.loads(path.read_text()) if path.exists() else {}
+        path.write_text(json.dumps(known | {case: got}, indent=1, sort_keys=True))
+        return
+    assert got == EXPECTED[case], f"{case}: outputs changed ({got} != {EXPECTED[case]})"
+
+
+# The editor's key-pose search (POST /api/keypose) on the shipped model: the request's defaults, and
+# every search field it had set.
+SERVER_CASES = {
+    "server keypose default": {},
+    "server keypose fields": {"method": "fast", "seed": 9, "max_iter": 40, "restarts": 3, "tol": 0.001,
+                              "refine_steps": 0, "detail_steps": 12, "detail_weight": 50.0, "weighting": "degrees",
+                              "prior": 0.002, "any_order": True, "exact": False},
+    "server keypose cma": {"method": "paper", "seed": 2, "max_iter": 12, "popsize": 8, "sigma": 0.5,
+                           "restarts": 2, "refine_steps": 4, "ordered": True},
+}
+
+
+@pytest.mark.parametrize("case", list(SERVER_CASES))
+def test_server_search_is_pinned(case, workspaces):
+    from dcmm.modelfile import load_model
+    from dcmm.server.app import create_app
+    from tests.test_server import authed
+
+    with authed(create_app(model=load_model(DEFAULT_MODEL), job_time_limit_s=1e9)) as c:
+        text = Path(workspaces["shipped"]["clip"]).read_text()
+        clip = c.post("/api/clips", files={"file": ("clip.bvh", text, "text/plain")}).json()["id"]
+        keys = [{"clip_id": clip, "frame": 5}, {"clip_id": clip, "frame": 22}, {"clip_id": clip, "frame": 14,
+                                                                                "joints": ["root"]}]
+        job = c.post("/api/keypose", json={"keys": keys} | SERVER_CASES[case])
+        assert job.status_code == 202, job.text
+        for _ in range(1000):  # no time limit: a slow machine must not stop the search early
+            s = c.get(f"/api/jobs/{job.json()['id']}", params={"wait": 5}).json()
+            if s["status"] not in ("queued", "running"):
+                break
+        assert s["status"] == "done", s
+        rid = s["result_id"]
+        h = hashlib.sha256(c.get(f"/api/results/{rid}/bvh").content)
+        res = c.get(f"/api/results/{rid}").json()
+    h.update(np.asarray(res["latent"], np.float64).tobytes())
+    if res["detail"] is not None:
+        h.update(np.asarray(res["detail"], np.float64).tobytes())
+    _check(case, h.hexdigest()[:24])
