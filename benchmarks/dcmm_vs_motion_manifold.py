@@ -35,7 +35,7 @@ import torch  # noqa: E402
 torch.set_num_threads(1)
 
 from dcmm.data import MotionDataset  # noqa: E402
-from dcmm.edit import Key, method_config, search_keys  # noqa: E402
+from dcmm.search import Key, method_config, search_keys  # noqa: E402
 from dcmm.evaluate import joint_motion_stats, keypose_queries, nearest_distances  # noqa: E402
 from dcmm.io.files import atomic_write_text  # noqa: E402
 from dcmm.provenance import provenance  # noqa: E402

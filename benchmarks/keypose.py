@@ -1,13 +1,13 @@
 """Key-pose search benchmark: how well, how fast and how realistically each search method meets key poses.
 
 Queries (seeded): a random window of the TEST split and 1 or 3 of its frames as key poses, free to
-land at any frame of the generated clip. Methods (dcmm.edit.search_keys):
+land at any frame of the generated clip. Methods (dcmm.search.search_keys):
   paper      one CMA-ES run (population 10, sigma 1, tolerance 0.01; capped at --max-iter)
   restarts   4 CMA-ES runs evaluated as one generator batch, the best wins
   refine     CMA-ES, then 100 Adam steps of gradient refinement on z
   gradient   Adam alone from 4 random latents, 300 steps
   fast       512 random latents screened in one batch, then 100 Adam steps from the 4 best
-  precise    fast with 60 Adam steps on z, then 60 Adam steps on a stage-4 detail code (dcmm.edit)
+  precise    fast with 60 Adam steps on z, then 60 Adam steps on a stage-4 detail code (dcmm.search)
   retrieval  no generator: the TRAIN window minimising the same objective (exhaustive)
 Key kinds (``--keys``): ``free`` (the paper's: any frame), ``timed`` (each key at its own frame of the
 query window), ``partial`` (upper-body joints only; the error counts those), ``position`` (world
@@ -18,7 +18,7 @@ key error in degrees, and realism: the distance (whole window, normalised featur
 its nearest training window (every 10th), and smoothness: the clip's peak joint acceleration (cm/s^2,
 world space) and mean jerk (cm/s^3), each next to the same figure for the query windows themselves.
 
-Exact keys (dcmm.warp): every result is also warped so that its keys hold exactly (at the model's
+Exact keys (dcmm.search.warp): every result is also warped so that its keys hold exactly (at the model's
 rate); per method, before and after: the key error (mean rotation angle of the pinned joints against
 the key pose, degrees), the warp size (largest offset per key, mean, and the largest anywhere),
 the jerk the warp adds (%) and realism, peak acceleration and jerk after it. Retrieval plus the same
@@ -49,14 +49,14 @@ import torch  # noqa: E402
 torch.set_num_threads(1)
 
 from dcmm.data import MotionDataset  # noqa: E402
-from dcmm.edit import METHODS, Key, SearchConfig, channel_weights, search_keys  # noqa: E402
 from dcmm.evaluate import (clip_positions, joint_motion_stats, key_errors_deg, keypose_queries,  # noqa: E402
                            nearest_distances, summarise_search)
 from dcmm.io.files import atomic_write_text  # noqa: E402
 from dcmm.modelfile import load_model  # noqa: E402
 from dcmm.provenance import provenance  # noqa: E402
 from dcmm.retrieval import Retrieval  # noqa: E402
-from dcmm.warp import KERNELS, WarpConfig  # noqa: E402
+from dcmm.search import METHODS, Key, SearchConfig, channel_weights, search_keys  # noqa: E402
+from dcmm.search.warp import KERNELS, WarpConfig  # noqa: E402
 
 DEFAULT_OUT = Path(__file__).parent / "results" / "keypose.json"
 KEY_KINDS = ("free", "timed", "partial", "position")
@@ -106,7 +106,7 @@ def edited_keys(spec, window: np.ndarray, frames: list[int], degrees: float, rng
 def warp_record(spec, clip: np.ndarray, keys: list[Key], frames: list[int], reference: np.ndarray, cfg=None) -> dict:
     """Before/after figures of the exact-key warp of one result (at the model's rate)."""
     from dcmm.features import decode, encode
-    from dcmm.warp import WarpConfig, pins_from_keys, warp_to_pins
+    from dcmm.search.warp import WarpConfig, pins_from_keys, warp_to_pins
 
     lrot, lpos = decode(spec, clip)
     pins = pins_from_keys(spec, keys, frames, spec.fps, len(clip))
@@ -139,8 +139,9 @@ def format_warp_table(rows: dict) -> str:
 
 
 def methods(max_iter: int) -> dict[str, dict]:
-    """SearchConfig settings per method (dcmm.edit.METHODS, CMA-ES capped at ``max_iter``; seed added per query)."""
-    return {name: METHODS[name] | ({"max_iter": max_iter} if not METHODS[name].get("gradient_only") else {})
+    """SearchConfig settings per method (dcmm.search.METHODS, CMA-ES capped at ``max_iter`` generations; seed
+    added per query)."""
+    return {name: METHODS[name] | ({"generations": max_iter} if not METHODS[name].get("gradient_steps") else {})
             for name in ("paper", "restarts", "refine", "gradient", "fast", "precise")}
 
 
@@ -284,7 +285,7 @@ def main(argv: list[str] | None = None) -> int:
             "peak_accel": real_peak}
     print(format_table(summary, real))
     if warp:
-        print("\nexact keys (dcmm.warp, at the model's rate): before / after the warp\n" + format_warp_table(warp))
+        print("\nexact keys (dcmm.search.warp, at the model's rate): before / after the warp\n" + format_warp_table(warp))
     result = {
         "command": " ".join(sys.argv),
         "model": str(a.model or "shipped"), "model_info": {"steps": m.info.get("steps")},

@@ -47,8 +47,9 @@ torch.set_num_threads(1)
 
 from dcmm.provenance import provenance  # noqa: E402
 from dcmm.data import MotionDataset  # noqa: E402
-from dcmm.edit import Key, decode, interpolate, method_config, search_keys, transition  # noqa: E402
-from dcmm.edit import compose as compose_paper  # noqa: E402
+from dcmm.paths import decode, interpolate, transition  # noqa: E402
+from dcmm.search import Key, method_config, search_keys  # noqa: E402
+from dcmm.timeline import compose as compose_paper  # noqa: E402
 from dcmm.evaluate import foot_sliding_fraction, joint_motion_stats, nearest_distances  # noqa: E402
 from dcmm.generate import sample_latents  # noqa: E402
 from dcmm.io.files import atomic_write_text  # noqa: E402

@@ -22,7 +22,7 @@ from tqdm import tqdm
 from dcmm.data import MotionDataset
 from dcmm.io.files import atomic_write_text
 from dcmm.modelfile import save_model
-from dcmm.models import MotionManifold, MotionManifoldConfig
+from dcmm.models import ModelKind, MotionManifold, MotionManifoldConfig
 from dcmm.train import WindowSampler
 
 
@@ -80,6 +80,6 @@ def train_motion_manifold(ds: MotionDataset, out: str | os.PathLike, cfg: MMTrai
 def _save(net: MotionManifold, ds: MotionDataset, out: Path, step: int, cfg: MMTrainConfig) -> None:
     was = net.training
     net.eval()
-    save_model(out / "model.safetensors", "motion-manifold", net, ds.spec, {"steps": step, "train_config": asdict(cfg)})
+    save_model(out / "model.safetensors", ModelKind.MOTION_MANIFOLD, net, ds.spec, {"steps": step, "train_config": asdict(cfg)})
     atomic_write_text(out / "state.json", json.dumps({"step": step}))
     net.train(was)

@@ -10,6 +10,7 @@ import time
 from pathlib import Path
 
 from dcmm.errors import DCMMError, InputError
+from dcmm.models import ModelKind
 
 EXPORT_FPS = (1.0, 240.0)  # export frame rates (the server's range too)
 
@@ -52,6 +53,17 @@ def _count(low: int):
     return parse
 
 
+def _at_least(low: float, above: bool = False):
+    """A finite number of at least ``low`` (greater than it with ``above``)."""
+    def parse(text: str) -> float:
+        v = _finite(text)
+        if v < low or (above and v == low):
+            raise argparse.ArgumentTypeError(f"{text!r} must be {'>' if above else '>='} {low:g}")
+        return v
+    parse.__name__ = f"number {'>' if above else '>='} {low:g}"
+    return parse
+
+
 def _export_fps(text: str) -> float:
     v = _finite(text)
     if not EXPORT_FPS[0] <= v <= EXPORT_FPS[1]:
@@ -68,19 +80,6 @@ def _json_safe(value):
     if isinstance(value, (list, tuple)):
         return [_json_safe(v) for v in value]
     return value
-
-
-def _read_json(path: str | Path, what: str):
-    try:
-        return json.loads(Path(path).read_text(), parse_constant=lambda c: _raise(f"{path}: {c} is not valid JSON"))
-    except json.JSONDecodeError as e:
-        raise InputError(f"{path}: not a {what} JSON file ({e})") from None
-    except UnicodeDecodeError as e:
-        raise InputError(f"{path}: not a UTF-8 text file ({e.reason} at byte {e.start})") from None
-
-
-def _raise(message: str):
-    raise InputError(message)
 
 
 def _cmd_prepare(a: argparse.Namespace) -> None:
@@ -131,7 +130,8 @@ def _cmd_train(a: argparse.Namespace) -> None:
     torch.set_num_threads(a.threads)
     init_distributed(a.device)  # no-op unless launched with torchrun
     ds = MotionDataset.load(a.data)
-    if a.model == "motion-manifold":
+    kind = ModelKind(a.model)
+    if kind is ModelKind.MOTION_MANIFOLD:
         from dcmm.baselines import MMTrainConfig, train_motion_manifold
 
         mm = MMTrainConfig(seed=a.seed, ckpt_every=a.ckpt_every)
@@ -140,7 +140,7 @@ def _cmd_train(a: argparse.Namespace) -> None:
             mm.steps, mm.ckpt_every, mm.log_every = 4, 2, 1
         train_motion_manifold(ds, a.out, mm, resume=a.resume)
         return
-    if a.model == "motion-encoder":
+    if kind is ModelKind.MOTION_ENCODER:
         from dcmm.encoder import EncoderTrainConfig, train_motion_encoder
 
         ec = EncoderTrainConfig(seed=a.seed)
@@ -192,7 +192,7 @@ def _cmd_evaluate(a: argparse.Namespace) -> None:
 
     torch.set_num_threads(a.threads)
     m = load_model(a.model)
-    if m.kind == "motion-encoder":
+    if m.kind is ModelKind.MOTION_ENCODER:
         raise InputError(f"{a.model}: a motion encoder (evaluation features) does not generate motion")
     ds = MotionDataset.load(a.data)
     m.spec.check_layout(ds.spec, a.data)
@@ -201,7 +201,7 @@ def _cmd_evaluate(a: argparse.Namespace) -> None:
     if a.quick:
         cfg.birthday_sizes, cfg.birthday_trials, cfg.keypose_max_iter, cfg.transitions = (10, 20), 4, 20, 8
         cfg.world_clips = 20
-    encoder = load_companion(a.encoder, "motion-encoder", ds.spec)
+    encoder = load_companion(a.encoder, ModelKind.MOTION_ENCODER, ds.spec)
     if encoder is None:
         from dcmm.encoder import EncoderTrainConfig, train_motion_encoder
 
@@ -209,7 +209,7 @@ def _cmd_evaluate(a: argparse.Namespace) -> None:
         steps = 20 if a.quick else EncoderTrainConfig.steps
         train_motion_encoder(ds, Path(a.out) / "encoder", EncoderTrainConfig(steps=steps))
         encoder = load_model(Path(a.out) / "encoder" / "model.safetensors")
-    baseline = None if a.no_baseline else load_companion(a.baseline, "motion-manifold", ds.spec)
+    baseline = None if a.no_baseline else load_companion(a.baseline, ModelKind.MOTION_MANIFOLD, ds.spec)
     res = run_evaluation(m, ds, cfg, encoder=encoder, baseline=baseline)
     write_report(res, a.out)
     print(format_report(res).split("## What the figures mean")[0])
@@ -235,7 +235,7 @@ def _cmd_sample(a: argparse.Namespace) -> None:
     from dcmm.modelfile import load_model
 
     m = load_model(a.model)
-    if m.kind != "dcmm":
+    if m.kind is not ModelKind.DCMM:
         raise InputError(f"{a.model}: sampling needs a DCMM generator; a {m.kind} model has no latent prior")
     z = sample_latents(a.n, m.latent_dim, a.seed)
     paths = write_clips(m.spec, generate(m.net, z), a.out, prefix="sample", latents=z.numpy(), fps=a.fps,
@@ -243,80 +243,21 @@ def _cmd_sample(a: argparse.Namespace) -> None:
     print(f"wrote {len(paths)} BVH clips and {Path(a.out) / 'index.html'}")
 
 
-def _parse_key(spec, text: str, joints: list[str] | None):
-    """``CLIP.bvh:FRAME[@TARGET]`` or a pose JSON file ``{"pose": [D values], "frame": F?, "joints": [...]?}``."""
-    import numpy as np
+def _search_config(a: argparse.Namespace, G=None):
+    """The chosen method's settings with every search flag the user gave on top (dcmm.search)."""
+    from dcmm.search import config_from_options
 
-    from dcmm.edit import Key, key_from_motion
-    from dcmm.io.bvh import read_bvh
-
-    if text.endswith(".json"):
-        d = _read_json(text, "pose")
-        pose = d.get("pose") if isinstance(d, dict) else None
-        if not (isinstance(pose, list) and all(isinstance(v, (int, float)) and not isinstance(v, bool)
-                                               and math.isfinite(v) for v in pose)):
-            raise InputError(f"{text}: a pose JSON is an object with a 'pose' list of {spec.dim} finite numbers")
-        frame, wanted = d.get("frame"), d.get("joints") or joints
-        if frame is not None and (not isinstance(frame, int) or isinstance(frame, bool) or frame < 0):
-            raise InputError(f"{text}: 'frame' must be a non-negative integer (the target frame), not {frame!r}")
-        if not isinstance(wanted, (list, type(None))) or not all(isinstance(j, str) for j in wanted or []):
-            raise InputError(f"{text}: 'joints' must be a list of joint names")
-        mask = spec.joint_mask(wanted) if wanted else None
-        return Key(pose=np.asarray(pose, float), mask=mask, frame=frame, label=text,
-                   joints=list(wanted) if wanted else None)
-    path, _, rest = text.rpartition(":")
-    if not path:
-        raise InputError(f"key {text!r}: write CLIP.bvh:FRAME or CLIP.bvh:FRAME@TARGET_FRAME, or a pose .json")
-    frame, _, target = rest.partition("@")
-    try:
-        frame_i, target_i = int(frame), (int(target) if target else None)
-    except ValueError:
-        raise InputError(f"key {text!r}: FRAME and TARGET_FRAME must be integers") from None
-    return key_from_motion(spec, read_bvh(path), frame_i, joints, target_i)
-
-
-def _parse_position_key(text: str):
-    """``JOINT:FRAME:X,Y,Z`` (FRAME may be ``*`` for any frame), cm in the generated clip's frame."""
-    import numpy as np
-
-    from dcmm.edit import Key
-
-    try:
-        joint, frame, xyz = text.split(":")
-        pos = np.array([float(v) for v in xyz.split(",")])
-        target = None if frame == "*" else int(frame)
-    except ValueError:
-        raise InputError(f"--pos {text!r}: write JOINT:FRAME:X,Y,Z, e.g. Hand_R:12:30,150,20") from None
-    if pos.shape != (3,):
-        raise InputError(f"--pos {text!r}: the position needs 3 values")
-    if not np.all(np.isfinite(pos)) or (target is not None and target < 0):
-        raise InputError(f"--pos {text!r}: X,Y,Z must be finite numbers and FRAME a non-negative integer or '*'")
-    return Key(pose=None, frame=target, joint=joint, position=pos, label=f"{joint}@{frame}")
-
-
-def _search_config(a, G=None):
-    """The chosen method's settings, with every flag the user gave on top. For a decoder without a
-    detail code (the Motion Manifold baseline) the method's detail steps are off unless asked for."""
-    from dcmm.edit import method_config
-
-    given = dict(popsize=a.popsize, sigma=a.sigma, max_iter=a.max_iter, tol=a.tol, restarts=a.restarts,
-                 refine_steps=a.refine, weighting=a.weighting, prior=a.prior, patience=a.patience,
-                 screen=a.screen, gradient_only=a.grad_steps, diagonal=a.diagonal or None,
-                 detail_steps=a.detail_steps, detail_weight=a.detail_weight, detail_accel=a.detail_accel,
-                 ordered=False if a.any_order else None)
-    if G is not None and not hasattr(G, "detail_shape") and a.detail_steps is None:
-        given["detail_steps"] = 0
-    return method_config(a.method, seed=a.seed, **{k: v for k, v in given.items() if v is not None})
+    return config_from_options(a.method, vars(a), G)
 
 
 def _cmd_keypose(a: argparse.Namespace) -> None:
-    from dcmm.edit import search_keys
     from dcmm.generate import save_latent, write_motion
     from dcmm.modelfile import load_model
+    from dcmm.search import parse_key, parse_position_key, search_keys
 
-    pos_keys = [_parse_position_key(p) for p in a.pos or []]  # checked before the model loads
+    pos_keys = [parse_position_key(p) for p in a.pos or []]  # checked before the model loads
     m = load_model(a.model)
-    keys = [_parse_key(m.spec, k, a.joints) for k in a.key or []] + pos_keys
+    keys = [parse_key(m.spec, k, a.joints) for k in a.key or []] + pos_keys
     if not keys:
         raise InputError("give at least one --key or --pos")
     G = m.generator
@@ -324,7 +265,7 @@ def _cmd_keypose(a: argparse.Namespace) -> None:
     if a.backend == "onnx":
         from dcmm.export import OnnxGenerator
 
-        if cfg.refine_steps or cfg.gradient_only or cfg.detail_steps:
+        if cfg.refine_steps or cfg.gradient_steps or cfg.detail_steps:
             raise InputError(f"--backend onnx has no gradients and these settings use them (method {a.method!r}, "
                              "refinement or detail steps): choose --method paper or restarts without --refine and "
                              "--detail-steps, or use --backend torch")
@@ -336,7 +277,7 @@ def _cmd_keypose(a: argparse.Namespace) -> None:
     else:  # the keys win: warped after clean-up and resampling, at the output rate
         from dcmm.io.bvh import format_bvh
         from dcmm.io.files import atomic_write_text
-        from dcmm.warp import WarpConfig, exact_motion
+        from dcmm.search.warp import WarpConfig, exact_motion
 
         motion, warp = exact_motion(m.spec, r.clip, keys, r.key_frames, a.fps, a.cleanup, WarpConfig(fade=a.warp_fade))
         atomic_write_text(a.out, format_bvh(motion))
@@ -362,27 +303,18 @@ def _cmd_keypose(a: argparse.Namespace) -> None:
         print(f"  warp: jerk {warp.jerk_added_pct:+.1f} % over the clip, largest offset {warp.max_offset_deg:.1f} deg")
 
 
-def _load_code(m, path):
-    """(z, detail code or None) of a latent file, checked against the model."""
-    from dcmm.generate import load_code
-
-    shape = getattr(m.generator, "detail_shape", None)
-    z, detail = load_code(path, m.latent_dim, shape, model=m)
-    if detail is not None and shape is None:
-        raise InputError(f"{path}: holds a detail code, which a {m.kind} model does not have")
-    return z, detail
-
-
 def _load_pair(a):
+    """The model and the (z, detail code or None) of latent files A and B, checked against it."""
     from dcmm.modelfile import load_model
+    from dcmm.search import load_model_code
 
     m = load_model(a.model)
-    return m, _load_code(m, a.a), _load_code(m, a.b)
+    return m, load_model_code(m, a.a), load_model_code(m, a.b)
 
 
 def _cmd_interpolate(a: argparse.Namespace) -> None:
-    from dcmm.edit import interpolate, lerp_details, slerp
     from dcmm.generate import save_latent, write_motion
+    from dcmm.paths import interpolate, lerp_details, slerp
 
     if not 0.0 <= a.t <= 1.0:
         raise InputError(f"--t must be in [0, 1], not {a.t}")
@@ -394,8 +326,8 @@ def _cmd_interpolate(a: argparse.Namespace) -> None:
 
 
 def _cmd_transition(a: argparse.Namespace) -> None:
-    from dcmm.edit import decode
     from dcmm.generate import write_motion
+    from dcmm.paths import decode
     from dcmm.transition import TransitionConfig, make_transition
 
     m, (z0, d0), (z1, d1) = _load_pair(a)
@@ -409,80 +341,22 @@ def _cmd_transition(a: argparse.Namespace) -> None:
           f"{tr.enter}{err})")
 
 
-def _read_timeline(path: str) -> dict:
-    """A timeline JSON, its shape checked: ``{"mode"?, "overlap"?, "segments": [{"latent": FILE} or
-    {"keys": [KEY, ...], "joints"?, "hold"?}, ...]}``."""
-    t = _read_json(path, "timeline")
-    if not isinstance(t, dict):
-        raise InputError(f"{path}: a timeline is a JSON object with a 'segments' list (see README), not a "
-                         f"{type(t).__name__}")
-    if t.get("mode", "continuous") not in ("continuous", "transitions"):
-        raise InputError(f"{path}: mode must be 'continuous' or 'transitions', not {t.get('mode')!r}")
-    overlap = t.get("overlap", 4)
-    if not isinstance(overlap, int) or isinstance(overlap, bool):
-        raise InputError(f"{path}: 'overlap' must be an integer number of frames, not {overlap!r}")
-    segs = t.get("segments")
-    if not isinstance(segs, list) or not segs:
-        raise InputError(f"{path}: 'segments' must be a non-empty list of segment objects")
-    for i, seg in enumerate(segs):
-        where = f"{path}: segment {i}"
-        if not isinstance(seg, dict):
-            raise InputError(f"{where} must be an object with 'latent' (a file) or 'keys' (a list), not {seg!r}")
-        if "latent" in seg and not isinstance(seg["latent"], str):
-            raise InputError(f"{where}: 'latent' must be a latent file name")
-        if "keys" in seg and not (isinstance(seg["keys"], list) and seg["keys"]
-                                  and all(isinstance(k, str) for k in seg["keys"])):
-            raise InputError(f"{where}: 'keys' must be a non-empty list of keys (CLIP.bvh:FRAME or pose .json)")
-        if "joints" in seg and not (isinstance(seg["joints"], list) and all(isinstance(j, str) for j in seg["joints"])):
-            raise InputError(f"{where}: 'joints' must be a list of joint names")
-        if not isinstance(seg.get("hold", False), bool):
-            raise InputError(f"{where}: 'hold' must be true or false")
-    return t
-
-
 def _cmd_compose(a: argparse.Namespace) -> None:
-    from dcmm.edit import Segment, compose, compose_continuous, search_keys
     from dcmm.generate import write_motion
     from dcmm.modelfile import load_model
+    from dcmm.search import load_timeline, read_timeline
+    from dcmm.timeline import compose_timeline
 
-    timeline = _read_timeline(a.timeline)  # checked before the model loads
+    checked = read_timeline(a.timeline)  # before the model loads
     m = load_model(a.model)
-    base = Path(a.timeline).parent
-    mode = timeline.get("mode", "continuous")
-    segments, hold = [], []
-    for i, seg in enumerate(timeline["segments"]):
-        if "latent" in seg:
-            z, detail = _load_code(m, base / seg["latent"])
-            segments.append(Segment(z=z, detail=detail))
-        elif "keys" in seg:
-            keys = [_parse_key(m.spec, str(base / k) if not Path(k).is_absolute() else k, seg.get("joints"))
-                    for k in seg["keys"]]
-            segments.append(Segment(keys=keys))
-        else:
-            raise InputError(f"{a.timeline}: segment {i} needs 'latent' or 'keys'")
-        hold.append(bool(seg.get("hold", False)))
-    overlap = timeline.get("overlap", 4)
+    timeline = load_timeline(a.timeline, m, checked)
     cfg = _search_config(a, m.generator)
-    if mode == "continuous" and any(hold):
-        raise InputError(f"{a.timeline}: 'hold' applies to mode 'transitions' (continuous segments always play through)")
-    if mode == "continuous":
-        x, seams = compose_continuous(m.generator, m.spec, segments, overlap, cfg)
+    x, seams = compose_timeline(m.generator, m.spec, timeline, cfg, seed=cfg.seed)
+    if timeline.mode == "continuous":
         print(f"seam continuity errors: {', '.join(f'{e:.3f}' for e in seams) or 'none'}")
-    else:  # transitions between segment latents: searched and inertialized, or the paper's crossfaded
-        from dcmm.transition import TransitionConfig
-        from dcmm.transition import compose as compose_search
-
-        via = timeline.get("via", "search")
-        if via not in ("search", "paper"):
-            raise InputError(f"{a.timeline}: via must be 'search' or 'paper', not {via!r}")
-        found = [s if s.z is not None else search_keys(m.generator, m.spec, s.keys, cfg) for s in segments]
-        latents, details = [f.z for f in found], [f.detail for f in found]
-        if via == "paper":
-            x = compose(m.generator, latents, hold, overlap=overlap, details=details)
-        else:
-            x, _ = compose_search(m.net, m.spec, latents, hold, details, TransitionConfig(seed=a.seed))
     write_motion(a.out, m.spec, x, a.fps, a.cleanup)
-    print(f"wrote {a.out}: {len(x)} frames ({len(x) / m.spec.fps:.1f} s) from {len(segments)} segments ({mode})")
+    print(f"wrote {a.out}: {len(x)} frames ({len(x) / m.spec.fps:.1f} s) from {len(timeline.segments)} segments "
+          f"({timeline.mode})")
 
 
 def _cmd_serve(a: argparse.Namespace) -> None:
@@ -509,38 +383,42 @@ def _cmd_serve(a: argparse.Namespace) -> None:
 
 
 def _add_search_flags(s) -> None:
-    from dcmm.edit import DEFAULT_METHOD, METHODS
+    """--method, then one flag per search option, each derived from its one declaration in
+    :mod:`dcmm.search.config` (name, help, smallest value; older spellings kept as aliases)."""
+    from dcmm.search.config import DEFAULT_METHOD, METHOD_HELP, METHODS, search_options
 
-    s.add_argument("--seed", type=int, default=0, help="random seed (same seed, same result)")
-    s.add_argument("--method", choices=sorted(METHODS), default=DEFAULT_METHOD,
-                   help="search method: precise = best of 512 random latents, Adam on z from the 4 best, then Adam "
-                        "on the generator's detail code (default; measured in benchmarks/keypose.py); fast = the "
-                        "same without the detail code; paper = one CMA-ES run; restarts, refine, gradient. "
-                        "The flags below override the method's settings")
-    s.add_argument("--popsize", type=_count(2), default=None, help="CMA-ES population (paper: 10)")
-    s.add_argument("--sigma", type=_positive, default=None, help="CMA-ES initial step size (paper: 1.0)")
-    s.add_argument("--max-iter", type=_count(1), default=None, help="CMA-ES iteration cap (paper: 1000)")
-    s.add_argument("--tol", type=_non_negative, default=None, help="stop below this objective (paper: 0.01)")
-    s.add_argument("--restarts", type=_count(1), default=None, help="batched CMA-ES runs or Adam starts; the best wins")
-    s.add_argument("--refine", type=_count(0), default=None, help="gradient refinement steps after CMA-ES")
-    s.add_argument("--screen", type=_count(0), default=None, help="random latents screened for the starts (0 = off)")
-    s.add_argument("--grad-steps", type=_count(0), default=None, help="> 0: Adam steps instead of CMA-ES")
-    s.add_argument("--detail-steps", type=_count(0), default=None,
-                   help="Adam steps on the generator's stage-4 detail code after z is found (0 = off)")
-    s.add_argument("--detail-weight", type=_non_negative, default=None,
-                   help="weight of the detail code's mean square (default 200; larger stays closer to G(z))")
-    s.add_argument("--detail-accel", type=_non_negative, default=None,
-                   help="weight of the change in frame-to-frame acceleration the code may add (default 100)")
-    s.add_argument("--weighting", choices=["normalised", "degrees"], default=None,
-                   help="objective in the [-1, 1] feature space (paper, default) or as RMS degrees")
-    s.add_argument("--prior", type=_non_negative, default=None, help="weight of (|z| - sqrt(N))^2 (default 1e-3)")
-    s.add_argument("--patience", type=_count(0), default=None,
-                   help="stop when the error improved < 1%% over this many iterations (0 = paper: tol or max-iter)")
-    s.add_argument("--diagonal", action="store_true", help="diagonal-covariance CMA-ES (for the 3840-dim baseline)")
-    s.add_argument("--ordered", action="store_true",
-                   help="free keys land at increasing frames in the order given (the default; kept for old scripts)")
-    s.add_argument("--any-order", action="store_true",
-                   help="keys may land at any frames, each at its nearest (the paper's objective); default: in order")
+    s.add_argument("--method", choices=sorted(METHODS), default=DEFAULT_METHOD, help=METHOD_HELP)
+    for option in search_options():
+        _add_option_flag(s, option)
+
+
+def _add_option_flag(s, spec) -> None:
+    """The flag of one search option (a :class:`dcmm.search.OptionSpec`); not given, it is None (the method's)."""
+    o = spec.option
+    flags = [f"--{spec.name.replace('_', '-')}", *o.aliases]
+    text = o.help.replace("%", "%%")
+    if spec.type is bool:
+        if o.negation:
+            s.add_argument(f"--{o.negation.replace('_', '-')}", dest=o.negation, action="store_true", default=None,
+                           help=o.negation_help.replace("%", "%%"))
+            text += "; kept for old scripts"
+        s.add_argument(*flags, dest=spec.name, action="store_true", default=None, help=text)
+    elif o.choices:
+        s.add_argument(*flags, dest=spec.name, choices=o.choices, default=None, help=text)
+    else:
+        s.add_argument(*flags, dest=spec.name, type=_option_type(spec), default=None, help=text)
+
+
+def _option_type(spec):
+    """The argument type of a numeric search option: its smallest value checked, like every CLI number."""
+    o = spec.option
+    if spec.type is int:
+        return int if o.low is None else _count(int(o.low))
+    if o.low is None:
+        return _finite
+    if o.low == 0:
+        return _positive if o.above else _non_negative
+    return _at_least(o.low, o.above)
 
 
 def _add_out_flags(s) -> None:
@@ -614,7 +492,7 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("train", help="train a DCMM GAN (or the Motion Manifold baseline) on a prepared dataset")
     s.add_argument("--data", required=True, help="dataset file from `dcmm prepare`")
     s.add_argument("--out", required=True, help="run folder (checkpoint, model, log, previews)")
-    s.add_argument("--model", choices=["dcmm", "motion-manifold", "motion-encoder"], default="dcmm",
+    s.add_argument("--model", choices=[k.value for k in ModelKind], default=ModelKind.DCMM.value,
                    help="what to train: the GAN, the Motion Manifold baseline, or the evaluation's feature encoder")
     s.add_argument("--loss", choices=["sn", "wgan-gp"], default="sn",
                    help="sn: paper's loss, 1 D step per G step; wgan-gp: 5 D steps, gradient penalty")

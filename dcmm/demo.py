@@ -10,13 +10,16 @@ from pathlib import Path
 
 import numpy as np
 
-from dcmm.edit import Key, Segment, method_config, compose_continuous, interpolate, search_keys
 from dcmm.errors import InputError
+from dcmm.generate import generate, sample_latents, save_latent, write_motion
 from dcmm.io.bvh import format_bvh
 from dcmm.io.files import atomic_write_text
-from dcmm.warp import exact_motion
-from dcmm.generate import generate, sample_latents, save_latent, write_motion
 from dcmm.modelfile import load_model
+from dcmm.models import ModelKind
+from dcmm.paths import interpolate
+from dcmm.search import Key, Segment, method_config, search_keys
+from dcmm.search.warp import exact_motion
+from dcmm.timeline import compose_continuous
 from dcmm.transition import TransitionConfig, make_transition
 
 EXPORT_FPS = 30.0  # what animation tools expect; generation runs at the model's 10 fps
@@ -24,7 +27,7 @@ EXPORT_FPS = 30.0  # what animation tools expect; generation runs at the model's
 
 def run_demo(model: str | None, out: str, seed: int = 0) -> list[Path]:
     m = load_model(model)
-    if m.kind != "dcmm":
+    if m.kind is not ModelKind.DCMM:
         raise InputError(f"{model}: the demo samples a DCMM generator, not a {m.kind} model")
     out_dir = Path(out)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -55,7 +58,7 @@ def run_demo(model: str | None, out: str, seed: int = 0) -> list[Path]:
     from dcmm.evaluate import foot_sliding_fraction
     from dcmm.viewer import write_viewer_page
 
-    clips_out = np.stack([x for _, x, _ in results if len(x) == m.net.cfg.frames])
+    clips_out = np.stack([x for _, x, _ in results if len(x) == m.net.frames])
     print(f"foot sliding (frames with a skating planted foot): {foot_sliding_fraction(m.spec, clips_out):.3f} raw, "
           f"{foot_sliding_fraction(m.spec, clips_out, cleanup=True):.3f} after clean-up (written files are cleaned)")
 

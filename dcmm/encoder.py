@@ -26,7 +26,7 @@ from tqdm import tqdm
 from dcmm.data import MotionDataset, parse_name
 from dcmm.io.files import atomic_write_text
 from dcmm.modelfile import save_model
-from dcmm.models import MotionEncoder, MotionEncoderConfig
+from dcmm.models import ModelKind, MotionEncoder, MotionEncoderConfig
 
 
 @dataclass
@@ -102,6 +102,6 @@ def train_motion_encoder(ds: MotionDataset, out: str | os.PathLike, cfg: Encoder
     info = {"steps": cfg.steps, "train_config": asdict(cfg), "contents": contents, "styles": styles,
             "test_accuracy": accuracy(enc, ds, "test"), "train_accuracy": accuracy(enc, ds, "train"),
             "seconds": time.time() - t0}
-    save_model(out / "model.safetensors", "motion-encoder", enc, ds.spec, info)
+    save_model(out / "model.safetensors", ModelKind.MOTION_ENCODER, enc, ds.spec, info)
     atomic_write_text(out / "accuracy.json", json.dumps(info, indent=1))
     return enc

@@ -40,6 +40,7 @@ from dcmm.data import MotionDataset
 from dcmm.errors import InputError
 from dcmm.features import FeatureSpec, decode
 from dcmm.kinematics import forward_kinematics
+from dcmm.models import ModelKind
 from dcmm import metrics
 
 
@@ -163,9 +164,9 @@ def model_sampler(m, ds: MotionDataset):
     """``sample(n, seed) -> clips`` for a loaded model of any kind that generates."""
     from dcmm.generate import generate, sample_latents
 
-    if m.kind == "dcmm":
+    if m.kind is ModelKind.DCMM:
         return lambda n, s: generate(m.net, sample_latents(n, m.latent_dim, s))
-    if m.kind == "motion-manifold":
+    if m.kind is ModelKind.MOTION_MANIFOLD:
         return manifold_sampler(m.net, ds)
     raise InputError(f"a {m.kind} model does not generate motion")
 
@@ -297,7 +298,7 @@ def keypose_queries(ds: MotionDataset, n: int, seed: int, keys: tuple[int, ...] 
 
 def key_errors_deg(spec: FeatureSpec, clip: np.ndarray, poses: np.ndarray, frames: list[int]) -> list[float]:
     """Per key: mean over angle channels of |difference| in degrees (as search results report it)."""
-    from dcmm.edit import pose_error_deg
+    from dcmm.search import pose_error_deg
 
     return [pose_error_deg(spec, clip[f], p) for p, f in zip(poses, frames)]
 
@@ -330,12 +331,12 @@ def summarise_search(rows: list[dict], tol: float) -> dict:
     }
 
 
-def search_config_for(kind: str, method: str | None = None, **overrides):
+def search_config_for(kind: ModelKind | str, method: str | None = None, **overrides):
     """The search settings used for a model kind: DCMM's default method (or ``method``); the Motion
     Manifold's 3840-dim code with the diagonal CMA-ES variant that scales (its prior is off anyway)."""
-    from dcmm.edit import DEFAULT_METHOD, method_config
+    from dcmm.search import DEFAULT_METHOD, method_config
 
-    if kind == "dcmm":
+    if ModelKind(kind) is ModelKind.DCMM:
         return method_config(method or DEFAULT_METHOD, **overrides)
     return method_config("paper", diagonal=True, **overrides)
 
@@ -344,7 +345,7 @@ def keypose_section(models: dict[str, tuple], ds: MotionDataset, queries: list[d
                     max_iter: int, seed: int, progress: bool = True, retrieval: bool = True) -> dict:
     """Search every query with every model (``name -> (generator, kind, method or None)``) and with
     retrieval. Searches are capped at ``max_iter`` CMA-ES generations or Adam steps."""
-    from dcmm.edit import Key, channel_weights, search_keys
+    from dcmm.search import Key, channel_weights, search_keys
     from dcmm.retrieval import Retrieval
 
     spec = ds.spec
@@ -367,7 +368,7 @@ def keypose_section(models: dict[str, tuple], ds: MotionDataset, queries: list[d
                             "key_errors_deg": key_errors_deg(spec, clip, poses, frames), "iterations": 0,
                             "evaluations": len(R.ids), "seconds": sec, "train_window": w,
                             "realism": float(nearest_distances(clip[None], reference)[0])})
-    from dcmm.edit import SearchConfig
+    from dcmm.search import SearchConfig
 
     tol = SearchConfig().tol
     summary = []
@@ -397,18 +398,18 @@ def position_stats(ds: MotionDataset, windows: int = 1000, seed: int = 0) -> tup
     return flat.mean(0), flat.std(0) + 1e-6
 
 
-def inbetween_section(G: torch.nn.Module | None, kind: str, ds: MotionDataset, cfg: EvalConfig,
+def inbetween_section(G: torch.nn.Module | None, kind: ModelKind | str, ds: MotionDataset, cfg: EvalConfig,
                       progress: bool = True) -> dict:
     """LAFAN1-style in-betweening on test windows: keys at fixed frames (every ``gap`` frames and
     the last), the frames in between filled by DCMM's timed-key search (full-pose keys plus the
     root's world position at each key frame), by SLERP interpolation and by zero velocity; L2Q, L2P
     and NPSS on the filled frames."""
-    from dcmm.edit import Key, search_keys
+    from dcmm.search import Key, search_keys
 
     spec = ds.spec
     T = ds.config.window
     root = spec.skeleton.names[spec.root]
-    own = "dcmm" if kind == "dcmm" else kind
+    own = str(kind)  # the rows' name of the model's own method
     mean, std = position_stats(ds, seed=cfg.seed)
     rng = np.random.default_rng(cfg.seed + 7)
     test = ds.window_indices("test")
@@ -470,7 +471,7 @@ def transition_section(G: torch.nn.Module, spec: FeatureSpec, n: int, seed: int,
     same two clips over the same frames (feature space, weight s_t = (t - 1) / (T - 1)): foot sliding,
     peak joint acceleration, jerk and realism (distance to the nearest of the given real windows) over
     the transition, next to the source clips themselves."""
-    from dcmm.edit import transition
+    from dcmm.paths import transition
     from dcmm.generate import generate, sample_latents
     from dcmm.transition import DEFAULT_VIA, TransitionConfig, search_transition
 
@@ -510,7 +511,7 @@ def run_evaluation(m, ds: MotionDataset, cfg: EvalConfig = EvalConfig(), encoder
     sample = model_sampler(m, ds)
     sets = {"generated": sample(cfg.n, cfg.seed), "real test windows": test, "gaussian noise": noise}
     base_sample = None
-    if baseline is not None and m.kind != "motion-manifold":
+    if baseline is not None and m.kind is not ModelKind.MOTION_MANIFOLD:
         base_sample = manifold_sampler(baseline.net, ds)
         sets["motion manifold (decoded)"] = base_sample(cfg.n, cfg.seed)
     features = real_features = None
@@ -533,16 +534,16 @@ def run_evaluation(m, ds: MotionDataset, cfg: EvalConfig = EvalConfig(), encoder
     log(f"birthday test: {timings['birthday']:.0f} s")
 
     t = time.perf_counter()
-    if m.kind == "dcmm":
-        from dcmm.edit import DEFAULT_METHOD
+    if m.kind is ModelKind.DCMM:
+        from dcmm.search import DEFAULT_METHOD
 
-        models = {f"dcmm ({DEFAULT_METHOD}, default)": (m.generator, "dcmm", DEFAULT_METHOD),
-                  "dcmm (fast, no detail code)": (m.generator, "dcmm", "fast"),
-                  "dcmm (paper CMA-ES)": (m.generator, "dcmm", "paper")}
+        models = {f"dcmm ({DEFAULT_METHOD}, default)": (m.generator, ModelKind.DCMM, DEFAULT_METHOD),
+                  "dcmm (fast, no detail code)": (m.generator, ModelKind.DCMM, "fast"),
+                  "dcmm (paper CMA-ES)": (m.generator, ModelKind.DCMM, "paper")}
     else:
-        models = {m.kind: (m.generator, m.kind, None)}
-    if baseline is not None and m.kind != "motion-manifold":
-        models["motion manifold (diagonal CMA-ES)"] = (baseline.generator, "motion-manifold", None)
+        models = {str(m.kind): (m.generator, m.kind, None)}
+    if baseline is not None and m.kind is not ModelKind.MOTION_MANIFOLD:
+        models["motion manifold (diagonal CMA-ES)"] = (baseline.generator, ModelKind.MOTION_MANIFOLD, None)
     queries = keypose_queries(ds, cfg.keypose_queries, cfg.seed)
     keypose = keypose_section(models, ds, queries, train, cfg.keypose_max_iter, cfg.seed, progress)
     timings["keypose"] = time.perf_counter() - t
@@ -555,13 +556,13 @@ def run_evaluation(m, ds: MotionDataset, cfg: EvalConfig = EvalConfig(), encoder
 
     t = time.perf_counter()
     trans = (transition_section(m.net, ds.spec, cfg.transitions, cfg.seed, cfg.world_clips, reference=ref)
-             if m.kind == "dcmm" else None)
+             if m.kind is ModelKind.DCMM else None)
     timings["transition"] = time.perf_counter() - t
     timings["total"] = time.perf_counter() - t0
     enc_info = None
     if encoder is not None:
         enc_info = {k: encoder.info.get(k) for k in ("steps", "test_accuracy", "train_accuracy", "contents", "styles")}
-    return {"config": asdict(cfg), "model": {"kind": m.kind, **{k: m.info.get(k) for k in ("steps", "wall_hours")}},
+    return {"config": asdict(cfg), "model": {"kind": m.kind.value, **{k: m.info.get(k) for k in ("steps", "wall_hours")}},
             "rows": rows, "birthday": birthday, "keypose": keypose, "inbetween": inbetween, "transition": trans,
             "encoder": enc_info, "seconds": timings}
 

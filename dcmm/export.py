@@ -19,6 +19,7 @@ import torch
 from dcmm.errors import InputError
 from dcmm.io.files import atomic_path, atomic_write_text
 from dcmm.modelfile import LoadedModel
+from dcmm.models import ModelKind
 
 
 # How an engine reads the JSON next to the graph (the test suite decodes with this text and the JSON alone).
@@ -41,8 +42,8 @@ NOTATION = {
 
 def export_onnx(model: LoadedModel, out: str | os.PathLike, opset: int = 17) -> Path:
     """Write ``out`` (.onnx, dynamic batch) and ``out`` with suffix .json (decoding spec)."""
-    if model.kind != "dcmm":
-        raise InputError(f"only DCMM generators export to ONNX (got {model.kind!r})")
+    if model.kind is not ModelKind.DCMM:
+        raise InputError(f"only DCMM generators export to ONNX (got '{model.kind}')")
     out = Path(out)
     G = model.net.eval()
     example = torch.zeros(2, G.cfg.latent_dim)
@@ -72,10 +73,12 @@ def run_onnx(session, z: np.ndarray) -> np.ndarray:
 
 
 class OnnxGenerator:
-    """An exported generator run by onnxruntime, callable like the PyTorch one for search:
-    latents (B, N) tensor -> clips (B, T, D) tensor. No gradients (CMA-ES only)."""
+    """An exported generator run by onnxruntime, callable like the PyTorch one for search (a
+    :class:`dcmm.models.Decoder`): latents (B, N) tensor -> clips (B, T, D) tensor. No gradients
+    (CMA-ES only) and no detail code (the graph has the latent input alone)."""
 
-    spherical = True
+    spherical = True  # the graph projects latents onto the sphere, as the generator does
+    detail_shape = None
 
     def __init__(self, model: LoadedModel, path: str | os.PathLike | None = None, threads: int = 1):
         import tempfile
@@ -86,7 +89,17 @@ class OnnxGenerator:
             path = export_onnx(model, Path(self._tmp.name) / "generator.onnx")
         self.session = onnx_session(path, threads)
 
-    def __call__(self, z: torch.Tensor) -> torch.Tensor:
+    @property
+    def latent_dim(self) -> int:
+        return self.cfg.latent_dim
+
+    @property
+    def frames(self) -> int:
+        return self.cfg.frames
+
+    def __call__(self, z: torch.Tensor, detail: torch.Tensor | None = None) -> torch.Tensor:
+        if detail is not None:
+            raise InputError("the onnxruntime generator has no detail code: use the PyTorch backend for it")
         if z.requires_grad:
             raise InputError("the onnxruntime generator has no gradients: use the PyTorch backend for refinement")
         return torch.from_numpy(run_onnx(self.session, z.detach().numpy()))

@@ -17,8 +17,8 @@ from safetensors.torch import save_file
 from dcmm.errors import DCMMError
 from dcmm.features import FeatureSpec
 from dcmm.io.files import atomic_path
-from dcmm.models import (Generator, ManifoldDecoder, GeneratorConfig, MotionEncoder, MotionEncoderConfig, MotionManifold,
-                         MotionManifoldConfig, config_from_dict, config_to_dict)
+from dcmm.models import (Decoder, Generator, GeneratorConfig, ManifoldDecoder, ModelKind, MotionEncoder,
+                         MotionEncoderConfig, MotionManifold, MotionManifoldConfig, config_from_dict, config_to_dict)
 
 FORMAT = "dcmm-model/1"
 PRETRAINED_DIR = Path(__file__).parent / "pretrained"
@@ -33,38 +33,42 @@ class ModelFileError(DCMMError, ValueError):
 
 @dataclass
 class LoadedModel:
-    kind: str  # "dcmm" (generator), "motion-manifold" (baseline) or "motion-encoder" (evaluation features)
+    kind: ModelKind  # the generator, the Motion Manifold baseline or the evaluation's motion encoder
     net: torch.nn.Module
     spec: FeatureSpec
     info: dict = field(default_factory=dict)  # training facts: steps, data, settings
 
+    def __post_init__(self):
+        self.kind = ModelKind(self.kind)  # a kind given by its stored name ("dcmm") works too
+
     @property
-    def generator(self) -> torch.nn.Module:
+    def generator(self) -> Decoder:
         """latent (B, N) -> clip (B, T, D): the DCMM generator, or the baseline's decoder."""
-        if self.kind == "motion-encoder":
+        if self.kind is ModelKind.MOTION_ENCODER:
             raise ModelFileError("this model file is a motion encoder (evaluation features), not a generator")
-        return self.net if self.kind == "dcmm" else ManifoldDecoder(self.net)
+        return self.net if self.kind is ModelKind.DCMM else ManifoldDecoder(self.net)
 
     @cached_property
     def identity(self) -> dict:
         """What latent files record of the model that made them: ``id`` (a hash of the weights, the
         architecture and the feature spec: two models share it only when they decode every latent alike),
         the kind, the architecture and the training steps."""
-        h = hashlib.sha256(json.dumps({"kind": self.kind, "config": config_to_dict(self.net.cfg),
+        h = hashlib.sha256(json.dumps({"kind": self.kind.value, "config": config_to_dict(self.net.cfg),
                                        "spec": self.spec.to_dict()}, sort_keys=True).encode())
         for name, t in sorted(self.net.state_dict().items()):
             h.update(name.encode())
             h.update(t.detach().float().contiguous().cpu().numpy().tobytes())
-        return {"id": h.hexdigest()[:16], "kind": self.kind, "config": config_to_dict(self.net.cfg),
+        return {"id": h.hexdigest()[:16], "kind": self.kind.value, "config": config_to_dict(self.net.cfg),
                 "steps": self.info.get("steps")}
 
     @property
     def latent_dim(self) -> int:
-        return self.net.cfg.latent_dim if self.kind == "dcmm" else int(torch.tensor(self.net.code_shape).prod())
+        return self.net.cfg.latent_dim if self.kind is ModelKind.DCMM else int(torch.tensor(self.net.code_shape).prod())
 
 
-def save_model(path: str | os.PathLike, kind: str, net: torch.nn.Module, spec: FeatureSpec, info: dict) -> None:
-    meta = {"format": FORMAT, "kind": kind, "config": config_to_dict(net.cfg), "spec": spec.to_dict(), "info": info}
+def save_model(path: str | os.PathLike, kind: ModelKind | str, net: torch.nn.Module, spec: FeatureSpec,
+               info: dict) -> None:
+    meta = {"format": FORMAT, "kind": ModelKind(kind).value, "config": config_to_dict(net.cfg), "spec": spec.to_dict(), "info": info}
     tensors = {k: v.detach().float().contiguous().cpu() for k, v in net.state_dict().items()}
     with atomic_path(path) as tmp:
         save_file(tensors, str(tmp), metadata={"dcmm": json.dumps(meta)})
@@ -87,18 +91,21 @@ def read_metadata(path: str | os.PathLike) -> dict:
     return meta
 
 
+NETWORKS = {ModelKind.DCMM: (Generator, GeneratorConfig),  # what each kind of file holds
+            ModelKind.MOTION_MANIFOLD: (MotionManifold, MotionManifoldConfig),
+            ModelKind.MOTION_ENCODER: (MotionEncoder, MotionEncoderConfig)}
+
+
 def load_model(path: str | os.PathLike | None = None) -> LoadedModel:
     """Load a model file (default: the shipped pretrained model)."""
     path = Path(path) if path else DEFAULT_MODEL
     meta = read_metadata(path)
-    if meta["kind"] == "dcmm":
-        net = Generator(config_from_dict(GeneratorConfig, meta["config"]))
-    elif meta["kind"] == "motion-manifold":
-        net = MotionManifold(config_from_dict(MotionManifoldConfig, meta["config"]))
-    elif meta["kind"] == "motion-encoder":
-        net = MotionEncoder(config_from_dict(MotionEncoderConfig, meta["config"]))
-    else:
-        raise ModelFileError(f"{path}: unknown model kind {meta['kind']!r}")
+    try:
+        kind = ModelKind(meta["kind"])
+    except ValueError:
+        raise ModelFileError(f"{path}: unknown model kind {meta['kind']!r}") from None
+    network, config = NETWORKS[kind]
+    net = network(config_from_dict(config, meta["config"]))
     try:
         with safe_open(str(path), framework="pt") as f:
             state = {k: f.get_tensor(k) for k in f.keys()}
@@ -106,19 +113,20 @@ def load_model(path: str | os.PathLike | None = None) -> LoadedModel:
     except (SafetensorError, RuntimeError, OSError) as e:
         raise ModelFileError(f"{path}: weights do not match the stored config ({e})") from e
     net.eval()
-    return LoadedModel(kind=meta["kind"], net=net, spec=FeatureSpec.from_dict(meta["spec"]), info=meta["info"])
+    return LoadedModel(kind=kind, net=net, spec=FeatureSpec.from_dict(meta["spec"]), info=meta["info"])
 
 
-def load_companion(path: str | os.PathLike | None, kind: str, spec: FeatureSpec) -> LoadedModel | None:
+def load_companion(path: str | os.PathLike | None, kind: ModelKind | str, spec: FeatureSpec) -> LoadedModel | None:
     """A model of ``kind`` for data with ``spec``: the given file (which must match: else an error),
     or the shipped one of that kind when it matches ``spec``'s layout (else None)."""
+    kind = ModelKind(kind)
     if path is not None:
         m = load_model(path)
-        if m.kind != kind:
+        if m.kind is not kind:
             raise ModelFileError(f"{path}: a {m.kind} model, not a {kind} model")
         m.spec.check_layout(spec, f"{path}")
         return m
-    default = {"motion-manifold": DEFAULT_BASELINE, "motion-encoder": DEFAULT_ENCODER}[kind]
+    default = {ModelKind.MOTION_MANIFOLD: DEFAULT_BASELINE, ModelKind.MOTION_ENCODER: DEFAULT_ENCODER}[kind]
     if not default.exists():
         return None
     m = load_model(default)

@@ -7,17 +7,59 @@ Latent space. Pixel normalisation right after the first stage would make the gen
 blind to |z|, so we decide it explicitly: z is projected onto the sphere of radius sqrt(N)
 (``project_latent``) before the first stage. A standard normal z lies near that sphere anyway
 (|z| ~ 7 for N = 50); search, interpolation and sampling all work with projected latents.
+
+Decoders. What the search, interpolation and transitions need of a network that turns latents into
+clips is declared once, by :class:`Decoder`: the DCMM generator, the Motion Manifold's decoder
+(:class:`ManifoldDecoder`) and the ONNX runtime's generator (:class:`dcmm.export.OnnxGenerator`)
+each say what they offer (a latent sphere, a detail code) instead of being probed for it.
 """
 from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass
-from types import SimpleNamespace
+from enum import Enum
+from typing import Protocol, runtime_checkable
 
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
 from torch.nn.utils.parametrizations import spectral_norm
+
+
+class ModelKind(str, Enum):
+    """What a model file holds (its ``kind``; the value is what the file stores)."""
+
+    DCMM = "dcmm"  # the GAN generator: latent (B, N) -> clip (B, T, D)
+    MOTION_MANIFOLD = "motion-manifold"  # the Holden et al. 2016 autoencoder (the paper's baseline)
+    MOTION_ENCODER = "motion-encoder"  # the evaluation's feature extractor: generates nothing
+
+    def __str__(self) -> str:  # messages and f-strings show the stored name: "dcmm", not ModelKind.DCMM
+        return self.value
+
+
+@runtime_checkable
+class Decoder(Protocol):
+    """A network that decodes latents into clips, as the search and the latent paths use it.
+
+    ``latent_dim``: N, the size of a latent; ``frames``: T, the clip length; ``spherical``: latents
+    live on the sphere |z| = sqrt(N) (they are projected there, and the search's prior applies);
+    ``detail_shape``: (C, T) of the detail code the decoder accepts, or None when it has none.
+    Calling it maps latents (B, N) (and detail codes (B, C, T) or (C, T)) to clips (B, T, D).
+    """
+
+    @property
+    def latent_dim(self) -> int: ...
+
+    @property
+    def frames(self) -> int: ...
+
+    @property
+    def spherical(self) -> bool: ...
+
+    @property
+    def detail_shape(self) -> tuple[int, int] | None: ...
+
+    def __call__(self, z: torch.Tensor, detail: torch.Tensor | None = None) -> torch.Tensor: ...
 
 
 @dataclass
@@ -85,6 +127,15 @@ class Generator(nn.Module):
         self.norm = PixelNorm()
 
     DETAIL_STAGE = 4  # the stage whose output feature map a detail code offsets
+    spherical = True  # latents are projected onto |z| = sqrt(N) (module docstring)
+
+    @property
+    def latent_dim(self) -> int:
+        return self.cfg.latent_dim
+
+    @property
+    def frames(self) -> int:
+        return self.cfg.frames
 
     @property
     def detail_shape(self) -> tuple[int, int]:
@@ -94,7 +145,7 @@ class Generator(nn.Module):
     def forward(self, z: torch.Tensor, detail: torch.Tensor | None = None) -> torch.Tensor:
         """Clips for latents ``z`` (B, N); ``detail`` (B, C, T) or (C, T), if given, is added to
         the stage-4 feature map (then pixel-normalised again): the extra freedom of a key-pose
-        search's detail refinement (``dcmm.edit``), decoded by the last two stages."""
+        search's detail refinement (:mod:`dcmm.search`), decoded by the last two stages."""
         x = project_latent(z).unsqueeze(-1)  # (B, N, 1)
         x = self.norm(F.leaky_relu(self.stage1(x), self.cfg.slope))  # (B, w0, T1)
         for s, conv in enumerate(self.convs):  # stages 2..6
@@ -236,20 +287,40 @@ class MotionEncoder(nn.Module):
         return self.content(h), self.style(h)
 
 
+@dataclass(frozen=True)
+class DecoderConfig:
+    """The sizes of a decoder that has no training config of its own (:class:`ManifoldDecoder`)."""
+
+    latent_dim: int  # N: values of one flattened code
+    frames: int  # T of a decoded clip
+    pose_dim: int  # D of a decoded pose
+
+
 class ManifoldDecoder(torch.nn.Module):
     """The autoencoder's decoder seen as a generator: code (B, H * T/2) -> clip (B, T, D)."""
 
     spherical = False  # codes are searched as they are (no projection onto a sphere)
+    detail_shape = None  # no detail code: the code itself is the whole hidden layer
 
     def __init__(self, mm: MotionManifold):
         super().__init__()
         self.mm = mm.eval()
         H, L = mm.code_shape
-        self.cfg = SimpleNamespace(latent_dim=H * L, frames=mm.cfg.frames, pose_dim=mm.cfg.pose_dim)
+        self.cfg = DecoderConfig(latent_dim=H * L, frames=mm.cfg.frames, pose_dim=mm.cfg.pose_dim)
 
-    def forward(self, code: torch.Tensor) -> torch.Tensor:
+    @property
+    def latent_dim(self) -> int:
+        return self.cfg.latent_dim
+
+    @property
+    def frames(self) -> int:
+        return self.cfg.frames
+
+    def forward(self, code: torch.Tensor, detail: torch.Tensor | None = None) -> torch.Tensor:
+        if detail is not None:
+            raise ValueError("the Motion Manifold decoder has no detail code")
         H, L = self.mm.code_shape
-        return self.mm.decode(code.reshape(-1, H, L))  # (B, T, D)
+        return self.mm.decode(code.reshape(-1, H, L))  # (B, H * L) -> (B, H, L) -> (B, T, D)
 
 
 def config_to_dict(cfg) -> dict:

@@ -3,7 +3,7 @@ at a time, met exactly by a generated clip placed where the first key stands.
 
 A DCC client (the Blender add-on, :mod:`dcmm.blender`) has no stored clip to point at: it sends, per
 key, a time, the local rotation of every joint and the world position of the model's root joint.
-This module turns them into search keys (:class:`dcmm.edit.Key`, timed at the model's frame rate)
+This module turns them into search keys (:class:`dcmm.search.Key`, timed at the model's frame rate)
 and, after the search, into the output clip at the client's frame rate:
 
 1. decode the found clip at the output rate (:func:`dcmm.generate.clip_to_local`);
@@ -11,8 +11,8 @@ and, after the search, into the output clip at the client's frame rate:
    the root's heading and ground position are the first key's (the generator starts every clip at
    x = z = 0, heading 0);
 3. warp the root heading through the later keys' headings (a rotation-vector offset curve about Y,
-   :func:`dcmm.warp.offset_curve`), and every joint, the root tilt, height and ground position
-   through all keys (:func:`dcmm.warp.warp_to_pins`, root position keys as ``root_xz`` pins), at the
+   :func:`dcmm.search.warp.offset_curve`), and every joint, the root tilt, height and ground position
+   through all keys (:func:`dcmm.search.warp.warp_to_pins`, root position keys as ``root_xz`` pins), at the
    key's exact output frame ``round(time * out_fps)`` -- keys between the model's frames are met too.
 
 Rotations: quaternions scalar-last (x, y, z, w), or Euler degrees in each joint's BVH channel order
@@ -26,11 +26,11 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from dcmm.edit import Key
 from dcmm.errors import InputError
 from dcmm.features import FeatureSpec, encode
 from dcmm.kinematics import quat_apply, quat_inv
-from dcmm.warp import WarpConfig, WarpReport, _set_root, key_joints, offset_curve, pins_from_keys, root_state, \
+from dcmm.search import Key
+from dcmm.search.warp import WarpConfig, WarpReport, _set_root, key_joints, offset_curve, pins_from_keys, root_state, \
     warp_to_pins
 
 

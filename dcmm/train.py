@@ -31,7 +31,7 @@ from dcmm.data import MotionDataset
 from dcmm.errors import DCMMError, InputError
 from dcmm.io.files import atomic_path
 from dcmm.modelfile import save_model
-from dcmm.models import Discriminator, DiscriminatorConfig, Generator, GeneratorConfig, config_to_dict
+from dcmm.models import Discriminator, DiscriminatorConfig, Generator, GeneratorConfig, ModelKind, config_to_dict
 
 
 @dataclass
@@ -199,7 +199,7 @@ def _init_kind(path: str | os.PathLike) -> tuple[str, dict]:
     if "dcmm_checkpoint" in header:
         return "checkpoint", json.loads(header["dcmm_checkpoint"])
     meta = read_metadata(path)
-    if meta["kind"] != "dcmm":
+    if meta["kind"] != ModelKind.DCMM:
         raise InputError(f"--init-from {path}: a {meta['kind']} model; fine-tuning starts from a DCMM generator")
     return "model", meta
 
@@ -447,7 +447,7 @@ def train(ds: MotionDataset, out: str | os.PathLike, cfg: TrainConfig, resume: b
     def save():
         if rank == 0:
             save_checkpoint(ckpt, st, cfg, extra)
-            save_model(out / "model.safetensors", "dcmm", st.G_ema if cfg.ema else st.G, ds.spec,
+            save_model(out / "model.safetensors", ModelKind.DCMM, st.G_ema if cfg.ema else st.G, ds.spec,
                        {"steps": st.step, "train_config": config_to_dict(cfg), "data_summary": _short_summary(ds),
                         "ema": bool(cfg.ema)})
 

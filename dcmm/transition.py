@@ -113,7 +113,7 @@ def _diagonal(clips: np.ndarray) -> np.ndarray:
 
 def eased_transition(G: torch.nn.Module, z0, z1, d0=None, d1=None) -> np.ndarray:
     """Frame t of G(z(s_t)) with smoothstep s_t (slow near both ends)."""
-    from dcmm.edit import decode, lerp_details, slerp
+    from dcmm.paths import decode, lerp_details, slerp
 
     u = np.linspace(0.0, 1.0, G.cfg.frames)
     s = u * u * (3.0 - 2.0 * u)
@@ -123,7 +123,7 @@ def eased_transition(G: torch.nn.Module, z0, z1, d0=None, d1=None) -> np.ndarray
 def path_transition(G: torch.nn.Module, z0, z1, d0=None, d1=None, steps: int = 50, lr: float = 0.01) -> np.ndarray:
     """Frame t of G(z_t), the inner latents z_1..z_{T-2} optimised (Adam, from the slerp) for low
     mean squared acceleration plus 0.1 x jerk of that diagonal clip; z_0 = z_A, z_{T-1} = z_B."""
-    from dcmm.edit import lerp_details, slerp
+    from dcmm.paths import lerp_details, slerp
     from dcmm.models import project_latent
 
     T = G.cfg.frames
@@ -192,7 +192,7 @@ def inertialize(x: np.ndarray, a: np.ndarray, leave: int, b: np.ndarray, enter: 
 def transition_keys(a: np.ndarray, leave: int, b: np.ndarray, enter: int, L: int, k: int) -> list:
     """Timed keys: frames 0..k-1 of the transition are A[leave:leave+k], frames L-k..L-1 are
     B[enter-k+1:enter+1]."""
-    from dcmm.edit import Key
+    from dcmm.search import Key
 
     head = [Key(pose=np.asarray(a[leave + f], float), frame=f, label=f"A {leave + f}") for f in range(k)]
     tail = [Key(pose=np.asarray(b[enter - k + 1 + f], float), frame=L - k + f, label=f"B {enter - k + 1 + f}")
@@ -203,7 +203,8 @@ def transition_keys(a: np.ndarray, leave: int, b: np.ndarray, enter: int, L: int
 def search_transition(G: torch.nn.Module, spec: FeatureSpec, a: np.ndarray, b: np.ndarray,
                       cfg: TransitionConfig = TransitionConfig()) -> Transition:
     """The searched, inertialized transition from clip ``a`` to clip ``b`` (T, D) (module docstring)."""
-    from dcmm.edit import decode, method_config, pose_error_deg, search_keys
+    from dcmm.paths import decode
+    from dcmm.search import method_config, pose_error_deg, search_keys
 
     T = G.cfg.frames
     if a.shape[0] != T or b.shape[0] != T:
@@ -242,7 +243,7 @@ def refine_feet(G: torch.nn.Module, spec: FeatureSpec, keys: list, z: np.ndarray
     their feet in about half of their frames; real motion in a fifth): the best z by that loss,
     projected onto the latent sphere."""
     from dcmm.cleanup import CleanupConfig, find_leg_chains
-    from dcmm.edit import KeyObjective, channel_weights
+    from dcmm.search import KeyObjective, channel_weights
     from dcmm.features_torch import PositionDecoder
     from dcmm.models import project_latent
 
@@ -270,7 +271,7 @@ def make_transition(G: torch.nn.Module, spec: FeatureSpec, z0: np.ndarray, z1: n
                     d0: np.ndarray | None = None, d1: np.ndarray | None = None,
                     cfg: TransitionConfig = TransitionConfig()) -> Transition:
     """The transition from latent z0's clip to z1's (with detail codes, if any) made ``cfg.via``."""
-    from dcmm.edit import decode, transition
+    from dcmm.paths import decode, transition
 
     T = G.cfg.frames
     L, leave, enter = resolve(cfg, T)
@@ -304,7 +305,7 @@ def compose(G: torch.nn.Module, spec: FeatureSpec, latents: list[np.ndarray], ho
         raise ValueError("a timeline needs at least one segment")
     if cfg.via != "search":
         raise ValueError(f"compose joins clips by searched transitions; --via {cfg.via} is dcmm.edit.compose's")
-    from dcmm.edit import decode
+    from dcmm.paths import decode
 
     T, k, n = G.cfg.frames, cfg.match, len(latents)
     hold = hold or [False] * n

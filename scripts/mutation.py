@@ -45,7 +45,7 @@ class Group:
     name: str            # folder name and the name on the command line
     module: str          # source file mutated, relative to the repository
     tests: list[str]     # its tests: files or pytest node ids
-    mutants: list[str]   # mutmut name globs of the functions under test ("dcmm.edit.x_slerp*")
+    mutants: list[str]   # mutmut name globs of the functions under test ("dcmm.paths.x_slerp*")
     note: str = ""       # what the group covers, for the report
     message_calls: tuple[str, ...] = ()  # calls whose arguments only word an error message
     select: str = ""     # pytest -k expression leaving out tests too slow to run once per mutant
@@ -60,12 +60,15 @@ GROUPS = [
     # the real-data cases read and fit 40 clips per test: minutes per mutant; the synthetic ones stay
     Group("features", "dcmm/features.py", ["tests/test_features.py"], ["dcmm.features.*"], select="not real"),
     # test_cli_end_to_end runs the CLI in subprocesses (half a minute): the other edit tests stay
-    Group("edit", "dcmm/edit.py", ["tests/test_edit.py", "tests/test_keys_from_files.py"],
-          ["dcmm.edit.xǁKeyObjectiveǁ*", "dcmm.edit.x_ordered_landing__*", "dcmm.edit.x_key_from_motion__*",
-           "dcmm.edit.x_slerp__*", "dcmm.edit.x__orthogonal__*", "dcmm.edit.x_lerp_details__*",
-           "dcmm.edit.x_transition__*", "dcmm.edit.x_interpolate__*"],
-          note="the key objective and ordering, key_from_motion, slerp/interpolate/transition",
-          select="not cli_end_to_end"),
+    Group("objective", "dcmm/search/objective.py", ["tests/test_edit.py"],
+          ["dcmm.search.objective.xǁKeyObjectiveǁ*", "dcmm.search.objective.x_ordered_landing__*"],
+          note="the key objective and the ordering of keys", select="not cli_end_to_end"),
+    Group("keys", "dcmm/search/keys.py", ["tests/test_keys_from_files.py"], ["dcmm.search.keys.x_key_from_motion__*"],
+          note="key_from_motion"),
+    Group("paths", "dcmm/paths.py", ["tests/test_edit.py"],
+          ["dcmm.paths.x_slerp__*", "dcmm.paths.x__orthogonal__*", "dcmm.paths.x_lerp_details__*",
+           "dcmm.paths.x_transition__*", "dcmm.paths.x_interpolate__*"],
+          note="slerp, interpolate, the paper's transition", select="not cli_end_to_end"),
     Group("sandbox", "dcmm/server/app.py",
           [f"tests/test_server.py::{t}" for t in (
               "test_data_list_folder", "test_data_open", "test_data_open_malformed_422",

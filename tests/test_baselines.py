@@ -7,7 +7,7 @@ import torch
 
 from dcmm.baselines import MMTrainConfig, train_motion_manifold
 from dcmm.models import ManifoldDecoder
-from dcmm.edit import Key, SearchConfig, search_keys
+from dcmm.search import Key, SearchConfig, load_model_code, search_keys
 from dcmm.modelfile import load_model
 from tests.tinydata import tiny_dataset
 
@@ -25,22 +25,21 @@ def test_train_and_search(tmp_path):
     assert trained < fresh
     dec = ManifoldDecoder(m.net)
     key = Key(pose=x[0, 10].numpy(), label="k")
-    r = search_keys(dec, m.spec, [key], SearchConfig(max_iter=20, diagonal=True, prior=0.0))
-    first = search_keys(dec, m.spec, [key], SearchConfig(max_iter=1, diagonal=True, prior=0.0))
+    r = search_keys(dec, m.spec, [key], SearchConfig(generations=20, diagonal=True, prior=0.0))
+    first = search_keys(dec, m.spec, [key], SearchConfig(generations=1, diagonal=True, prior=0.0))
     assert r.z.shape == (3840,) and r.iterations == 20
     assert r.error < 0.9 * first.error  # the search moves towards the key, not only stays finite
     with torch.no_grad():
         assert np.allclose(dec(torch.tensor(r.z[None], dtype=torch.float32))[0].numpy(), r.clip, atol=1e-5)
     # A latent file with a DCMM detail code is refused for this model, with the reason
-    from dcmm.cli import _load_code
     from dcmm.generate import save_latent
 
     path = tmp_path / "code.latent.json"
     save_latent(path, r.z, np.zeros((96, 30)))
     with pytest.raises(ValueError, match="holds a detail code"):
-        _load_code(m, path)
+        load_model_code(m, path)
     save_latent(path, r.z)
-    assert _load_code(m, path)[1] is None
+    assert load_model_code(m, path)[1] is None
 
     # The default search method's detail code is off for a decoder without one (the CLI says nothing)
     from dcmm.cli import main

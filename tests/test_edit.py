@@ -14,15 +14,16 @@ import numpy as np
 import pytest
 import torch
 
-from dcmm.edit import (Key, KeyObjective, SearchConfig, channel_weights, compose, crossfade_concat, interpolate,
-                       search_keys, slerp, transition)
 from dcmm.features import decode
 from dcmm.generate import sample_latents, save_latent, write_motion
 from dcmm.models import Generator, GeneratorConfig, project_latent
+from dcmm.paths import interpolate, slerp, transition
+from dcmm.search import Key, KeyObjective, SearchConfig, channel_weights, method_config, search_keys
+from dcmm.timeline import compose, crossfade_concat
 from tests.tinydata import tiny_dataset
 
 N, T = 8, 30
-FAST = dict(popsize=8, max_iter=40)  # small CMA-ES budget: enough to beat random latents clearly
+FAST = dict(popsize=8, generations=40)  # small CMA-ES budget: enough to beat random latents clearly
 
 
 @pytest.fixture(scope="module")
@@ -155,7 +156,7 @@ def test_search_beats_random_and_lands_timed_keys(G, spec, clip_true):
     start = random_error(G, spec, keys)
     assert r.error < r.history[0] and r.error < 0.5 * start, (r.error, r.history[0], start)
     assert r.key_frames[1:] == [20, 25]  # timed keys land where they were asked to, even frame 25
-    assert r.iterations == len(r.history) <= FAST["max_iter"]
+    assert r.iterations == len(r.history) <= FAST["generations"]
     # the reported error is the objective of the returned latent
     obj = KeyObjective(G, keys, channel_weights(spec, "normalised"), prior=0.0)
     with torch.no_grad():
@@ -165,7 +166,7 @@ def test_search_beats_random_and_lands_timed_keys(G, spec, clip_true):
 
 
 def test_search_stops_at_the_tolerance(G, spec, clip_true):
-    r = search_keys(G, spec, [Key(pose=clip_true[7])], SearchConfig(popsize=8, max_iter=150, tol=0.1, restarts=2))
+    r = search_keys(G, spec, [Key(pose=clip_true[7])], SearchConfig(popsize=8, generations=150, tol=0.1, cma_runs=2))
     assert r.error < 0.1  # a perfect solution exists, and one key in 8 dimensions is easy
     assert r.iterations < 150 and r.evaluations == r.iterations * 8 * 2  # stopped early, at the tolerance
     assert (np.diff(r.history) <= 0).all() and r.history[-1] == pytest.approx(r.error, rel=1e-5)
@@ -202,21 +203,21 @@ def test_partial_keys_ignore_masked_out_channels(G, spec, clip_true):
 
 def test_restarts_evaluate_k_populations_per_iteration(G, spec, clip_true):
     keys = [Key(pose=clip_true[3]), Key(pose=clip_true[17])]
-    r = search_keys(G, spec, keys, SearchConfig(popsize=6, max_iter=15, tol=0.0, restarts=3))
+    r = search_keys(G, spec, keys, SearchConfig(popsize=6, generations=15, tol=0.0, cma_runs=3))
     assert r.iterations == 15
     assert r.evaluations == 15 * 6 * 3
-    one = search_keys(G, spec, keys, SearchConfig(popsize=6, max_iter=15, tol=0.0))
+    one = search_keys(G, spec, keys, SearchConfig(popsize=6, generations=15, tol=0.0))
     assert one.evaluations == 15 * 6
 
 
 def test_refinement_never_makes_it_worse(G, spec, clip_true):
     keys = [Key(pose=clip_true[2]), Key(pose=clip_true[14]), Key(pose=clip_true[27])]
     for seed in (0, 1):
-        plain = search_keys(G, spec, keys, SearchConfig(popsize=6, max_iter=10, seed=seed))
-        refined = search_keys(G, spec, keys, SearchConfig(popsize=6, max_iter=10, seed=seed, refine_steps=30))
+        plain = search_keys(G, spec, keys, SearchConfig(popsize=6, generations=10, seed=seed))
+        refined = search_keys(G, spec, keys, SearchConfig(popsize=6, generations=10, seed=seed, refine_steps=30))
         assert refined.error <= plain.error + 1e-6
         assert refined.iterations <= plain.iterations + 30
-    g = search_keys(G, spec, keys, SearchConfig(gradient_only=40, restarts=3, seed=0))
+    g = search_keys(G, spec, keys, SearchConfig(gradient_steps=40, gradient_starts=3, seed=0))
     assert np.isfinite(g.error) and g.error < random_error(G, spec, keys)
     assert g.iterations <= 40 and g.evaluations == 3 * g.iterations
 
@@ -417,7 +418,6 @@ def test_timed_position_keys_score_as_on_the_whole_clip(tmp_path):
 
 
 def test_joint_position_key_search(tmp_path):
-    from dcmm.edit import search_keys
     from dcmm.features_torch import PositionDecoder
     from dcmm.models import Generator, GeneratorConfig
     from tests.tinydata import tiny_dataset
@@ -428,15 +428,16 @@ def test_joint_position_key_search(tmp_path):
     with torch.no_grad():
         target = PositionDecoder(ds.spec)(G(z_true))[0, 12, ds.spec.skeleton.index("Head")].numpy()
     key = Key(pose=None, frame=12, joint="Head", position=target, label="head")
-    r = search_keys(G, ds.spec, [key], SearchConfig(max_iter=150, tol=0.05, seed=1))
+    r = search_keys(G, ds.spec, [key], SearchConfig(generations=150, tol=0.05, seed=1))
     assert r.key_frames == [12]
     assert r.key_errors_cm[0] < 5.0 and np.isnan(r.key_errors_deg[0])
     with pytest.raises(ValueError, match="no joint"):
-        search_keys(G, ds.spec, [Key(pose=None, joint="Tail", position=target)], SearchConfig(max_iter=2))
+        search_keys(G, ds.spec, [Key(pose=None, joint="Tail", position=target)], SearchConfig(generations=2))
 
 
 def test_compose_continuous_length_and_start(tmp_path):
-    from dcmm.edit import Segment, compose_continuous
+    from dcmm.search import Segment
+    from dcmm.timeline import compose_continuous
     from dcmm.models import Generator, GeneratorConfig
     from tests.tinydata import tiny_dataset
     ds = tiny_dataset(tmp_path)
@@ -447,7 +448,7 @@ def test_compose_continuous_length_and_start(tmp_path):
         clip0 = G(torch.tensor(zs[0][None], dtype=torch.float32))[0].numpy()
     key = Key(pose=clip0[5], label="k")
     segs = [Segment(z=zs[0]), Segment(keys=[key]), Segment(z=zs[2])]
-    x, seams = compose_continuous(G, ds.spec, segs, overlap=4, cfg=SearchConfig(max_iter=15, seed=0))
+    x, seams = compose_continuous(G, ds.spec, segs, overlap=4, cfg=SearchConfig(generations=15, seed=0))
     assert x.shape == (30 + 2 * (30 - 4), ds.spec.dim)
     assert np.allclose(x[:26], clip0[:26])  # the first segment plays untouched up to the first overlap
     assert len(seams) == 2 and all(np.isfinite(seams))
@@ -466,7 +467,8 @@ def test_partial_key_masks_name_the_root_and_refuse_empty(tmp_path):
 
 
 def test_compose_continuous_rejects_bad_overlap(tmp_path):
-    from dcmm.edit import Segment, compose_continuous
+    from dcmm.search import Segment
+    from dcmm.timeline import compose_continuous
     from dcmm.models import Generator, GeneratorConfig
     from tests.tinydata import tiny_dataset
     ds = tiny_dataset(tmp_path)
@@ -482,7 +484,7 @@ def test_screening_starts_from_the_best_random_latent(G, spec, clip_true):
     from dcmm.models import project_latent
 
     keys = [Key(pose=clip_true[4]), Key(pose=clip_true[21])]
-    cfg = SearchConfig(screen=64, restarts=1, gradient_only=1, seed=5, prior=0.0)
+    cfg = SearchConfig(screen=64, gradient_starts=1, gradient_steps=1, seed=5, prior=0.0)
     r = search_keys(G, spec, keys, cfg)
     obj = KeyObjective(G, keys, channel_weights(spec, "normalised"), prior=0.0)
     z = project_latent(torch.tensor(np.random.default_rng(5).standard_normal((64, N)), dtype=torch.float32))
@@ -490,25 +492,26 @@ def test_screening_starts_from_the_best_random_latent(G, spec, clip_true):
         err = obj(z)[0].numpy()
     assert r.error == pytest.approx(float(err.min()), rel=1e-5)
     assert r.evaluations == 64 + 1
-    unscreened = search_keys(G, spec, keys, SearchConfig(restarts=1, gradient_only=1, seed=5, prior=0.0))
+    unscreened = search_keys(G, spec, keys, SearchConfig(gradient_starts=1, gradient_steps=1, seed=5, prior=0.0))
     assert unscreened.error >= r.error  # its single start is the first of the same 64 draws
 
 
 def test_named_methods_and_the_precise_default(G, spec, clip_true):
-    from dcmm.edit import DEFAULT_METHOD, METHODS, method_config
+    from dcmm.search import DEFAULT_METHOD, METHODS
 
     assert DEFAULT_METHOD == "precise"
     assert set(METHODS) >= {"precise", "fast", "paper", "restarts", "refine", "gradient"}
     paper = method_config("paper")
-    assert (paper.popsize, paper.sigma, paper.max_iter, paper.tol) == (10, 1.0, 1000, 0.01)  # the paper's settings
-    assert method_config("paper", max_iter=7).max_iter == 7
+    assert (paper.popsize, paper.sigma, paper.generations, paper.tol) == (10, 1.0, 1000, 0.01)  # the paper's settings
+    assert paper == SearchConfig()  # the config's defaults are the paper's method
+    assert method_config("paper", max_iter=7).generations == 7
     with pytest.raises(ValueError, match="unknown search method"):
         method_config("nope")
     keys = [Key(pose=clip_true[3]), Key(pose=clip_true[15]), Key(pose=clip_true[26])]
     a, b = (search_keys(G, spec, keys, method_config(seed=2)) for _ in range(2))
     assert np.array_equal(a.z, b.z) and a.error == b.error  # same seed, same result
     assert a.error < 0.5 * random_error(G, spec, keys)
-    assert a.iterations <= METHODS["precise"]["gradient_only"] + METHODS["precise"]["detail_steps"]
+    assert a.iterations <= METHODS["precise"]["gradient_steps"] + METHODS["precise"]["detail_steps"]
     capped = search_keys(G, spec, keys, method_config("fast", seed=2, max_iter=5))
     assert capped.iterations <= 5  # max_iter caps Adam steps too
     capped = search_keys(G, spec, keys, method_config(seed=2, max_iter=5))
@@ -520,10 +523,11 @@ class Codes(torch.nn.Module):
     """A decoder whose codes have no sphere and no detail code (like the Motion Manifold's)."""
 
     spherical = False
+    detail_shape = None
 
     def __init__(self, G):
         super().__init__()
-        self.G, self.cfg = G, G.cfg
+        self.G, self.latent_dim, self.frames = G, G.latent_dim, G.frames
 
     def forward(self, z):
         return self.G(z)
@@ -550,18 +554,19 @@ def test_zero_detail_code_is_the_plain_generator(G):
 
 
 def test_detail_refinement_meets_keys_closer_and_its_clip_is_reproducible(G, spec):
-    from dcmm.edit import decode
+    from dcmm.paths import decode
 
     other = gen(G, latent(21))  # keys from another latent's clip and timed elsewhere: no z meets them exactly
     keys = [Key(pose=other[3], frame=20), Key(pose=other[25], frame=6)]
-    base = dict(screen=64, gradient_only=30, restarts=2, refine_lr=0.05, seed=4, prior=0.0)
+    base = dict(screen=64, gradient_steps=30, gradient_starts=2, refine_lr=0.05, seed=4, prior=0.0)
     plain = search_keys(G, spec, keys, SearchConfig(**base))
     fine = search_keys(G, spec, keys, SearchConfig(**base, detail_steps=40))
     assert plain.detail is None and fine.detail.shape == G.detail_shape
     np.testing.assert_array_equal(fine.z, plain.z)  # the detail code refines the same latent
     assert fine.error < 0.9 * plain.error
     assert fine.iterations == plain.iterations + 40 == SearchConfig(**base, detail_steps=40).budget
-    assert SearchConfig(max_iter=50, refine_steps=7, detail_steps=60).budget == 50 + 7 + 50
+    assert SearchConfig(generations=50, refine_steps=7, detail_steps=60).budget == 50 + 7 + 60
+    assert method_config("paper", max_iter=50, refine_steps=7, detail_steps=60).budget == 50 + 7 + 50  # a cap
     np.testing.assert_allclose(decode(G, fine.z, fine.detail[None])[0], fine.clip, atol=1e-5)
     tight = search_keys(G, spec, keys, SearchConfig(**base, detail_steps=40, detail_weight=1e5))
     rms = lambda d: float(np.sqrt(np.mean(d ** 2)))  # noqa: E731
@@ -573,11 +578,11 @@ def test_detail_refinement_meets_keys_closer_and_its_clip_is_reproducible(G, spe
 
 def test_detail_refinement_needs_a_detail_code(G, spec, clip_true):
     with pytest.raises(ValueError, match="detail"):
-        search_keys(Codes(G), spec, [Key(pose=clip_true[3])], SearchConfig(gradient_only=2, detail_steps=2))
+        search_keys(Codes(G), spec, [Key(pose=clip_true[3])], SearchConfig(gradient_steps=2, detail_steps=2))
 
 
 def test_edits_carry_detail_codes(G):
-    from dcmm.edit import decode, lerp_details
+    from dcmm.paths import decode, lerp_details
 
     z0, z1 = latent(10), latent(11)
     d0 = np.random.default_rng(0).normal(0.0, 0.3, G.detail_shape)
@@ -616,7 +621,7 @@ def test_latent_files_keep_the_detail_code(G, tmp_path):
 def test_ordered_landing_is_the_best_increasing_assignment():
     import itertools
 
-    from dcmm.edit import ordered_landing
+    from dcmm.search import ordered_landing
 
     rng = np.random.default_rng(0)
     for trial in range(20):
@@ -638,7 +643,7 @@ def test_ordered_landing_is_the_best_increasing_assignment():
 
 def test_ordered_search_keeps_the_keys_order(G, spec, clip_true):
     keys = [Key(pose=clip_true[f]) for f in (25, 5, 15)]  # the clip holds them in another order
-    base = dict(screen=64, gradient_only=40, restarts=2, refine_lr=0.05, seed=3, prior=0.0)
+    base = dict(screen=64, gradient_steps=40, gradient_starts=2, refine_lr=0.05, seed=3, prior=0.0)
     ordered = search_keys(G, spec, keys, SearchConfig(**base, ordered=True))
     f = ordered.key_frames
     assert f[0] < f[1] < f[2]
@@ -650,7 +655,7 @@ def test_ordered_search_keeps_the_keys_order(G, spec, clip_true):
     assert float(err[0]) == pytest.approx(ordered.error, rel=1e-5)  # the reported error is the ordered one
     assert torch.all(free <= strict + 1e-6) and torch.any(free < strict - 1e-3)  # a constraint: never lower
     timed = search_keys(G, spec, [Key(pose=clip_true[3], frame=20), Key(pose=clip_true[9], frame=10)],
-                        SearchConfig(ordered=True, max_iter=2))  # timed keys are exempt from the order
+                        SearchConfig(ordered=True, generations=2))  # timed keys are exempt from the order
     assert timed.key_frames == [20, 10]
     with pytest.raises(ValueError, match="cannot appear in the order given"):  # more keys than frames
         KeyObjective(G, [Key(pose=clip_true[0])] * (T + 1), channel_weights(spec, "normalised"), 0.0, ordered=True)
@@ -659,7 +664,7 @@ def test_ordered_search_keeps_the_keys_order(G, spec, clip_true):
 def test_ordered_landing_lets_keys_of_one_source_frame_share_it():
     import itertools
 
-    from dcmm.edit import ordered_landing
+    from dcmm.search import ordered_landing
 
     rng = np.random.default_rng(1)
     for trial in range(20):
@@ -734,7 +739,7 @@ def test_slerp_survives_rounding_past_plus_minus_one():
 
 
 def test_interpolation_and_transition_reach_the_second_detail_code(G):
-    from dcmm.edit import decode
+    from dcmm.paths import decode
     z0, z1 = latent(10), latent(11)
     rng = np.random.default_rng(2)
     d0, d1 = rng.normal(0.0, 0.3, G.detail_shape), rng.normal(0.0, 0.3, G.detail_shape)
@@ -760,7 +765,7 @@ def test_objective_adds_exactly_the_sphere_prior(G, spec, clip_true):
 def test_objective_calls_a_decoder_without_detail_codes_plainly(G, spec, clip_true):
     """Decoders that take no ``detail`` argument (e.g. other baselines) are called as G(z)."""
     class Plain(torch.nn.Module):
-        cfg = G.cfg
+        latent_dim, frames, spherical, detail_shape = G.latent_dim, G.frames, True, None
 
         def forward(self, z):
             return G(z)

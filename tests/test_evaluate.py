@@ -127,7 +127,7 @@ def test_transition_section_ends_match_sources(tmp_path):
                                "source clips"}
     assert np.isnan(transition_section(G, ds.spec, n=2, seed=0, world=2)["rows"]["source clips"]["realism"])
     # the paper's transition starts on A's first frame and ends on B's last (frame t of G(z(s_t)))
-    from dcmm.edit import transition
+    from dcmm.paths import transition
     from dcmm.generate import generate, sample_latents
 
     z = sample_latents(2, G.cfg.latent_dim, 3).numpy().astype(np.float64)

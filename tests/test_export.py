@@ -44,17 +44,17 @@ def test_cli(model_file, tmp_path):
 
 
 def test_onnx_backend_search_matches_torch(model_file):
-    from dcmm.edit import Key, SearchConfig, search_keys
+    from dcmm.search import Key, SearchConfig, search_keys
     from dcmm.export import OnnxGenerator
     m = load_model(model_file)
     with torch.no_grad():
         target = m.net(torch.randn(1, 12))[0, 7].numpy()
-    cfg = SearchConfig(max_iter=25, seed=3)
+    cfg = SearchConfig(generations=25, seed=3)
     r_t = search_keys(m.net, m.spec, [Key(pose=target)], cfg)
     r_o = search_keys(OnnxGenerator(m), m.spec, [Key(pose=target)], cfg)
     assert r_o.iterations == r_t.iterations and abs(r_o.error - r_t.error) < 1e-3
     with pytest.raises(ValueError, match="no gradients"):
-        search_keys(OnnxGenerator(m), m.spec, [Key(pose=target)], SearchConfig(gradient_only=2))
+        search_keys(OnnxGenerator(m), m.spec, [Key(pose=target)], SearchConfig(gradient_steps=2))
 
 
 def test_cli_onnx_backend_needs_a_gradient_free_method(model_file, tmp_path, capsys):

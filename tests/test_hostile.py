@@ -413,10 +413,19 @@ def test_server_rss_stays_bounded_under_frame_time_and_chunked_attacks(bvh30, tm
 
 from dcmm import cli  # noqa: E402
 from dcmm.errors import DCMMError  # noqa: E402
+from dcmm.search import parse_key, parse_position_key, read_timeline  # noqa: E402
 
 BAD_NUMBERS = st.sampled_from(["nan", "inf", "-inf", "-1", "0", "-30", "1e999", "x", "", "1e5", "100000"])
 NUMERIC_FLAGS = ["--popsize", "--sigma", "--max-iter", "--tol", "--restarts", "--refine", "--screen", "--grad-steps",
                  "--detail-steps", "--detail-weight", "--detail-accel", "--prior", "--patience", "--fps"]
+
+
+def _dest(command: str, flag: str) -> str:
+    """The attribute a flag of ``command`` sets (an older spelling such as --refine sets refine_steps)."""
+    import argparse
+
+    sub = next(a for a in cli.build_parser()._actions if isinstance(a, argparse._SubParsersAction)).choices[command]
+    return next(a.dest for a in sub._actions if flag in a.option_strings)
 
 
 @given(flag=st.sampled_from(NUMERIC_FLAGS), value=BAD_NUMBERS, command=st.sampled_from(["keypose", "compose"]))
@@ -428,7 +437,7 @@ def test_argument_parser_turns_bad_numbers_into_usage_errors(flag, value, comman
     except SystemExit as e:  # argparse: one "error: argument --flag: ..." line and exit 2
         assert e.code == 2 and f"argument {flag}" in capsys.readouterr().err
         return
-    v = getattr(a, flag[2:].replace("-", "_"))  # accepted: then it is a sensible value
+    v = getattr(a, _dest(command, flag))  # accepted: then it is a sensible value
     assert math.isfinite(v) and v >= 0 and (flag != "--fps" or 1 <= v <= 240)
     assert flag not in ("--sigma", "--max-iter", "--restarts", "--popsize") or v > 0
 
@@ -440,7 +449,7 @@ def test_argument_parser_turns_bad_numbers_into_usage_errors(flag, value, comman
 @settings(max_examples=150, deadline=None)
 def test_position_key_parser(text):
     try:
-        key = cli._parse_position_key(text)
+        key = parse_position_key(text)
     except DCMMError as e:
         assert "--pos" in str(e)
         return
@@ -463,13 +472,13 @@ def test_timeline_and_pose_json_parsers(value, tmp_path_factory):
     path = d / "t.json"
     path.write_text(json.dumps(value))  # NaN and Infinity too: json.dumps writes them
     try:
-        t = cli._read_timeline(str(path))
+        t = read_timeline(str(path))
     except DCMMError as e:
         assert str(path) in str(e)
     else:
         assert isinstance(t["segments"], list) and all(isinstance(s, dict) for s in t["segments"])
     try:
-        key = cli._parse_key(_shared_model().spec, str(path), None)
+        key = parse_key(_shared_model().spec, str(path), None)
     except DCMMError as e:
         assert str(path) in str(e) or "key" in str(e)
     else:

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation as R
 
-from dcmm.edit import key_from_motion
+from dcmm.search import key_from_motion
 from dcmm.io.bvh import write_bvh
 from tests.test_export import bvh_rotations, engine_decode
 from tests.tinydata import tiny_dataset, walking_motion

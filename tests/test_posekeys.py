@@ -19,7 +19,7 @@ from dcmm.io.bvh import parse_bvh  # noqa: E402
 from dcmm.kinematics import motion_to_local, rotation_angle_deg  # noqa: E402
 from dcmm.modelfile import load_model  # noqa: E402
 from dcmm.server.app import create_app  # noqa: E402
-from dcmm.warp import root_state  # noqa: E402
+from dcmm.search.warp import root_state  # noqa: E402
 
 pytestmark = pytest.mark.filterwarnings("ignore:Using `httpx` with `starlette.testclient`")
 FPS = 24.0

@@ -24,7 +24,7 @@ import torch
 from dcmm.cli import main
 from dcmm.generate import sample_latents, save_latent, write_motion
 from dcmm.modelfile import DEFAULT_MODEL, save_model
-from tests.test_edit import G, N, T, latent, spec  # noqa: F401  (the tiny seeded generator and its fixtures)
+from tests.test_edit import G, latent, spec  # noqa: F401  (the tiny seeded generator and its fixtures)
 
 # The tiny model's clip is G(latent(3)); keys are its frames. Latent A carries a detail code.
 TINY_KEYS = ["--key", "{clip}:3", "--key", "{clip}:20", "--key", "{clip}:9@4"]

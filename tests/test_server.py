@@ -439,13 +439,13 @@ def test_keypose_job(client, samples, uploaded, model):
     assert res["kind"] == "keypose" and res["frames"] == 30 and len(res["latent"]) == 50
     assert np.shape(res["detail"]) == (96, 30)
     start = client.post("/api/interpolate", json={"a": s["result_id"], "b": samples[0], "t": 0.0}).json()
-    from dcmm.edit import decode
+    from dcmm.paths import decode
 
     raw = decode(model.net, np.asarray(res["latent"]), np.asarray(res["detail"]))[0]  # G(z, detail), before the warp
     same = clip_to_motion(model.spec, raw).values
     assert np.allclose(parse_bvh(start["bvh"]).values, same, atol=1e-3)  # edits carry the detail code
     warped = parse_bvh(client.get(f"/api/results/{s['result_id']}/bvh").text).values
-    assert not np.allclose(warped, same, atol=1e-3)  # the result's own BVH meets its keys (dcmm.warp)
+    assert not np.allclose(warped, same, atol=1e-3)  # the result's own BVH meets its keys (dcmm.search.warp)
     assert len(res["key_frames"]) == 3 and res["key_frames"][1] == 20  # the timed key lands on its frame
     assert set(res["parents"]) == {samples[0], samples[1], uploaded["id"]}
     assert res["meta"]["error"] == pytest.approx(s["best_error"])

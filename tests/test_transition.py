@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 
-from dcmm.edit import transition as paper_transition
+from dcmm.paths import transition as paper_transition
 from dcmm.generate import save_latent
 from dcmm.transition import (Transition, TransitionConfig, compose, foot_skate, frame_changes, inertialize,
                              make_transition, quintic_offset, refine_feet, resolve, search_transition, seam_changes,

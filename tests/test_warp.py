@@ -1,4 +1,4 @@
-"""Exact keys (dcmm.warp): the offset curve, and keys met in the written BVH at every export rate.
+"""Exact keys (dcmm.search.warp): the offset curve, and keys met in the written BVH at every export rate.
 
 Keys come from a synthetic clip the tiny generator never saw, one of them edited by 40 degrees on
 three joints, at a source frame between the model's 10 fps frames; the written BVH is read back and
@@ -16,7 +16,7 @@ from scipy.spatial.transform import Rotation
 from dcmm.io.bvh import read_bvh, write_bvh
 from dcmm.kinematics import forward_kinematics, local_to_values, motion_to_local, rotation_angle_deg
 from dcmm.models import Generator, GeneratorConfig
-from dcmm.warp import blend, offset_curve, root_state
+from dcmm.search.warp import blend, offset_curve, root_state
 from tests.tinydata import tiny_dataset, walking_motion
 
 N, T = 8, 30

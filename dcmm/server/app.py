@@ -7,7 +7,7 @@ clips and generated results alike are *items* with an id. An item holds either a
 or a BVH motion (uploaded and opened clips, foot-contact clean-ups).
 
 Key-pose searches run as jobs on a small thread pool of their own, never on the event loop; each
-reports progress through :func:`dcmm.edit.search_keys`' callback, which is also how a job is
+reports progress through :func:`dcmm.search.search_keys`' callback, which is also how a job is
 cancelled or stopped at its time limit. The other endpoints are plain ``def`` handlers, which
 FastAPI runs in its worker threads, so one slow request never blocks the others.
 
@@ -47,6 +47,8 @@ from pydantic import BaseModel, ConfigDict, Field
 from dcmm.errors import InputError
 from dcmm.features import SkeletonMismatchError
 from dcmm.io.bvh import BVHError, Motion, format_bvh, parse_bvh
+from dcmm.models import ModelKind
+from dcmm.server.searchfields import search_request_model
 
 STATIC_DIR = Path(__file__).parent / "static"
 VENDOR_DIR = Path(__file__).resolve().parents[1] / "viewer" / "vendor"
@@ -96,27 +98,11 @@ class KeySpec(_Strict):
         None, max_length=256, description="partial key: only these joints count ('root' names the root segment)")
 
 
-class KeyposeRequest(_Strict):
+class KeyposeRequest(search_request_model(_Strict)):
+    """The keys, then the search fields: ``method`` and every option of :mod:`dcmm.search.config`
+    (derived by :mod:`dcmm.server.searchfields`), then what becomes of the result."""
+
     keys: list[KeySpec] = Field(min_length=1, max_length=MAX_KEYS)
-    seed: int = Field(0, ge=0, le=SEED_MAX)
-    method: Literal["precise", "fast", "paper", "restarts", "refine", "gradient"] = Field(
-        "precise", description="precise: best of 512 random latents, Adam on z from the 4 best, then Adam on the "
-                               "generator's detail code; fast: the same without the detail code; paper: one "
-                               "CMA-ES run; the fields below override the method's settings")
-    max_iter: int = Field(300, ge=1, le=MAX_ITER, description="CMA-ES generations (or Adam steps), and detail steps")
-    restarts: int | None = Field(None, ge=1, le=MAX_RESTARTS, description="batched CMA-ES runs or Adam starts")
-    popsize: int | None = Field(None, ge=4, le=64, description="CMA-ES population (paper: 10)")
-    sigma: float | None = Field(None, gt=0.0, le=10.0, allow_inf_nan=False, description="initial step size (paper: 1)")
-    tol: float = Field(0.01, ge=0.0, le=100.0, allow_inf_nan=False, description="stop below this error")
-    refine_steps: int | None = Field(None, ge=0, le=500, description="Adam refinement steps after CMA-ES")
-    detail_steps: int | None = Field(None, ge=0, le=500, description="Adam steps on the detail code (0 = off)")
-    detail_weight: float | None = Field(None, ge=0.0, le=1e6, allow_inf_nan=False,
-                                        description="weight of the detail code's mean square (precise: 200)")
-    weighting: Literal["normalised", "degrees"] = "normalised"
-    prior: float = Field(1e-3, ge=0.0, le=10.0, allow_inf_nan=False)
-    any_order: bool = Field(False, description="keys may land at any frames (the paper's objective); default: free "
-                                               "keys land at non-decreasing frames in the order given")
-    ordered: bool | None = Field(None, description="older switch: false is any_order; the order given is the default")
     exact: bool = Field(True, description="the result's BVH is warped so that every key holds exactly (false: the "
                                           "generator's result as it is)")
 
@@ -780,19 +766,21 @@ def create_app(model_path: str | os.PathLike | None = None, data_root: str | os.
     after every search iteration, before the cancel and time checks: tests use both to hold a job at
     a known iteration and move time on, so that no test depends on the machine's speed.
     """
-    from dcmm.edit import (Key, KeyObjective, SearchConfig, channel_weights, compose, interpolate, key_from_motion,
-                           lerp_details, method_config, search_keys, slerp)
+    from dcmm.paths import interpolate, lerp_details, slerp
+    from dcmm.search import (Key, KeyObjective, SearchConfig, channel_weights, config_from_options, key_from_motion,
+                             method_config, search_keys)
+    from dcmm.timeline import compose
     from dcmm.transition import TransitionConfig, make_transition
     from dcmm.transition import compose as compose_search
     from dcmm.generate import clip_to_motion, generate, sample_latents
-    from dcmm.warp import exact_motion
+    from dcmm.search.warp import exact_motion
     from dcmm.generate import local_to_motion
     from dcmm.posekeys import exact_pose_keys, search_keys_of
     from dcmm.modelfile import DEFAULT_MODEL, load_model
 
     m = model if model is not None else load_model(model_path)
-    if m.kind != "dcmm":
-        raise ValueError(f"the editor needs a DCMM generator model, not a {m.kind!r} model")
+    if m.kind is not ModelKind.DCMM:
+        raise ValueError(f"the editor needs a DCMM generator model, not a '{m.kind}' model")
     G, spec = m.net, m.spec
     T, N = G.cfg.frames, m.latent_dim
     max_iter_limit = max(1, min(int(max_iter_limit), MAX_ITER))
@@ -1098,17 +1086,12 @@ def create_app(model_path: str | os.PathLike | None = None, data_root: str | os.
         if req.max_iter > max_iter_limit:
             raise HTTPException(422, f"max_iter {req.max_iter} is over this server's limit of {max_iter_limit}")
         keys = [make_key(session.store, i, k) for i, k in enumerate(req.keys)]
-        ordered = not req.any_order and req.ordered is not False
-        if ordered:
+        cfg = config_from_options(req.method, req.model_dump(exclude={"keys"}), G)  # every search field given
+        if cfg.ordered:
             try:  # refuse an order the keys cannot take now rather than fail the job later
-                KeyObjective(G, keys, channel_weights(spec, req.weighting), 0.0, spec, ordered=True)
+                KeyObjective(G, keys, channel_weights(spec, cfg.weighting), 0.0, spec, ordered=True)
             except ValueError as e:
                 raise HTTPException(422, str(e)) from None
-        given = dict(popsize=req.popsize, sigma=req.sigma, restarts=req.restarts, refine_steps=req.refine_steps,
-                     detail_steps=req.detail_steps, detail_weight=req.detail_weight)
-        cfg = method_config(req.method, max_iter=req.max_iter, tol=req.tol, weighting=req.weighting, prior=req.prior,
-                            ordered=ordered,
-                            seed=req.seed, threads=1, **{k: v for k, v in given.items() if v is not None})
         job = enqueue(Job(id=_new_id("j"), max_iter=cfg.budget, time_limit=job_time_limit_s, owner=session))
         parents = list(dict.fromkeys(k.clip_id for k in req.keys))
         executor.submit(run_job, job, keys, cfg, parents, req.exact)
@@ -1143,7 +1126,7 @@ def create_app(model_path: str | os.PathLike | None = None, data_root: str | os.
         except InputError as e:
             raise HTTPException(422, str(e)) from None
         keys = search_keys_of(spec, pose_keys, T)
-        cfg = method_config(req.method, max_iter=req.max_iter, seed=req.seed, threads=1, ordered=True)
+        cfg = method_config(req.method, max_iter=req.max_iter, seed=req.seed, ordered=True)
         job = enqueue(Job(id=_new_id("j"), max_iter=cfg.budget, time_limit=job_time_limit_s, owner=session))
 
         def finish(job: Job, r) -> Item:

@@ -1,0 +1,70 @@
+"""What a search is asked to meet: key poses (:class:`Key`, :func:`key_from_motion`) and the segments
+of a timeline (:class:`Segment`: a latent to reach, or keys to contain).
+
+A pose key is a normalised pose vector (D,) with an optional channel mask (a partial key) and an
+optional frame (a timed key); a joint-position key is a joint and a world position in cm, in the
+generated clip's own frame (root starting at x = z = 0, facing heading 0).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from dcmm.errors import InputError
+from dcmm.features import FeatureSpec
+
+
+@dataclass
+class Key:
+    """One key: a pose (normalised pose vector, channels that count) or a joint position, and an
+    optional frame. A joint-position key has ``pose=None``, ``joint`` and ``position`` (cm, in the
+    generated clip's own frame: root starting at x = z = 0 facing heading 0)."""
+
+    pose: np.ndarray | None  # (D,) normalised pose vector; None for a joint-position key
+    mask: np.ndarray | None = None  # (D,) 0/1 or weights: partial keys; None = all channels
+    frame: int | None = None  # timed key: must appear at this frame of the clip; None = any frame
+    label: str = ""
+    joint: str | None = None  # joint-position key: the joint's name
+    position: np.ndarray | None = None  # joint-position key: target world position (3,)
+    joints: list[str] | None = None  # partial key: the joints it pins (None: all, or those of ``mask``)
+    local_rot: np.ndarray | None = None  # (J, 4) the source frame's local quaternions: the exact target of
+    #                                      the warp (dcmm.search.warp), dropped channels included; None: decode ``pose``
+    local_pos: np.ndarray | None = None  # (J, 3) the source frame's local translations (root height)
+    group: str | None = None  # keys of one group (one source frame) may land on one frame when ordered
+
+
+@dataclass
+class Segment:
+    """One segment of a timeline: a latent to reach, or key poses to contain."""
+
+    z: np.ndarray | None = None  # (N,) latent: the segment's clip is reached through a transition
+    detail: np.ndarray | None = None  # (C, T) the latent's detail code, if it has one
+    keys: list[Key] = field(default_factory=list)  # key poses the segment's 3-second clip must contain
+
+
+def key_from_motion(spec: FeatureSpec, motion, frame: int, joints: list[str] | None = None,
+                    target_frame: int | None = None) -> Key:
+    """The pose at ``frame`` of a BVH motion (counted at the file's own rate) as a key.
+
+    ``joints``: only these joints' channels count (partial key; "root" names the root segment).
+    ``target_frame``: the key must appear at this frame of the generated clip (timed key).
+    """
+    from dcmm.features import encode
+    from dcmm.kinematics import integer_ratio, motion_to_local, resample_local
+
+    spec.check_skeleton(motion.skeleton, motion.source)
+    if not 0 <= frame < motion.num_frames:
+        raise InputError(f"{motion.source}: frame {frame} is outside 0..{motion.num_frames - 1}")
+    lrot, lpos = motion_to_local(motion)
+    k = integer_ratio(motion.fps, spec.fps)
+    if k:  # exact: the sampling phase that contains the frame
+        idx, phase = frame // k, frame % k
+    else:
+        idx, phase = int(round(frame * spec.fps / motion.fps)), 0
+    lr, lp = resample_local(lrot, lpos, motion.fps, spec.fps, phase=phase)
+    x, _ = encode(spec, lr, lp)
+    mask = spec.joint_mask(joints) if joints else None
+    return Key(pose=x[min(idx, len(x) - 1)], mask=mask, frame=target_frame, label=f"{motion.source}:{frame}",
+               joints=list(joints) if joints else None, local_rot=lrot[frame], local_pos=lpos[frame],
+               group=f"{motion.source}:{frame}")
