@@ -167,3 +167,15 @@ def test_model_kind_is_an_enum_stored_by_name(G, spec, tmp_path):
     save_file(load_file(str(path)), str(path), metadata={"dcmm": json.dumps(meta | {"kind": "vae"})})
     with pytest.raises(ModelFileError, match="unknown model kind 'vae'"):
         load_model(path)
+
+
+def test_a_time_limit_stops_the_search_with_the_best_so_far(G, spec, clip_true):
+    """max_seconds: declared once in dcmm.search.config, it is --max-seconds and the request's max_seconds
+    (test_every_setting_reaches_the_cli_and_the_editor_request covers it like every field)."""
+    keys = [Key(pose=clip_true[4]), Key(pose=clip_true[22])]
+    full = search_keys(G, spec, keys, method_config(seed=1, max_iter=20))
+    cut = search_keys(G, spec, keys, method_config(seed=1, max_iter=20, max_seconds=1e-9))  # already past
+    assert cut.iterations == 1 < full.iterations and cut.detail is None  # no later stage ran
+    assert np.isfinite(cut.error) and cut.error >= full.error
+    a = build_parser().parse_args(["keypose", "--out", "o.bvh", "--max-seconds", "30"])
+    assert config_from_options(a.method, vars(a)).max_seconds == 30

@@ -85,6 +85,8 @@ class SearchConfig:
                                "iterations (0 = paper: tol or the iteration cap)", low=0, most=2000)
     min_improvement: float = setting(0.01, "relative improvement that counts as progress (with patience)",
                                      low=0, most=1)
+    max_seconds: float = setting(0.0, "stop with the best result so far after this many seconds (0 = no limit)",
+                                 low=0, most=600)  # off: a search's result must not depend on the machine's speed
     # -- the objective
     weighting: str = setting("normalised", "objective in the [-1, 1] feature space (the paper's) or as RMS degrees",
                              choices=("normalised", "degrees"), http_default="normalised")

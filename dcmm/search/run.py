@@ -7,6 +7,7 @@ key landed and how close it came.
 """
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -45,14 +46,16 @@ class SearchResult:
 
 
 class _Stop:
-    """The user's ``callback(iteration, best_error) -> bool``, remembered: once it asked to stop, no
-    later stage of the search runs."""
+    """The user's ``callback(iteration, best_error) -> bool`` and the time limit (``max_seconds``, 0:
+    none), remembered: once either asked to stop, no later stage of the search runs."""
 
-    def __init__(self, callback):
+    def __init__(self, callback, max_seconds: float = 0.0):
         self.callback, self.stopped = callback, False
+        self.deadline = time.perf_counter() + max_seconds if max_seconds > 0 else math.inf
 
     def __call__(self, iteration: int, best_error: float) -> bool:
-        self.stopped = self.stopped or (self.callback is not None and bool(self.callback(iteration, best_error)))
+        self.stopped = (self.stopped or time.perf_counter() > self.deadline
+                        or (self.callback is not None and bool(self.callback(iteration, best_error))))
         return self.stopped
 
 
@@ -75,7 +78,7 @@ def search_keys(decoder: Decoder, spec: FeatureSpec, keys: list[Key], config: Se
         rng = np.random.default_rng(cfg.seed)
         obj = KeyObjective(decoder, keys, channel_weights(spec, cfg.weighting), cfg.prior, spec, cfg.position_weight,
                            cfg.ordered)
-        stop = _Stop(callback)
+        stop = _Stop(callback, cfg.max_seconds)
         z, it, evals, history = _find_latent(obj, cfg, rng, stop)
         detail = None
         if cfg.detail_steps and not stop.stopped:
