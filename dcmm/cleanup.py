@@ -19,8 +19,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from dcmm.io.bvh import Skeleton
-from dcmm.kinematics import forward_kinematics, quat_apply, quat_inv, quat_mul
+from dcmm.io.bvh import Motion, Skeleton
+from dcmm.kinematics import forward_kinematics, motion_from_local, motion_to_local, quat_apply, quat_inv, quat_mul
 
 EPS = 1e-9  # lengths (cm) below this count as zero
 
@@ -436,3 +436,9 @@ def clean_foot_contacts(skeleton: Skeleton, lrot: np.ndarray, lpos: np.ndarray, 
         for j in (chain.hip, chain.knee, chain.ankle):
             out[:, j] = leg[:, j]
     return out, lpos.copy()
+
+
+def clean_motion(motion: Motion, cfg: CleanupConfig = CleanupConfig(), source: str | None = None) -> Motion:
+    """:func:`clean_foot_contacts` of a BVH motion at its own frame rate, as a new motion."""
+    lrot, lpos = clean_foot_contacts(motion.skeleton, *motion_to_local(motion), motion.fps, cfg)
+    return motion_from_local(motion.skeleton, lrot, lpos, motion.fps, motion.source if source is None else source)

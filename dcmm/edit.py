@@ -195,12 +195,9 @@ class KeyObjective:
         # keys of one group, e.g. one source frame); timed keys keep their own frames, exempt.
         self.ordered = ordered
         self.free = [i for i, k in enumerate(keys) if k.frame is None]
-        self.tie = [m > 0 and keys[i].group is not None and keys[i].group == keys[self.free[m - 1]].group
-                    for m, i in enumerate(self.free)]
-        if ordered and len(self.free) > 1 and not torch.isfinite(ordered_landing(self.frame_mask[None, self.free], self.tie)[0].sum()):
-            raise InputError(f"ordered keys need {len(self.free)} increasing frames of 0..{T - 1} (keys of one "
-                             "source frame may share one): these keys cannot appear in the order given; give "
-                             "fewer keys or search in any order (--any-order)")
+        self.tie = free_key_ties(keys)
+        if ordered:
+            check_key_order(keys, T)
 
     def landing(self, d: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(B, K) distance of each key at its landing frame and (B, K) those frames: the nearest frame
@@ -241,6 +238,24 @@ class KeyObjective:
         err = per_key.sum(-1)  # (B,)
         prior = self.prior * (z.norm(dim=-1) - math.sqrt(self.N)) ** 2
         return err, err + prior, clips, d
+
+
+def free_key_ties(keys: list[Key]) -> list[bool]:
+    """For the free keys (no frame), in order: whether each may land on the previous one's frame
+    (both of one group, e.g. one source frame)."""
+    free = [k for k in keys if k.frame is None]
+    return [m > 0 and k.group is not None and k.group == free[m - 1].group for m, k in enumerate(free)]
+
+
+def check_key_order(keys: list[Key], frames: int) -> None:
+    """InputError unless the free keys can land at increasing frames of 0..frames-1 in the order
+    given (keys of one group may share one), as an ordered search needs; timed keys are exempt."""
+    free = [k for k in keys if k.frame is None]
+    if len(free) > 1 and not torch.isfinite(ordered_landing(torch.zeros(1, len(free), frames),
+                                                            free_key_ties(keys))[0].sum()):
+        raise InputError(f"ordered keys need {len(free)} increasing frames of 0..{frames - 1} (keys of one "
+                         "source frame may share one): these keys cannot appear in the order given; give "
+                         "fewer keys or search in any order (--any-order)")
 
 
 def ordered_landing(d: torch.Tensor, tie: list[bool] | None = None) -> tuple[torch.Tensor, torch.Tensor]:
@@ -475,11 +490,12 @@ def _result(obj, spec, keys, z, it, evals, seconds, history, detail=None) -> Sea
 
 
 def key_from_motion(spec: FeatureSpec, motion, frame: int, joints: list[str] | None = None,
-                    target_frame: int | None = None) -> Key:
+                    target_frame: int | None = None, label: str | None = None) -> Key:
     """The pose at ``frame`` of a BVH motion (counted at the file's own rate) as a key.
 
     ``joints``: only these joints' channels count (partial key; "root" names the root segment).
     ``target_frame``: the key must appear at this frame of the generated clip (timed key).
+    ``label``: how results and errors name the key (default ``SOURCE:FRAME``).
     """
     from dcmm.features import encode
     from dcmm.kinematics import integer_ratio, motion_to_local, resample_local
@@ -496,7 +512,7 @@ def key_from_motion(spec: FeatureSpec, motion, frame: int, joints: list[str] | N
     lr, lp = resample_local(lrot, lpos, motion.fps, spec.fps, phase=phase)
     x, _ = encode(spec, lr, lp)
     mask = spec.joint_mask(joints) if joints else None
-    return Key(pose=x[min(idx, len(x) - 1)], mask=mask, frame=target_frame, label=f"{motion.source}:{frame}",
+    return Key(pose=x[min(idx, len(x) - 1)], mask=mask, frame=target_frame, label=label or f"{motion.source}:{frame}",
                joints=list(joints) if joints else None, local_rot=lrot[frame], local_pos=lpos[frame],
                group=f"{motion.source}:{frame}")
 

@@ -92,7 +92,8 @@ class FeatureSpec:
         prefix = f"{joint}."
         idx = [i for i, n in enumerate(self.names) if n.startswith(prefix)]
         if not idx and joint != "root" and joint not in self.skeleton.names:
-            raise UnknownNameError(f"no joint {joint!r}; joints are {self.skeleton.names}")
+            raise UnknownNameError(f"no joint {joint!r} in the model's skeleton; joints are {self.skeleton.names} "
+                                   "(and 'root')")
         return idx
 
     def joint_mask(self, joints: list[str]) -> np.ndarray:

@@ -101,11 +101,9 @@ def clip_to_local(spec: FeatureSpec, x: np.ndarray, fps: float | None = None, st
 
 def local_to_motion(spec: FeatureSpec, lrot: np.ndarray, lpos: np.ndarray, fps: float, source: str = "<generated>"):
     """A BVH motion of the model's skeleton from local poses at ``fps``."""
-    from dcmm.io.bvh import Motion
-    from dcmm.kinematics import local_to_values
+    from dcmm.kinematics import motion_from_local
 
-    return Motion(skeleton=spec.skeleton, frame_time=1.0 / fps, values=local_to_values(spec.skeleton, lrot, lpos),
-                  source=source)
+    return motion_from_local(spec.skeleton, lrot, lpos, fps, source)
 
 
 def clip_to_motion(spec: FeatureSpec, x: np.ndarray, fps: float | None = None, start=(0.0, 0.0, 0.0),

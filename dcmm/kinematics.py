@@ -135,6 +135,18 @@ def resample_local(lrot: np.ndarray, lpos: np.ndarray, src_fps: float, dst_fps: 
     return out_rot, out_pos.reshape((len(t_dst),) + lpos.shape[1:])
 
 
+def motion_from_local(skeleton: Skeleton, lrot: np.ndarray, lpos: np.ndarray, fps: float,
+                      source: str = "<generated>") -> Motion:
+    """A BVH motion of ``skeleton`` at ``fps`` from (F, J, 4) / (F, J, 3) local poses."""
+    return Motion(skeleton=skeleton, frame_time=1.0 / fps, values=local_to_values(skeleton, lrot, lpos), source=source)
+
+
+def resample_motion(motion: Motion, fps: float, source: str | None = None) -> Motion:
+    """``motion`` resampled to ``fps`` (:func:`resample_local`: every k-th frame or slerp)."""
+    lrot, lpos = resample_local(*motion_to_local(motion), motion.fps, fps)
+    return motion_from_local(motion.skeleton, lrot, lpos, fps, motion.source if source is None else source)
+
+
 def integer_ratio(src_fps: float, dst_fps: float) -> int | None:
     """k if ``src_fps`` is k times ``dst_fps`` (BVH frame times are printed with few digits), else None."""
     ratio = src_fps / dst_fps

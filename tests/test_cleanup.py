@@ -5,10 +5,10 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from dcmm.cleanup import (CleanupConfig, LegChain, NoLegChainWarning, clean_foot_contacts, clean_runs,
-                          detect_contacts, find_leg_chains, pinned_targets, solve_leg_ik, two_bone_positions)
+from dcmm.cleanup import (CleanupConfig, LegChain, NoLegChainWarning, clean_foot_contacts, clean_motion,
+                          clean_runs, detect_contacts, find_leg_chains, pinned_targets, solve_leg_ik, two_bone_positions)
 from dcmm.io.bvh import Skeleton
-from dcmm.kinematics import forward_kinematics, quat_apply, rotation_angle_deg
+from dcmm.kinematics import forward_kinematics, motion_from_local, motion_to_local, quat_apply, rotation_angle_deg
 from tests.tinydata import tiny_skeleton
 
 FPS = 10.0
@@ -282,3 +282,17 @@ def test_blend_zones_take_one_correction_per_frame():
     frames = [t for t, _, _ in zones]
     assert len(frames) == len(set(frames))  # never two corrections stacked on one frame
     assert all(0 < w < 1 for _, _, w in zones)
+
+
+@pytest.mark.filterwarnings("ignore:Gimbal lock")  # the flat foot's Euler angles in the BVH values
+def test_clean_motion_is_the_clean_up_of_a_bvh_motion_at_its_rate():
+    sk, lrot, lpos = sliding_clip()
+    motion = motion_from_local(sk, lrot, lpos, FPS, "take.bvh")
+    clean = clean_motion(motion, source="take (clean)")
+    assert clean.skeleton is sk and clean.fps == pytest.approx(FPS) and clean.source == "take (clean)"
+    want, _ = clean_foot_contacts(sk, *motion_to_local(motion), FPS)
+    got, got_pos = motion_to_local(clean)
+    assert rotation_angle_deg(got, want).max() < 1e-5 and rotation_angle_deg(got, lrot).max() > 1.0  # it pinned
+    np.testing.assert_allclose(got_pos, lpos, atol=1e-9)
+    assert clean_motion(motion).source == "take.bvh"
+

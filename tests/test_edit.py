@@ -656,6 +656,23 @@ def test_ordered_search_keeps_the_keys_order(G, spec, clip_true):
         KeyObjective(G, [Key(pose=clip_true[0])] * (T + 1), channel_weights(spec, "normalised"), 0.0, ordered=True)
 
 
+def test_check_key_order_counts_the_frames_free_keys_need():
+    """Free keys need one frame each, keys of one group (one source frame) share one, timed keys
+    none: the check a server runs before it queues an ordered search."""
+    from dcmm.edit import check_key_order
+    from dcmm.errors import InputError
+
+    p = np.zeros(3)
+    check_key_order([Key(pose=p)] * 4, 4)
+    check_key_order([Key(pose=p)], 1)
+    with pytest.raises(InputError, match=r"ordered keys need 5 increasing frames of 0\.\.3"):
+        check_key_order([Key(pose=p)] * 5, 4)
+    check_key_order([Key(pose=p, group="a.bvh:7")] * 5, 4)
+    check_key_order([Key(pose=p)] * 4 + [Key(pose=p, frame=0)] * 3, 4)
+    with pytest.raises(InputError):
+        check_key_order([Key(pose=p, group="a")] * 2 + [Key(pose=p, group="b")] * 2 + [Key(pose=p)], 2)
+
+
 def test_ordered_landing_lets_keys_of_one_source_frame_share_it():
     import itertools
 

@@ -68,6 +68,8 @@ def test_key_fields_mask_timing_and_labels(spec):
     np.testing.assert_array_equal(key.mask, spec.joint_mask([joint]))
     assert key.frame == 4 and key.joints == [joint]
     assert key.label == key.group == "walk.bvh:13"
+    named = key_from_motion(spec, motion, 13, label="walk (clip c1):13")  # how the server names its keys
+    assert named.label == "walk (clip c1):13" and named.group == "walk.bvh:13"  # the group stays the source frame
     np.testing.assert_array_equal(key.local_rot, lrot[13])
     np.testing.assert_array_equal(key.local_pos, lpos[13])
     whole = key_from_motion(spec, motion, 13)

@@ -7,8 +7,8 @@ from scipy.spatial.transform import Rotation, Slerp
 
 from dcmm.io.bvh import parse_bvh
 from dcmm.kinematics import (end_site_positions, forward_kinematics, integer_ratio, local_to_values,
-                             motion_to_local, quat_apply, quat_inv, quat_mul, resample_local,
-                             rotation_angle_deg)
+                             motion_from_local, motion_to_local, quat_apply, quat_inv, quat_mul, resample_local,
+                             resample_motion, rotation_angle_deg)
 from tests.synthetic import make_bvh_text
 
 
@@ -332,3 +332,30 @@ def test_quat_inv_undoes_the_rotation():
     assert rotation_angle_deg(quat_inv(q), Rotation.from_quat(q).inv().as_quat()).max() < ATOL_DEG
     np.testing.assert_array_equal(quat_inv(q)[:, 3], q[:, 3])  # the conjugate: the same scalar part
     np.testing.assert_allclose(quat_mul(q, quat_inv(q)), np.broadcast_to([0, 0, 0, 1.0], q.shape), atol=1e-12)
+
+
+def test_motion_from_local_inverts_motion_to_local():
+    m = parse_bvh(make_bvh_text(6, frames=30, channels=[6, 3, 6, 3, 3, 3], amplitude=90.0, seed=5), source="a.bvh")
+    lrot, lpos = motion_to_local(m)
+    back = motion_from_local(m.skeleton, lrot, lpos, 24.0, "b.bvh")
+    assert back.skeleton is m.skeleton and back.frame_time == 1 / 24.0 and back.source == "b.bvh"
+    lrot2, lpos2 = motion_to_local(back)
+    assert rotation_angle_deg(lrot, lrot2).max() < ATOL_DEG
+    np.testing.assert_allclose(lpos2, lpos, atol=1e-9)
+
+
+def test_resample_motion_decimates_integer_ratios_and_slerps_others():
+    m = parse_bvh(make_bvh_text(5, frames=61, frame_time=1 / 60, seed=6), source="take.bvh")
+    lrot, lpos = motion_to_local(m)
+    half = resample_motion(m, 30.0)
+    assert half.fps == pytest.approx(30.0) and half.num_frames == 31 and half.source == "take.bvh"
+    got_rot, got_pos = motion_to_local(half)
+    assert rotation_angle_deg(got_rot, lrot[::2]).max() < ATOL_DEG  # every second frame, exactly
+    np.testing.assert_allclose(got_pos, lpos[::2], atol=1e-9)
+    odd = resample_motion(m, 24.0, source="odd")  # 60 -> 24: 2.5 source frames a step, slerp between them
+    assert odd.num_frames == 25 and odd.source == "odd"
+    odd_rot, _ = motion_to_local(odd)
+    want = resample_local(lrot, lpos, m.fps, 24.0)[0]  # m.fps: 1 / the printed 0.0166667 s
+    assert rotation_angle_deg(odd_rot, want).max() < ATOL_DEG
+    assert rotation_angle_deg(odd_rot[1], lrot[2]).max() > 0.01  # frame 1 is at 2.5 source frames, not 2
+
