@@ -66,14 +66,15 @@ GROUPS = [
            "dcmm.edit.x_transition__*", "dcmm.edit.x_interpolate__*"],
           note="the key objective and ordering, key_from_motion, slerp/interpolate/transition",
           select="not cli_end_to_end"),
-    Group("sandbox", "dcmm/server/app.py",
+    Group("sandbox", "dcmm/server/dataroot.py",
           [f"tests/test_server.py::{t}" for t in (
               "test_data_list_folder", "test_data_open", "test_data_open_malformed_422",
               "test_data_open_missing_404", "test_path_traversal_rejected", "test_data_zip_root",
               "test_no_data_root_404", "test_data_open_validation",
               "test_data_root_lists_only_safe_bvh_members_of_every_archive",
               "test_data_root_listing_is_cached_for_30_seconds", "test_data_root_path_that_cannot_be_resolved_is_outside")],
-          ["dcmm.server.app.xǁDataRootǁ*", "dcmm.server.app.x__check_rel__*", "dcmm.server.app.x__safe_rel__*"],
+          ["dcmm.server.dataroot.xǁDataRootǁ*", "dcmm.server.dataroot.x__check_rel__*",
+           "dcmm.server.dataroot.x__safe_rel__*"],
           note="class DataRoot and its path checks"),
 ]
 
