@@ -1,0 +1,142 @@
+"""Search routes: key-pose searches started as jobs (:mod:`dcmm.server.jobs`), their progress and
+cancellation. Keys come from stored items (``POST /api/keypose``) or as raw poses from a DCC
+(``POST /api/keypose/poses``, :mod:`dcmm.posekeys`)."""
+from __future__ import annotations
+
+import asyncio
+import time
+from functools import partial
+
+import numpy as np
+from fastapi import APIRouter, Query
+
+from dcmm.edit import Key, SearchConfig, SearchResult, check_key_order, method_config, search_keys
+from dcmm.errors import InputError
+from dcmm.features import FeatureSpec
+from dcmm.generate import local_to_motion
+from dcmm.posekeys import PoseKey, check_times, exact_pose_keys, rotations_from, search_keys_of
+from dcmm.server.items import make_key, store_generated
+from dcmm.server.jobs import Finish, Job, finite
+from dcmm.server.schemas import JobStatus, KeyposeRequest, PoseKeysRequest
+from dcmm.server.sessions import Item, new_id
+from dcmm.server.state import Workspace, Ws
+from dcmm.warp import exact_motion
+
+router = APIRouter(tags=["search"])
+
+
+def start_search(ws: Workspace, keys: list[Key], cfg: SearchConfig, finish: Finish) -> JobStatus:
+    """Queue :func:`dcmm.edit.search_keys` of ``keys`` as a job of the caller's (429 when too many wait)."""
+    job = Job(id=new_id("j"), max_iter=cfg.budget, time_limit=ws.limits.job_time_limit_s, owner=ws.session)
+    ws.state.jobs.submit(job, partial(search_keys, ws.G, ws.spec, keys, cfg), cfg.tol, finish)
+    return job.to_json()
+
+
+# ---- keys from stored clips and results -------------------------------------------------------
+
+
+def keypose_config(req: KeyposeRequest, ordered: bool) -> SearchConfig:
+    """The request's search settings: its method's, with the fields it gives on top."""
+    given = dict(popsize=req.popsize, sigma=req.sigma, restarts=req.restarts, refine_steps=req.refine_steps,
+                 detail_steps=req.detail_steps, detail_weight=req.detail_weight)
+    return method_config(req.method, max_iter=req.max_iter, tol=req.tol, weighting=req.weighting, prior=req.prior,
+                         ordered=ordered, seed=req.seed, threads=1, **{k: v for k, v in given.items() if v is not None})
+
+
+def store_keypose(spec: FeatureSpec, keys: list[Key], parents: list[str], exact: bool, seed: int,
+                  job: Job, r: SearchResult) -> Item:
+    """Store a finished key-pose search as a result of the job's session (warped to meet ``keys``
+    exactly in its BVH when ``exact``)."""
+    n = len(keys)
+    warp = exact_motion(spec, r.clip, keys, r.key_frames)[1].to_json() if exact else None
+    return store_generated(
+        job.owner.store, "keypose", f"keypose {n} key{'s' if n != 1 else ''} seed {seed}", r.clip, r.z,
+        detail=r.detail, key_frames=[int(f) for f in r.key_frames], parents=parents, warp_keys=keys if exact else None,
+        meta={"error": finite(r.error), "key_errors_deg": [finite(e) for e in r.key_errors_deg],
+              "iterations": r.iterations, "evaluations": r.evaluations, "seconds": r.seconds,
+              "stop_reason": job.stop_reason, "keys": [k.label for k in keys], "job_id": job.id, "warp": warp})
+
+
+@router.post("/api/keypose", response_model=JobStatus, status_code=202,
+             responses={429: {"description": "too many searches waiting"}})
+def keypose(req: KeyposeRequest, ws: Ws):
+    """Start a key-pose search (CMA-ES); poll ``GET /api/jobs/{id}`` for progress and the result."""
+    ws.limits.check_max_iter(req.max_iter)
+    keys = [make_key(ws.spec, ws.frames, ws.store, i, k) for i, k in enumerate(req.keys)]
+    ordered = not req.any_order and req.ordered is not False
+    if ordered:  # refuse an order the keys cannot take now rather than fail the job later
+        check_key_order(keys, ws.frames)
+    cfg = keypose_config(req, ordered)
+    parents = list(dict.fromkeys(k.clip_id for k in req.keys))
+    return start_search(ws, keys, cfg, partial(store_keypose, ws.spec, keys, parents, req.exact, req.seed))
+
+
+# ---- keys as raw poses (a DCC's keyframes) ------------------------------------------------------
+
+
+def pose_keys_of(spec: FeatureSpec, frames: int, req: PoseKeysRequest) -> tuple[list[PoseKey], float]:
+    """The request's keys as :class:`dcmm.posekeys.PoseKey` (times in seconds) and the output rate;
+    InputError naming the key and the problem."""
+    out_fps = req.out_fps or spec.fps
+    keys = []
+    for i, k in enumerate(req.keys):
+        if (k.time is None) == (k.frame is None):
+            raise InputError(f"key {i}: give either time (seconds) or frame (at fps), not "
+                             f"{'both' if k.time else 'neither'}")
+        t = k.time if k.time is not None else k.frame / (req.fps or out_fps)
+        keys.append(PoseKey(time=float(t), lrot=rotations_from(spec, k.rotations, req.rotation, f"key {i}"),
+                            root_pos=np.asarray(k.root_location, np.float64), label=k.label or f"key {i}"))
+    check_times(spec, keys, frames)
+    return keys, out_fps
+
+
+def store_pose_keys(spec: FeatureSpec, pose_keys: list[PoseKey], out_fps: float, cleanup: bool, seed: int,
+                    job: Job, r: SearchResult) -> Item:
+    """Store a finished raw-pose search: placed at the first key and warped through every key at
+    ``out_fps`` (:func:`dcmm.posekeys.exact_pose_keys`)."""
+    lrot, lpos, frames, report = exact_pose_keys(spec, r.clip, pose_keys, out_fps, cleanup=cleanup)
+    n = len(pose_keys)
+    label = f"keyframes {n} key{'s' if n != 1 else ''} seed {seed}"
+    return job.owner.store.add(Item(
+        id=new_id("r"), kind="keyframes", label=label, motion=local_to_motion(spec, lrot, lpos, out_fps, label),
+        z=np.asarray(r.z, np.float64), detail=r.detail, key_frames=frames,
+        meta={"error": finite(r.error), "search_key_frames": [int(f) for f in r.key_frames],
+              "stop_reason": job.stop_reason, "job_id": job.id, "warp": report.to_json()}))
+
+
+@router.post("/api/keypose/poses", response_model=JobStatus, status_code=202,
+             responses={422: {"description": "joints missing, times out of order or beyond one clip"},
+                        429: {"description": "too many searches waiting"}})
+def keypose_poses(req: PoseKeysRequest, ws: Ws):
+    """Search through keys given as raw poses (a DCC's keyframes: per key a time, every joint's local
+    rotation, the root's location); poll ``GET /api/jobs/{id}``. The result's BVH, at ``out_fps``,
+    starts where the first key stands (its root location and heading) and meets every key exactly
+    (motion warping, :mod:`dcmm.posekeys`). All keys must fall within one generated clip."""
+    ws.limits.check_max_iter(req.max_iter)
+    pose_keys, out_fps = pose_keys_of(ws.spec, ws.frames, req)  # InputError: 422
+    keys = search_keys_of(ws.spec, pose_keys, ws.frames)
+    cfg = method_config(req.method, max_iter=req.max_iter, seed=req.seed, threads=1, ordered=True)
+    return start_search(ws, keys, cfg, partial(store_pose_keys, ws.spec, pose_keys, out_fps, req.cleanup, req.seed))
+
+
+# ---- jobs -------------------------------------------------------------------------------------
+
+
+@router.get("/api/jobs/{job_id}", response_model=JobStatus)
+async def job_status(job_id: str, ws: Ws, wait: float = Query(0.0, ge=0.0, le=30.0, allow_inf_nan=False,
+                                                             description="long poll: wait up to this many seconds "
+                                                                         "for the job to end before answering")):
+    """A search's progress (iteration, best error) and, once done, its result id."""
+    job = ws.state.jobs.get(ws.session, job_id)
+    end = time.monotonic() + wait
+    while job.active and time.monotonic() < end:
+        await asyncio.sleep(0.05)
+    return job.to_json()
+
+
+@router.post("/api/jobs/{job_id}/cancel", response_model=JobStatus)
+async def job_cancel(job_id: str, ws: Ws):
+    """Stop a queued or running search (no result is kept). Cancelling a finished job changes nothing."""
+    job = ws.state.jobs.get(ws.session, job_id)
+    job.stop()
+    return job.to_json()
