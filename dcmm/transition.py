@@ -48,7 +48,7 @@ class TransitionConfig:
     enter: int | None = None  # frame of B where it ends; None: paper T - 1, search match - 1 (B plays almost whole)
     match: int = 2  # search: frames pinned to A and to B at each end (2 carry pose and velocity)
     blend: float = 8.0  # search: frames over which a seam's offset decays (0.8 s at 10 fps); 0 = no inertialization
-    method: str = "fast"  # search: key-pose search method (dcmm.edit.METHODS); fast measured smoother than precise
+    method: str = "fast"  # search: key-pose search method (dcmm.search.METHODS); fast measured smoother than precise
     feet: float = 3.0  # search: weight of the foot-skating penalty in the refinement of z (0 = none; 3 measured
     #                    the least foot sliding over the whole motion, seams included)
     feet_steps: int = 60  # search: Adam steps of that refinement
@@ -299,12 +299,12 @@ def compose(G: torch.nn.Module, spec: FeatureSpec, latents: list[np.ndarray], ho
     Segment i plays frames [enter_{i-1} + 1, leave_i) of its clip. ``hold[i]``: its whole clip
     (leave = T - match, enter = match - 1); otherwise it is passed through: the first segment is left
     at frame 0, the last entered at frame T - 1 (as the paper's transitions), a middle one entered at
-    match - 1 and left at once. ``cfg.via`` must be "search"; :func:`dcmm.edit.compose` is the paper's.
+    match - 1 and left at once. ``cfg.via`` must be "search"; :func:`dcmm.timeline.compose` is the paper's.
     """
     if not latents:
         raise ValueError("a timeline needs at least one segment")
     if cfg.via != "search":
-        raise ValueError(f"compose joins clips by searched transitions; --via {cfg.via} is dcmm.edit.compose's")
+        raise ValueError(f"compose joins clips by searched transitions; --via {cfg.via} is dcmm.timeline.compose's")
     from dcmm.paths import decode
 
     T, k, n = G.cfg.frames, cfg.match, len(latents)

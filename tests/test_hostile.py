@@ -435,7 +435,8 @@ def test_argument_parser_turns_bad_numbers_into_usage_errors(flag, value, comman
     try:
         a = cli.build_parser().parse_args(argv)
     except SystemExit as e:  # argparse: one "error: argument --flag: ..." line and exit 2
-        assert e.code == 2 and f"argument {flag}" in capsys.readouterr().err
+        err = capsys.readouterr().err  # argparse names an option by all its spellings: --gradient-steps/--grad-steps
+        assert e.code == 2 and re.search(rf"argument (\S+/)?{re.escape(flag)}[/:]", err), err
         return
     v = getattr(a, _dest(command, flag))  # accepted: then it is a sensible value
     assert math.isfinite(v) and v >= 0 and (flag != "--fps" or 1 <= v <= 240)

@@ -44,11 +44,12 @@ class Segment:
 
 
 def key_from_motion(spec: FeatureSpec, motion, frame: int, joints: list[str] | None = None,
-                    target_frame: int | None = None) -> Key:
+                    target_frame: int | None = None, label: str | None = None) -> Key:
     """The pose at ``frame`` of a BVH motion (counted at the file's own rate) as a key.
 
     ``joints``: only these joints' channels count (partial key; "root" names the root segment).
     ``target_frame``: the key must appear at this frame of the generated clip (timed key).
+    ``label``: how results and errors name the key (default ``SOURCE:FRAME``).
     """
     from dcmm.features import encode
     from dcmm.kinematics import integer_ratio, motion_to_local, resample_local
@@ -65,6 +66,6 @@ def key_from_motion(spec: FeatureSpec, motion, frame: int, joints: list[str] | N
     lr, lp = resample_local(lrot, lpos, motion.fps, spec.fps, phase=phase)
     x, _ = encode(spec, lr, lp)
     mask = spec.joint_mask(joints) if joints else None
-    return Key(pose=x[min(idx, len(x) - 1)], mask=mask, frame=target_frame, label=f"{motion.source}:{frame}",
+    return Key(pose=x[min(idx, len(x) - 1)], mask=mask, frame=target_frame, label=label or f"{motion.source}:{frame}",
                joints=list(joints) if joints else None, local_rot=lrot[frame], local_pos=lpos[frame],
                group=f"{motion.source}:{frame}")

@@ -1,4 +1,4 @@
-"""Interactive editing server: a JSON API over :mod:`dcmm.edit` and a browser editor page.
+"""Interactive editing server: a JSON API over :mod:`dcmm.search` and a browser editor page.
 
 Start it with ``dcmm serve`` (loopback only unless ``--host`` says otherwise) or build the ASGI app
 with :func:`dcmm.server.app.create_app`. The API is described by its OpenAPI document at
