@@ -1,6 +1,8 @@
 """Keys as raw poses (dcmm.posekeys, POST /api/keypose/poses): the result starts where the first key
-stands and meets every key exactly at the output rate, keys between the model's frames included;
-bad requests get a 422 that names the problem."""
+stands and meets every key exactly at the output rate, keys between the model's frames included,
+keys over more than one clip too (segments, a continuous root); a sample placed at a pose and a
+transition between two pose sequences (dcmm.poseclips, POST /api/sample/placed and
+/api/transition/poses); bad requests get a 422 that names the problem."""
 from __future__ import annotations
 
 import functools
@@ -18,6 +20,7 @@ from dcmm.generate import clip_to_local, generate, sample_latents  # noqa: E402
 from dcmm.io.bvh import parse_bvh  # noqa: E402
 from dcmm.kinematics import motion_to_local, rotation_angle_deg  # noqa: E402
 from dcmm.modelfile import load_model  # noqa: E402
+from dcmm.posekeys import MAX_SEGMENTS, PoseKey, search_keys_of, search_segments, segment_starts  # noqa: E402
 from dcmm.server.app import create_app  # noqa: E402
 from dcmm.warp import root_state  # noqa: E402
 
@@ -109,9 +112,9 @@ def test_bad_pose_keys_say_why(client):
     r = client.post("/api/keypose/poses", json=body)
     assert r.status_code == 422 and "key 1" in r.text and "Hand_L" in r.text
     body = request(spec, rots, roots)
-    body["keys"][2]["frame"] = 200  # 8.1 s after the first key: beyond one 2.9 s clip
+    body["keys"][2]["frame"] = 24 * 60  # a minute after the first key: more segments than one request may need
     r = client.post("/api/keypose/poses", json=body)
-    assert r.status_code == 422 and "not yet supported" in r.json()["detail"]
+    assert r.status_code == 422 and f"over the limit of {MAX_SEGMENTS}" in r.json()["detail"]
     body = request(spec, rots, roots)
     body["keys"][0]["frame"], body["keys"][1]["frame"] = 10, 5
     assert client.post("/api/keypose/poses", json=body).status_code == 422
@@ -123,3 +126,128 @@ def test_openapi_documents_pose_keys_and_skeleton(client):
     assert "root_location" in doc["components"]["schemas"]["PoseKeySpec"]["properties"]
     sk = client.get("/api/skeleton").json()
     assert sk["root"] == "Hips" and len(sk["offsets"]) == len(sk["joint_names"]) == len(sk["parents"])
+
+
+def pose_json(spec, q, p) -> dict:
+    return {"rotations": {n: list(map(float, q[j])) for j, n in enumerate(spec.skeleton.names)},
+            "root_location": list(map(float, p))}
+
+
+def world_root(spec, lrot, lpos):
+    """(yaw (F,), root world positions (F, 3))."""
+    yaw, _, gpos = root_state(spec, lrot, lpos)
+    return yaw, gpos
+
+
+def test_segments_cover_the_span():
+    assert segment_starts(30, 0) == [0] and segment_starts(30, 29) == [0]
+    assert segment_starts(30, 30) == [0, 26] and segment_starts(30, 55) == [0, 26]
+    assert segment_starts(30, 56) == [0, 26, 52]
+    assert segment_starts(30, 56, overlap=2) == [0, 28]
+
+
+def test_search_segments_lands_keys_at_their_frames():
+    """Timed keys over three clips: one search per segment, every key at its own frame of the joined
+    clip, iterations counted over all segments."""
+    m = _model()
+    spec = m.spec
+    x = generate(m.net, sample_latents(1, m.latent_dim, 3).numpy())[0]
+    lrot, lpos, _ = clip_to_local(spec, x)
+    keys = search_keys_of(spec, [PoseKey(time=t, lrot=lrot[f], root_pos=lpos[f, spec.root])
+                                 for t, f in [(0.0, 3), (2.0, 12), (5.5, 25), (6.0, 8)]])
+    assert [k.frame for k in keys] == [0, 20, 55, 60]
+    seen = []
+    from dcmm.edit import method_config
+    cfg = method_config("fast", max_iter=5, threads=1)
+    r = search_segments(m.net, spec, keys, cfg, callback=lambda it, best: seen.append(it) and False)
+    assert r.z is None and len(r.clip) == 30 + 2 * 26
+    assert r.key_frames == [0, 20, 55, 60]
+    assert seen == sorted(seen) and seen[-1] == r.iterations and r.iterations > cfg.budget
+    one = search_segments(m.net, spec, keys[:2], cfg)
+    assert one.z is not None and len(one.clip) == 30  # within one clip: the plain search
+
+
+def test_keys_over_several_clips_met_with_a_continuous_root(client):
+    """Four keys over 7.5 s (three segments) on a path walked at 1 m/s: each key met, the root
+    continuous at the seams and at the keys, and the job counts every segment's iterations."""
+    spec = _model().spec
+    rots, _ = moved_keys(spec)
+    frames = [0, 60, 120, 180]  # 24 fps: 0, 2.5, 5 and 7.5 s
+    roots = [np.array([100.0 * f / FPS, 90.0, 20.0]) for f in frames]
+    poses = [rots[0], rots[1], rots[2], rots[0]]
+    body = {"keys": [{"frame": f} | pose_json(spec, q, p) for f, q, p in zip(frames, poses, roots)],
+            "fps": FPS, "out_fps": FPS, "method": "fast", "max_iter": 20}
+    r = client.post("/api/keypose/poses", json=body)
+    assert r.status_code == 202 and r.json()["max_iter"] == 3 * 20, r.text
+    job = r.json()
+    while job["status"] in ("queued", "running"):
+        job = client.get(f"/api/jobs/{job['id']}", params={"wait": 10}).json()
+    assert job["status"] == "done", job
+    result = client.get(f"/api/results/{job['result_id']}").json()
+    assert result["key_frames"] == frames and not result["has_latent"]
+    lrot, lpos = motion_to_local(parse_bvh(client.get(f"/api/results/{job['result_id']}/bvh").text, source="r"))
+    assert len(lrot) >= frames[-1] + 1
+    for f, q, p in zip(frames, poses, roots):
+        assert rotation_angle_deg(lrot[f], q).max() < 0.01
+        assert np.abs(world_root(spec, lrot[f:f + 1], lpos[f:f + 1])[1][0] - p).max() < 0.01
+    steps = np.linalg.norm(np.diff(world_root(spec, lrot, lpos)[1], axis=0), axis=-1)
+    assert steps.max() < 15.0, steps.max()  # under 3.6 m/s at 24 fps, after the last key too
+    turn = np.abs(np.angle(np.exp(1j * np.diff(world_root(spec, lrot, lpos)[0]))))
+    assert np.degrees(turn).max() < 30.0  # no heading flip at a seam
+
+
+def test_sample_placed_starts_at_the_pose(client):
+    """The seed's first sample, turned and moved so that its first frame stands at the start pose's
+    root ground position and heading; its joints are the sample's own."""
+    spec = _model().spec
+    rots, roots = moved_keys(spec, turn=2.0, shift=(300.0, 150.0))
+    r = client.post("/api/sample/placed", json={"seed": 5, "out_fps": FPS, "start": pose_json(spec, rots[1], roots[1])})
+    assert r.status_code == 200, r.text
+    assert r.json()["has_latent"] and r.json()["frames"] == 70
+    lrot, lpos = motion_to_local(parse_bvh(r.json()["bvh"], source="placed"))
+    sid = client.post("/api/sample", json={"n": 1, "seed": 5}).json()["results"][0]["id"]
+    lrot0, lpos0 = motion_to_local(parse_bvh(client.get(f"/api/results/{sid}/bvh", params={"fps": FPS}).text, "s"))
+    others = [j for j in range(spec.skeleton.num_joints) if j != spec.root]
+    assert rotation_angle_deg(lrot[:, others], lrot0[:, others]).max() < 0.01
+    yaw, gpos = world_root(spec, lrot, lpos)
+    yaw_k = world_root(spec, rots[1:2], lpos[:1])[0]  # the heading is the root rotation's alone
+    assert abs(np.angle(np.exp(1j * (yaw[0] - yaw_k[0])))) < 1e-6
+    assert np.abs(gpos[0, [0, 2]] - roots[1][[0, 2]]).max() < 0.01
+    steps0 = np.linalg.norm(np.diff(world_root(spec, lrot0, lpos0)[1], axis=0), axis=-1)
+    assert np.allclose(np.linalg.norm(np.diff(gpos, axis=0), axis=-1), steps0, atol=1e-3)  # moved rigidly
+    bad = {"start": pose_json(spec, rots[0], roots[0])}
+    del bad["start"]["rotations"]["Hips"]
+    r = client.post("/api/sample/placed", json=bad)
+    assert r.status_code == 422 and "Hips" in r.json()["detail"]
+
+
+def test_transition_between_poses_joins_the_takes(client):
+    """A's last pose is the transition's first frame (placed there), B's first pose its last (every
+    joint; B turned and moved by the answer's b_turn_deg and b_shift), and the root is continuous from
+    A through the transition into the moved B."""
+    m = _model()
+    spec = m.spec
+    xs = generate(m.net, sample_latents(2, m.latent_dim, 7).numpy())
+    (la, pa, _), (lb, pb, _) = clip_to_local(spec, xs[0], FPS), clip_to_local(spec, xs[1], FPS)
+    R = Rotation.from_euler("Y", 2.0)  # B stands elsewhere, facing elsewhere
+    lb[:, spec.root] = (R * Rotation.from_quat(lb[:, spec.root])).as_quat()
+    pb[:, spec.root] = R.apply(pb[:, spec.root]) + [300.0, 0.0, -200.0]
+    body = {"a": [pose_json(spec, q, p) for q, p in zip(la, pa[:, spec.root])],
+            "b": [pose_json(spec, q, p) for q, p in zip(lb, pb[:, spec.root])], "fps": FPS, "out_fps": FPS}
+    r = client.post("/api/transition/poses", json=body)
+    assert r.status_code == 200, r.text
+    ans = r.json()
+    lrot, lpos = motion_to_local(parse_bvh(ans["bvh"], source="transition"))
+    assert len(lrot) == ans["frames"] == 65  # X[1..T-2]: 2.7 s at 24 fps
+    assert rotation_angle_deg(lrot[0], la[-1]).max() < 0.01
+    assert np.abs(lpos[0, spec.root] - pa[-1, spec.root]).max() < 0.01
+    Rb = Rotation.from_euler("Y", np.radians(ans["b_turn_deg"]))
+    lb[:, spec.root] = (Rb * Rotation.from_quat(lb[:, spec.root])).as_quat()
+    pb[:, spec.root] = Rb.apply(pb[:, spec.root]) + ans["b_shift"]
+    assert rotation_angle_deg(lrot[-1], lb[0]).max() < 0.01  # every joint, the root's turn included
+    assert np.abs(lpos[-1, spec.root] - pb[0, spec.root]).max() < 0.01
+    path = np.concatenate([pa[:, spec.root], lpos[1:, spec.root], pb[1:, spec.root]])
+    assert np.linalg.norm(np.diff(path, axis=0), axis=-1).max() < 15.0
+    body["b"][0]["rotations"]["Nope"] = [0.0, 0.0, 0.0, 1.0]
+    r = client.post("/api/transition/poses", json=body)
+    assert r.status_code == 422 and "b[0]" in r.json()["detail"] and "Nope" in r.json()["detail"]

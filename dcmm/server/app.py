@@ -47,6 +47,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from dcmm.errors import InputError
 from dcmm.features import SkeletonMismatchError
 from dcmm.io.bvh import BVHError, Motion, format_bvh, parse_bvh
+from dcmm.server.poses import PlacedSampleRequest, PoseSpec, TransitionPlacement, TransitionPosesRequest
 
 STATIC_DIR = Path(__file__).parent / "static"
 VENDOR_DIR = Path(__file__).resolve().parents[1] / "viewer" / "vendor"
@@ -121,26 +122,20 @@ class KeyposeRequest(_Strict):
                                           "generator's result as it is)")
 
 
-Finite = Annotated[float, Field(allow_inf_nan=False)]
-
-
-class PoseKeySpec(_Strict):
+class PoseKeySpec(PoseSpec):
     time: float | None = Field(None, ge=0.0, le=MAX_CLIP_SECONDS, allow_inf_nan=False,
                                description="seconds from the start of the generated clip (or give frame)")
     frame: float | None = Field(None, ge=0.0, le=MAX_EXPORT_FRAMES, allow_inf_nan=False,
                                 description="or: frame number at the request's fps (may be fractional)")
-    rotations: dict[Annotated[str, Field(max_length=128)], list[Finite]] = Field(
-        max_length=256, description="every joint's local rotation, by joint name: quaternion [x, y, z, w] or Euler "
-                                    "degrees in the joint's BVH channel order (see rotation); joints above the "
-                                    "model's root (a fixed top joint) are not used")
-    root_location: list[Finite] = Field(min_length=3, max_length=3,
-                                        description="world position of the model's root joint (GET /api/info "
-                                                    "joint_names; cm, Y up, as in the model's BVH)")
     label: str = Field("", max_length=120)
 
 
 class PoseKeysRequest(_Strict):
-    keys: list[PoseKeySpec] = Field(min_length=1, max_length=MAX_KEYS, description="in increasing time order")
+    keys: list[PoseKeySpec] = Field(min_length=1, max_length=MAX_KEYS,
+                                    description="in increasing time order, the first at time 0; keys spread over "
+                                                "more than one clip (GET /api/skeleton clip_seconds) are searched "
+                                                "in segments joined with a continuous root, up to "
+                                                "dcmm.posekeys.MAX_SEGMENTS segments")
     rotation: Literal["quaternion", "euler"] = Field("quaternion", description="quaternion: [x, y, z, w] "
                                                      "(scalar last); euler: degrees, intrinsic, in each joint's "
                                                      "BVH channel order (Zrotation Xrotation Yrotation: [z, x, y])")
@@ -214,6 +209,14 @@ class InterpolateResponse(ItemSummary):
     bvh: str = Field(description="the clip as BVH at the model's frame rate")
 
 
+class PosesResponse(ItemSummary):
+    bvh: str = Field(description="the clip as BVH at the request's out_fps")
+
+
+class TransitionPosesResponse(PosesResponse, TransitionPlacement):
+    pass
+
+
 class InfoResponse(BaseModel):
     latent_dim: int
     fps: float
@@ -235,7 +238,8 @@ class SkeletonResponse(BaseModel):
     channels: list[list[str]] = Field(description="each joint's BVH channels, in file order")
     root: str = Field(description="the model's root joint: root_location of /api/keypose/poses is its position")
     fps: float = Field(description="the model's frame rate")
-    clip_seconds: float = Field(description="how long one generated clip lasts (keys must fall within it)")
+    clip_seconds: float = Field(description="how long one generated clip lasts (longer key spans are searched "
+                                            "in segments)")
 
 
 class SessionResponse(BaseModel):
@@ -787,7 +791,8 @@ def create_app(model_path: str | os.PathLike | None = None, data_root: str | os.
     from dcmm.generate import clip_to_motion, generate, sample_latents
     from dcmm.warp import exact_motion
     from dcmm.generate import local_to_motion
-    from dcmm.posekeys import exact_pose_keys, search_keys_of
+    from dcmm.posekeys import exact_pose_keys, search_budget, search_keys_of, search_segments
+    from dcmm.server.poses import placed_sample, pose_transition
     from dcmm.modelfile import DEFAULT_MODEL, load_model
 
     m = model if model is not None else load_model(model_path)
@@ -943,9 +948,9 @@ def create_app(model_path: str | os.PathLike | None = None, data_root: str | os.
         return summary(item) | {"source": item.source, "bvh": item.bvh_text}
 
     def run_job(job: Job, keys: list[Key], cfg: SearchConfig, parents: list[str], exact: bool = True,
-                finish: Callable | None = None) -> None:
-        """Run a search as ``job``; ``finish(job, result) -> Item`` stores its result (default: a key-pose
-        result warped to ``keys`` when ``exact``)."""
+                finish: Callable | None = None, search: Callable = search_keys) -> None:
+        """Run ``search(G, spec, keys, cfg, callback)`` as ``job``; ``finish(job, result) -> Item``
+        stores its result (default: a key-pose result warped to ``keys`` when ``exact``)."""
         if job.cancel.is_set():
             job.status, job.stop_reason, job.finished = "cancelled", "cancelled", time.monotonic()
             return
@@ -965,7 +970,7 @@ def create_app(model_path: str | os.PathLike | None = None, data_root: str | os.
             return False
 
         try:
-            r = search_keys(G, spec, keys, cfg, callback=progress)
+            r = search(G, spec, keys, cfg, callback=progress)
         except Exception as e:  # noqa: BLE001 - reported through the job, the server goes on
             job.status, job.error, job.finished = "failed", f"{type(e).__name__}: {e}", time.monotonic()
             return
@@ -1053,6 +1058,18 @@ def create_app(model_path: str | os.PathLike | None = None, data_root: str | os.
         return {"results": [summary(generated(session.store, "sample", f"sample {req.seed}.{i}", clips[i], z[i]))
                             for i in range(req.n)]}
 
+    @app.post("/api/sample/placed", response_model=PosesResponse, tags=["results"],
+              responses={422: {"description": "joints missing or a bad pose"}})
+    def sample_placed(req: PlacedSampleRequest, session: Sess):
+        """The seed's first random clip as BVH at ``out_fps``, its first frame standing at ``start``'s root
+        ground position and heading (a DCC's character where it is now)."""
+        try:
+            z, motion = placed_sample(G, spec, N, req)
+        except InputError as e:
+            raise HTTPException(422, str(e)) from None
+        item = session.store.add(Item(id=_new_id("r"), kind="sample", label=motion.source, motion=motion, z=z))
+        return summary(item) | {"bvh": bvh_of(session.store, item)}
+
     # ---- clips in ------------------------------------------------------------------------------
 
     @app.post("/api/clips", response_model=ClipResponse, tags=["clips"],
@@ -1135,27 +1152,29 @@ def create_app(model_path: str | os.PathLike | None = None, data_root: str | os.
         """Search through keys given as raw poses (a DCC's keyframes: per key a time, every joint's local
         rotation, the root's location); poll ``GET /api/jobs/{id}``. The result's BVH, at ``out_fps``,
         starts where the first key stands (its root location and heading) and meets every key exactly
-        (motion warping, :mod:`dcmm.posekeys`). All keys must fall within one generated clip."""
+        (motion warping, :mod:`dcmm.posekeys`). Keys over more than one generated clip are searched in
+        segments (one search each, counted in the job's iterations); such a result has no latent."""
         if req.max_iter > max_iter_limit:
             raise HTTPException(422, f"max_iter {req.max_iter} is over this server's limit of {max_iter_limit}")
         try:
             pose_keys, out_fps = pose_keys_of(spec, T, req)
         except InputError as e:
             raise HTTPException(422, str(e)) from None
-        keys = search_keys_of(spec, pose_keys, T)
+        keys = search_keys_of(spec, pose_keys)
         cfg = method_config(req.method, max_iter=req.max_iter, seed=req.seed, threads=1, ordered=True)
-        job = enqueue(Job(id=_new_id("j"), max_iter=cfg.budget, time_limit=job_time_limit_s, owner=session))
+        job = enqueue(Job(id=_new_id("j"), max_iter=search_budget(cfg, T, keys), time_limit=job_time_limit_s,
+                          owner=session))
 
         def finish(job: Job, r) -> Item:
             lrot, lpos, frames, report = exact_pose_keys(spec, r.clip, pose_keys, out_fps, cleanup=req.cleanup)
             label = f"keyframes {len(keys)} key{'s' if len(keys) != 1 else ''} seed {req.seed}"
             return job.owner.store.add(Item(
                 id=_new_id("r"), kind="keyframes", label=label, motion=local_to_motion(spec, lrot, lpos, out_fps, label),
-                z=np.asarray(r.z, np.float64), detail=r.detail, key_frames=frames,
+                z=None if r.z is None else np.asarray(r.z, np.float64), detail=r.detail, key_frames=frames,
                 meta={"error": _finite(r.error), "search_key_frames": [int(f) for f in r.key_frames],
                       "stop_reason": job.stop_reason, "job_id": job.id, "warp": report.to_json()}))
 
-        executor.submit(run_job, job, keys, cfg, [], finish=finish)
+        executor.submit(run_job, job, keys, cfg, [], finish=finish, search=search_segments)
         return job.to_json()
 
     @app.get("/api/jobs/{job_id}", response_model=JobStatus, tags=["search"])
@@ -1198,6 +1217,22 @@ def create_app(model_path: str | os.PathLike | None = None, data_root: str | os.
         (za, da), (zb, db) = latent_of(store, req.a, "a"), latent_of(store, req.b, "b")
         x = make_transition(G, spec, za, zb, da, db, TransitionConfig(via=req.via)).clip
         return summary(generated(store, "transition", "transition", x, parents=[req.a, req.b], meta={"via": req.via}))
+
+    @app.post("/api/transition/poses", response_model=TransitionPosesResponse, tags=["edit"],
+              responses={422: {"description": "joints missing or a bad pose"}})
+    def transition_poses(req: TransitionPosesRequest, session: Sess):
+        """The searched transition (dcmm.transition) from the last poses of one take into the first poses
+        of another, as BVH at ``out_fps``: its first frame is ``a``'s last pose (placed there), its last
+        frame ``b``'s first pose (every joint; on the ground where the motion took it), and the answer
+        says how to turn and move ``b`` to go on from there (:mod:`dcmm.poseclips`)."""
+        try:
+            motion, meta = pose_transition(G, spec, req)
+        except InputError as e:
+            raise HTTPException(422, str(e)) from None
+        item = session.store.add(Item(id=_new_id("r"), kind="transition", label="transition", motion=motion,
+                                      meta=meta))
+        return summary(item) | {"bvh": bvh_of(session.store, item), "b_turn_deg": meta["b_turn_deg"],
+                                "b_shift": meta["b_shift"]}
 
     @app.post("/api/compose", response_model=ItemSummary, tags=["edit"])
     def compose_(req: ComposeRequest, session: Sess):
