@@ -6,17 +6,19 @@ model's root (cm, Y up). The generator starts each clip at x = z = 0, heading 0;
 it about the vertical and shift it on the ground (:func:`dcmm.posekeys.exact_pose_keys`).
 
 The transition is the searched one of :mod:`dcmm.transition` (eq. (1) there) between A = the last T
-poses of the first take (at the model's rate) and B = the first T poses of the second: X leaves A at
-frame T - 2 and enters B at frame 1, so X[1] stands at A's last pose and X[T - 2] at B's first. The
-returned motion is X[1 .. T - 2] at the output rate, warped so that its first frame *is* A's last pose
-(root location and heading included) and its last frame B's first pose (every joint, root height and
+poses ``a`` of the first take and B = the first T poses ``b`` of the second, both at the model's rate:
+X (T frames) leaves A at frame T - 2 and enters B at frame 1 (the two matched frames at each end carry
+pose and velocity; both seams inertialized), so the motion is ``a[:-2] ++ X ++ b[2:]``, with
+X[0] = a[-2] and X[T-1] = b[1]. X is decoded at the output rate and warped so that its first frame
+*is* a[-2] (root location and heading included) and its last frame b[1] (every joint, root height and
 tilt; where it ends on the ground and its heading are the generator's). B then continues from there
 turned by ``b_turn`` about the vertical and shifted by ``b_shift``: a B root at world p, heading h
-goes to ``R_y(b_turn) p + b_shift``, heading ``h + b_turn``.
+goes to ``R_y(b_turn) p + b_shift``, heading ``h + b_turn``. A client that wants the seams on its
+own frames samples ``a`` so that a[-2] falls on one (and b[1] likewise).
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -42,37 +44,28 @@ def placed_clip(spec: FeatureSpec, x: np.ndarray, out_fps: float | None, start: 
     return lrot, lpos, fps
 
 
-def poses_array(spec: FeatureSpec, poses: list[PoseKey]) -> tuple[np.ndarray, np.ndarray]:
-    """(n, J, 4), (n, J, 3) local poses of a pose sequence."""
-    pairs = [local_pose(spec, p) for p in poses]
-    return np.stack([r for r, _ in pairs]), np.stack([p for _, p in pairs])
-
-
-def clip_of_poses(spec: FeatureSpec, poses: list[PoseKey], fps: float, T: int, end: bool) -> np.ndarray:
-    """The normalised clip (T, D) of a pose sequence at ``fps``, resampled to the model's rate from its
-    last pose backwards (``end``: the sequence A ends with its last pose exactly) or from its first
-    forwards (B), and padded to T frames by holding its first (A) or last (B) pose."""
-    from dcmm.kinematics import resample_local
-
+def padded(poses: list[PoseKey], T: int, end: bool) -> list[PoseKey]:
+    """The last (``end``: take A) or first (take B) T poses, held at A's first or B's last pose where
+    fewer are given."""
     if not poses:
         raise InputError("a transition needs at least one pose of each take")
-    lrot, lpos = poses_array(spec, poses)
     if end:
-        lrot, lpos = lrot[::-1], lpos[::-1]
-    lrot, lpos = resample_local(lrot, lpos, fps, spec.fps)
-    lrot, lpos = lrot[:T], lpos[:T]
-    pad = T - len(lrot)
-    lrot, lpos = (np.concatenate([a, np.repeat(a[-1:], pad, axis=0)]) for a in (lrot, lpos))
-    if end:
-        lrot, lpos = lrot[::-1], lpos[::-1]
-    return encode(spec, np.ascontiguousarray(lrot), np.ascontiguousarray(lpos))[0].astype(np.float64)
+        return [poses[0]] * max(0, T - len(poses)) + poses[-T:]
+    return poses[:T] + [poses[-1]] * max(0, T - len(poses))
+
+
+def clip_of(spec: FeatureSpec, poses: list[PoseKey]) -> np.ndarray:
+    """The normalised clip (T, D) of poses at the model's frame rate."""
+    pairs = [local_pose(spec, p) for p in poses]
+    lrot, lpos = np.stack([r for r, _ in pairs]), np.stack([q for _, q in pairs])  # (T, J, 4), (T, J, 3)
+    return encode(spec, lrot, lpos)[0].astype(np.float64)
 
 
 @dataclass
 class PoseTransition:
     """A transition from A's last pose to B's first, in A's world (module docstring)."""
 
-    lrot: np.ndarray  # (F, J, 4) local rotations at ``fps``: frame 0 is A's last pose, frame F - 1 B's first
+    lrot: np.ndarray  # (F, J, 4) local rotations at ``fps``: frame 0 is a[-2], frame F - 1 is b[1]
     lpos: np.ndarray  # (F, J, 3) local translations
     fps: float
     report: WarpReport  # the warp through the two end poses
@@ -81,26 +74,24 @@ class PoseTransition:
     b_shift: np.ndarray  # (3,) cm, then added (y is 0)
 
 
-def transition_between(G, spec: FeatureSpec, a: list[PoseKey], b: list[PoseKey], fps: float,
-                       out_fps: float | None = None, cfg: TransitionConfig = TransitionConfig(),
-                       cleanup: bool = False) -> PoseTransition:
+def transition_between(G, spec: FeatureSpec, a: list[PoseKey], b: list[PoseKey], out_fps: float | None = None,
+                       cfg: TransitionConfig = TransitionConfig(), cleanup: bool = False) -> PoseTransition:
     """The searched transition from the pose sequence ``a`` (its last poses) into ``b`` (its first),
-    both at ``fps``, at ``out_fps`` (default: the model's rate)."""
+    both at the model's frame rate, at ``out_fps`` (default: the model's rate)."""
     if cfg.via != "search":
         raise InputError(f"a transition between poses is searched (via 'search'); --via {cfg.via} needs latents")
     T = G.cfg.frames
-    xa, xb = clip_of_poses(spec, a, fps, T, end=True), clip_of_poses(spec, b, fps, T, end=False)
-    tr = search_transition(G, spec, xa, xb, TransitionConfig(method=cfg.method, seed=cfg.seed, feet=cfg.feet))
-    assert (tr.leave, tr.enter) == (T - 2, 1), (tr.leave, tr.enter)  # X[1] at A's last frame, X[T-2] at B's first
-    x = tr.clip[1:T - 1]
-    ends = [PoseKey(time=0.0, lrot=a[-1].lrot, root_pos=a[-1].root_pos, label="A last"),
-            PoseKey(time=(len(x) - 1) / spec.fps, lrot=b[0].lrot, root_pos=b[0].root_pos, label="B first")]
-    lrot, lpos, frames, report = exact_pose_keys(spec, x, ends, out_fps or spec.fps, cleanup=cleanup,
-                                                 root_keys=[True, False])
+    a, b = padded(a, T, end=True), padded(b, T, end=False)
+    tr = search_transition(G, spec, clip_of(spec, a), clip_of(spec, b), replace(cfg, frames=None, leave=None,
+                                                                                enter=None, match=2))
+    assert (tr.leave, tr.enter, len(tr.clip)) == (T - 2, 1, T)  # X[0] stands at a[-2], X[T-1] at b[1]
+    fps = out_fps or spec.fps
+    ends = [replace(a[T - 2], time=0.0, label="a[-2]"), replace(b[1], time=(T - 1) / spec.fps, label="b[1]")]
+    lrot, lpos, frames, report = exact_pose_keys(spec, tr.clip, ends, fps, cleanup=cleanup, root_keys=[True, False])
     (yaw_x, _, g_x), (yaw_b, _, g_b) = (root_state(spec, r[None], p[None]) for r, p in
-                                        [(lrot[frames[1]], lpos[frames[1]]), local_pose(spec, b[0])])
+                                        [(lrot[frames[1]], lpos[frames[1]]), local_pose(spec, b[1])])
     turn = float(np.angle(np.exp(1j * (yaw_x[0] - yaw_b[0]))))
     shift = g_x[0] - Rotation.from_euler("Y", turn).apply(g_b[0])
-    shift[1] = 0.0  # the warp pinned B's root height: only a move on the ground
-    return PoseTransition(lrot=lrot[:frames[1] + 1], lpos=lpos[:frames[1] + 1], fps=out_fps or spec.fps, report=report,
+    shift[1] = 0.0  # the warp pinned b[1]'s root height: only a move on the ground
+    return PoseTransition(lrot=lrot[:frames[1] + 1], lpos=lpos[:frames[1] + 1], fps=fps, report=report,
                           key_error_deg=tr.key_error_deg, b_turn=turn, b_shift=shift)

@@ -123,7 +123,12 @@ def test_bad_pose_keys_say_why(client):
 def test_openapi_documents_pose_keys_and_skeleton(client):
     doc = client.get("/openapi.json").json()
     assert "/api/keypose/poses" in doc["paths"] and "/api/skeleton" in doc["paths"]
-    assert "root_location" in doc["components"]["schemas"]["PoseKeySpec"]["properties"]
+    schemas = doc["components"]["schemas"]
+    assert "root_location" in schemas["PoseKeySpec"]["properties"]
+    assert {"/api/sample/placed", "/api/transition/poses"} <= set(doc["paths"])
+    assert "a[-2]" in schemas["TransitionPosesRequest"]["properties"]["a"]["description"]
+    assert "R_y(b_turn)" in schemas["TransitionPosesResponse"]["properties"]["b_turn_deg"]["description"]
+    assert "segments" in schemas["PoseKeysRequest"]["properties"]["keys"]["description"]
     sk = client.get("/api/skeleton").json()
     assert sk["root"] == "Hips" and len(sk["offsets"]) == len(sk["joint_names"]) == len(sk["parents"])
 
@@ -222,32 +227,34 @@ def test_sample_placed_starts_at_the_pose(client):
 
 
 def test_transition_between_poses_joins_the_takes(client):
-    """A's last pose is the transition's first frame (placed there), B's first pose its last (every
-    joint; B turned and moved by the answer's b_turn_deg and b_shift), and the root is continuous from
-    A through the transition into the moved B."""
+    """a[-2] is the transition's first frame (placed there), b[1] its last (every joint; B turned and
+    moved by the answer's b_turn_deg and b_shift), and the root is continuous from A through the
+    transition into the moved B: a[:-2] ++ X ++ b[2:]."""
     m = _model()
     spec = m.spec
     xs = generate(m.net, sample_latents(2, m.latent_dim, 7).numpy())
-    (la, pa, _), (lb, pb, _) = clip_to_local(spec, xs[0], FPS), clip_to_local(spec, xs[1], FPS)
+    (la, pa, _), (lb, pb, _) = clip_to_local(spec, xs[0]), clip_to_local(spec, xs[1])  # the model's 10 fps
     R = Rotation.from_euler("Y", 2.0)  # B stands elsewhere, facing elsewhere
     lb[:, spec.root] = (R * Rotation.from_quat(lb[:, spec.root])).as_quat()
     pb[:, spec.root] = R.apply(pb[:, spec.root]) + [300.0, 0.0, -200.0]
     body = {"a": [pose_json(spec, q, p) for q, p in zip(la, pa[:, spec.root])],
-            "b": [pose_json(spec, q, p) for q, p in zip(lb, pb[:, spec.root])], "fps": FPS, "out_fps": FPS}
+            "b": [pose_json(spec, q, p) for q, p in zip(lb, pb[:, spec.root])]}
     r = client.post("/api/transition/poses", json=body)
     assert r.status_code == 200, r.text
     ans = r.json()
     lrot, lpos = motion_to_local(parse_bvh(ans["bvh"], source="transition"))
-    assert len(lrot) == ans["frames"] == 65  # X[1..T-2]: 2.7 s at 24 fps
-    assert rotation_angle_deg(lrot[0], la[-1]).max() < 0.01
-    assert np.abs(lpos[0, spec.root] - pa[-1, spec.root]).max() < 0.01
+    assert len(lrot) == ans["frames"] == 30 and ans["fps"] == spec.fps  # one clip (out_fps: the model's)
+    assert rotation_angle_deg(lrot[0], la[-2]).max() < 0.01
+    assert np.abs(lpos[0, spec.root] - pa[-2, spec.root]).max() < 0.01
     Rb = Rotation.from_euler("Y", np.radians(ans["b_turn_deg"]))
     lb[:, spec.root] = (Rb * Rotation.from_quat(lb[:, spec.root])).as_quat()
     pb[:, spec.root] = Rb.apply(pb[:, spec.root]) + ans["b_shift"]
-    assert rotation_angle_deg(lrot[-1], lb[0]).max() < 0.01  # every joint, the root's turn included
-    assert np.abs(lpos[-1, spec.root] - pb[0, spec.root]).max() < 0.01
-    path = np.concatenate([pa[:, spec.root], lpos[1:, spec.root], pb[1:, spec.root]])
-    assert np.linalg.norm(np.diff(path, axis=0), axis=-1).max() < 15.0
+    assert rotation_angle_deg(lrot[-1], lb[1]).max() < 0.01  # every joint, the root's turn included
+    assert np.abs(lpos[-1, spec.root] - pb[1, spec.root]).max() < 0.01
+    path = np.concatenate([pa[:-2, spec.root], lpos[:, spec.root], pb[2:, spec.root]])
+    assert np.linalg.norm(np.diff(path, axis=0), axis=-1).max() < 36.0  # under 3.6 m/s at 10 fps
+    r = client.post("/api/transition/poses", json=body | {"out_fps": FPS, "a": body["a"][-1:], "b": body["b"][:1]})
+    assert r.status_code == 200 and r.json()["frames"] == 70  # one pose each (held), 2.9 s at 24 fps
     body["b"][0]["rotations"]["Nope"] = [0.0, 0.0, 0.0, 1.0]
     r = client.post("/api/transition/poses", json=body)
     assert r.status_code == 422 and "b[0]" in r.json()["detail"] and "Nope" in r.json()["detail"]

@@ -1222,9 +1222,9 @@ def create_app(model_path: str | os.PathLike | None = None, data_root: str | os.
               responses={422: {"description": "joints missing or a bad pose"}})
     def transition_poses(req: TransitionPosesRequest, session: Sess):
         """The searched transition (dcmm.transition) from the last poses of one take into the first poses
-        of another, as BVH at ``out_fps``: its first frame is ``a``'s last pose (placed there), its last
-        frame ``b``'s first pose (every joint; on the ground where the motion took it), and the answer
-        says how to turn and move ``b`` to go on from there (:mod:`dcmm.poseclips`)."""
+        of another, as BVH at ``out_fps``: its first frame is ``a[-2]`` (placed there), its last frame
+        ``b[1]`` (every joint; on the ground where the motion took it), and the answer says how to turn
+        and move ``b`` to go on from there (:mod:`dcmm.poseclips`)."""
         try:
             motion, meta = pose_transition(G, spec, req)
         except InputError as e:

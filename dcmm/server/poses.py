@@ -14,7 +14,7 @@ from dcmm.errors import InputError
 
 SEED_MAX = 2**32 - 1
 MIN_FPS, MAX_FPS = 1.0, 240.0  # the export rates of app.py
-MAX_POSES = 256  # poses per take of a transition (only one clip's worth, 2.9 s, is used)
+MAX_POSES = 64  # poses per take of a transition (one clip's worth, 30 at the model's 10 fps, is used)
 
 Finite = Annotated[float, Field(allow_inf_nan=False)]
 RotationFormat = Literal["quaternion", "euler"]
@@ -50,14 +50,14 @@ class PlacedSampleRequest(BaseModel):
 class TransitionPosesRequest(BaseModel):
     model_config = ConfigDict(extra="forbid")
     a: list[PoseSpec] = Field(min_length=1, max_length=MAX_POSES,
-                              description="the last poses of the take to leave, oldest first, at fps; the last is "
-                                          "where the transition starts (its last 2.9 s are used, fewer are held "
-                                          "at their first pose)")
+                              description="the last poses of the take to leave, oldest first, at the model's frame "
+                                          "rate (GET /api/skeleton fps): one clip's worth is used (fewer are held "
+                                          "at the first); the transition starts AT a[-2] (a[-1] gives the "
+                                          "velocity) and replaces what follows it")
     b: list[PoseSpec] = Field(min_length=1, max_length=MAX_POSES,
-                              description="the first poses of the take to enter, at fps; the first is where the "
-                                          "transition ends (its first 2.9 s are used, fewer are held at their last)")
-    fps: float = Field(description="frame rate of the poses of a and b (the model's: GET /api/skeleton fps)",
-                       ge=MIN_FPS, le=MAX_FPS, allow_inf_nan=False)
+                              description="the first poses of the take to enter, at the model's frame rate (fewer "
+                                          "are held at the last); the transition ends AT b[1], and b goes on "
+                                          "from b[2] (moved by b_turn_deg and b_shift)")
     rotation: RotationFormat = Field("quaternion", description=ROTATION_DOC)
     out_fps: float | None = Field(None, ge=MIN_FPS, le=MAX_FPS, allow_inf_nan=False,
                                   description="frame rate of the transition's BVH (default: the model's)")
@@ -88,8 +88,8 @@ def placed_sample(G, spec, latent_dim: int, req: PlacedSampleRequest):
 
 
 def pose_transition(G, spec, req: TransitionPosesRequest):
-    """(BVH Motion at ``req.out_fps``, meta) of the searched transition from ``req.a``'s last pose into
-    ``req.b``'s first; meta says how to move B onto its end (``b_turn_deg``, ``b_shift``) and how
+    """(BVH Motion at ``req.out_fps``, meta) of the searched transition from ``req.a[-2]`` into
+    ``req.b[1]``; meta says how to move B onto its end (``b_turn_deg``, ``b_shift``) and how
     well the ends are met (``warp``)."""
     from dcmm.generate import local_to_motion
     from dcmm.poseclips import transition_between
@@ -97,7 +97,7 @@ def pose_transition(G, spec, req: TransitionPosesRequest):
 
     a = [pose_of(spec, p, req.rotation, f"a[{i}]") for i, p in enumerate(req.a)]
     b = [pose_of(spec, p, req.rotation, f"b[{i}]") for i, p in enumerate(req.b)]
-    tr = transition_between(G, spec, a, b, req.fps, req.out_fps, TransitionConfig(method=req.method, seed=req.seed),
+    tr = transition_between(G, spec, a, b, req.out_fps, TransitionConfig(method=req.method, seed=req.seed),
                             cleanup=req.cleanup)
     meta = {"b_turn_deg": float(np.degrees(tr.b_turn)), "b_shift": [float(v) for v in tr.b_shift],
             "search_error_deg": tr.key_error_deg, "warp": tr.report.to_json(), "method": req.method}
@@ -109,6 +109,6 @@ class TransitionPlacement(BaseModel):
 
     b_turn_deg: float = Field(description="turn B about the vertical (Y) by this many degrees: a B root at world p "
                                           "with heading h goes to R_y(b_turn) p + b_shift, heading h + b_turn, and "
-                                          "B's first pose then stands on the transition's last frame")
+                                          "b[1] then stands on the transition's last frame")
     b_shift: list[float] = Field(description="cm (x, y, z; y is 0) added after the turn")
 

@@ -42,13 +42,16 @@ class DCMMPreferences(bpy.types.AddonPreferences):
 
 
 class DCMMSettings(bpy.types.PropertyGroup):
-    method: bpy.props.EnumProperty(name="Search", default="precise", items=[
-        ("precise", "Precise", "best keys, slowest"), ("fast", "Fast", "no detail code"),
-        ("paper", "Paper", "one CMA-ES run (the paper's method)")])
+    method: bpy.props.EnumProperty(
+        name="Search", default="precise", description="the key-pose search of Generate and of Transition",
+        items=[("precise", "Precise", "best keys, slowest"), ("fast", "Fast", "no detail code"),
+               ("paper", "Paper", "one CMA-ES run (the paper's method)")])
     max_iter: bpy.props.IntProperty(name="Iterations", default=300, min=1, max=2000)
     cleanup: bpy.props.BoolProperty(name="Foot clean-up", default=False,
-                                    description="pin planted feet before the keys are met")
-    seed: bpy.props.IntProperty(name="Seed", default=0, min=0)
+                                    description="pin planted feet (before the keys are met: the keys still hold)")
+    seed: bpy.props.IntProperty(name="Seed", default=0, min=0, description="same seed, same motion")
+    target: bpy.props.PointerProperty(name="Into", type=bpy.types.Action,
+                                      description="the action a transition goes into (from the active action's end)")
 
 
 class VIEW3D_PT_dcmm(bpy.types.Panel):
@@ -65,9 +68,14 @@ class VIEW3D_PT_dcmm(bpy.types.Panel):
         col.prop(s, "cleanup")
         col.prop(s, "seed")
         col.operator(operators.ANIM_OT_dcmm_fill_keys.bl_idname, icon="IPO_BEZIER")
+        col.operator(operators.ANIM_OT_dcmm_sample.bl_idname, icon="ARMATURE_DATA")
+        col.separator()
+        col.prop(s, "target")
+        col.operator(operators.ANIM_OT_dcmm_transition.bl_idname, icon="NLA")
 
 
-CLASSES = (DCMMPreferences, DCMMSettings, operators.ANIM_OT_dcmm_fill_keys, VIEW3D_PT_dcmm)
+CLASSES = (DCMMPreferences, DCMMSettings, operators.ANIM_OT_dcmm_fill_keys, operators.ANIM_OT_dcmm_sample,
+           operators.ANIM_OT_dcmm_transition, VIEW3D_PT_dcmm)
 
 
 def register():
