@@ -133,7 +133,6 @@ def check_times(spec: FeatureSpec, keys: list[PoseKey], frames: int, max_segment
 # ---- spans longer than one clip -----------------------------------------------------------------
 
 
-
 def segment_starts(T: int, last: int, overlap: int = OVERLAP) -> list[int]:
     """Model frames where each segment's T-frame clip starts, 0, T - overlap, 2 (T - overlap), ...,
     until frame ``last`` is covered (the layout of :func:`dcmm.edit.crossfade_concat`)."""

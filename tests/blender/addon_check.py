@@ -16,7 +16,7 @@ import addon_utils
 ZIP, BVH, BVH_A, BVH_B, URL, OUT = sys.argv[-6:]
 # (source frame of the take, scene frame of the key, armature units the root moves along x): 31 and
 # 57 frames after the first key at 24 fps lie between 10 fps frames; the fourth key, 5.2 s after the
-# first, makes the span longer than one 2.9 s clip (three segments).
+# first, makes the span longer than one 2.9 s clip (two segments).
 KEYS = [(6, 6, 0.75), (32, 32, 0.75), (58, 58, 0.75), (20, 130, 2.4)]
 SHORT, LONG = (1, 70), (1, 140)  # scene ranges: the first three keys, all four
 
