@@ -255,7 +255,7 @@ def test_routes_are_module_functions_given_their_state(model):
 
     app = create_app(model=model)
     endpoints = [r.endpoint for router in ROUTERS for r in router.routes]
-    assert len(endpoints) == 18
+    assert len(endpoints) == 20  # 18 of the editor, 2 for the Blender add-on (sample/placed, transition/poses)
     for fn in endpoints:
         assert fn.__module__.startswith("dcmm.server.routes."), fn.__qualname__
         assert "<locals>" not in fn.__qualname__ and fn.__closure__ is None, fn.__qualname__

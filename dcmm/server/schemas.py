@@ -10,6 +10,7 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from dcmm.server.poses import PlacedSampleRequest, PoseSpec, TransitionPlacement, TransitionPosesRequest  # noqa: F401
 from dcmm.server.searchfields import search_request_model
 from dcmm.server.limits import (MAX_CLIP_SECONDS, MAX_EXPORT_FPS, MAX_EXPORT_FRAMES, MAX_ITER, MAX_KEYS, MAX_RESTARTS,
                                 MAX_SAMPLES, MAX_SEGMENTS, MIN_EXPORT_FPS, SEED_MAX)
@@ -46,26 +47,20 @@ class KeyposeRequest(search_request_model(_Strict)):
                                           "generator's result as it is)")
 
 
-Finite = Annotated[float, Field(allow_inf_nan=False)]
-
-
-class PoseKeySpec(_Strict):
+class PoseKeySpec(PoseSpec):
     time: float | None = Field(None, ge=0.0, le=MAX_CLIP_SECONDS, allow_inf_nan=False,
                                description="seconds from the start of the generated clip (or give frame)")
     frame: float | None = Field(None, ge=0.0, le=MAX_EXPORT_FRAMES, allow_inf_nan=False,
                                 description="or: frame number at the request's fps (may be fractional)")
-    rotations: dict[Annotated[str, Field(max_length=128)], list[Finite]] = Field(
-        max_length=256, description="every joint's local rotation, by joint name: quaternion [x, y, z, w] or Euler "
-                                    "degrees in the joint's BVH channel order (see rotation); joints above the "
-                                    "model's root (a fixed top joint) are not used")
-    root_location: list[Finite] = Field(min_length=3, max_length=3,
-                                        description="world position of the model's root joint (GET /api/info "
-                                                    "joint_names; cm, Y up, as in the model's BVH)")
     label: str = Field("", max_length=120)
 
 
 class PoseKeysRequest(_Strict):
-    keys: list[PoseKeySpec] = Field(min_length=1, max_length=MAX_KEYS, description="in increasing time order")
+    keys: list[PoseKeySpec] = Field(min_length=1, max_length=MAX_KEYS,
+                                    description="in increasing time order, the first at time 0; keys spread over "
+                                                "more than one clip (GET /api/skeleton clip_seconds) are searched "
+                                                "in segments joined with a continuous root, up to "
+                                                "dcmm.posekeys.MAX_SEGMENTS segments")
     rotation: Literal["quaternion", "euler"] = Field("quaternion", description="quaternion: [x, y, z, w] "
                                                      "(scalar last); euler: degrees, intrinsic, in each joint's "
                                                      "BVH channel order (Zrotation Xrotation Yrotation: [z, x, y])")
@@ -139,6 +134,14 @@ class InterpolateResponse(ItemSummary):
     bvh: str = Field(description="the clip as BVH at the model's frame rate")
 
 
+class PosesResponse(ItemSummary):
+    bvh: str = Field(description="the clip as BVH at the request's out_fps")
+
+
+class TransitionPosesResponse(PosesResponse, TransitionPlacement):
+    pass
+
+
 class InfoResponse(BaseModel):
     latent_dim: int
     fps: float
@@ -160,7 +163,8 @@ class SkeletonResponse(BaseModel):
     channels: list[list[str]] = Field(description="each joint's BVH channels, in file order")
     root: str = Field(description="the model's root joint: root_location of /api/keypose/poses is its position")
     fps: float = Field(description="the model's frame rate")
-    clip_seconds: float = Field(description="how long one generated clip lasts (keys must fall within it)")
+    clip_seconds: float = Field(description="how long one generated clip lasts (longer key spans are searched "
+                                            "in segments)")
 
 
 class SessionResponse(BaseModel):

@@ -11,8 +11,9 @@ from dcmm.paths import interpolate, lerp_details, slerp
 from dcmm.timeline import compose
 from dcmm.server.items import bvh_of, latent_of, motion_of, store_generated, summary
 from dcmm.server.schemas import ComposeRequest, InterpolateRequest, InterpolateResponse, ItemSummary, \
-    TransitionRequest
+    TransitionPosesResponse, TransitionRequest
 from dcmm.server.sessions import Item, new_id
+from dcmm.server.poses import TransitionPosesRequest, pose_transition
 from dcmm.server.state import Ws
 from dcmm.transition import TransitionConfig, make_transition
 from dcmm.transition import compose as compose_search  # the searched timeline (edit.compose: the paper's)
@@ -37,6 +38,19 @@ def transition_(req: TransitionRequest, ws: Ws):
     x = make_transition(ws.G, ws.spec, za, zb, da, db, TransitionConfig(via=req.via)).clip
     item = store_generated(ws.store, "transition", "transition", x, parents=[req.a, req.b], meta={"via": req.via})
     return summary(ws.spec, item)
+
+
+@router.post("/api/transition/poses", response_model=TransitionPosesResponse,
+             responses={422: {"description": "joints missing or a bad pose"}})
+def transition_poses(req: TransitionPosesRequest, ws: Ws):
+    """The searched transition (dcmm.transition) from the last poses of one take into the first poses
+    of another, as BVH at ``out_fps``: its first frame is ``a[-2]`` (placed there), its last frame
+    ``b[1]`` (every joint; on the ground where the motion took it), and the answer says how to turn
+    and move ``b`` to go on from there (:mod:`dcmm.poseclips`)."""
+    motion, meta = pose_transition(ws.G, ws.spec, req)  # InputError: 422
+    item = ws.store.add(Item(id=new_id("r"), kind="transition", label="transition", motion=motion, meta=meta))
+    return summary(ws.spec, item) | {"bvh": bvh_of(ws.spec, ws.store, item), "b_turn_deg": meta["b_turn_deg"],
+                                     "b_shift": meta["b_shift"]}
 
 
 @router.post("/api/compose", response_model=ItemSummary)

@@ -9,7 +9,9 @@ from fastapi.responses import Response
 from dcmm.generate import generate, sample_latents
 from dcmm.server.items import bvh_of, store_generated, summary
 from dcmm.server.limits import MAX_EXPORT_FPS, MIN_EXPORT_FPS
-from dcmm.server.schemas import ItemDetail, ResultsResponse, SampleRequest
+from dcmm.server.poses import PlacedSampleRequest, placed_sample
+from dcmm.server.schemas import ItemDetail, PosesResponse, ResultsResponse, SampleRequest
+from dcmm.server.sessions import Item, new_id
 from dcmm.server.state import Ws
 
 router = APIRouter(tags=["results"])
@@ -28,6 +30,16 @@ def sample(req: SampleRequest, ws: Ws):
     clips = generate(ws.G, z)
     items = [store_generated(ws.store, "sample", f"sample {req.seed}.{i}", clips[i], z[i]) for i in range(req.n)]
     return {"results": [summary(ws.spec, item) for item in items]}
+
+
+@router.post("/api/sample/placed", response_model=PosesResponse,
+             responses={422: {"description": "joints missing or a bad pose"}})
+def sample_placed(req: PlacedSampleRequest, ws: Ws):
+    """The seed's first random clip as BVH at ``out_fps``, its first frame standing at ``start``'s root
+    ground position and heading (a DCC's character where it is now)."""
+    z, motion = placed_sample(ws.G, ws.spec, ws.state.model.latent_dim, req)  # InputError: 422
+    item = ws.store.add(Item(id=new_id("r"), kind="sample", label=motion.source, motion=motion, z=z))
+    return summary(ws.spec, item) | {"bvh": bvh_of(ws.spec, ws.store, item)}
 
 
 @router.get("/api/results/{item_id}", response_model=ItemDetail)

@@ -15,7 +15,8 @@ from dcmm.search import (Key, SearchConfig, SearchResult, check_key_order, confi
 from dcmm.errors import InputError
 from dcmm.features import FeatureSpec
 from dcmm.generate import local_to_motion
-from dcmm.posekeys import PoseKey, check_times, exact_pose_keys, rotations_from, search_keys_of
+from dcmm.posekeys import (PoseKey, check_times, exact_pose_keys, rotations_from, search_budget, search_keys_of,
+                           search_segments)
 from dcmm.server.items import make_key, store_generated
 from dcmm.server.jobs import Finish, Job, finite
 from dcmm.server.schemas import JobStatus, KeyposeRequest, PoseKeysRequest
@@ -26,10 +27,13 @@ from dcmm.search.warp import exact_motion
 router = APIRouter(tags=["search"])
 
 
-def start_search(ws: Workspace, keys: list[Key], cfg: SearchConfig, finish: Finish) -> JobStatus:
-    """Queue :func:`dcmm.search.search_keys` of ``keys`` as a job of the caller's (429 when too many wait)."""
-    job = Job(id=new_id("j"), max_iter=cfg.budget, time_limit=ws.limits.job_time_limit_s, owner=ws.session)
-    ws.state.jobs.submit(job, partial(search_keys, ws.G, ws.spec, keys, cfg), cfg.tol, finish)
+def start_search(ws: Workspace, keys: list[Key], cfg: SearchConfig, finish: Finish, search=search_keys,
+                 budget: int | None = None) -> JobStatus:
+    """Queue ``search(G, spec, keys, cfg)`` (default :func:`dcmm.search.search_keys`) as a job of the
+    caller's (429 when too many wait); ``budget``: the iterations it reports (default the config's)."""
+    job = Job(id=new_id("j"), max_iter=cfg.budget if budget is None else budget,
+              time_limit=ws.limits.job_time_limit_s, owner=ws.session)
+    ws.state.jobs.submit(job, partial(search, ws.G, ws.spec, keys, cfg), cfg.tol, finish)
     return job.to_json()
 
 
@@ -96,24 +100,26 @@ def store_pose_keys(spec: FeatureSpec, pose_keys: list[PoseKey], out_fps: float,
     label = f"keyframes {n} key{'s' if n != 1 else ''} seed {seed}"
     return job.owner.store.add(Item(
         id=new_id("r"), kind="keyframes", label=label, motion=local_to_motion(spec, lrot, lpos, out_fps, label),
-        z=np.asarray(r.z, np.float64), detail=r.detail, key_frames=frames,
+        z=None if r.z is None else np.asarray(r.z, np.float64), detail=r.detail, key_frames=frames,
         meta={"error": finite(r.error), "search_key_frames": [int(f) for f in r.key_frames],
               "stop_reason": job.stop_reason, "job_id": job.id, "warp": report.to_json()}))
 
 
 @router.post("/api/keypose/poses", response_model=JobStatus, status_code=202,
-             responses={422: {"description": "joints missing, times out of order or beyond one clip"},
+             responses={422: {"description": "joints missing, times out of order or over too many segments"},
                         429: {"description": "too many searches waiting"}})
 def keypose_poses(req: PoseKeysRequest, ws: Ws):
     """Search through keys given as raw poses (a DCC's keyframes: per key a time, every joint's local
     rotation, the root's location); poll ``GET /api/jobs/{id}``. The result's BVH, at ``out_fps``,
     starts where the first key stands (its root location and heading) and meets every key exactly
-    (motion warping, :mod:`dcmm.posekeys`). All keys must fall within one generated clip."""
+    (motion warping, :mod:`dcmm.posekeys`). Keys over more than one generated clip are searched in
+    segments (one search each, counted in the job's iterations); such a result has no latent."""
     ws.limits.check_max_iter(req.max_iter)
     pose_keys, out_fps = pose_keys_of(ws.spec, ws.frames, req)  # InputError: 422
-    keys = search_keys_of(ws.spec, pose_keys, ws.frames)
+    keys = search_keys_of(ws.spec, pose_keys)
     cfg = method_config(req.method, max_iter=req.max_iter, seed=req.seed, ordered=True)
-    return start_search(ws, keys, cfg, partial(store_pose_keys, ws.spec, pose_keys, out_fps, req.cleanup, req.seed))
+    return start_search(ws, keys, cfg, partial(store_pose_keys, ws.spec, pose_keys, out_fps, req.cleanup, req.seed),
+                        search=search_segments, budget=search_budget(cfg, ws.frames, keys))
 
 
 # ---- jobs -------------------------------------------------------------------------------------
