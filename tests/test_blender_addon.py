@@ -45,6 +45,8 @@ def test_addon_zip_is_a_legacy_addon(tmp_path):
     assert {"dcmm_blender/__init__.py", "dcmm_blender/operators.py", "dcmm_blender/client.py"} <= set(names)
     assert "bl_info" in init and '"blender": (4, 2, 0)' in init
     assert "import torch" not in sources and "import numpy" not in sources  # stdlib and Blender's own only
+    for op in ("anim.dcmm_fill_keys", "anim.dcmm_sample", "anim.dcmm_transition"):
+        assert f'bl_idname = "{op}"' in sources
 
 
 def free_port() -> int:
