@@ -1,0 +1,113 @@
+"""Quality over training steps: FD, coverage, jerk and foot sliding of saved generator snapshots,
+each over several evaluation seeds, next to real test windows; a plot of FD and coverage over steps.
+
+    python benchmarks/fd_curve.py --data data/bandai.safetensors \
+        --models runs/wide-snapshots/*.safetensors dcmm/pretrained/dcmm-bandai-10fps.safetensors
+
+Each model is one row per seed (``dcmm.evaluate.quality_report``, the figures of `dcmm evaluate`);
+the table gives mean and spread (max - min) over the seeds, so a difference between two models
+counts only where it is larger than both spreads.
+"""
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import sys  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
+torch.set_num_threads(1)
+
+from dcmm.data import MotionDataset  # noqa: E402
+from dcmm.evaluate import quality_report  # noqa: E402
+from dcmm.io.files import atomic_write_text  # noqa: E402
+from dcmm.modelfile import DEFAULT_ENCODER, DEFAULT_MODEL, load_model  # noqa: E402
+from dcmm.provenance import provenance  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+FIGURES = ("fd", "coverage", "joint_jerk", "foot_sliding", "nn_train", "std_ratio")
+
+
+def summarise(rows: list[dict]) -> dict:
+    """Mean and spread (max - min) over seeds of each figure."""
+    out = {}
+    for f in FIGURES:
+        v = np.array([r[f] for r in rows], dtype=float)
+        out[f] = {"mean": float(v.mean()), "spread": float(v.max() - v.min())}
+    return out
+
+
+def plot(results: list[dict], real: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.2))
+    for ax, f, label in ((axes[0], "fd", "Frechet distance (lower is better)"),
+                         (axes[1], "coverage", "coverage of real test windows")):
+        for arch in sorted({r["arch"] for r in results}):
+            pts = sorted((r["steps"], r["summary"][f]["mean"], r["summary"][f]["spread"])
+                         for r in results if r["arch"] == arch)
+            s, m, e = (np.array(c) for c in zip(*pts))
+            ax.errorbar(s / 1000, m, yerr=e / 2, marker="o", capsize=3, label=arch)
+        ax.axhline(real[f]["mean"], color="gray", ls="--", label="real test windows")
+        if f == "fd":
+            ax.set_yscale("log")
+        ax.set_xlabel("generator steps (thousands)")
+        ax.set_title(label, fontsize=9)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    tmp = path.with_suffix(".tmp.png")
+    fig.savefig(tmp, dpi=110)
+    os.replace(tmp, path)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--data", required=True)
+    p.add_argument("--models", nargs="+", default=[str(DEFAULT_MODEL)])
+    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], help="evaluation seeds")
+    p.add_argument("--n", type=int, default=1000, help="clips per set")
+    p.add_argument("--out", default=str(ROOT / "benchmarks/results/fd_curve.json"))
+    p.add_argument("--plot", default=str(ROOT / "docs/fd_curve.png"))
+    a = p.parse_args(argv)
+    ds = MotionDataset.load(a.data)
+    enc = load_model(DEFAULT_ENCODER)
+    results, real_rows = [], []
+    for path in a.models:
+        m = load_model(path)
+        rows = []
+        for seed in a.seeds:
+            report = quality_report(m.net, ds, n=a.n, seed=seed, encoder=enc)
+            rows.append(next(r for r in report if r["set"] == "generated"))
+            if len(real_rows) < len(a.seeds):
+                real_rows.append(next(r for r in report if r["set"] == "real test windows"))
+        res = {"model": str(path), "steps": int(m.info.get("steps") or 0), "arch": "G " + "/".join(map(str, m.net.cfg.widths)),
+               "rows": rows, "summary": summarise(rows)}
+        results.append(res)
+        s = res["summary"]
+        print(f"{Path(path).name} ({res['steps']} steps): FD {s['fd']['mean']:.1f} +/- {s['fd']['spread'] / 2:.1f}, "
+              f"coverage {s['coverage']['mean']:.3f}", flush=True)
+    real = summarise(real_rows)
+    print("\n| model | steps | " + " | ".join(FIGURES) + " |\n|" + "---|" * (len(FIGURES) + 2))
+    for r in sorted(results, key=lambda r: (r["arch"], r["steps"])) + [{"model": "real test windows", "steps": "-",
+                                                                       "summary": real}]:
+        cells = [f"{r['summary'][f]['mean']:.4g} (+/-{r['summary'][f]['spread'] / 2:.2g})" for f in FIGURES]
+        print(f"| {Path(r['model']).name} | {r['steps']} | " + " | ".join(cells) + " |")
+    if a.plot:
+        plot(results, real, Path(a.plot))
+    atomic_write_text(a.out, json.dumps({"results": results, "real": {"rows": real_rows, "summary": real},
+                                         "provenance": provenance(seeds={"seeds": a.seeds, "n": a.n},
+                                                                  data=[a.data, *a.models])}, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
