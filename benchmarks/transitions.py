@@ -8,9 +8,12 @@ Two sets of seeded pairs (A, B):
   join G(z_A) and G(z_B), which are near A and B but not equal (the encoding error is reported).
 Rows: the source clips, a linear crossfade of A and B over the same frames (weight t / (T - 1)), and
 each candidate: paper (linear s_t), eased (smoothstep s_t), path (latent path optimised for low
-acceleration), the search without and with the foot-skating refinement (weights 0, 1, 3), each
-without seam correction (blend 0) and with inertialized seams (several blend times; the default
-marked), and with --precise the same with the precise search method.
+acceleration), and the search, each of its steps in turn (dcmm.transition's docstring): with the
+previous default's keys (leaving A 2 frames before its end) without seam correction, inertialized
+(the previous default) and with feet pinned; with the default's keys (3 edge frames further in),
+inertialized, then with feet pinned, edges extrapolated, low-pass (0.5, 0.7, 1.0 frames) added, the
+default without pinned feet, and the default without the foot-skating refinement; with --precise the
+default with the precise search method.
 Figures, per row: mean joint jerk (cm/s^3), mean per-clip peak joint acceleration (cm/s^2), foot
 sliding (fraction of frames a planted foot skates), realism (distance of the transition window to the
 nearest real test window, normalised features; test windows of files no pair uses). For transitions
@@ -53,13 +56,30 @@ from dcmm.evaluate import foot_sliding_fraction, joint_motion_stats, nearest_dis
 from dcmm.generate import sample_latents  # noqa: E402
 from dcmm.io.files import atomic_write_text  # noqa: E402
 from dcmm.modelfile import load_model  # noqa: E402
-from dcmm.transition import (FrameChange, TransitionConfig, compose, eased_transition, frame_changes,  # noqa: E402
-                             inertialize, path_transition, real_change_percentile, search_transition)
+from dcmm.transition import (FrameChange, TransitionConfig, compose, eased_transition, finish,  # noqa: E402
+                             frame_changes, path_transition, real_change_percentile, resolve,
+                             search_transition)
 
 DEFAULT_OUT = Path(__file__).parent / "results" / "transitions.json"
-# Searched variants measured: (search method, foot-skating weight, inertialization times in frames; 0 = none)
-SEARCHED = [("fast", 0.0, (0.0, 4.0, 6.0, 8.0, 12.0)), ("fast", 1.0, (0.0, 6.0, 8.0)),
-            ("fast", 3.0, (0.0, 6.0, 8.0, 12.0))]
+D = TransitionConfig()
+BARE = dict(edge=0, smooth=0.0, blend=0.0, pin_feet=False)  # the searched clip as generated
+# Searches measured: (name, the search's config: its keys and foot weight; the steps after it, by name)
+SEARCHED = [
+    ("search, feet 3, leave T-2", TransitionConfig(edge=0), [
+        ("no seam correction", TransitionConfig(**BARE)),
+        ("inertialized 8 (previous default)", TransitionConfig(**BARE | dict(blend=8.0))),
+        ("inertialized 8 + feet pinned", TransitionConfig(**BARE | dict(blend=8.0, pin_feet=True)))]),
+    ("search, feet 3, edge 3", D, [
+        ("inertialized 8", TransitionConfig(**BARE | dict(blend=8.0))),
+        ("inertialized 8 + feet pinned", TransitionConfig(**BARE | dict(blend=8.0, pin_feet=True))),
+        ("edges + inertialized 8 + feet pinned", TransitionConfig(smooth=0.0)),
+        ("edges + low-pass 0.5 + inertialized 8 + feet pinned", TransitionConfig(smooth=0.5)),
+        ("edges + low-pass 0.7 + inertialized 8 + feet pinned", D),
+        ("edges + low-pass 1.0 + inertialized 8 + feet pinned", TransitionConfig(smooth=1.0)),
+        ("edges + low-pass 0.7 + inertialized 8, feet free", TransitionConfig(pin_feet=False))]),
+    ("search, feet 0, edge 3", TransitionConfig(feet=0.0), [
+        ("edges + low-pass 0.7 + inertialized 8 + feet pinned", TransitionConfig(feet=0.0))]),
+]
 SEAM_RADIUS = 2  # a seam at frame s: the steps s-2 -> s-1 .. s+1 -> s+2 (4 steps)
 CONTEXT = 3  # frames of A and B around a searched transition in the "whole motion" figures
 
@@ -130,23 +150,18 @@ def seam_ok(spec, motion: np.ndarray, seams: list[int], radius: int, p99: dict) 
     return all(worst[f] <= p99[f] for f in FrameChange.FIELDS), worst
 
 
-def searched_rows(G, spec, A, B, reference, p99, method: str, feet: float, blends: tuple, seed: int) -> dict:
-    """Rows of the searched transition with foot weight ``feet`` (one search per pair, then each
-    blend time; blend 0 = no seam correction)."""
-    default = TransitionConfig()
-    cfg = replace(default, method=method, feet=feet, blend=0.0)
-    raw, trs = [], []
-    for i, (a, b) in enumerate(zip(A, B)):
-        tr = search_transition(G, spec, a, b, replace(cfg, seed=seed + i))
-        raw.append(tr.raw)
-        trs.append(tr)
+def searched_rows(G, spec, A, B, reference, p99, name: str, search: TransitionConfig, steps: list,
+                  seed: int) -> dict:
+    """Rows of one search (its keys and foot weight from ``search``) followed by each of ``steps``
+    (name, config: edges, low-pass, inertialization, pinned feet), all from the same searched clips."""
+    T = A.shape[1]
+    _, leave, enter = resolve(search, T)  # the search's keys; the steps after it are measured below
+    trs = [search_transition(G, spec, a, b, replace(search, leave=leave, enter=enter, seed=seed + i, **BARE))
+           for i, (a, b) in enumerate(zip(A, B))]
     rows = {}
-    for blend in blends:
-        name = f"search ({method}, feet {feet:g}, " + ("no seam correction)" if blend == 0 else
-                                                      f"inertialized {blend:g} frames)")
-        if (method, feet, blend) == (default.method, default.feet, default.blend):
-            name += " [default]"
-        X = np.stack([inertialize(x, a, tr.leave, b, tr.enter, blend) for x, a, b, tr in zip(raw, A, B, trs)])
+    for step, cfg in steps:
+        label = f"{name}: {step}" + (" [default]" if cfg == D and search == D else "")
+        X = np.stack([finish(spec, tr.raw, tr.first, T, a, tr.leave, b, tr.enter, cfg) for tr, a, b in zip(trs, A, B)])
         row = figures(spec, X, reference)
         whole, ok, worst = [], [], []
         for x, a, b, tr in zip(X, A, B, trs):
@@ -160,8 +175,9 @@ def searched_rows(G, spec, A, B, reference, p99, method: str, feet: float, blend
         row |= {"whole_jerk": w["jerk"], "whole_peak_accel": w["peak_accel"], "whole_foot_sliding": w["foot_sliding"],
                 "seams_within_p99": float(np.mean(ok)),
                 "seam_worst_mean": {f: float(np.mean([x[f] for x in worst])) for f in FrameChange.FIELDS},
-                "key_error_deg": float(np.mean([t.key_error_deg for t in trs]))}
-        rows[name] = row
+                "key_error_deg": float(np.mean([t.key_error_deg for t in trs])),
+                "config": asdict(replace(cfg, leave=trs[0].leave, enter=trs[0].enter, feet=search.feet))}
+        rows[label] = row
     return rows
 
 
@@ -178,11 +194,12 @@ def pair_rows(G, spec, A, B, zA, zB, reference, p99, seed: int, precise: bool, p
     rows["path (low acceleration)"] = figures(
         spec, np.stack([path_transition(G, a, b, steps=path_steps) for a, b in zip(zA, zB)]), reference)
     print(f"  latent paths: {time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
-    default = TransitionConfig()
-    for method, feet, blends in SEARCHED + [("precise", default.feet, (0.0, default.blend))] * precise:
+    precise = [("search precise, feet 3, edge 3", replace(D, method="precise"),
+                [("default steps", replace(D, method="precise"))])] * precise
+    for name, search, steps in SEARCHED + precise:
         t0 = time.perf_counter()
-        rows |= searched_rows(G, spec, A, B, reference, p99, method, feet, blends, seed)
-        print(f"  search ({method}, feet {feet:g}): {time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
+        rows |= searched_rows(G, spec, A, B, reference, p99, name, search, steps, seed)
+        print(f"  {name}: {time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
     interp = {"source clips": rows["source clips"]}
     for t in (0.25, 0.5, 0.75):
         interp[f"interpolate t={t}"] = figures(spec, np.stack([interpolate(G, a, b, t) for a, b in zip(zA, zB)]),
@@ -196,12 +213,14 @@ def compose_rows(G, spec, n: int, seed: int, p99: dict) -> dict:
     z = sample_latents(3 * n, G.cfg.latent_dim, seed + 23).numpy().astype(np.float64)
     hold = [True, False, True]
     out = {}
-    for name in ("search (default)", "paper (crossfaded, overlap 4)"):
+    searched = {"search (default)": D, "search (previous default: leave T-2, inertialized 8, feet free)":
+                TransitionConfig(**BARE | dict(blend=8.0))}
+    for name in (*searched, "paper (crossfaded, overlap 4)"):
         ok, worst = [], []
         for i in range(n):
             zs = list(z[3 * i:3 * i + 3])
-            if name.startswith("search"):
-                x, seams = compose(G, spec, zs, hold, cfg=TransitionConfig(seed=seed + i))
+            if name in searched:
+                x, seams = compose(G, spec, zs, hold, cfg=replace(searched[name], seed=seed + i))
             else:
                 x = compose_paper(G, zs, hold, overlap=overlap)
                 # seams: start and end of each crossfade (parts: clip, transition, transition, clip)

@@ -322,14 +322,24 @@ def pinned_targets(ankle: np.ndarray, toe: np.ndarray, pivot: np.ndarray, spans:
     target is the planted point minus the pivot's offset from the ankle.
     """
     target = np.full_like(ankle, np.nan)
-    offset = np.where(pivot[:, None], toe - ankle, 0.0)  # (T, 3) planted point - ankle
     for s, e in spans:
-        ground = _first_pin(ankle, toe, pivot, s, e, cfg)
-        for t in range(s, e + 1):
-            if t > s and pivot[t] != pivot[t - 1]:  # new pivot: plant it where it is now
-                ground = target[t - 1] + (toe[t - 1] - ankle[t - 1] if pivot[t] else 0.0)
-            target[t] = ground - offset[t]
+        frames = np.arange(s, e + 1)
+        target[frames] = walk_targets(ankle, toe, pivot, frames, _first_pin(ankle, toe, pivot, s, e, cfg))
     return target
+
+
+def walk_targets(ankle: np.ndarray, toe: np.ndarray, pivot: np.ndarray, frames: np.ndarray,
+                 ground: np.ndarray) -> np.ndarray:
+    """(len(frames), 3) ankle targets along consecutive ``frames`` (forwards or backwards in time)
+    that keep the planted point on ``ground (3,)``, the point planted at ``frames[0]``; where the
+    pivot changes, the new planted point stays where it is at that moment (no jump)."""
+    out = np.empty((len(frames), 3))
+    for i, t in enumerate(frames):
+        if i > 0 and pivot[t] != pivot[frames[i - 1]]:  # new pivot: plant it where it is now
+            prev = frames[i - 1]
+            ground = out[i - 1] + (toe[prev] - ankle[prev] if pivot[t] else 0.0)
+        out[i] = ground - (toe[t] - ankle[t] if pivot[t] else 0.0)
+    return out
 
 
 def _blend_weight(k: int, blend: int) -> float:
@@ -392,7 +402,14 @@ def clean_leg(parents, lrot, lpos, chain: LegChain, contact: np.ndarray, ankle: 
     ``ankle``, ``toe``: the foot's world paths ``(T, 3)``; ``pivot (T,)``: the toe is the planted point.
     """
     spans = intervals(contact)
-    target = pinned_targets(ankle, toe, pivot, spans, cfg)
+    return pin_leg(parents, lrot, lpos, chain, spans, pinned_targets(ankle, toe, pivot, spans, cfg), ankle, toe, cfg)
+
+
+def pin_leg(parents, lrot, lpos, chain: LegChain, spans: list[tuple[int, int]], target: np.ndarray, ankle: np.ndarray,
+            toe: np.ndarray, cfg: CleanupConfig, editable: np.ndarray | None = None) -> np.ndarray:
+    """Local rotations ``(T, J, 4)`` with the leg's ankle on ``target (T, 3)`` in each contact span
+    that strays at least ``cfg.min_slide`` from it, blended out over ``cfg.blend`` frames; only
+    frames where ``editable (T,)`` (default: all) change."""
     spans = [(s, e) for s, e in spans if _slide(target, ankle, s, e) >= cfg.min_slide]
     target = leash(target, ankle, cfg.max_shift)
     if not spans:
@@ -400,9 +417,13 @@ def clean_leg(parents, lrot, lpos, chain: LegChain, contact: np.ndarray, ankle: 
     on = np.zeros(len(lrot), bool)
     for s, e in spans:
         on[s:e + 1] = True
+    if editable is not None:
+        on &= editable
     out = lrot.copy()
     out[on] = solve_leg_ik(parents, lrot[on], lpos[on], chain, target[on], bend=(toe - ankle)[on])
     zones = _blend_zones(spans, len(lrot), cfg.blend)
+    if editable is not None:
+        zones = [z for z in zones if editable[z[0]]]
     _apply_blends(out, lrot, zones, [chain.hip, chain.knee])
     g_foot = forward_kinematics(parents, lrot, lpos)[0][:, chain.ankle]
     if zones:
@@ -433,6 +454,71 @@ def clean_foot_contacts(skeleton: Skeleton, lrot: np.ndarray, lpos: np.ndarray, 
     out = lrot.copy()
     for f, chain in enumerate(chains):  # legs share no joints: each one edits only its own
         leg = clean_leg(skeleton.parents, lrot, lpos, chain, contact[:, f], ankle[:, f], toe[:, f], pivot[:, f], cfg)
+        for j in (chain.hip, chain.knee, chain.ankle):
+            out[:, j] = leg[:, j]
+    return out, lpos.copy()
+
+
+# --------------------------------------------------------------------------------------------
+# Clean-up of some frames between fixed ones (a transition between two clips)
+
+
+def anchored_targets(ankle: np.ndarray, toe: np.ndarray, pivot: np.ndarray, s: int, e: int, lo: int, hi: int,
+                     cfg: CleanupConfig) -> np.ndarray:
+    """(T, 3) ankle targets of contact ``[s, e]`` on frames ``lo..hi-1`` (NaN elsewhere) when the
+    frames outside them are fixed: a contact that began on a fixed frame before ``lo`` keeps its
+    foot where frame ``lo - 1`` holds it; one that goes on into a fixed frame at ``hi`` is planted
+    where frame ``hi`` holds it (walking backwards in time); one that does both goes from the first
+    pin to the second linearly (the least sliding that meets both); one within ``lo..hi-1`` is
+    pinned as :func:`pinned_targets` pins it."""
+    a, b = max(s, lo), min(e, hi - 1)
+    target = np.full_like(ankle, np.nan)
+    if a > b:
+        return target
+    before, after = s < lo, e >= hi
+    if not (before or after):
+        return pinned_targets(ankle, toe, pivot, [(a, b)], cfg)
+    plant = lambda t: toe[t] if pivot[t] else ankle[t]  # noqa: E731  the planted point at frame t
+    if before:
+        fwd = walk_targets(ankle, toe, pivot, np.arange(lo - 1, b + 1), plant(lo - 1))[1:]  # (b - a + 1, 3)
+    if after:
+        bwd = walk_targets(ankle, toe, pivot, np.arange(hi, a - 1, -1), plant(hi))[1:][::-1]
+    if before and after:
+        w = (np.arange(a, b + 1) - (lo - 1)) / (hi - (lo - 1))  # 0 at the fixed frame before, 1 at the one after
+        target[a:b + 1] = (1 - w[:, None]) * fwd + w[:, None] * bwd
+    else:
+        target[a:b + 1] = fwd if before else bwd
+    return target
+
+
+def clean_foot_contacts_within(skeleton: Skeleton, lrot: np.ndarray, lpos: np.ndarray, fps: float, lo: int, hi: int,
+                               cfg: CleanupConfig = CleanupConfig()) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`clean_foot_contacts` that changes only frames ``lo..hi-1``; the frames before and after
+    are fixed, and a contact that reaches them is pinned where they hold the foot
+    (:func:`anchored_targets`), so the cleaned frames join the fixed ones with no jump of the foot.
+    Contacts are detected over all frames (those that cross into the fixed frames included)."""
+    lrot, lpos = np.asarray(lrot, dtype=np.float64), np.asarray(lpos, dtype=np.float64)
+    T = len(lrot)
+    if not 0 <= lo <= hi <= T:
+        raise ValueError(f"frames {lo}..{hi - 1} to clean are not within the motion's {T} frames")
+    chains = find_leg_chains(skeleton)
+    if lo == hi or not chains:
+        return lrot.copy(), lpos.copy()
+    grot, gpos = forward_kinematics(skeleton.parents, lrot, lpos)
+    ankle, toe = foot_points(skeleton, chains, grot, gpos)
+    contact = _contacts_from_points(ankle, toe, fps, cfg)  # (T, n_feet)
+    pivot = toe_pivots(ankle, toe, cfg)
+    editable = np.zeros(T, bool)
+    editable[lo:hi] = True
+    out = lrot.copy()
+    for f, chain in enumerate(chains):
+        spans, target = [], np.full((T, 3), np.nan)
+        for s, e in intervals(contact[:, f]):
+            t = anchored_targets(ankle[:, f], toe[:, f], pivot[:, f], s, e, lo, hi, cfg)
+            if np.isfinite(t[:, 0]).any():
+                spans.append((max(s, lo), min(e, hi - 1)))
+                target[spans[-1][0]:spans[-1][1] + 1] = t[spans[-1][0]:spans[-1][1] + 1]
+        leg = pin_leg(skeleton.parents, lrot, lpos, chain, spans, target, ankle[:, f], toe[:, f], cfg, editable)
         for j in (chain.hip, chain.knee, chain.ankle):
             out[:, j] = leg[:, j]
     return out, lpos.copy()

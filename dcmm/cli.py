@@ -400,7 +400,7 @@ def _cmd_transition(a: argparse.Namespace) -> None:
 
     m, (z0, d0), (z1, d1) = _load_pair(a)
     cfg = TransitionConfig(via=a.via, frames=a.frames, leave=a.leave, enter=a.enter, match=a.match, blend=a.blend,
-                           feet=a.feet, seed=a.seed)
+                           feet=a.feet, edge=a.edge, smooth=a.smooth, pin_feet=not a.free_feet, seed=a.seed)
     tr = make_transition(m.net, m.spec, z0, z1, d0, d1, cfg)
     x = tr.motion(decode(m.net, z0, d0)[0], decode(m.net, z1, d1)[0]) if a.whole else tr.clip
     write_motion(a.out, m.spec, x, a.fps, a.cleanup)
@@ -571,14 +571,19 @@ def _add_transition_flags(s: argparse.ArgumentParser) -> None:
                         "path optimised for low acceleration (benchmarks/transitions.py measures each)")
     s.add_argument("--frames", type=_count(1), default=None, help="transition length in frames (search; default one clip)")
     s.add_argument("--leave", type=_count(0), default=None, help="frame of A where the transition begins "
-                                                            "(search default: T - match; paper: 0)")
-    s.add_argument("--enter", type=_count(0), default=None, help="frame of B where it ends (search default: match - 1; "
-                                                            "paper: T - 1)")
+                                                            "(search default: T - match - edge; paper: 0)")
+    s.add_argument("--enter", type=_count(0), default=None, help="frame of B where it ends (search default: "
+                                                            "match - 1 + edge; paper: T - 1)")
     s.add_argument("--match", type=_count(1), default=d.match, help="frames pinned to A and to B at each end (search)")
     s.add_argument("--blend", type=_non_negative, default=d.blend, help="frames over which each seam's offset decays "
                                                                  "(search; 0 = no inertialization)")
     s.add_argument("--feet", type=_non_negative, default=d.feet, help="weight of the foot-skating penalty on the searched "
                                                                "clip (search; 0 = none)")
+    s.add_argument("--edge", type=_count(0), default=d.edge, help="frames at each end of a generated clip not played "
+                                                              "as generated (search; its jerkiest; 0 = play them)")
+    s.add_argument("--smooth", type=_non_negative, default=d.smooth, help="std in frames of the low-pass on the "
+                                                                   "searched clip (search; 0 = none)")
+    s.add_argument("--free-feet", action="store_true", help="do not pin planted feet through the transition (search)")
     s.add_argument("--seed", type=int, default=0, help="seed of the search")
     s.add_argument("--whole", action="store_true", help="write A up to the transition, the transition and B after it")
 

@@ -16,11 +16,22 @@ Ways to make X (``via``; benchmarks/transitions.py measures each, the README has
 - ``"search"`` (the default): one clip of one latent, found by the key-pose search, whose first
   ``match`` frames are A[leave:leave + match] and whose last ``match`` frames are
   B[enter - match + 1:enter + 1] (timed keys), so the transition is a generated clip like any other;
-  z is then refined (Adam) with a foot-skating penalty added to the keys (:func:`foot_skate`), and
-  the keys are met only approximately, so both seams are then *inertialized* (Bollo 2016): the
-  offset of X from A at frame 0 (value and velocity) decays to zero over ``blend`` frames along a
-  quintic, and so does the offset from B at frame L - 1, backwards in time. The motion (1) then
-  equals A up to ``leave`` and B from ``enter`` with continuous velocity at both seams.
+  z is then refined (Adam) with a foot-skating penalty added to the keys (:func:`foot_skate`). Then,
+  in this order (benchmarks/transitions.py measured each step on real pairs):
+  1. *edges*: the generator's first and last ``edge`` frames accelerate 2-3 times as hard as its
+     others (its convolutions' borders), so the transition plays the clip's middle where it can and
+     replaces the edge frames it must play by constant-velocity extrapolation (:func:`repair_edges`);
+  2. *low-pass*: a Gaussian of ``smooth`` frames (generated clips have sharper accelerations than
+     real motion; :func:`low_pass`);
+  3. *inertialization* (Bollo 2016): the keys are met only approximately, so the offset of X from A
+     at frame 0 (value and velocity) decays to zero over ``blend`` frames along a quintic, and so does
+     the offset from B at frame L - 1, backwards in time. The motion (1) then equals A up to
+     ``leave`` and B from ``enter`` with continuous velocity at both seams;
+  4. *planted feet*: the generated clip slides its feet in about half of its frames, and the
+     inertialization blend adds more (root and legs offset differently); every contact within
+     X[1..L-2] is pinned with leg IK, a contact that reaches A's end or B's start staying where A or
+     B holds the foot (:func:`pin_feet`, :func:`dcmm.cleanup.clean_foot_contacts_within`). X[0] and
+     X[L-1] stay A[leave] and B[enter].
   It needs no latents: any two clips (real motion too) can be joined.
 """
 from __future__ import annotations
@@ -44,10 +55,19 @@ class TransitionConfig:
 
     via: str = DEFAULT_VIA  # one of VIAS
     frames: int | None = None  # L: transition length in frames (search); None = the model's clip (3 s at 10 fps)
-    leave: int | None = None  # frame of A where it begins; None: paper 0, search T - match (A plays almost whole)
-    enter: int | None = None  # frame of B where it ends; None: paper T - 1, search match - 1 (B plays almost whole)
+    leave: int | None = None  # frame of A where it begins; None: paper 0, search T - match - edge (A plays but
+    #                           its last frames)
+    enter: int | None = None  # frame of B where it ends; None: paper T - 1, search match - 1 + edge (B plays but
+    #                           its first frames)
     match: int = 2  # search: frames pinned to A and to B at each end (2 carry pose and velocity)
     blend: float = 8.0  # search: frames over which a seam's offset decays (0.8 s at 10 fps); 0 = no inertialization
+    edge: int = 3  # search: frames at each end of a generated clip not played as they are (2-3x as jerky as
+    #               the rest): the transition takes the clip's middle where it can and extrapolates over the
+    #               edge frames it must use; by default it also leaves A and enters B this far from their ends
+    smooth: float = 0.7  # search: std (frames) of the Gaussian low-pass on the searched clip (0 = none; 0.7:
+    #                     the least that brought peak acceleration below real clips' on real pairs)
+    pin_feet: bool = True  # search: pin planted feet through the transition (leg IK), contacts reaching A or B
+    #                        staying where A or B holds the foot; off: the feet slide as the generator's do
     method: str = "fast"  # search: key-pose search method (dcmm.edit.METHODS); fast measured smoother than precise
     feet: float = 3.0  # search: weight of the foot-skating penalty in the refinement of z (0 = none; 3 measured
     #                    the least foot sliding over the whole motion, seams included)
@@ -67,7 +87,9 @@ class Transition:
     enter: int  # X[L-1] stands at B[enter]
     z: np.ndarray | None = None  # search: the latent whose clip is the transition (before inertialization)
     key_error_deg: float = 0.0  # search: mean joint-angle error at the pinned frames before inertialization
-    raw: np.ndarray | None = None  # search: (L, D) the searched clip before inertialization
+    raw: np.ndarray | None = None  # search: (L, D) the searched clip's frames X plays, as generated (before
+    #                                edge repair, low-pass, inertialization and pinned feet)
+    first: int = 0  # search: the generated frame raw[0] is
 
     def motion(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
         """The whole motion A[:leave] ++ X ++ B[enter + 1:] (eq. (1))."""
@@ -90,8 +112,12 @@ def resolve(cfg: TransitionConfig, T: int) -> tuple[int, int, int]:
         raise InputError(f"match must be between 1 and {T // 2} frames, not {k}")
     if not 2 * k <= L <= T:
         raise InputError(f"transition length must be between {2 * k} (2 x match) and {T} frames (one clip), not {L}")
-    leave = T - k if cfg.leave is None else cfg.leave
-    enter = k - 1 if cfg.enter is None else cfg.enter
+    if cfg.edge < 0 or cfg.smooth < 0:
+        raise InputError(f"edge and smooth must be >= 0 frames, not {cfg.edge} and {cfg.smooth}")
+    if (cfg.leave is None or cfg.enter is None) and k + cfg.edge > T:
+        raise InputError(f"match + edge must be at most the clip's {T} frames, not {k} + {cfg.edge}")
+    leave = T - k - cfg.edge if cfg.leave is None else cfg.leave
+    enter = k - 1 + cfg.edge if cfg.enter is None else cfg.enter
     if not 0 <= leave <= T - k:
         raise InputError(f"leave must be a frame of A in 0..{T - k} (the {k} matched frames must fit), not {leave}")
     if not k - 1 <= enter <= T - 1:
@@ -189,6 +215,85 @@ def inertialize(x: np.ndarray, a: np.ndarray, leave: int, b: np.ndarray, enter: 
     return x + start + end
 
 
+def first_frame(T: int, L: int, edge: int) -> int:
+    """The generated frame a transition of L frames starts at: the clip's middle, at most ``edge``
+    frames in (a transition of the whole clip starts at 0)."""
+    return min(edge, (T - L) // 2)
+
+
+def repair_edges(x: np.ndarray, first: int, T: int, edge: int) -> np.ndarray:
+    """``x`` (L, D), generated frames first..first+L-1 of a T-frame clip, with the frames among the
+    clip's first and last ``edge`` replaced by constant-velocity extrapolation of the two frames next
+    to them (unchanged where fewer than two frames would be left)."""
+    L = len(x)
+    n0, n1 = max(0, edge - first), max(0, first + L - (T - edge))  # edge frames at X's start and end
+    if L - n0 - n1 < 2:
+        return x.copy()
+    out = x.copy()
+    t = np.arange(L)[:, None]
+    if n0:
+        out[:n0] = x[n0] + (t[:n0] - n0) * (x[n0 + 1] - x[n0])
+    if n1:
+        e = L - n1 - 1  # last frame kept
+        out[e + 1:] = x[e] + (t[e + 1:] - e) * (x[e] - x[e - 1])
+    return out
+
+
+def low_pass(x: np.ndarray, sigma: float) -> np.ndarray:
+    """``x`` (L, D) filtered in time by a Gaussian of std ``sigma`` frames (ends held; 0: a copy)."""
+    from scipy.ndimage import gaussian_filter1d
+
+    return gaussian_filter1d(x, sigma, axis=0, mode="nearest") if sigma > 0 else x.copy()
+
+
+def _leg_channels(spec: FeatureSpec) -> list[int]:
+    """Feature channels of the joints leg IK turns (upper leg, lower leg, foot of each leg)."""
+    from dcmm.cleanup import find_leg_chains
+
+    names = spec.skeleton.names
+    return sorted(i for c in find_leg_chains(spec.skeleton) for j in (c.hip, c.knee, c.ankle)
+                  for i in spec.joint_channels(names[j]))
+
+
+def pin_feet(spec: FeatureSpec, x: np.ndarray, a: np.ndarray, leave: int, b: np.ndarray, enter: int,
+             context: int = 3) -> np.ndarray:
+    """Transition ``x`` (L, D) of eq. (1) with its planted feet pinned (leg IK) on frames 1..L-2.
+
+    The motion A[leave - context:leave] ++ X ++ B[enter + 1:enter + 1 + context] is cleaned with
+    X[0] (= A[leave]), X[L-1] (= B[enter]) and the context fixed, so a foot planted at A's end stays
+    where A left it, one planted at B's start is already where B puts it, and one planted through
+    the whole transition goes from one to the other at constant speed
+    (:func:`dcmm.cleanup.clean_foot_contacts_within`). Only the legs' channels change."""
+    from dcmm.cleanup import clean_foot_contacts_within
+    from dcmm.features import decode, encode_raw
+
+    L = len(x)
+    if L < 3:
+        return x.copy()
+    c0 = min(context, leave)
+    w = np.concatenate([a[leave - c0:leave], x, b[enter + 1:enter + 1 + context]])
+    lrot, lpos = decode(spec, w)
+    new, _ = clean_foot_contacts_within(spec.skeleton, lrot, lpos, spec.fps, c0 + 1, c0 + L - 1)
+    new, lrot, lpos = new[c0:c0 + L], lrot[c0:c0 + L], lpos[c0:c0 + L]  # X's frames
+    raw = encode_raw(spec, new, lpos)[0][:, spec.keep]  # (L, D) unscaled
+    if spec.rotation == "euler":  # back onto x's branch of each angle (encoding picks the window's own)
+        raw += 2 * np.pi * np.round((spec.denormalise(x) - raw) / (2 * np.pi))
+    out = x.copy()
+    moved = np.flatnonzero((new != lrot).any(axis=(1, 2)))  # frames IK changed; the others stay bit for bit
+    legs = _leg_channels(spec)
+    out[np.ix_(moved, legs)] = spec.normalise(raw)[np.ix_(moved, legs)]
+    return out
+
+
+def finish(spec: FeatureSpec, raw: np.ndarray, first: int, T: int, a: np.ndarray, leave: int, b: np.ndarray,
+           enter: int, cfg: TransitionConfig) -> np.ndarray:
+    """The transition X (L, D) made of ``raw``, generated frames first..first+L-1 of a T-frame clip:
+    steps 1-4 of the module docstring (edges, low-pass, inertialization, planted feet)."""
+    x = low_pass(repair_edges(raw, first, T, cfg.edge), cfg.smooth)  # steps 1 and 2
+    x = inertialize(x, a, leave, b, enter, cfg.blend)  # step 3
+    return pin_feet(spec, x, a, leave, b, enter) if cfg.pin_feet else x  # step 4
+
+
 def transition_keys(a: np.ndarray, leave: int, b: np.ndarray, enter: int, L: int, k: int) -> list:
     """Timed keys: frames 0..k-1 of the transition are A[leave:leave+k], frames L-k..L-1 are
     B[enter-k+1:enter+1]."""
@@ -209,16 +314,18 @@ def search_transition(G: torch.nn.Module, spec: FeatureSpec, a: np.ndarray, b: n
     if a.shape[0] != T or b.shape[0] != T:
         raise InputError(f"clips to join must have the model's {T} frames, not {a.shape[0]} and {b.shape[0]}")
     L, leave, enter = resolve(replace(cfg, via="search"), T)
-    keys = transition_keys(a, leave, b, enter, L, cfg.match)
+    first = first_frame(T, L, cfg.edge)
+    keys = [replace(k, frame=k.frame + first) for k in transition_keys(a, leave, b, enter, L, cfg.match)]
     search = method_config(cfg.method, seed=cfg.seed)
     r = search_keys(G, spec, keys, search)
     z, detail = r.z, r.detail
     if cfg.feet > 0 and cfg.feet_steps > 0:
         z = refine_feet(G, spec, keys, z, detail, cfg.feet, cfg.feet_steps, cfg.feet_lr, search.prior)
-    raw = decode(G, z, detail)[0, :L].astype(np.float64)
-    err = np.mean([pose_error_deg(spec, raw[k.frame], k.pose) for k in keys])
-    x = inertialize(raw, a, leave, b, enter, cfg.blend)
-    return Transition(clip=x, leave=leave, enter=enter, z=z, key_error_deg=float(err), raw=raw)
+    clip = decode(G, z, detail)[0].astype(np.float64)  # (T, D)
+    err = np.mean([pose_error_deg(spec, clip[k.frame], k.pose) for k in keys])
+    raw = clip[first:first + L]
+    x = finish(spec, raw, first, T, a, leave, b, enter, cfg)
+    return Transition(clip=x, leave=leave, enter=enter, z=z, key_error_deg=float(err), raw=raw, first=first)
 
 
 def foot_skate(clips: torch.Tensor, positions, feet: list[int], fps: float, height: float = 5.0,
@@ -295,10 +402,10 @@ def compose(G: torch.nn.Module, spec: FeatureSpec, latents: list[np.ndarray], ho
     """One long motion through segment latents z_1..z_n joined by searched transitions (eq. (1) at
     each join), and the frames where each seam falls (the first frame after a join).
 
-    Segment i plays frames [enter_{i-1} + 1, leave_i) of its clip. ``hold[i]``: its whole clip
-    (leave = T - match, enter = match - 1); otherwise it is passed through: the first segment is left
-    at frame 0, the last entered at frame T - 1 (as the paper's transitions), a middle one entered at
-    match - 1 and left at once. ``cfg.via`` must be "search"; :func:`dcmm.edit.compose` is the paper's.
+    Segment i plays frames [enter_{i-1} + 1, leave_i) of its clip. ``hold[i]``: its whole clip but
+    its edge frames (leave = T - match - edge, enter = match - 1 + edge); otherwise it is passed
+    through: the first segment is left at frame 0, the last entered at frame T - 1 (as the paper's
+    transitions), a middle one entered at match - 1 + edge and left at once. ``cfg.via`` must be "search"; :func:`dcmm.edit.compose` is the paper's.
     """
     if not latents:
         raise ValueError("a timeline needs at least one segment")
@@ -306,7 +413,7 @@ def compose(G: torch.nn.Module, spec: FeatureSpec, latents: list[np.ndarray], ho
         raise ValueError(f"compose joins clips by searched transitions; --via {cfg.via} is dcmm.edit.compose's")
     from dcmm.edit import decode
 
-    T, k, n = G.cfg.frames, cfg.match, len(latents)
+    T, k, e, n = G.cfg.frames, cfg.match, cfg.edge, len(latents)
     hold = hold or [False] * n
     details = details or [None] * n
     clips = [decode(G, z, d)[0].astype(np.float64) for z, d in zip(latents, details)]
@@ -314,9 +421,9 @@ def compose(G: torch.nn.Module, spec: FeatureSpec, latents: list[np.ndarray], ho
         return clips[0], []
     parts, seams, start, at = [], [], 0, 0
     for i in range(n - 1):
-        leave = T - k if hold[i] else (0 if i == 0 else start)
+        leave = T - k - e if hold[i] else (0 if i == 0 else start)
         nxt_hold = hold[i + 1]
-        enter = k - 1 if nxt_hold or i + 1 < n - 1 else T - 1
+        enter = k - 1 + e if nxt_hold or i + 1 < n - 1 else T - 1
         tr = search_transition(G, spec, clips[i], clips[i + 1],
                                replace(cfg, leave=leave, enter=enter, frames=None, seed=cfg.seed + i))
         parts += [clips[i][start:leave], tr.clip]

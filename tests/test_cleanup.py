@@ -282,3 +282,26 @@ def test_blend_zones_take_one_correction_per_frame():
     frames = [t for t, _, _ in zones]
     assert len(frames) == len(set(frames))  # never two corrections stacked on one frame
     assert all(0 < w < 1 for _, _, w in zones)
+
+
+def test_cleaning_within_fixed_frames_pins_feet_to_them():
+    """Only frames lo..hi-1 change; a contact reaching the fixed frames stays where they hold the foot."""
+    from dcmm.cleanup import clean_foot_contacts_within
+
+    sk, lrot, lpos = sliding_clip()  # left foot planted on frames ~10-29 while the root drifts 0.5 cm/frame
+    ankle = lambda r: forward_kinematics(sk.parents, r, lpos)[1][:, 5, [0, 2]]  # noqa: E731  (T, 2) left ankle
+    before = ankle(lrot)
+    assert np.linalg.norm(before[24] - before[15]) > 4.0  # it slides
+    for lo, hi, pin in ((15, 40, 14), (0, 20, 20)):  # fixed before the cleaned frames, or after them
+        out, pos = clean_foot_contacts_within(sk, lrot, lpos, FPS, lo, hi)
+        assert np.array_equal(out[:lo], lrot[:lo]) and np.array_equal(out[hi:], lrot[hi:]) and pos is not lpos
+        p = ankle(out)
+        span = range(max(lo, 12), min(hi, 28))
+        assert max(np.linalg.norm(p[t] - before[pin]) for t in span) < 0.2, (lo, hi)
+    out, _ = clean_foot_contacts_within(sk, lrot, lpos, FPS, 15, 25)  # fixed on both sides of the contact
+    p = ankle(out)
+    line = before[14] + (np.arange(15, 25) - 14)[:, None] / 11 * (before[25] - before[14])[None]
+    assert np.abs(p[15:25] - line).max() < 0.2  # from one pin to the other at constant speed
+    assert np.array_equal(clean_foot_contacts_within(sk, lrot, lpos, FPS, 7, 7)[0], lrot)
+    with pytest.raises(ValueError, match="frames"):
+        clean_foot_contacts_within(sk, lrot, lpos, FPS, 5, 41)

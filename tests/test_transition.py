@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -12,9 +13,10 @@ import torch
 
 from dcmm.edit import transition as paper_transition
 from dcmm.generate import save_latent
-from dcmm.transition import (Transition, TransitionConfig, compose, foot_skate, frame_changes, inertialize,
-                             make_transition, quintic_offset, refine_feet, resolve, search_transition, seam_changes,
-                             transition_keys)
+from dcmm.kinematics import forward_kinematics
+from dcmm.transition import (Transition, TransitionConfig, compose, finish, first_frame, foot_skate, frame_changes,
+                             inertialize, low_pass, make_transition, pin_feet, quintic_offset, refine_feet,
+                             repair_edges, resolve, search_transition, seam_changes, transition_keys)
 from tests.test_edit import G, N, T, latent, spec  # noqa: F401  (the tiny seeded generator and its fixtures)
 
 FAST = TransitionConfig(method="fast")
@@ -60,13 +62,16 @@ def test_inertialize_meets_both_clips(G):
 
 
 def test_resolve_defaults_and_errors():
-    assert resolve(TransitionConfig(), T) == (T, T - 2, 1)
+    assert resolve(TransitionConfig(), T) == (T, T - 5, 4)  # match 2 + edge 3 from A's end and B's start
+    assert resolve(TransitionConfig(edge=0), T) == (T, T - 2, 1)
     assert resolve(TransitionConfig(via="paper"), T) == (T, 0, T - 1)
     assert resolve(TransitionConfig(frames=12, leave=5, enter=20, match=3), T) == (12, 5, 20)
     for bad, word in ((TransitionConfig(via="paper", leave=3), "--via search"), (TransitionConfig(via="nope"), "via"),
                       (TransitionConfig(match=0), "match"), (TransitionConfig(frames=T + 1), "length"),
                       (TransitionConfig(frames=3), "length"), (TransitionConfig(leave=T - 1), "leave"),
-                      (TransitionConfig(enter=0), "enter"), (TransitionConfig(blend=-1), "blend")):
+                      (TransitionConfig(enter=0), "enter"), (TransitionConfig(blend=-1), "blend"),
+                      (TransitionConfig(edge=-1), "edge"), (TransitionConfig(smooth=-0.5), "smooth"),
+                      (TransitionConfig(edge=T - 1), "match \\+ edge")):
         with pytest.raises(ValueError, match=word):
             resolve(bad, T)
 
@@ -77,18 +82,19 @@ def test_resolve_defaults_and_errors():
 def test_search_transition_joins_the_clips(G, spec):
     a, b = gen(G, latent(4)), gen(G, latent(5))
     tr = search_transition(G, spec, a, b, FAST)
-    assert tr.clip.shape == (T, spec.dim) and (tr.leave, tr.enter) == (T - 2, 1)
+    assert tr.clip.shape == (T, spec.dim) and (tr.leave, tr.enter, tr.first) == (T - 5, 4, 0)
     np.testing.assert_allclose(tr.clip[0], a[tr.leave], atol=1e-9)
     np.testing.assert_allclose(tr.clip[-1], b[tr.enter], atol=1e-9)
     assert np.isfinite(tr.key_error_deg) and tr.z.shape == (N,)
     np.testing.assert_allclose(tr.raw, gen(G, tr.z), atol=1e-5)  # the searched clip is one latent's clip
-    np.testing.assert_allclose(inertialize(tr.raw, a, tr.leave, b, tr.enter, FAST.blend), tr.clip)
+    np.testing.assert_allclose(finish(spec, tr.raw, 0, T, a, tr.leave, b, tr.enter, FAST), tr.clip)
     whole = tr.motion(a, b)
     assert len(whole) == tr.leave + T + (T - tr.enter - 1)
     np.testing.assert_allclose(whole[:tr.leave], a[:tr.leave])
     np.testing.assert_allclose(whole[-(T - tr.enter - 1):], b[tr.enter + 1:])
     short = search_transition(G, spec, a, b, TransitionConfig(method="fast", frames=12, leave=5, enter=20))
-    assert short.clip.shape == (12, spec.dim)
+    assert short.clip.shape == (12, spec.dim) and short.first == 3  # the generated clip's middle, 3 frames in
+    np.testing.assert_allclose(short.raw, gen(G, short.z)[3:15], atol=1e-5)
     np.testing.assert_allclose(short.clip[0], a[5], atol=1e-9)
     np.testing.assert_allclose(short.clip[-1], b[20], atol=1e-9)
     same = search_transition(G, spec, a, b, FAST)
@@ -145,16 +151,108 @@ def test_refine_feet_reduces_foot_skating(G, spec):
     assert float(foot_skate(still, positions, feet, spec.fps)) == pytest.approx(0.0, abs=1e-6)
 
 
+# ---- the steps after the search: edges, low-pass, planted feet -----------------------------------
+
+
+def test_repair_edges_extrapolates_only_the_generator_edge_frames():
+    t = np.arange(T, dtype=float)[:, None]
+    x = np.hstack([2.0 * t, -t]) + 0.0
+    spiky = x.copy()
+    spiky[[0, 1, 2, T - 3, T - 2, T - 1]] += 5.0  # the generator's jerky edge frames
+    np.testing.assert_allclose(repair_edges(spiky, 0, T, 3), x)  # a line through the frames next to them
+    np.testing.assert_allclose(repair_edges(spiky, 0, T, 0), spiky)
+    np.testing.assert_allclose(repair_edges(spiky[3:15], 3, T, 3), spiky[3:15])  # no edge frame among them
+    part = repair_edges(spiky[1:12], 1, T, 3)  # generated frames 1..11: frames 1 and 2 are edges
+    np.testing.assert_allclose(part, x[1:12])
+    assert first_frame(T, T, 3) == 0 and first_frame(T, 12, 3) == 3 and first_frame(T, T - 2, 3) == 1
+
+
+def test_low_pass_smooths_and_keeps_a_still_pose():
+    rng = np.random.default_rng(0)
+    x = np.cumsum(rng.normal(size=(T, 3)), axis=0)
+    y = low_pass(x, 0.7)
+    assert np.abs(np.diff(y, n=2, axis=0)).mean() < 0.5 * np.abs(np.diff(x, n=2, axis=0)).mean()
+    np.testing.assert_allclose(low_pass(np.ones((T, 2)), 0.7), 1.0)
+    np.testing.assert_array_equal(low_pass(x, 0.0), x)
+
+
+def every_channel(spec):
+    """The tiny data's spec with every channel kept (its legs never turn about some axes, so their
+    channels are dropped and leg IK could not show in the features)."""
+    from dataclasses import replace
+
+    lo, hi = spec.fill - 1.0, spec.fill + 1.0
+    lo[spec.keep], hi[spec.keep] = spec.lo, spec.hi
+    return replace(spec, keep=np.ones_like(spec.keep), lo=lo, hi=hi)
+
+
+def standing_then_swaying(spec, leave: int, enter: int):
+    """(A, X, B) normalised: a figure stands with bent knees and both feet planted; through the
+    transition X (eq. (1)) its root sways forward 28 cm and back, legs unchanged, so both feet slide
+    with it (20 cm/s); B stands where A stood."""
+    from dcmm.features import encode
+    from scipy.spatial.transform import Rotation
+
+    sk = spec.skeleton
+    M = leave + T + (T - enter - 1)  # frames of the whole motion
+    i = np.arange(M) - leave  # frame of X
+    sway = np.where((i >= 0) & (i < T), 2.0 * np.clip(14 - np.abs(i - 14), 0, None), 0.0)  # cm
+    lrot = np.zeros((M, sk.num_joints, 4))
+    lrot[..., 3] = 1.0
+    lpos = np.broadcast_to(sk.offsets, (M, sk.num_joints, 3)).copy()
+    lpos[:, 0] = np.stack([np.zeros(M), np.full(M, 85.0), sway], axis=1)
+    bend = lambda deg: Rotation.from_euler("x", deg, degrees=True).as_quat()  # noqa: E731
+    for leg in ("L", "R"):
+        for name, deg in ((f"UpperLeg_{leg}", -30.0), (f"LowerLeg_{leg}", 60.0), (f"Foot_{leg}", -30.0)):
+            lrot[:, sk.index(name)] = bend(deg)
+    x, _ = encode(spec, lrot, lpos)
+    b0 = leave + T - 1 - enter  # B[enter] is X[T-1]
+    return x[:T], x[leave:leave + T], x[b0:b0 + T]
+
+
+def ankle_drift_cm(spec, motion: np.ndarray, frame: int) -> float:
+    """Largest horizontal distance of either ankle from where it is at ``frame``."""
+    from dcmm.features import decode
+
+    lrot, lpos = decode(spec, motion)
+    p = forward_kinematics(spec.skeleton.parents, lrot, lpos)[1]
+    feet = [spec.skeleton.index("Foot_L"), spec.skeleton.index("Foot_R")]
+    return float(np.linalg.norm((p[:, feet] - p[frame, feet])[..., [0, 2]], axis=-1).max())
+
+
+def test_a_foot_planted_at_the_end_of_a_stays_put_through_the_transition(spec):
+    from dcmm.evaluate import foot_sliding_fraction
+
+    full = every_channel(spec)
+    leave, enter = T - 5, 4
+    a, x, b = standing_then_swaying(full, leave, enter)
+    whole = lambda x: np.concatenate([a[:leave], x, b[enter + 1:]])  # noqa: E731  eq. (1)
+    assert ankle_drift_cm(full, whole(x), leave - 1) > 25.0  # as generated: the feet go with the root
+    y = pin_feet(full, x, a, leave, b, enter)
+    assert ankle_drift_cm(full, whole(y), leave - 1) < 1.0  # pinned: within 1 cm of where A left them
+    assert foot_sliding_fraction(full, x[None]) > 0.5 and foot_sliding_fraction(full, y[None]) == 0.0
+    np.testing.assert_array_equal(y[[0, -1]], x[[0, -1]])  # X[0] = A[leave], X[L-1] = B[enter]
+    legs = [i for i, n in enumerate(full.names) if n.split(".")[0] in ("UpperLeg_L", "LowerLeg_L", "Foot_L",
+                                                                     "UpperLeg_R", "LowerLeg_R", "Foot_R")]
+    others = np.setdiff1d(np.arange(full.dim), legs)
+    np.testing.assert_array_equal(y[:, others], x[:, others])  # only the legs turn; the root is as it was
+    # the searched transition pins them the same way, and without pinning leaves them sliding
+    cfg = TransitionConfig(edge=0, smooth=0.0, blend=8.0)
+    np.testing.assert_allclose(finish(full, x, 0, T, a, leave, b, enter, cfg), y)
+    assert ankle_drift_cm(full, whole(finish(full, x, 0, T, a, leave, b, enter, replace(cfg, pin_feet=False))),
+                          leave - 1) > 25.0
+
+
 # ---- compose ------------------------------------------------------------------------------------
 
 
-def search_compose_length(hold: list[bool], k: int = 2) -> int:
+def search_compose_length(hold: list[bool], k: int = 2, e: int = 3) -> int:
     """Played frames per segment (eq. (1) at each join) plus T per transition."""
     n, total, start = len(hold), 0, 0
     for i in range(n - 1):
-        leave = T - k if hold[i] else (0 if i == 0 else start)
+        leave = T - k - e if hold[i] else (0 if i == 0 else start)
         total += leave - start + T
-        start = k if hold[i + 1] or i + 1 < n - 1 else T
+        start = k + e if hold[i + 1] or i + 1 < n - 1 else T
     return total + T - start
 
 
@@ -165,8 +263,8 @@ def test_compose_lengths_and_seams(G, spec):
         assert x.shape == (search_compose_length(hold), spec.dim), hold
         assert seams and all(0 < s < len(x) for s in seams)
     x, seams = compose(G, spec, zs, [True, False, True], cfg=FAST)
-    np.testing.assert_allclose(x[:T - 2], gen(G, zs[0])[:T - 2])  # the held first clip plays unchanged
-    np.testing.assert_allclose(x[-(T - 2):], gen(G, zs[2])[2:])  # and the held last one
+    np.testing.assert_allclose(x[:T - 5], gen(G, zs[0])[:T - 5])  # the held first clip plays unchanged
+    np.testing.assert_allclose(x[-(T - 5):], gen(G, zs[2])[5:])  # and the held last one (but their edge frames)
     one, none = compose(G, spec, zs[:1], cfg=FAST)
     np.testing.assert_allclose(one, gen(G, zs[0]))
     assert none == []
@@ -214,7 +312,8 @@ def test_cli_transition_via(G, spec, tmp_path):
     assert r.returncode == 0, r.stderr
     assert "--via search" in r.stdout and read_bvh(out).num_frames == T
     for extra, frames in ((["--via", "paper"], T), (["--frames", "12", "--leave", "4", "--enter", "9"], 12),
-                          (["--whole"], (T - 2) + T + (T - 2))):
+                          (["--whole"], (T - 5) + T + (T - 5)), (["--whole", "--edge", "0", "--smooth", "0",
+                                                                     "--free-feet"], (T - 2) + T + (T - 2))):
         assert main(["transition", str(a), str(b), *common, *extra, "--out", str(out)]) == 0
         assert read_bvh(out).num_frames == frames, extra
     assert main(["transition", str(a), str(b), *common, "--via", "paper", "--leave", "3",
