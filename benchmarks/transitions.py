@@ -150,6 +150,25 @@ def seam_ok(spec, motion: np.ndarray, seams: list[int], radius: int, p99: dict) 
     return all(worst[f] <= p99[f] for f in FrameChange.FIELDS), worst
 
 
+def own_steps(motion: np.ndarray, clips: list[np.ndarray]) -> np.ndarray:
+    """(len(motion) - 1,) bool: step t -> t + 1 of the motion is a step of one of ``clips`` itself
+    (both frames equal two consecutive frames of it): a change there is the clip's, not a seam's."""
+    pairs = {}
+    for c in clips:
+        for f in range(len(c) - 1):
+            pairs.setdefault(c[f].round(9).tobytes(), []).append(c[f + 1])
+    return np.array([any(np.allclose(motion[t + 1], nxt, atol=1e-9) for nxt in pairs.get(motion[t].round(9).tobytes(), []))
+                     for t in range(len(motion) - 1)])
+
+
+def seams_ok_but_own(spec, motion: np.ndarray, seams: list[int], radius: int, p99: dict, own: np.ndarray) -> bool:
+    """Whether every step near a seam that changes more than the real 99th percentile is a source
+    clip's own step (:func:`own_steps`)."""
+    ch = frame_changes(spec, motion)
+    steps = sorted({t for s in seams for t in range(s - radius, s + radius) if 0 <= t < len(motion) - 1})
+    return all(own[t] for t in steps if any(getattr(ch, f)[t] > p99[f] for f in FrameChange.FIELDS))
+
+
 def searched_rows(G, spec, A, B, reference, p99, name: str, search: TransitionConfig, steps: list,
                   seed: int) -> dict:
     """Rows of one search (its keys and foot weight from ``search``) followed by each of ``steps``
@@ -216,7 +235,7 @@ def compose_rows(G, spec, n: int, seed: int, p99: dict) -> dict:
     searched = {"search (default)": D, "search (previous default: leave T-2, inertialized 8, feet free)":
                 TransitionConfig(**BARE | dict(blend=8.0))}
     for name in (*searched, "paper (crossfaded, overlap 4)"):
-        ok, worst = [], []
+        ok, worst, but_own = [], [], []
         for i in range(n):
             zs = list(z[3 * i:3 * i + 3])
             if name in searched:
@@ -232,7 +251,10 @@ def compose_rows(G, spec, n: int, seed: int, p99: dict) -> dict:
             good, w = seam_ok(spec, x, seams, SEAM_RADIUS, p99)
             ok.append(good)
             worst.append(w)
+            own = own_steps(x, [decode(G, zz)[0].astype(np.float64) for zz in zs])
+            but_own.append(seams_ok_but_own(spec, x, seams, SEAM_RADIUS, p99, own))
         out[name] = {"timelines_within_p99": float(np.mean(ok)),
+                     "timelines_within_p99_but_own_steps": float(np.mean(but_own)),
                      "seam_worst_mean": {f: float(np.mean([x[f] for x in worst])) for f in FrameChange.FIELDS},
                      "seam_worst_max": {f: float(np.max([x[f] for x in worst])) for f in FrameChange.FIELDS}}
     return out
@@ -265,12 +287,14 @@ def format_rows(title: str, rows: dict) -> str:
 def format_compose(rows: dict, p99: dict) -> str:
     lines = ["\ncompose, 3 segments (hold, pass, hold): worst seam change (mean / max over timelines) against "
              "the real 99th percentile\n",
-             "| method | within p99 (all seams of a timeline / clip) | root cm | root deg | joint cm | joint deg |",
-             "|---|---|---|---|---|---|",
-             "| real motion, 99th percentile | - | " + " | ".join(f"{p99[f]:.2f}" for f in FrameChange.FIELDS) + " |"]
+             "| method | within p99 (all seams of a timeline / clip) | within p99 but the clips' own steps | root cm | "
+             "root deg | joint cm | joint deg |",
+             "|---|---|---|---|---|---|---|",
+             "| real motion, 99th percentile | - | - | " + " | ".join(f"{p99[f]:.2f}" for f in FrameChange.FIELDS) + " |"]
     for name, r in rows.items():
         cells = " | ".join(f"{r['seam_worst_mean'][f]:.2f} / {r['seam_worst_max'][f]:.2f}" for f in FrameChange.FIELDS)
-        lines.append(f"| {name} | {r['timelines_within_p99']:.0%} | {cells} |")
+        own = r.get("timelines_within_p99_but_own_steps")
+        lines.append(f"| {name} | {r['timelines_within_p99']:.0%} | {'-' if own is None else format(own, '.0%')} | {cells} |")
     return "\n".join(lines)
 
 
