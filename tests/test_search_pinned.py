@@ -4,7 +4,9 @@ text and latents from one release to the next.
 Every case runs a ``dcmm`` command in-process, on the tiny seeded generator of tests/test_edit.py (saved
 as a model file) or on the shipped model, and compares the SHA-256 of what it wrote (the BVH text, the
 latent file's z and detail code) with a constant captured from the code before the search API was
-reorganised. A refactor that changes any number a user gets fails here. Torch runs on one thread, so
+reorganised. A refactor that changes any number a user gets fails here. Recaptured once since, on
+purpose: the searched transition's edge frames, low-pass and pinned feet (the default transition and
+the compose cases that use it; the paper's transition and timelines are unchanged). Torch runs on one thread, so
 that the constants do not depend on the machine's core count (the searches set one thread anyway).
 
 To recapture after a deliberate change of results: ``DCMM_PIN_CAPTURE=FILE pytest tests/test_search_pinned.py``
@@ -73,17 +75,17 @@ EXPECTED: dict[str, str] = {
     "server keypose cma": "cf7e59cf39d010cd50061745",
     "server keypose default": "29901573a2f450c8b66cb7d4",
     "server keypose fields": "67c6757fedae447c64a80f4f",
-    "shipped compose continuous": "605aed1c8a77b98f0cd178ed",
+    "shipped compose continuous": "d291aaab841b29514ca3ac8d",
     "shipped compose transitions paper": "63db0a71d8c579f6b5bbefd1",
     "shipped interpolate": "a7fec021a4a58962db4845c1",
     "shipped keypose default": "216a8b870d2285ed4319060d",
     "shipped keypose fast": "8453681b7436e77437b3cf8e",
     "shipped keypose paper": "0296ec6e4f568259344fb105",
-    "shipped transition default": "2111f3600066d8ec07c2bcb2",
+    "shipped transition default": "f90068af08634ec05d39b71f",
     "shipped transition paper": "00fba0f12bd79c6a5a0003d9",
-    "tiny compose continuous": "310f12b5c1a25ee6fd76e592",
+    "tiny compose continuous": "38b1ea014540aada097f5809",
     "tiny compose transitions paper": "d7a64b5b318f9b7325238669",
-    "tiny compose transitions search": "0dac69b142b21830a7c11d4e",
+    "tiny compose transitions search": "53565538eb86f988e06d65e9",
     "tiny interpolate": "02e4509033ed27f089d9996e",
     "tiny interpolate 24 fps cleanup": "25cd82c3f894cca6f981f59e",
     "tiny keypose any order, position key, raw": "929eea62ae4637335fd355f6",
@@ -96,8 +98,8 @@ EXPECTED: dict[str, str] = {
     "tiny keypose precise": "e867382a894db1d98b3146f5",
     "tiny keypose refine": "3795218d0441fa921a5c4ff3",
     "tiny keypose restarts": "0fc96142670d4e47fe51c65b",
-    "tiny transition default": "011a9989cc69766cde1950e4",
-    "tiny transition default whole": "166d15fec36be79efef8472c",
+    "tiny transition default": "f39579a20c965b007be53af4",
+    "tiny transition default whole": "b6c4b0a7e5c0f7e99037ff01",
     "tiny transition paper": "9ea5a27baceaa7c1ed296cb9",
 }
 

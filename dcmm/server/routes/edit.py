@@ -16,7 +16,7 @@ from dcmm.server.sessions import Item, new_id
 from dcmm.server.poses import TransitionPosesRequest, pose_transition
 from dcmm.server.state import Ws
 from dcmm.transition import TransitionConfig, make_transition
-from dcmm.transition import compose as compose_search  # the searched timeline (edit.compose: the paper's)
+from dcmm.transition import compose as compose_search  # the searched timeline (dcmm.timeline.compose: the paper's)
 
 router = APIRouter(tags=["edit"])
 
