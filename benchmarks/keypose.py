@@ -8,7 +8,8 @@ land at any frame of the generated clip. Methods (dcmm.edit.search_keys):
   gradient   Adam alone from 4 random latents, 300 steps
   fast       512 random latents screened in one batch, then 100 Adam steps from the 4 best
   precise    fast with 60 Adam steps on z, then 60 Adam steps on a stage-4 detail code (dcmm.edit)
-  retrieval  no generator: the TRAIN window minimising the same objective (exhaustive)
+  retrieval  no generator: the TRAIN window minimising the same objective (exhaustive), keys landing
+             in the order given (as the searches' default; ``--retrieval-any-order``: frame-wise minima)
 Key kinds (``--keys``): ``free`` (the paper's: any frame), ``timed`` (each key at its own frame of the
 query window), ``partial`` (upper-body joints only; the error counts those), ``position`` (world
 positions of both hands and feet at each key frame, timed; error in cm). Retrieval answers free keys.
@@ -21,13 +22,21 @@ world space) and mean jerk (cm/s^3), each next to the same figure for the query 
 Exact keys (dcmm.warp): every result is also warped so that its keys hold exactly (at the model's
 rate); per method, before and after: the key error (mean rotation angle of the pinned joints against
 the key pose, degrees), the warp size (largest offset per key, mean, and the largest anywhere),
-the jerk the warp adds (%) and realism, peak acceleration and jerk after it. Retrieval plus the same
-warp is the baseline a motion-matching user could build. ``--edit 10 20 40`` runs every query once per
-angle with edited keys: each key pose with 2-4 seeded joints turned by that many degrees about a
-seeded axis (an animator's edit: poses the model never saw).
+the jerk the warp adds (%) and realism, peak acceleration and jerk after it. Realism here is measured
+against the TEST split: the distance to the nearest test window (every ``--test-every``-th) of a file
+that none of the query's keys comes from (the nearest training window favours retrieval, whose answers
+are training windows). Retrieval lands the keys in the order given, as the searches do (their default),
+and retrieval plus the same warp is the baseline a motion-matching user could build. ``--edit 10 20 40``
+runs every one-window query once per angle with edited keys: each key pose with 2-4 seeded joints
+turned by that many degrees about a seeded axis (an animator's edit: poses the model never saw);
+``--mixed`` queries run unedited. Speed: per method the search and the warp (pins and warp, as
+``dcmm keypose`` runs them) are timed per query, and ``--process-runs N`` times the whole
+``dcmm keypose`` process (imports, model load, search, warp at ``--fps 30``, writing) N times with the
+warp and N times with ``--no-exact``, alternating, on 3 keys from one test file of the dataset's zip.
 
     python benchmarks/keypose.py --data dataset.safetensors [--model model.safetensors] [--queries 100]
         [--methods precise fast retrieval] [--set detail_weight=1000 --label w1000] [--edit 10 20 40]
+        [--mixed 20] [--process-runs 5]
 """
 from __future__ import annotations
 
@@ -85,9 +94,10 @@ def make_keys(kind: str, spec, ds: MotionDataset, q: dict, poses: np.ndarray) ->
 
 
 def edited_keys(spec, window: np.ndarray, frames: list[int], degrees: float, rng: np.random.Generator,
-                labels: list[str]) -> tuple[list[Key], np.ndarray]:
+                labels: list[str]) -> tuple[list[Key], np.ndarray, np.ndarray]:
     """Keys at ``frames`` of a normalised window (T, D) with 2-4 joints of each pose turned by ``degrees``
-    about random axes (exact local targets for the warp), and their normalised poses (K, D)."""
+    about random axes (exact local targets for the warp), their normalised poses (K, D) and the edited
+    window (T, D)."""
     from scipy.spatial.transform import Rotation
 
     from dcmm.features import decode, encode
@@ -100,17 +110,58 @@ def edited_keys(spec, window: np.ndarray, frames: list[int], degrees: float, rng
             lrot[f, j] = (turn * Rotation.from_quat(lrot[f, j])).as_quat()
     x = encode(spec, lrot, lpos)[0]
     keys = [Key(pose=x[f], label=lab, local_rot=lrot[f], local_pos=lpos[f]) for f, lab in zip(frames, labels)]
-    return keys, x[frames]
+    return keys, x[frames], x
 
 
-def warp_record(spec, clip: np.ndarray, keys: list[Key], frames: list[int], reference: np.ndarray, cfg=None) -> dict:
-    """Before/after figures of the exact-key warp of one result (at the model's rate)."""
+def ordered_retrieval(R: Retrieval, poses: np.ndarray) -> tuple[int, float, list[int], float]:
+    """As :meth:`Retrieval.search`, with the keys landing at increasing frames in the order given (the
+    searches' default, :func:`dcmm.edit.ordered_landing`): (window id, objective, frames, seconds)."""
+    from dcmm.edit import ordered_landing
+
+    t0 = time.perf_counter()
+    with torch.no_grad():
+        P = torch.tensor(poses, dtype=torch.float32) * R.W  # (K, D)
+        d = torch.cat([(R.frames[i:i + R.chunk, None] * R.W - P[None]).pow(2).sum(-1)
+                       for i in range(0, len(R.frames), R.chunk)]).clamp_min(1e-12).sqrt()  # (F, K)
+        best = (np.inf, -1, None)
+        for i in range(0, len(R.ids), R.chunk):
+            per_frame = d[R.index[i:i + R.chunk]].permute(0, 2, 1)  # (C, K, T)
+            per_key, where = ordered_landing(per_frame)  # (C, K), (C, K)
+            err = per_key.sum(-1)
+            j = int(torch.argmin(err))
+            if float(err[j]) < best[0]:
+                best = (float(err[j]), int(R.ids[i + j]), where[j].tolist())
+    return best[1], best[0], best[2], time.perf_counter() - t0
+
+
+class TestRealism:
+    """Distance of clips to the nearest TEST window (every ``every``-th) of a file other than the
+    query's: real motion the model never trained on, and never the query's own recording."""
+
+    def __init__(self, ds: MotionDataset, every: int):
+        ids = ds.window_indices("test")[::every]
+        self.windows = torch.as_tensor(ds.windows(ids).reshape(len(ids), -1), dtype=torch.float32)  # (M, T * D)
+        self.file_of = ds.arrays["seq_file"][ds.arrays["win_seq"]]  # (all windows,) file index
+        self.files = self.file_of[ids]  # (M,)
+
+    def __call__(self, clips: np.ndarray, query_windows: list[int]) -> np.ndarray:
+        """(N,) distances of clips (N, T, D), leaving out the files of ``query_windows``."""
+        d = torch.cdist(torch.as_tensor(clips.reshape(len(clips), -1), dtype=torch.float32), self.windows)  # (N, M)
+        d[:, np.isin(self.files, self.file_of[np.asarray(query_windows)])] = float("inf")
+        return d.min(dim=1).values.numpy()
+
+
+def warp_record(spec, clip: np.ndarray, keys: list[Key], frames: list[int], realism, cfg=None) -> dict:
+    """Before/after figures of the exact-key warp of one result (at the model's rate); ``realism``:
+    clips (N, T, D) -> (N,) distances."""
     from dcmm.features import decode, encode
     from dcmm.warp import WarpConfig, pins_from_keys, warp_to_pins
 
     lrot, lpos = decode(spec, clip)
+    t0 = time.perf_counter()  # what `dcmm keypose` adds to the search: the pins and the warp
     pins = pins_from_keys(spec, keys, frames, spec.fps, len(clip))
     w_rot, w_pos, rep = warp_to_pins(spec, lrot, lpos, spec.fps, pins, cfg or WarpConfig())
+    seconds = time.perf_counter() - t0
     warped = encode(spec, w_rot, w_pos)[0]
     _, jerk, peak = joint_motion_stats(spec, warped[None])
     pose = [k for k in rep.keys if np.isfinite(k.error_before_deg)]
@@ -118,24 +169,80 @@ def warp_record(spec, clip: np.ndarray, keys: list[Key], frames: list[int], refe
             "warp_key_error_after_deg": float(np.max([k.max_error_after_deg for k in pose])),
             "warp_size_mean_deg": float(np.mean([k.max_offset_deg for k in rep.keys])),
             "warp_size_max_deg": rep.max_offset_deg, "warp_jerk_added_pct": rep.jerk_added_pct,
-            "warp_realism": float(nearest_distances(warped[None], reference)[0]),
-            "warp_jerk": jerk, "warp_peak_accel": peak}
+            "warp_realism_test": float(realism(warped[None])[0]),
+            "warp_jerk": jerk, "warp_peak_accel": peak, "warp_seconds": seconds}
 
 
 WARP_FIELDS = ("warp_key_error_before_deg", "warp_key_error_after_deg", "warp_size_mean_deg", "warp_size_max_deg",
-               "warp_jerk_added_pct", "realism", "warp_realism", "peak_accel", "warp_peak_accel", "jerk", "warp_jerk")
+               "warp_jerk_added_pct", "realism_test", "warp_realism_test", "peak_accel", "warp_peak_accel", "jerk",
+               "warp_jerk")
 
 
-def format_warp_table(rows: dict) -> str:
-    head = ("| method | keys | edit deg | n | key err before | key err after (max) | warp mean deg | warp max deg "
-            "| jerk added % | realism before / after | peak accel before / after | jerk before / after |")
-    lines = [head, "|" + "---|" * 12]
-    for (name, k, e), s in rows.items():
-        lines.append(f"| {name} | {k} | {e:g} | {s['n']} | {s['warp_key_error_before_deg']:.2f} | "
-                     f"{s['warp_key_error_after_deg']:.4f} | {s['warp_size_mean_deg']:.1f} | {s['warp_size_max_deg']:.1f} | "
-                     f"{s['warp_jerk_added_pct']:+.1f} | {s['realism']:.2f} / {s['warp_realism']:.2f} | "
-                     f"{s['peak_accel']:.0f} / {s['warp_peak_accel']:.0f} | {s['jerk']:.0f} / {s['warp_jerk']:.0f} |")
+def summarise_warp(rows: list[dict]) -> dict:
+    """Means over a group's records; the largest error left after the warp and the largest offset;
+    search and warp seconds (medians) and their ratio."""
+    out = {"n": len(rows), **{f: float(np.mean([r[f] for r in rows])) for f in WARP_FIELDS}}
+    out["warp_key_error_after_deg"] = float(np.max([r["warp_key_error_after_deg"] for r in rows]))
+    out["warp_size_max_deg"] = float(np.max([r["warp_size_max_deg"] for r in rows]))
+    out["key_error_after_over_01deg"] = float(np.mean([r["warp_key_error_after_deg"] > 0.01 for r in rows]))
+    search, warp = np.array([r["seconds"] for r in rows]), np.array([r["warp_seconds"] for r in rows])
+    out |= {"search_seconds_median": float(np.median(search)), "warp_seconds_median": float(np.median(warp)),
+            "with_warp_over_search": float(np.median(search + warp) / np.median(search))}
+    return out
+
+
+def format_warp_table(rows: dict, real: dict) -> str:
+    head = ("| method | keys | n | key err before deg | after (max) | warp mean / max deg | jerk added % "
+            "| jerk before / after | peak accel before / after | realism (nn test) before / after | s search / warp |")
+    lines = [head, "|" + "---|" * 11]
+    for (name, group), s in rows.items():
+        lines.append(f"| {name} | {group} | {s['n']} | {s['warp_key_error_before_deg']:.2f} | "
+                     f"{s['warp_key_error_after_deg']:.4f} | {s['warp_size_mean_deg']:.1f} / {s['warp_size_max_deg']:.1f} | "
+                     f"{s['warp_jerk_added_pct']:+.1f} | {s['jerk']:.0f} / {s['warp_jerk']:.0f} | "
+                     f"{s['peak_accel']:.0f} / {s['warp_peak_accel']:.0f} | "
+                     f"{s['realism_test']:.2f} / {s['warp_realism_test']:.2f} | "
+                     f"{s['search_seconds_median']:.2f} / {s['warp_seconds_median']:.3f} |")
+    for g, f in real["groups"].items():
+        lines.append(f"| query windows (real{', keys edited' if 'edit' in g else ''}) | {g} | | | | | | "
+                     f"{f['jerk']:.0f} | {f['peak_accel']:.0f} | {f['realism_test']:.2f} | |")
     return "\n".join(lines)
+
+
+def group_of(q: dict, edit: float) -> str:
+    """A query's row label: its number of keys, and the edit angle of edited keys."""
+    return f"{q['n_keys']}" + (f" edit {edit:g}" if edit else "")
+
+
+def time_process(data: str, model: str | None, ds: MotionDataset, runs: int, seed: int) -> dict:
+    """Wall seconds of whole `dcmm keypose` processes (3 keys from one test file at 30 fps, ``--fps
+    30``), ``runs`` with the warp (the default) and ``runs`` with ``--no-exact``, alternating."""
+    import subprocess
+    import tempfile
+
+    from dcmm.io.bvh import parse_bvh
+    from dcmm.io.files import read_source_text
+
+    rng = np.random.default_rng(seed)
+    while True:  # a test file with frame 90 (3 keys 1 s apart at 30 fps)
+        name, _ = ds.window_source(int(rng.choice(ds.window_indices("test"))))
+        text = read_source_text(name)
+        if len(parse_bvh(text, name).values) > 90:
+            break
+    out = {"source": name.split("::")[-1], "runs": runs, "exact": [], "no_exact": []}
+    with tempfile.TemporaryDirectory() as tmp:
+        bvh = Path(tmp) / "keys.bvh"
+        bvh.write_text(text)
+        base = [sys.executable, "-m", "dcmm.cli", "keypose", *(f"--key={bvh}:{k}" for k in (30, 60, 90)),
+                "--fps", "30", "--out", str(Path(tmp) / "out.bvh"), "--seed", str(seed)]
+        base += ["--model", model] if model else []
+        for _ in range(runs):
+            for kind, extra in (("exact", []), ("no_exact", ["--no-exact"])):
+                t0 = time.perf_counter()
+                subprocess.run(base + extra, check=True, capture_output=True, cwd=Path(__file__).resolve().parents[1])
+                out[kind].append(time.perf_counter() - t0)
+    out |= {f"{k}_median": float(np.median(out[k])) for k in ("exact", "no_exact")}
+    out["exact_over_no_exact"] = out["exact_median"] / out["no_exact_median"]
+    return out
 
 
 def methods(max_iter: int) -> dict[str, dict]:
@@ -198,6 +305,12 @@ def main(argv: list[str] | None = None) -> int:
                    help="edited keys: run each query once per angle, 2-4 joints of each key pose turned by it (0 = as recorded)")
     p.add_argument("--warp-kernel", choices=KERNELS, default=WarpConfig.kernel, help="offset blending kernel of the warp")
     p.add_argument("--warp-fade", type=float, default=WarpConfig.fade, help="seconds the warp fades out beyond the keys")
+    p.add_argument("--test-every", type=int, default=5,
+                   help="every k-th test window is the realism reference (dense windows overlap heavily)")
+    p.add_argument("--retrieval-any-order", action="store_true",
+                   help="retrieval lands each key at its best frame of the window, in any order (the paper's objective)")
+    p.add_argument("--process-runs", type=int, default=0,
+                   help="also time N whole `dcmm keypose` processes with the warp and N with --no-exact (alternating)")
     a = p.parse_args(argv)
     warp_cfg = WarpConfig(fade=a.warp_fade, kernel=a.warp_kernel)
 
@@ -222,35 +335,45 @@ def main(argv: list[str] | None = None) -> int:
     unknown = set(names) - {*todo, "retrieval"}
     if unknown:
         raise SystemExit(f"unknown methods {sorted(unknown)}; choose from {[*todo, 'retrieval']}")
+    if any(a.edit) and a.keys != "free":
+        raise SystemExit("--edit applies to free keys (--keys free)")
 
     train_ids = ds.window_indices("train")
     reference = ds.windows(train_ids[::10])  # realism reference set (dense windows overlap heavily)
+    test_realism = TestRealism(ds, a.test_every)
     weighting = overrides.get("weighting", SearchConfig().weighting)  # retrieval minimises the same objective
     retrieval = Retrieval(ds, channel_weights(spec, weighting)) if "retrieval" in names else None
+    retrieve = (lambda P: retrieval.search(P)) if a.retrieval_any_order else (lambda P: ordered_retrieval(retrieval, P))
     queries = keypose_queries(ds, a.queries, a.seed)
     for q in queries:
         q["windows"] = [q["window"]] * q["n_keys"]
-    queries += mixed_queries(ds, a.mixed, a.seed + 1, start=len(queries))
+    mixed = mixed_queries(ds, a.mixed, a.seed + 1, start=len(queries))
+    jobs = [(q, e) for e in a.edit for q in queries] + [(q, 0.0) for q in mixed]  # mixed keys run unedited
+    queries += mixed
     query_windows = ds.windows(np.array([q["window"] for q in queries]))
     real_nn = nearest_distances(query_windows, reference)
+    real_test = np.array([test_realism(x[None], q["windows"])[0] for x, q in zip(query_windows, queries)])
     _, real_jerk, real_peak = joint_motion_stats(spec, query_windows)
-    print(f"{len(queries)} queries, model {a.model or 'shipped'} ({m.info.get('steps')} steps), "
-          f"{len(train_ids)} train windows; methods {names}", file=sys.stderr)
+    print(f"{len(jobs)} searches per method ({len(queries)} queries), model {a.model or 'shipped'} "
+          f"({m.info.get('steps')} steps), {len(train_ids)} train windows; methods {names}", file=sys.stderr)
 
-    records = []
+    records, floors = [], []  # floors: the (edited) query window's own figures per search
     t_start = time.perf_counter()
-    for q, edit in [(q, e) for e in a.edit for q in queries]:
+    for i, (q, edit) in enumerate(jobs):
         poses = np.stack([ds.windows(np.array([w]))[0][f] for w, f in zip(q["windows"], q["frames"])]).astype(np.float64)
         keys = make_keys(a.keys, spec, ds, q, poses)
         if edit:
-            if a.keys != "free" or len(set(q["windows"])) > 1:
-                raise SystemExit("--edit applies to free keys of one window (no --mixed, --keys free)")
             rng = np.random.default_rng([a.seed, q["query"], int(edit * 1000)])
-            keys, poses = edited_keys(spec, ds.windows(np.array([q["window"]]))[0], q["frames"], edit, rng,
-                                      [k.label for k in keys])
+            keys, poses, window = edited_keys(spec, ds.windows(np.array([q["window"]]))[0], q["frames"], edit, rng,
+                                              [k.label for k in keys])
+        else:
+            window = ds.windows(np.array([q["window"]]))[0]
+        _, jerk, peak = joint_motion_stats(spec, window[None])
+        floors.append({"group": group_of(q, edit), "realism_test": float(test_realism(window[None], q["windows"])[0]),
+                       "jerk": jerk, "peak_accel": peak})
         for name in names:
             if name == "retrieval":
-                w, err, frames, sec = retrieval.search(poses)
+                w, err, frames, sec = retrieve(poses)
                 clip = ds.windows(np.array([w]))[0]
                 rec = {"error": err, "key_frames": frames, "key_errors_deg": key_errors_deg(spec, clip, poses, frames),
                        "iterations": 0, "evaluations": len(retrieval.ids), "seconds": sec, "train_window": w}
@@ -259,42 +382,50 @@ def main(argv: list[str] | None = None) -> int:
                 clip = r.clip
                 rec = r.to_json()
             rec["realism"] = float(nearest_distances(clip[None], reference)[0])
+            rec["realism_test"] = float(test_realism(clip[None], q["windows"])[0])
             _, rec["jerk"], rec["peak_accel"] = joint_motion_stats(spec, clip[None])
             if a.keys in ("free", "timed", "partial"):
-                rec |= warp_record(spec, clip.astype(np.float64), keys, rec["key_frames"], reference, warp_cfg)
+                rec |= warp_record(spec, clip.astype(np.float64), keys, rec["key_frames"],
+                                   lambda x, ws=q["windows"]: test_realism(x, ws), warp_cfg)
             records.append({"method": name + (f" {a.label}" if a.label and name != "retrieval" else ""),
                             "key_kind": a.keys, "edit_deg": edit, **q, **rec})
-        done = [r for r in records if r["query"] == q["query"] and r["edit_deg"] == edit]
-        print(f"query {q['query'] + 1}/{len(queries)} ({q['n_keys']} keys, {time.perf_counter() - t_start:.0f} s): "
+        done = records[-len(names):]
+        print(f"search {i + 1}/{len(jobs)} ({group_of(q, edit)} keys, {time.perf_counter() - t_start:.0f} s): "
               + ", ".join(f"{r['method']} {r['error']:.3f}" for r in done),
               file=sys.stderr, flush=True)
 
     summary, warp = {}, {}
+    groups = list(dict.fromkeys(group_of(q, e) for q, e in jobs))
     for name in dict.fromkeys(r["method"] for r in records):
-        for k in dict.fromkeys(q["n_keys"] for q in queries):
-            for e in a.edit:
-                rows = [r for r in records if r["method"] == name and r["n_keys"] == k and r["edit_deg"] == e]
-                label = name if len(a.edit) == 1 and not e else f"{name} edit {e:g}"
-                summary[(label, k)] = summarise_search(rows, tol)
-                if "warp_realism" in rows[0]:
-                    warp[(name, k, e)] = {"n": len(rows), **{f: float(np.mean([r[f] for r in rows])) for f in WARP_FIELDS}}
-                    warp[(name, k, e)]["warp_key_error_after_deg"] = float(np.max([r["warp_key_error_after_deg"] for r in rows]))
-                    warp[(name, k, e)]["warp_size_max_deg"] = float(np.max([r["warp_size_max_deg"] for r in rows]))
+        for g in groups:
+            rows = [r for r in records if r["method"] == name and group_of(r, r["edit_deg"]) == g]
+            summary[(name, g)] = summarise_search(rows, tol)
+            if "warp_realism_test" in rows[0]:
+                warp[(name, g)] = summarise_warp(rows)
     real = {"mean": float(real_nn.mean()), "median": float(np.median(real_nn)), "jerk": real_jerk,
-            "peak_accel": real_peak}
+            "peak_accel": real_peak, "test_mean": float(real_test.mean()),
+            "groups": {g: {k: float(np.mean([f[k] for f in floors if f["group"] == g]))
+                           for k in ("realism_test", "jerk", "peak_accel")} for g in groups}}
     print(format_table(summary, real))
     if warp:
-        print("\nexact keys (dcmm.warp, at the model's rate): before / after the warp\n" + format_warp_table(warp))
+        print("\nexact keys (dcmm.warp, at the model's rate): before / after the warp\n" + format_warp_table(warp, real))
+    process = time_process(a.data, a.model, ds, a.process_runs, a.seed) if a.process_runs else None
+    if process:
+        print(f"\nwhole `dcmm keypose` process (3 keys, --fps 30, {a.process_runs} runs each): "
+              f"{process['exact_median']:.2f} s median with the warp, {process['no_exact_median']:.2f} s with "
+              f"--no-exact ({process['exact_over_no_exact']:.2f}x)")
     result = {
         "command": " ".join(sys.argv),
         "model": str(a.model or "shipped"), "model_info": {"steps": m.info.get("steps")},
-        "data": str(a.data), "queries": a.queries, "keys": a.keys, "seed": a.seed, "max_iter": a.max_iter,
-        "tol": tol,
+        "data": str(a.data), "queries": a.queries, "mixed": a.mixed, "keys": a.keys, "seed": a.seed,
+        "max_iter": a.max_iter, "tol": tol, "test_every": a.test_every,
+        "retrieval": "any order" if a.retrieval_any_order else "keys in the order given",
         "methods": {k: v for k, v in todo.items() if k in names}, "overrides": overrides,
-        "summary": [{"method": n, "n_keys": k, **s} for (n, k), s in summary.items()],
+        "summary": [{"method": n, "n_keys": g, **s} for (n, g), s in summary.items()],
         "edit_deg": a.edit, "warp_config": dataclasses.asdict(warp_cfg),
-        "warp": [{"method": n, "n_keys": k, "edit_deg": e, **s} for (n, k, e), s in warp.items()],
+        "warp": [{"method": n, "group": g, **s} for (n, g), s in warp.items()],
         "query_realism": real,
+        "process": process,
         "records": records,
         "seconds_total": time.perf_counter() - t_start,
         "provenance": provenance(seeds={"seed": a.seed}, data=[a.data, a.model]),
