@@ -309,6 +309,9 @@ def main(argv: list[str] | None = None) -> int:
                    help="every k-th test window is the realism reference (dense windows overlap heavily)")
     p.add_argument("--retrieval-any-order", action="store_true",
                    help="retrieval lands each key at its best frame of the window, in any order (the paper's objective)")
+    p.add_argument("--paper-queries", type=int, default=0,
+                   help="the paper's method runs on the first N queries of each group only (its CMA-ES takes most "
+                        "of the time; 0 = all)")
     p.add_argument("--process-runs", type=int, default=0,
                    help="also time N whole `dcmm keypose` processes with the warp and N with --no-exact (alternating)")
     a = p.parse_args(argv)
@@ -371,7 +374,10 @@ def main(argv: list[str] | None = None) -> int:
         _, jerk, peak = joint_motion_stats(spec, window[None])
         floors.append({"group": group_of(q, edit), "realism_test": float(test_realism(window[None], q["windows"])[0]),
                        "jerk": jerk, "peak_accel": peak})
+        first = [j for j, (q2, e2) in enumerate(jobs) if group_of(q2, e2) == group_of(q, edit)]
         for name in names:
+            if name == "paper" and a.paper_queries and first.index(i) >= a.paper_queries:
+                continue
             if name == "retrieval":
                 w, err, frames, sec = retrieve(poses)
                 clip = ds.windows(np.array([w]))[0]
@@ -388,8 +394,8 @@ def main(argv: list[str] | None = None) -> int:
                 rec |= warp_record(spec, clip.astype(np.float64), keys, rec["key_frames"],
                                    lambda x, ws=q["windows"]: test_realism(x, ws), warp_cfg)
             records.append({"method": name + (f" {a.label}" if a.label and name != "retrieval" else ""),
-                            "key_kind": a.keys, "edit_deg": edit, **q, **rec})
-        done = records[-len(names):]
+                            "key_kind": a.keys, "edit_deg": edit, "job": i, **q, **rec})
+        done = [r for r in records if r["job"] == i]
         print(f"search {i + 1}/{len(jobs)} ({group_of(q, edit)} keys, {time.perf_counter() - t_start:.0f} s): "
               + ", ".join(f"{r['method']} {r['error']:.3f}" for r in done),
               file=sys.stderr, flush=True)
@@ -402,6 +408,15 @@ def main(argv: list[str] | None = None) -> int:
             summary[(name, g)] = summarise_search(rows, tol)
             if "warp_realism_test" in rows[0]:
                 warp[(name, g)] = summarise_warp(rows)
+    paper_jobs = {r["job"] for r in records if r["method"].startswith("paper")}
+    subset = {}  # every method on the paper's queries alone (a like-for-like comparison with --paper-queries)
+    if a.paper_queries and paper_jobs:
+        for name in dict.fromkeys(r["method"] for r in records):
+            for g in groups:
+                rows = [r for r in records if r["method"] == name and r["job"] in paper_jobs
+                        and group_of(r, r["edit_deg"]) == g and "warp_realism_test" in r]
+                if rows:
+                    subset[(name, g)] = summarise_warp(rows)
     real = {"mean": float(real_nn.mean()), "median": float(np.median(real_nn)), "jerk": real_jerk,
             "peak_accel": real_peak, "test_mean": float(real_test.mean()),
             "groups": {g: {k: float(np.mean([f[k] for f in floors if f["group"] == g]))
@@ -418,13 +433,14 @@ def main(argv: list[str] | None = None) -> int:
         "command": " ".join(sys.argv),
         "model": str(a.model or "shipped"), "model_info": {"steps": m.info.get("steps")},
         "data": str(a.data), "queries": a.queries, "mixed": a.mixed, "keys": a.keys, "seed": a.seed,
-        "max_iter": a.max_iter, "tol": tol, "test_every": a.test_every,
+        "max_iter": a.max_iter, "tol": tol, "test_every": a.test_every, "paper_queries": a.paper_queries,
         "retrieval": "any order" if a.retrieval_any_order else "keys in the order given",
         "methods": {k: v for k, v in todo.items() if k in names}, "overrides": overrides,
         "summary": [{"method": n, "n_keys": g, **s} for (n, g), s in summary.items()],
         "edit_deg": a.edit, "warp_config": dataclasses.asdict(warp_cfg),
         "warp": [{"method": n, "group": g, **s} for (n, g), s in warp.items()],
         "query_realism": real,
+        "warp_on_paper_queries": [{"method": n, "group": g, **s} for (n, g), s in subset.items()],
         "process": process,
         "records": records,
         "seconds_total": time.perf_counter() - t_start,

@@ -397,18 +397,30 @@ def position_stats(ds: MotionDataset, windows: int = 1000, seed: int = 0) -> tup
     return flat.mean(0), flat.std(0) + 1e-6
 
 
+def _score(gq: np.ndarray, gp: np.ndarray, Q: np.ndarray, P: np.ndarray, mean: np.ndarray, std: np.ndarray) -> dict:
+    """L2Q, L2P and NPSS of predicted global quaternions / positions (B, F, J, 4) / (B, F, J, 3)
+    against the truth (``gq`` made continuous along time first)."""
+    Qh = metrics.positive_hemisphere(Q, gq)
+    return {"l2q": metrics.l2q(gq, Q), "l2p": metrics.l2p(gp, P, mean, std),
+            "npss": metrics.npss(gq.reshape(len(gq), gq.shape[1], -1), Qh.reshape(len(Qh), Qh.shape[1], -1))}
+
+
 def inbetween_section(G: torch.nn.Module | None, kind: str, ds: MotionDataset, cfg: EvalConfig,
                       progress: bool = True) -> dict:
     """LAFAN1-style in-betweening on test windows: keys at fixed frames (every ``gap`` frames and
     the last), the frames in between filled by DCMM's timed-key search (full-pose keys plus the
-    root's world position at each key frame), by SLERP interpolation and by zero velocity; L2Q, L2P
-    and NPSS on the filled frames."""
+    root's world position at each key frame), by the same result warped so that every key holds
+    exactly (:func:`dcmm.posekeys.exact_pose_keys`: every joint's rotation, the root's heading and
+    position; the default of ``dcmm keypose``), by SLERP interpolation and by zero velocity. L2Q, L2P
+    and NPSS on the filled frames; L2Q and L2P on the key frames too (``*_keys``: 0 where keys are met)."""
     from dcmm.edit import Key, search_keys
+    from dcmm.posekeys import PoseKey, exact_pose_keys
 
     spec = ds.spec
     T = ds.config.window
     root = spec.skeleton.names[spec.root]
     own = "dcmm" if kind == "dcmm" else kind
+    warped = f"{own} + warp"
     mean, std = position_stats(ds, seed=cfg.seed)
     rng = np.random.default_rng(cfg.seed + 7)
     test = ds.window_indices("test")
@@ -419,21 +431,21 @@ def inbetween_section(G: torch.nn.Module | None, kind: str, ds: MotionDataset, c
     for gap in cfg.gaps:
         keyf = inbetween_keyframes(T, gap)
         fill = [t for t in range(T) if t not in keyf]
-        res = {m: ([], []) for m in (own, "slerp", "zero-velocity")}
+        res = {m: ([], []) for m in ((own, warped) if G is not None else ()) + ("slerp", "zero-velocity")}
         gt_q, gt_p = [], []
-        seconds = []
+        seconds, warp_deg, warp_jerk = [], [], []
         for i, x in enumerate(clips):
             lrot, lpos = decode(spec, x)
             q, p = forward_kinematics(spec.skeleton.parents, lrot, lpos)
-            gt_q.append(q[fill])
-            gt_p.append(p[fill])
+            gt_q.append(q)
+            gt_p.append(p)
             for name, fn in (("slerp", metrics.slerp_inbetween), ("zero-velocity", metrics.zero_velocity_inbetween)):
                 r2, rp = fn(lrot, lpos[:, spec.root], keyf)
                 lp = lpos.copy()
                 lp[:, spec.root] = rp
                 bq, bp = forward_kinematics(spec.skeleton.parents, r2, lp)
-                res[name][0].append(bq[fill])
-                res[name][1].append(bp[fill])
+                res[name][0].append(bq)
+                res[name][1].append(bp)
             if G is not None:
                 keys = [Key(pose=x[f], frame=f, label=f"key {f}") for f in keyf]
                 keys += [Key(pose=None, joint=root, position=p[f, spec.root], frame=f, label=f"root {f}") for f in keyf]
@@ -441,20 +453,30 @@ def inbetween_section(G: torch.nn.Module | None, kind: str, ds: MotionDataset, c
                                                                  max_iter=cfg.keypose_max_iter))
                 seconds.append(r.seconds)
                 dq, dp = clip_globals(spec, r.clip)
-                res[own][0].append(dq[fill])
-                res[own][1].append(dp[fill])
+                res[own][0].append(dq)
+                res[own][1].append(dp)
+                # The keys as a DCC sends them (every joint's local rotation, the root's world position),
+                # met exactly at the model's rate: the clip placed at the first key and warped through all.
+                pose_keys = [PoseKey(time=f / spec.fps, lrot=lrot[f], root_pos=p[f, spec.root], label=f"key {f}")
+                             for f in keyf]
+                w_rot, w_pos, _, report = exact_pose_keys(spec, r.clip, pose_keys, spec.fps)
+                wq, wp = forward_kinematics(spec.skeleton.parents, w_rot, w_pos)
+                res[warped][0].append(wq)
+                res[warped][1].append(wp)
+                warp_deg.append(report.max_offset_deg)
+                warp_jerk.append(report.jerk_added_pct)
             bar.update(1)
-        gq, gp = metrics.remove_quat_discontinuities(np.stack(gt_q)), np.stack(gt_p)
+        gq, gp = metrics.remove_quat_discontinuities(np.stack(gt_q)), np.stack(gt_p)  # (B, T, J, 4), (B, T, J, 3)
         scores = {}
         for name, (qs, ps) in res.items():
-            if not qs:
-                continue
-            Q, P = np.stack(qs), np.stack(ps)
-            Qh = metrics.positive_hemisphere(Q, gq)
-            scores[name] = {"l2q": metrics.l2q(gq, Q), "l2p": metrics.l2p(gp, P, mean, std),
-                            "npss": metrics.npss(gq.reshape(len(gq), len(fill), -1), Qh.reshape(len(Qh), len(fill), -1))}
+            Q, P = np.stack(qs), np.stack(ps)  # (B, T, J, 4), (B, T, J, 3)
+            scores[name] = _score(gq[:, fill], gp[:, fill], Q[:, fill], P[:, fill], mean, std)
+            at_keys = _score(gq[:, keyf], gp[:, keyf], Q[:, keyf], P[:, keyf], mean, std)
+            scores[name] |= {"l2q_keys": at_keys["l2q"], "l2p_keys": at_keys["l2p"]}
         if seconds:
             scores[own]["seconds_median"] = float(np.median(seconds))
+            scores[warped] |= {"warp_max_deg_mean": float(np.mean(warp_deg)), "warp_max_deg": float(np.max(warp_deg)),
+                               "warp_jerk_added_pct": float(np.mean(warp_jerk))}
         out["gaps"][str(gap)] = {"key_frames": keyf, "filled_frames": len(fill), "scores": scores}
     bar.close()
     return out
@@ -612,12 +634,17 @@ def format_inbetween(ib: dict) -> str:
     gaps = list(ib["gaps"])
     methods = list(next(iter(ib["gaps"].values()))["scores"])
     lines = []
-    for metric in ("l2q", "l2p", "npss"):
-        lines += [f"\n{metric.upper()} (lower is better)\n", "| method | " + " | ".join(f"gap {g}" for g in gaps) + " |",
+    for metric, title in (("l2q", "L2Q"), ("l2p", "L2P"), ("npss", "NPSS"), ("l2q_keys", "L2Q at the key frames")):
+        lines += [f"\n{title} (lower is better)\n", "| method | " + " | ".join(f"gap {g}" for g in gaps) + " |",
                   "|---|" + "---|" * len(gaps)]
         for mth in methods:
             vals = [ib["gaps"][g]["scores"][mth][metric] for g in gaps]
             lines.append(f"| {mth} | " + " | ".join(f"{v:.4f}" if metric == "npss" else f"{v:.3f}" for v in vals) + " |")
+    warped = [m for m in methods if m.endswith("+ warp")]
+    for mth in warped:
+        sizes = " / ".join(f"{ib['gaps'][g]['scores'][mth]['warp_max_deg_mean']:.1f}" for g in gaps)
+        jerk = " / ".join(f"{ib['gaps'][g]['scores'][mth]['warp_jerk_added_pct']:+.1f}" for g in gaps)
+        lines.append(f"\n{mth}: largest offset per window {sizes} deg (mean), jerk added {jerk} % (gaps {' / '.join(gaps)}).")
     return "\n".join(lines)
 
 

@@ -77,14 +77,23 @@ def test_cli_evaluate(tmp_path):
     assert methods == {"dcmm (precise, default)", "dcmm (fast, no detail code)", "dcmm (paper CMA-ES)", "retrieval"}
     assert all(np.isfinite(g["scores"][m]["npss"]) for g in res["inbetween"]["gaps"].values() for m in g["scores"])
     gaps = res["inbetween"]["gaps"]
-    assert set(gaps) == {"5", "10", "15", "29"} and set(gaps["5"]["scores"]) == {"dcmm", "slerp", "zero-velocity"}
+    assert set(gaps) == {"5", "10", "15", "29"}
+    assert set(gaps["5"]["scores"]) == {"dcmm", "dcmm + warp", "slerp", "zero-velocity"}
     assert gaps["29"]["key_frames"] == [0, 29]
+    for g in gaps.values():  # the untrained generator misses the keys; the warp meets them (heading and root too)
+        s = g["scores"]
+        assert s["dcmm"]["l2q_keys"] > 0.05 and s["dcmm"]["l2p_keys"] > 0.05
+        assert s["dcmm + warp"]["l2q_keys"] < 1e-6 and s["dcmm + warp"]["l2p_keys"] < 1e-6
+        assert s["slerp"]["l2q_keys"] < 1e-9 and s["zero-velocity"]["l2p_keys"] < 1e-9  # the keys themselves
+        assert s["dcmm + warp"]["warp_max_deg"] > 1.0
+        assert s["dcmm + warp"]["l2q"] != s["dcmm"]["l2q"]  # the filled frames are warped too
     assert set(res["transition"]["rows"]) == {"dcmm transition (search, default)", "dcmm transition (paper)",
                                               "linear crossfade", "source clips"}
     assert all(np.isfinite(r["realism"]) for r in res["transition"]["rows"].values())
     report = (tmp_path / "ev" / "report.md").read_text()
     for title in ("Sample quality", "Support", "Key-pose search", "In-betweening", "Transitions"):
         assert f"## {title}" in report
+    assert "L2Q at the key frames" in report and "| dcmm + warp | 0.000 | 0.000 | 0.000 | 0.000 |" in report
     for png in ("quality.png", "support.png", "inbetween.png"):
         assert (tmp_path / "ev" / png).stat().st_size > 1000
     assert "DCMM evaluation" in r.stdout
