@@ -134,7 +134,7 @@ def ordered_retrieval(R: Retrieval, poses: np.ndarray) -> tuple[int, float, list
     return best[1], best[0], best[2], time.perf_counter() - t0
 
 
-class TestRealism:
+class HeldOutRealism:
     """Distance of clips to the nearest TEST window (every ``every``-th) of a file other than the
     query's: real motion the model never trained on, and never the query's own recording."""
 
@@ -213,6 +213,17 @@ def group_of(q: dict, edit: float) -> str:
     return f"{q['n_keys']}" + (f" edit {edit:g}" if edit else "")
 
 
+def source_path(name: str, data: str) -> str:
+    """A dataset's source name (``a.zip::member``, relative to where it was prepared) found from here:
+    as written, or relative to the dataset file's folder or the folder above it."""
+    archive, sep, member = name.partition("::")
+    for base in (Path.cwd(), Path(data).resolve().parent, Path(data).resolve().parent.parent):
+        if (base / archive).is_file():
+            return str(base / archive) + sep + member
+    raise SystemExit(f"--process-runs: the dataset's source {archive!r} is not found from here, next to {data} "
+                     "or above it; run from the folder the dataset was prepared in")
+
+
 def time_process(data: str, model: str | None, ds: MotionDataset, runs: int, seed: int) -> dict:
     """Wall seconds of whole `dcmm keypose` processes (3 keys from one test file at 30 fps, ``--fps
     30``), ``runs`` with the warp (the default) and ``runs`` with ``--no-exact``, alternating."""
@@ -225,7 +236,7 @@ def time_process(data: str, model: str | None, ds: MotionDataset, runs: int, see
     rng = np.random.default_rng(seed)
     while True:  # a test file with frame 90 (3 keys 1 s apart at 30 fps)
         name, _ = ds.window_source(int(rng.choice(ds.window_indices("test"))))
-        text = read_source_text(name)
+        text = read_source_text(source_path(name, data))
         if len(parse_bvh(text, name).values) > 90:
             break
     out = {"source": name.split("::")[-1], "runs": runs, "exact": [], "no_exact": []}
@@ -343,7 +354,7 @@ def main(argv: list[str] | None = None) -> int:
 
     train_ids = ds.window_indices("train")
     reference = ds.windows(train_ids[::10])  # realism reference set (dense windows overlap heavily)
-    test_realism = TestRealism(ds, a.test_every)
+    test_realism = HeldOutRealism(ds, a.test_every)
     weighting = overrides.get("weighting", SearchConfig().weighting)  # retrieval minimises the same objective
     retrieval = Retrieval(ds, channel_weights(spec, weighting)) if "retrieval" in names else None
     retrieve = (lambda P: retrieval.search(P)) if a.retrieval_any_order else (lambda P: ordered_retrieval(retrieval, P))
@@ -424,11 +435,6 @@ def main(argv: list[str] | None = None) -> int:
     print(format_table(summary, real))
     if warp:
         print("\nexact keys (dcmm.warp, at the model's rate): before / after the warp\n" + format_warp_table(warp, real))
-    process = time_process(a.data, a.model, ds, a.process_runs, a.seed) if a.process_runs else None
-    if process:
-        print(f"\nwhole `dcmm keypose` process (3 keys, --fps 30, {a.process_runs} runs each): "
-              f"{process['exact_median']:.2f} s median with the warp, {process['no_exact_median']:.2f} s with "
-              f"--no-exact ({process['exact_over_no_exact']:.2f}x)")
     result = {
         "command": " ".join(sys.argv),
         "model": str(a.model or "shipped"), "model_info": {"steps": m.info.get("steps")},
@@ -441,13 +447,20 @@ def main(argv: list[str] | None = None) -> int:
         "warp": [{"method": n, "group": g, **s} for (n, g), s in warp.items()],
         "query_realism": real,
         "warp_on_paper_queries": [{"method": n, "group": g, **s} for (n, g), s in subset.items()],
-        "process": process,
+        "process": None,  # --process-runs: filled in below
         "records": records,
         "seconds_total": time.perf_counter() - t_start,
         "provenance": provenance(seeds={"seed": a.seed}, data=[a.data, a.model]),
     }
     atomic_write_text(a.out, json.dumps(result, indent=1))
     print(f"wrote {a.out}", file=sys.stderr)
+    if a.process_runs:  # after the searches' results are safe on disk
+        process = result["process"] = time_process(a.data, a.model, ds, a.process_runs, a.seed)
+        print(f"\nwhole `dcmm keypose` process (3 keys, --fps 30, {a.process_runs} runs each): "
+              f"{process['exact_median']:.2f} s median with the warp, {process['no_exact_median']:.2f} s with "
+              f"--no-exact ({process['exact_over_no_exact']:.2f}x)")
+        atomic_write_text(a.out, json.dumps(result, indent=1))
+        print(f"wrote {a.out} (with the process times)", file=sys.stderr)
     return 0
 
 
