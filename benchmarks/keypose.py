@@ -225,8 +225,11 @@ def source_path(name: str, data: str) -> str:
 
 
 def time_process(data: str, model: str | None, ds: MotionDataset, runs: int, seed: int) -> dict:
-    """Wall seconds of whole `dcmm keypose` processes (3 keys from one test file at 30 fps, ``--fps
-    30``), ``runs`` with the warp (the default) and ``runs`` with ``--no-exact``, alternating."""
+    """Wall and CPU (user + system) seconds of whole `dcmm keypose` processes (3 keys from one test
+    file at 30 fps, ``--fps 30``), ``runs`` with the warp (the default) and ``runs`` with
+    ``--no-exact``, alternating. On a shared machine the CPU seconds are the figure to compare: wall
+    time there is mostly waiting for a core."""
+    import resource
     import subprocess
     import tempfile
 
@@ -239,7 +242,7 @@ def time_process(data: str, model: str | None, ds: MotionDataset, runs: int, see
         text = read_source_text(source_path(name, data))
         if len(parse_bvh(text, name).values) > 90:
             break
-    out = {"source": name.split("::")[-1], "runs": runs, "exact": [], "no_exact": []}
+    out = {"source": name.split("::")[-1], "runs": runs, "exact": [], "no_exact": [], "exact_cpu": [], "no_exact_cpu": []}
     with tempfile.TemporaryDirectory() as tmp:
         bvh = Path(tmp) / "keys.bvh"
         bvh.write_text(text)
@@ -248,11 +251,14 @@ def time_process(data: str, model: str | None, ds: MotionDataset, runs: int, see
         base += ["--model", model] if model else []
         for _ in range(runs):
             for kind, extra in (("exact", []), ("no_exact", ["--no-exact"])):
-                t0 = time.perf_counter()
+                t0, c0 = time.perf_counter(), resource.getrusage(resource.RUSAGE_CHILDREN)
                 subprocess.run(base + extra, check=True, capture_output=True, cwd=Path(__file__).resolve().parents[1])
+                c1 = resource.getrusage(resource.RUSAGE_CHILDREN)
                 out[kind].append(time.perf_counter() - t0)
-    out |= {f"{k}_median": float(np.median(out[k])) for k in ("exact", "no_exact")}
+                out[f"{kind}_cpu"].append((c1.ru_utime - c0.ru_utime) + (c1.ru_stime - c0.ru_stime))
+    out |= {f"{k}_median": float(np.median(out[k])) for k in ("exact", "no_exact", "exact_cpu", "no_exact_cpu")}
     out["exact_over_no_exact"] = out["exact_median"] / out["no_exact_median"]
+    out["exact_over_no_exact_cpu"] = out["exact_cpu_median"] / out["no_exact_cpu_median"]
     return out
 
 
@@ -456,9 +462,10 @@ def main(argv: list[str] | None = None) -> int:
     print(f"wrote {a.out}", file=sys.stderr)
     if a.process_runs:  # after the searches' results are safe on disk
         process = result["process"] = time_process(a.data, a.model, ds, a.process_runs, a.seed)
-        print(f"\nwhole `dcmm keypose` process (3 keys, --fps 30, {a.process_runs} runs each): "
-              f"{process['exact_median']:.2f} s median with the warp, {process['no_exact_median']:.2f} s with "
-              f"--no-exact ({process['exact_over_no_exact']:.2f}x)")
+        print(f"\nwhole `dcmm keypose` process (3 keys, --fps 30, {a.process_runs} runs each), medians: "
+              f"CPU {process['exact_cpu_median']:.2f} s with the warp, {process['no_exact_cpu_median']:.2f} s with "
+              f"--no-exact ({process['exact_over_no_exact_cpu']:.2f}x); wall {process['exact_median']:.2f} s / "
+              f"{process['no_exact_median']:.2f} s ({process['exact_over_no_exact']:.2f}x)")
         atomic_write_text(a.out, json.dumps(result, indent=1))
         print(f"wrote {a.out} (with the process times)", file=sys.stderr)
     return 0
