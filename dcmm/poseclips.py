@@ -82,8 +82,8 @@ def transition_between(G, spec: FeatureSpec, a: list[PoseKey], b: list[PoseKey],
         raise InputError(f"a transition between poses is searched (via 'search'); --via {cfg.via} needs latents")
     T = G.cfg.frames
     a, b = padded(a, T, end=True), padded(b, T, end=False)
-    tr = search_transition(G, spec, clip_of(spec, a), clip_of(spec, b), replace(cfg, frames=None, leave=None,
-                                                                                enter=None, match=2))
+    tr = search_transition(G, spec, clip_of(spec, a), clip_of(spec, b), replace(cfg, frames=None, leave=T - 2,
+                                                                                enter=1, match=2))
     assert (tr.leave, tr.enter, len(tr.clip)) == (T - 2, 1, T)  # X[0] stands at a[-2], X[T-1] at b[1]
     fps = out_fps or spec.fps
     ends = [replace(a[T - 2], time=0.0, label="a[-2]"), replace(b[1], time=(T - 1) / spec.fps, label="b[1]")]
