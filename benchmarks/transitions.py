@@ -157,7 +157,8 @@ def own_steps(motion: np.ndarray, clips: list[np.ndarray]) -> np.ndarray:
     for c in clips:
         for f in range(len(c) - 1):
             pairs.setdefault(c[f].round(9).tobytes(), []).append(c[f + 1])
-    return np.array([any(np.allclose(motion[t + 1], nxt, atol=1e-9) for nxt in pairs.get(motion[t].round(9).tobytes(), []))
+    follows = lambda t: pairs.get(motion[t].round(9).tobytes(), [])  # noqa: E731  frames after motion[t]'s twins
+    return np.array([any(np.allclose(motion[t + 1], nxt, atol=1e-9) for nxt in follows(t))
                      for t in range(len(motion) - 1)])
 
 
@@ -290,11 +291,13 @@ def format_compose(rows: dict, p99: dict) -> str:
              "| method | within p99 (all seams of a timeline / clip) | within p99 but the clips' own steps | root cm | "
              "root deg | joint cm | joint deg |",
              "|---|---|---|---|---|---|---|",
-             "| real motion, 99th percentile | - | - | " + " | ".join(f"{p99[f]:.2f}" for f in FrameChange.FIELDS) + " |"]
+             "| real motion, 99th percentile | - | - | " + " | ".join(f"{p99[f]:.2f}" for f in FrameChange.FIELDS)
+             + " |"]
     for name, r in rows.items():
         cells = " | ".join(f"{r['seam_worst_mean'][f]:.2f} / {r['seam_worst_max'][f]:.2f}" for f in FrameChange.FIELDS)
         own = r.get("timelines_within_p99_but_own_steps")
-        lines.append(f"| {name} | {r['timelines_within_p99']:.0%} | {'-' if own is None else format(own, '.0%')} | {cells} |")
+        own = "-" if own is None else format(own, ".0%")
+        lines.append(f"| {name} | {r['timelines_within_p99']:.0%} | {own} | {cells} |")
     return "\n".join(lines)
 
 

@@ -566,9 +566,10 @@ def _add_transition_flags(s: argparse.ArgumentParser) -> None:
 
     d = TransitionConfig()
     s.add_argument("--via", choices=VIAS, default=DEFAULT_VIA,
-                   help="search (default): a searched clip continuing A and leading into B, seams inertialized; "
-                        "paper: frame t of G(z(s_t)), linear s_t (paper 4.3); eased: smoothstep s_t; path: a latent "
-                        "path optimised for low acceleration (benchmarks/transitions.py measures each)")
+                   help="search (default): a searched clip continuing A and leading into B, low-passed, seams "
+                        "inertialized, feet pinned; paper: frame t of G(z(s_t)), linear s_t (paper 4.3); eased: "
+                        "smoothstep s_t; path: a latent path optimised for low acceleration "
+                        "(benchmarks/transitions.py measures each)")
     s.add_argument("--frames", type=_count(1), default=None, help="transition length in frames (search; default one clip)")
     s.add_argument("--leave", type=_count(0), default=None, help="frame of A where the transition begins "
                                                             "(search default: T - match - edge; paper: 0)")

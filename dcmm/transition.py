@@ -405,7 +405,8 @@ def compose(G: torch.nn.Module, spec: FeatureSpec, latents: list[np.ndarray], ho
     Segment i plays frames [enter_{i-1} + 1, leave_i) of its clip. ``hold[i]``: its whole clip but
     its edge frames (leave = T - match - edge, enter = match - 1 + edge); otherwise it is passed
     through: the first segment is left at frame 0, the last entered at frame T - 1 (as the paper's
-    transitions), a middle one entered at match - 1 + edge and left at once. ``cfg.via`` must be "search"; :func:`dcmm.edit.compose` is the paper's.
+    transitions), a middle one entered at match - 1 + edge and left at once. ``cfg.via`` must be
+    "search"; :func:`dcmm.edit.compose` is the paper's.
     """
     if not latents:
         raise ValueError("a timeline needs at least one segment")

@@ -166,8 +166,9 @@ class InterpolateRequest(_Strict):
 class TransitionRequest(_Strict):
     a: ItemId
     b: ItemId
-    via: Literal["search", "paper"] = Field("search", description="search: a searched clip, seams inertialized "
-                                                                  "(smooth); paper: frame t of G(z(s_t))")
+    via: Literal["search", "paper"] = Field("search", description="search: a searched clip, low-passed, seams "
+                                                                  "inertialized, feet pinned; paper: frame t of "
+                                                                  "G(z(s_t))")
 
 
 class ComposeRequest(_Strict):
@@ -175,8 +176,8 @@ class ComposeRequest(_Strict):
     hold: bool | list[bool] | None = Field(None, description="play each segment's whole clip before its "
                                                              "transition (one flag, or one per segment)")
     overlap: int = Field(4, ge=0, le=29, description="frames crossfaded at each seam (via paper)")
-    via: Literal["search", "paper"] = Field("search", description="transitions: searched and inertialized "
-                                                                  "(smooth), or the paper's, crossfaded")
+    via: Literal["search", "paper"] = Field("search", description="transitions: searched, inertialized, feet "
+                                                                  "pinned (smooth), or the paper's, crossfaded")
 
 
 class DataOpenRequest(_Strict):
