@@ -20,10 +20,12 @@ nearest real test window, normalised features; test windows of files no pair use
 with seams (search): the same jerk and peak over the motion A[:leave] ++ X ++ B[enter+1:] within 3
 frames of the transition, and the share of transitions whose seams (the 4 steps within 2 frames of
 each) never change more from frame to frame than the 99th percentile of real motion (root and joint,
-cm and degrees; :func:`dcmm.transition.frame_changes`). Also: `compose` timelines (3 segments) with
-the default against the paper's crossfaded transitions, the same test on 3 spots of real and of
-generated clips (its calibration: real motion itself passes it only so often), and interpolation at
-t = 0.25 / 0.5 / 0.75 against the source clips.
+cm and degrees; :func:`dcmm.transition.frame_changes`), and that share counting a step between two
+of A's or B's own frames as passing (the change there is the clip's, not the seam's: :func:`own_steps`).
+Also: `compose` timelines (3 segments) with the default against the previous default and the paper's
+crossfaded transitions, the same test on 3 spots of real and of generated clips (its calibration: real
+motion itself passes it only so often), and interpolation at t = 0.25 / 0.5 / 0.75 against the source
+clips.
 
     python benchmarks/transitions.py --data dataset.safetensors [--pairs 50] [--quick]
 """
@@ -183,17 +185,19 @@ def searched_rows(G, spec, A, B, reference, p99, name: str, search: TransitionCo
         label = f"{name}: {step}" + (" [default]" if cfg == D and search == D else "")
         X = np.stack([finish(spec, tr.raw, tr.first, T, a, tr.leave, b, tr.enter, cfg) for tr, a, b in zip(trs, A, B)])
         row = figures(spec, X, reference)
-        whole, ok, worst = [], [], []
+        whole, ok, worst, but_own = [], [], [], []
         for x, a, b, tr in zip(X, A, B, trs):
             lo = tr.leave - CONTEXT
             motion = np.concatenate([a[lo:tr.leave], x, b[tr.enter + 1:tr.enter + 1 + CONTEXT]])
             whole.append(motion)
-            good, w = seam_ok(spec, motion, [CONTEXT, CONTEXT + len(x)], SEAM_RADIUS, p99)
+            seams = [CONTEXT, CONTEXT + len(x)]
+            good, w = seam_ok(spec, motion, seams, SEAM_RADIUS, p99)
             ok.append(good)
             worst.append(w)
+            but_own.append(seams_ok_but_own(spec, motion, seams, SEAM_RADIUS, p99, own_steps(motion, [a, b])))
         w = figures(spec, np.stack(whole), reference)
         row |= {"whole_jerk": w["jerk"], "whole_peak_accel": w["peak_accel"], "whole_foot_sliding": w["foot_sliding"],
-                "seams_within_p99": float(np.mean(ok)),
+                "seams_within_p99": float(np.mean(ok)), "seams_within_p99_but_own_steps": float(np.mean(but_own)),
                 "seam_worst_mean": {f: float(np.mean([x[f] for x in worst])) for f in FrameChange.FIELDS},
                 "key_error_deg": float(np.mean([t.key_error_deg for t in trs])),
                 "config": asdict(replace(cfg, leave=trs[0].leave, enter=trs[0].enter, feet=search.feet))}
@@ -275,13 +279,15 @@ def baseline_seams(spec, clips: np.ndarray, p99: dict, seams_per_clip: int = 3) 
 
 def format_rows(title: str, rows: dict) -> str:
     lines = [f"\n{title}\n", "| method | jerk cm/s^3 | peak accel cm/s^2 | foot sliding | realism | whole jerk | "
-             "whole peak | whole foot sliding | seams within p99 | key err deg |", "|---|" + "---|" * 9]
+             "whole peak | whole foot sliding | seams within p99 | but A's and B's own steps | key err deg |",
+             "|---|" + "---|" * 10]
     f = lambda r, k, spec: "-" if k not in r or r[k] != r[k] else format(r[k], spec)  # noqa: E731
     for name, r in rows.items():
         lines.append(f"| {name} | {r['jerk']:.0f} | {r['peak_accel']:.0f} | {r['foot_sliding']:.3f} | "
                      f"{f(r, 'realism', '.2f')} | {f(r, 'whole_jerk', '.0f')} | {f(r, 'whole_peak_accel', '.0f')} | "
                      f"{f(r, 'whole_foot_sliding', '.3f')} | "
-                     f"{f(r, 'seams_within_p99', '.0%')} | {f(r, 'key_error_deg', '.2f')} |")
+                     f"{f(r, 'seams_within_p99', '.0%')} | {f(r, 'seams_within_p99_but_own_steps', '.0%')} | "
+                     f"{f(r, 'key_error_deg', '.2f')} |")
     return "\n".join(lines)
 
 
