@@ -19,7 +19,7 @@ import torch
 from dcmm.errors import InputError
 from dcmm.io.files import atomic_path, atomic_write_text
 from dcmm.modelfile import LoadedModel
-from dcmm.models import ModelKind
+from dcmm.models import ConfigSizes, ModelKind
 
 
 # How an engine reads the JSON next to the graph (the test suite decodes with this text and the JSON alone).
@@ -72,7 +72,7 @@ def run_onnx(session, z: np.ndarray) -> np.ndarray:
     return session.run(["motion"], {"z": np.asarray(z, dtype=np.float32)})[0]
 
 
-class OnnxGenerator:
+class OnnxGenerator(ConfigSizes):
     """An exported generator run by onnxruntime, callable like the PyTorch one for search (a
     :class:`dcmm.models.Decoder`): latents (B, N) tensor -> clips (B, T, D) tensor. No gradients
     (CMA-ES only) and no detail code (the graph has the latent input alone)."""
@@ -88,14 +88,6 @@ class OnnxGenerator:
             self._tmp = tempfile.TemporaryDirectory()
             path = export_onnx(model, Path(self._tmp.name) / "generator.onnx")
         self.session = onnx_session(path, threads)
-
-    @property
-    def latent_dim(self) -> int:
-        return self.cfg.latent_dim
-
-    @property
-    def frames(self) -> int:
-        return self.cfg.frames
 
     def __call__(self, z: torch.Tensor, detail: torch.Tensor | None = None) -> torch.Tensor:
         if detail is not None:

@@ -62,6 +62,20 @@ class Decoder(Protocol):
     def __call__(self, z: torch.Tensor, detail: torch.Tensor | None = None) -> torch.Tensor: ...
 
 
+class ConfigSizes:
+    """A decoder's ``latent_dim`` and ``frames`` (:class:`Decoder`), read from its ``cfg``."""
+
+    cfg: "GeneratorConfig | DecoderConfig"
+
+    @property
+    def latent_dim(self) -> int:
+        return self.cfg.latent_dim
+
+    @property
+    def frames(self) -> int:
+        return self.cfg.frames
+
+
 @dataclass
 class GeneratorConfig:
     latent_dim: int = 50  # N in the paper
@@ -99,7 +113,7 @@ class PixelNorm(nn.Module):
         return x * torch.rsqrt(x.pow(2).mean(dim=1, keepdim=True) + 1e-8)
 
 
-class Generator(nn.Module):
+class Generator(ConfigSizes, nn.Module):
     """z (B, N) -> motion (B, T, D) in [-1, 1] through 6 stages (paper section 3.1).
 
     With the defaults (N = 50, T = 30, D = 62, widths 128/128/96/96/64, kernel 3):
@@ -128,14 +142,6 @@ class Generator(nn.Module):
 
     DETAIL_STAGE = 4  # the stage whose output feature map a detail code offsets
     spherical = True  # latents are projected onto |z| = sqrt(N) (module docstring)
-
-    @property
-    def latent_dim(self) -> int:
-        return self.cfg.latent_dim
-
-    @property
-    def frames(self) -> int:
-        return self.cfg.frames
 
     @property
     def detail_shape(self) -> tuple[int, int]:
@@ -296,7 +302,7 @@ class DecoderConfig:
     pose_dim: int  # D of a decoded pose
 
 
-class ManifoldDecoder(torch.nn.Module):
+class ManifoldDecoder(ConfigSizes, torch.nn.Module):
     """The autoencoder's decoder seen as a generator: code (B, H * T/2) -> clip (B, T, D)."""
 
     spherical = False  # codes are searched as they are (no projection onto a sphere)
@@ -307,14 +313,6 @@ class ManifoldDecoder(torch.nn.Module):
         self.mm = mm.eval()
         H, L = mm.code_shape
         self.cfg = DecoderConfig(latent_dim=H * L, frames=mm.cfg.frames, pose_dim=mm.cfg.pose_dim)
-
-    @property
-    def latent_dim(self) -> int:
-        return self.cfg.latent_dim
-
-    @property
-    def frames(self) -> int:
-        return self.cfg.frames
 
     def forward(self, code: torch.Tensor, detail: torch.Tensor | None = None) -> torch.Tensor:
         if detail is not None:

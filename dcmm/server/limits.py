@@ -13,12 +13,14 @@ from dataclasses import dataclass
 from fastapi import HTTPException
 from fastapi.responses import JSONResponse
 
+from dcmm.search.config import BUDGETS
+
 MAX_UPLOAD_BYTES = 5 * 1024 * 1024  # BVH uploads
 MAX_DATA_FILE_BYTES = 32 * 1024 * 1024  # clips opened from the data root
 MAX_JSON_BYTES = 1024 * 1024  # any other request body
 MAX_KEYS = 16
-MAX_ITER = 2000
-MAX_RESTARTS = 8
+MAX_ITER = BUDGETS["max_iter"].most  # the search API's own bounds (dcmm.search.config)
+MAX_RESTARTS = BUDGETS["restarts"].most
 MAX_SAMPLES = 64
 MAX_SEGMENTS = 16
 MIN_EXPORT_FPS = 1.0

@@ -44,7 +44,7 @@ class EditorState:
     @property
     def frames(self) -> int:
         """T: frames of one generated clip."""
-        return self.G.cfg.frames
+        return self.G.frames
 
 
 @dataclass
