@@ -124,8 +124,8 @@ def _cmd_train(a: argparse.Namespace) -> None:
     import torch
 
     from dcmm.data import MotionDataset
-    from dcmm.train import (TrainConfig, check_resume_config, checkpoint_config, checkpoint_step, init_distributed,
-                            train)
+    from dcmm.train import (TrainConfig, check_init_config, check_resume_config, checkpoint_config, checkpoint_step,
+                            init_distributed, train)
 
     torch.set_num_threads(a.threads)
     init_distributed(a.device)  # no-op unless launched with torchrun
@@ -158,6 +158,8 @@ def _cmd_train(a: argparse.Namespace) -> None:
         if a.steps:
             cfg.steps = a.steps
     else:
+        if a.init_from:
+            check_init_config(a.init_from, ds, arch)
         steps, lr = _train_defaults(a)
         cfg = TrainConfig(loss=a.loss, steps=steps, batch=a.batch or 64, lr=lr, seed=a.seed,
                           bf16=a.bf16, ema=a.ema, ckpt_every=a.ckpt_every, preview_every=a.preview_every,

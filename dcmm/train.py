@@ -87,7 +87,9 @@ class State:
     history: list = field(default_factory=list)  # (step, loss_d, loss_g)
 
 
-ARCHITECTURE_FIELDS = ("latent_dim", "g_widths", "g_kernel", "d_widths", "minibatch_std")  # fixed for a run
+G_FIELDS = ("latent_dim", "g_widths", "g_kernel")  # the generator's shape
+D_FIELDS = ("d_widths", "minibatch_std")  # the discriminator's shape
+ARCHITECTURE_FIELDS = (*G_FIELDS, *D_FIELDS)  # fixed for a run
 
 
 def resolve_device(device: str = "cpu") -> torch.device:
@@ -227,19 +229,41 @@ def _check_init_layout(path, kind: str, meta: dict, ds: MotionDataset) -> None:
                          f"{ds.config.window}; {fix}")
 
 
-def init_config(cfg: TrainConfig, path: str | os.PathLike, ds: MotionDataset) -> TrainConfig:
-    """``cfg`` with the network shapes of the weights in ``path`` (checked against ``ds``)."""
+def _init_shapes(path: str | os.PathLike, ds: MotionDataset) -> tuple[str, dict]:
+    """(kind, shapes) of the networks whose weights ``path`` brings: G's from a model file (D starts
+    fresh, so its shape is the run's own), G's and D's from a checkpoint."""
     kind, meta = _init_kind(path)
     _check_init_layout(path, kind, meta, ds)
     if kind == "checkpoint":
-        src = meta["config"]
-    else:  # a model file holds G's config; D's shape comes from its training settings (if recorded)
+        src, keys = meta["config"], (*G_FIELDS, *D_FIELDS)
+    else:
         g = meta["config"]
-        src = dict(meta["info"].get("train_config", {}), latent_dim=g["latent_dim"], g_widths=g["widths"],
-                   g_kernel=g["kernel"])
-    keys = ("latent_dim", "g_widths", "g_kernel", "d_widths", "minibatch_std")
-    shapes = {k: tuple(src[k]) if isinstance(src[k], list) else src[k] for k in keys if k in src}
+        src, keys = dict(latent_dim=g["latent_dim"], g_widths=g["widths"], g_kernel=g["kernel"]), G_FIELDS
+    return kind, {k: tuple(src[k]) if isinstance(src[k], list) else src[k] for k in keys if k in src}
+
+
+def init_config(cfg: TrainConfig, path: str | os.PathLike, ds: MotionDataset) -> TrainConfig:
+    """``cfg`` with the shapes of the networks whose weights ``path`` brings (checked against ``ds``):
+    G's from a model file, G's and D's from a checkpoint."""
+    _, shapes = _init_shapes(path, ds)
     return TrainConfig(**(asdict(cfg) | shapes)).resolved()
+
+
+def check_init_config(path: str | os.PathLike, ds: MotionDataset, asked: dict) -> None:
+    """Refuse stated shapes that the weights in ``path`` contradict (they would be overridden).
+
+    ``asked``: the settings the user gave explicitly (None for those left out). A checkpoint brings its
+    discriminator; a fresh one of other widths starts from the model file instead."""
+    kind, shapes = _init_shapes(path, ds)
+    for name, have in shapes.items():
+        want = asked.get(name)
+        want = tuple(want) if isinstance(want, list) else want
+        if want is None or want == have:
+            continue
+        hint = ("start from the run's model.safetensors instead (G and EMA from it, a fresh D of the widths "
+                "you ask for)" if name in D_FIELDS else "leave the option out: the weights fix the generator's shape")
+        raise InputError(f"--init-from {path}: its {'discriminator' if name in D_FIELDS else 'generator'} has "
+                         f"{name}={have!r}, not {want!r}; {hint}")
 
 
 def load_init(st: State, path: str | os.PathLike) -> None:

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 import torch
 
+from dcmm.errors import InputError
 from dcmm.generate import generate, sample_latents
 from dcmm.modelfile import ModelFileError, load_model, save_model
 from dcmm.models import Generator, GeneratorConfig, project_latent
@@ -256,9 +257,12 @@ def test_init_from_model_file_gives_g_and_ema_with_a_fresh_d(ds, tmp_path):
 
     src = train(ds, tmp_path / "src", TrainConfig(steps=6, ckpt_every=6, **SMALL), progress=False)
     model = tmp_path / "src" / "model.safetensors"
-    # the defaults' (larger) widths give way to the weights' own shapes
+    # the defaults' (larger) G widths give way to the weights' own shapes; D starts fresh at the run's
     cfg = init_config(TrainConfig(init_from=str(model)), model, ds)
-    assert (cfg.g_widths, cfg.d_widths, cfg.latent_dim) == (SMALL["g_widths"], SMALL["d_widths"], 8)
+    assert (cfg.g_widths, cfg.latent_dim) == (SMALL["g_widths"], 8) and cfg.d_widths == TrainConfig().d_widths
+    cfg = init_config(TrainConfig(init_from=str(model), d_widths=(4, 12)), model, ds)
+    assert cfg.d_widths == (4, 12) and cfg.g_widths == SMALL["g_widths"]
+    cfg = init_config(TrainConfig(init_from=str(model), d_widths=SMALL["d_widths"]), model, ds)
     st = build_state(cfg, ds.spec.dim, ds.config.window)
     fresh_d = _flat(st.D)
     load_init(st, model)
@@ -282,6 +286,20 @@ def test_init_from_checkpoint_gives_all_three(ds, tmp_path):
         assert torch.equal(_flat(mine), _flat(theirs))
     assert not torch.equal(_flat(src.G), _flat(src.G_ema))  # three different weight sets were compared
     assert st.step == 0 and not st.opt_g.state  # a fresh run: no step count, no Adam moments
+
+
+def test_init_from_refuses_stated_shapes_that_the_weights_override(ds, tmp_path):
+    from dcmm.train import check_init_config
+
+    train(ds, tmp_path / "src", TrainConfig(steps=2, ckpt_every=2, **SMALL), progress=False)
+    ckpt, model = tmp_path / "src" / "checkpoint.safetensors", tmp_path / "src" / "model.safetensors"
+    same = {"g_widths": list(SMALL["g_widths"]), "d_widths": list(SMALL["d_widths"]), "g_kernel": None}
+    check_init_config(ckpt, ds, same)  # stating the weights' own shapes is fine
+    check_init_config(model, ds, {"d_widths": [4, 12]})  # a model file's D starts fresh: any widths
+    with pytest.raises(InputError, match="discriminator has d_widths.*model.safetensors"):
+        check_init_config(ckpt, ds, {"d_widths": [4, 12]})
+    with pytest.raises(InputError, match="generator has g_widths"):
+        check_init_config(model, ds, {"g_widths": [8, 8, 8, 8, 8]})
 
 
 def test_init_from_refuses_another_layout(ds, tmp_path):
