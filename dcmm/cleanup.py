@@ -5,7 +5,8 @@ slide. For every detected contact interval this module pins the foot's planted p
 the toe while the heel is lifted) to where it was planted, bends the leg to reach it (hip -> knee
 -> ankle, law of cosines, knee kept in its current bending plane), keeps the foot's world rotation,
 and blends the correction in and out over a few frames. Contacts that barely slide (clean data)
-are left alone.
+are left alone. :func:`clean_foot_contacts_within` cleans only some frames between fixed ones (a
+transition between two clips): a contact that reaches a fixed frame keeps the foot where it is there.
 
 Shapes follow :mod:`dcmm.kinematics`: ``lrot`` / ``lpos`` are ``(T, J, 4)`` / ``(T, J, 3)`` local
 poses, quaternions scalar-last ``(x, y, z, w)``, world Y up, file units (centimetres in the data).

@@ -64,13 +64,13 @@ class TransitionConfig:
     edge: int = 3  # search: frames at each end of a generated clip not played as they are (2-3x as jerky as
     #               the rest): the transition takes the clip's middle where it can and extrapolates over the
     #               edge frames it must use; by default it also leaves A and enters B this far from their ends
-    smooth: float = 0.7  # search: std (frames) of the Gaussian low-pass on the searched clip (0 = none; 0.7:
-    #                     the least that brought peak acceleration below real clips' on real pairs)
+    smooth: float = 0.7  # search: std (frames) of the Gaussian low-pass on the searched clip (0 = none; on real
+    #                     pairs 0.5 brings peak acceleration just under the real clips', 0.7 with a margin)
     pin_feet: bool = True  # search: pin planted feet through the transition (leg IK), contacts reaching A or B
     #                        staying where A or B holds the foot; off: the feet slide as the generator's do
     method: str = "fast"  # search: key-pose search method (dcmm.edit.METHODS); fast measured smoother than precise
-    feet: float = 3.0  # search: weight of the foot-skating penalty in the refinement of z (0 = none; 3 measured
-    #                    the least foot sliding over the whole motion, seams included)
+    feet: float = 3.0  # search: weight of the foot-skating penalty in the refinement of z (0 = none; with feet
+    #                    pinned, 3 slides 0.073 / 0.106 on latent / real pairs, 0 slides 0.115 / 0.100)
     feet_steps: int = 60  # search: Adam steps of that refinement
     feet_lr: float = 0.05  # search: its learning rate
     path_steps: int = 50  # path: Adam steps on the latent path
