@@ -22,6 +22,7 @@ import numpy as np
 import torch
 
 from dcmm.models import project_latent
+from dcmm.search.adam import Adam
 from dcmm.search.config import SearchConfig
 from dcmm.search.objective import KeyObjective
 
@@ -105,7 +106,7 @@ def adam_on_latent(obj: KeyObjective, z0: np.ndarray, steps: int, lr: float, tol
     and the number of steps taken (each one evaluation of all B latents).
     """
     z = torch.tensor(np.atleast_2d(z0), dtype=torch.float32, requires_grad=True)  # (B, N)
-    opt = torch.optim.Adam([z], lr=lr)
+    opt = Adam([z], lr=lr)
     best_err, best_z = math.inf, None
     taken = 0
     with weights_frozen(obj.G):
@@ -132,7 +133,7 @@ def adam_on_detail(obj: KeyObjective, z: np.ndarray, cfg: SearchConfig, callback
     G = obj.G
     zt = torch.tensor(z[None], dtype=torch.float32)  # (1, N)
     d = torch.zeros(1, *G.detail_shape, requires_grad=True)  # (1, C, T)
-    opt = torch.optim.Adam([d], lr=cfg.detail_lr)
+    opt = Adam([d], lr=cfg.detail_lr)
     with torch.no_grad():
         acc0 = torch.diff(G(zt), n=2, dim=1)  # (1, T - 2, D)
     best_loss, best_err, best_d, taken = math.inf, math.inf, None, 0
