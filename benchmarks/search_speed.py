@@ -80,7 +80,7 @@ def per_search(m, keys_list: list[list[Key]], method: str) -> list[dict]:
     reference(keys_list[0]), default(keys_list[0])  # warm-up: imports, first-call allocations
     rows = []
     for i, keys in enumerate(keys_list):
-        order = (("reference", reference), ("default", default)) if i % 2 == 0 else (("default", default), ("reference", reference))
+        order = [("reference", reference), ("default", default)][::1 if i % 2 == 0 else -1]
         row = {"query": i}
         results = {}
         for name, fn in order:
@@ -146,7 +146,8 @@ def main() -> None:
                 "default_over_reference_cpu_max": float(np.max(ratio)),
                 "same_latent": all(r["same_latent"] for r in rows)}
     proc = per_process(ds, a.data, a.process_runs, a.seed) if a.process_runs else None
-    print(f"key-pose search speed ({method}, {len(rows)} queries of 3 keys, CPU {torch.backends.cpu.get_cpu_capability()})")
+    cpu = torch.backends.cpu.get_cpu_capability()
+    print(f"key-pose search speed ({method}, {len(rows)} queries of 3 keys, CPU {cpu})")
     print("| what | reference (torch.optim.Adam, no warp) | default (+ warp) | ratio |")
     print("|---|---|---|---|")
     print(f"| one search, CPU s (median) | {summary['reference_cpu_s']:.3f} | {summary['default_cpu_s']:.3f} | "

@@ -353,9 +353,10 @@ def _cmd_compose(a: argparse.Namespace) -> None:
     m = load_model(a.model)
     timeline = load_timeline(a.timeline, m, checked)
     cfg = _search_config(a, m.generator)
-    x, seams = compose_timeline(m.generator, m.spec, timeline, cfg, seed=cfg.seed)
+    comp = compose_timeline(m.generator, m.spec, timeline, cfg, seed=cfg.seed)
+    x = comp.clip
     if timeline.mode == "continuous":
-        print(f"seam continuity errors: {', '.join(f'{e:.3f}' for e in seams) or 'none'}")
+        print(f"seam continuity errors: {', '.join(f'{e:.3f}' for e in comp.seam_errors) or 'none'}")
     write_motion(a.out, m.spec, x, a.fps, a.cleanup)
     print(f"wrote {a.out}: {len(x)} frames ({len(x) / m.spec.fps:.1f} s) from {len(timeline.segments)} segments "
           f"({timeline.mode})")

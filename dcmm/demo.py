@@ -35,7 +35,9 @@ def run_demo(model: str | None, out: str, seed: int = 0) -> list[Path]:
           f"{m.spec.dim} pose dims, latent {m.latent_dim})")
     z = sample_latents(3, m.latent_dim, seed).numpy().astype(np.float64)
     clips = generate(m.net, z)
-    results: list[tuple[str, np.ndarray, list[int]]] = [(f"sample_{i}", c, []) for i, c in enumerate(clips)]
+    # (name, clip, keys, their frames): the keys are met exactly in the written file
+    results: list[tuple[str, np.ndarray, list[Key], list[int]]] = [(f"sample_{i}", c, [], [])
+                                                                   for i, c in enumerate(clips)]
 
     # Key poses: three frames of sample 2, searched from scratch (paper 4.2).
     frames = (4, 15, 26)
@@ -43,33 +45,33 @@ def run_demo(model: str | None, out: str, seed: int = 0) -> list[Path]:
     r = search_keys(m.net, m.spec, keys, method_config(seed=seed, ordered=True))  # default method, keys in order
     print(f"keypose: 3 keys from sample_2 frames {frames} -> error {r.error:.3f}, landed at {r.key_frames}, "
           f"mean joint-angle error {np.mean(r.key_errors_deg):.2f} deg, {r.iterations} iterations, {r.seconds:.1f} s")
-    results.append(("keypose", r.clip, r.key_frames))
+    results.append(("keypose", r.clip, keys, r.key_frames))
     save_latent(out_dir / "keypose.latent.json", r.z, r.detail, model=m, error=r.error)
 
-    results.append(("interpolate_0_1_t0.5", interpolate(m.net, z[0], z[1], 0.5), []))
+    results.append(("interpolate_0_1_t0.5", interpolate(m.net, z[0], z[1], 0.5), [], []))
     tr = make_transition(m.net, m.spec, z[0], z[1], cfg=TransitionConfig(seed=seed))  # the default: searched
-    results.append(("transition_0_to_1", tr.clip, []))
+    results.append(("transition_0_to_1", tr.clip, [], []))
     segments = [Segment(z=z[0]), Segment(z=z[1]), Segment(keys=keys), Segment(z=z[2])]
-    long, seams = compose_continuous(m.net, m.spec, segments, cfg=method_config(seed=seed))
-    results.append(("compose_4_segments", long, []))
-    print(f"interpolation, transition and a {len(long) / m.spec.fps:.1f} s continuous composed motion "
-          f"(seam errors {', '.join(f'{e:.2f}' for e in seams)})")
+    comp = compose_continuous(m.net, m.spec, segments, cfg=method_config(seed=seed))
+    results.append(("compose_4_segments", comp.clip, comp.keys, comp.key_frames))
+    print(f"interpolation, transition and a {len(comp.clip) / m.spec.fps:.1f} s continuous composed motion "
+          f"(seam errors {', '.join(f'{e:.2f}' for e in comp.seam_errors)})")
 
     from dcmm.evaluate import foot_sliding_fraction
     from dcmm.viewer import write_viewer_page
 
-    clips_out = np.stack([x for _, x, _ in results if len(x) == m.net.frames])
+    clips_out = np.stack([x for _, x, _, _ in results if len(x) == m.net.frames])
     print(f"foot sliding (frames with a skating planted foot): {foot_sliding_fraction(m.spec, clips_out):.3f} raw, "
           f"{foot_sliding_fraction(m.spec, clips_out, cleanup=True):.3f} after clean-up (written files are cleaned)")
 
     page, paths = [], []
-    for name, x, marks in results:
+    for name, x, marked, marks in results:
         p = out_dir / f"{name}.bvh"
-        if name == "keypose":  # the keys hold exactly in the file (warped after clean-up, at the export rate)
-            motion, warp = exact_motion(m.spec, x, keys, r.key_frames, EXPORT_FPS, cleanup=True, source=name)
+        if marks:  # the keys hold exactly in the file (warped after clean-up, at the export rate)
+            motion, warp = exact_motion(m.spec, x, marked, marks, EXPORT_FPS, cleanup=True, source=name)
             text = format_bvh(motion)
             atomic_write_text(p, text)
-            print(f"keypose.bvh: keys met within {max(k.max_error_after_deg for k in warp.keys):.4f} deg "
+            print(f"{name}.bvh: keys met within {max(k.max_error_after_deg for k in warp.keys):.4f} deg "
                   f"(largest offset {warp.max_offset_deg:.1f} deg, jerk {warp.jerk_added_pct:+.1f} %)")
         else:
             text = write_motion(p, m.spec, x, EXPORT_FPS, cleanup=True)

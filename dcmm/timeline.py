@@ -8,7 +8,7 @@
 """
 from __future__ import annotations
 
-from dataclasses import replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -18,7 +18,20 @@ from dcmm.models import Decoder
 from dcmm.paths import decode, transition
 from dcmm.search import Key, SearchConfig, Segment, Timeline, method_config, search_keys
 
-__all__ = ["Segment", "compose", "compose_continuous", "compose_timeline", "continuity_keys", "crossfade_concat"]
+__all__ = ["Composition", "Segment", "compose", "compose_continuous", "compose_timeline", "continuity_keys",
+           "crossfade_concat"]
+
+
+@dataclass
+class Composition:
+    """A composed long clip, its seams' continuity errors, and the key segments' keys with the frame
+    of the long clip where each landed (what the exact-key warp, :func:`dcmm.search.warp.exact_motion`,
+    pins; continuity keys are not among them: the crossfade continues the motion itself)."""
+
+    clip: np.ndarray  # (F, D) normalised
+    seam_errors: list[float] = field(default_factory=list)
+    keys: list[Key] = field(default_factory=list)
+    key_frames: list[int] = field(default_factory=list)
 
 
 def crossfade_concat(parts: list[np.ndarray], overlap: int) -> np.ndarray:
@@ -71,7 +84,7 @@ def continuity_keys(tail: np.ndarray) -> list[Key]:
 
 
 def compose_continuous(G: Decoder, spec: FeatureSpec, segments: list[Segment], overlap: int = 4,
-                       cfg: SearchConfig | None = None) -> tuple[np.ndarray, list[float]]:
+                       cfg: SearchConfig | None = None) -> Composition:
     """A long clip whose segments follow each other with no jump back in time.
 
     The first segment plays its whole clip. Each later segment starts with a search for a latent whose
@@ -81,9 +94,10 @@ def compose_continuous(G: Decoder, spec: FeatureSpec, segments: list[Segment], o
     - a latent segment is reached by the searched transition of :mod:`dcmm.transition` (its default):
       a clip that leaves the motion ``overlap`` frames before its end and ends at the segment's last
       frame, both seams inertialized.
-    A key segment's frames replace the overlap with a crossfade. Returns the clip and the continuity
+    A key segment's frames replace the overlap with a crossfade. Returns the clip, the continuity
     error of each seam (normalised units: the search's continuity part; for a latent segment, its
-    transition's distance to the motion's frames it is matched to, before inertialization).
+    transition's distance to the motion's frames it is matched to, before inertialization) and the
+    key segments' keys with their frames in the clip.
     """
     from dcmm.transition import TransitionConfig, search_transition
     if not segments:
@@ -93,10 +107,12 @@ def compose_continuous(G: Decoder, spec: FeatureSpec, segments: list[Segment], o
     if not 1 <= overlap < T:
         raise InputError(f"overlap must be between 1 and {T - 1} frames, not {overlap}")
     first = segments[0]
+    keys, key_frames = [], []
     if first.z is not None:
         out = decode(G, first.z, first.detail)[0]
     else:
-        out = search_keys(G, spec, first.keys, cfg).clip
+        r = search_keys(G, spec, first.keys, cfg)
+        out, keys, key_frames = r.clip, list(first.keys), list(r.key_frames)
     seam_errors = []
     for i, seg in enumerate(segments[1:], start=1):
         if seg.z is not None:  # eq. (1) of dcmm.transition with A = the motion's last T frames
@@ -109,15 +125,20 @@ def compose_continuous(G: Decoder, spec: FeatureSpec, segments: list[Segment], o
         cont = continuity_keys(out[-overlap:])
         r = search_keys(G, spec, cont + seg.keys, replace(cfg, seed=cfg.seed + i))
         seam_errors.append(float(sum(np.linalg.norm(r.clip[f] - k.pose) for f, k in enumerate(cont))))
+        start = len(out) - overlap  # where the segment's clip begins in the long one
+        keys += seg.keys
+        key_frames += [start + f for f in r.key_frames[len(cont):]]
         out = crossfade_concat([out, r.clip], overlap)
-    return out, seam_errors
+    return Composition(out, seam_errors, keys, key_frames)
 
 
 def compose_timeline(G: Decoder, spec: FeatureSpec, timeline: Timeline, cfg: SearchConfig | None = None,
-                     seed: int = 0) -> tuple[np.ndarray, list[float]]:
-    """The long clip of a timeline file and its seam continuity errors (continuous mode; none for
-    transitions). Key segments of a "transitions" timeline are searched first (``cfg``); ``seed``
-    seeds its searched transitions."""
+                     seed: int = 0) -> Composition:
+    """The long clip of a timeline file, its seam continuity errors (continuous mode; none for
+    transitions) and, in continuous mode, where each key segment's keys landed in it. Key segments of
+    a "transitions" timeline are searched first (``cfg``) and reached as latents (their keys are not
+    frames of the long motion, which passes through or holds their clips); ``seed`` seeds its
+    searched transitions."""
     cfg = cfg or method_config()
     if timeline.mode == "continuous":
         return compose_continuous(G, spec, timeline.segments, timeline.overlap, cfg)
@@ -127,6 +148,6 @@ def compose_timeline(G: Decoder, spec: FeatureSpec, timeline: Timeline, cfg: Sea
     found = [s if s.z is not None else search_keys(G, spec, s.keys, cfg) for s in timeline.segments]
     latents, details = [f.z for f in found], [f.detail for f in found]
     if timeline.via == "paper":
-        return compose(G, latents, timeline.hold, overlap=timeline.overlap, details=details), []
+        return Composition(compose(G, latents, timeline.hold, overlap=timeline.overlap, details=details))
     x, _ = compose_searched(G, spec, latents, timeline.hold, details, TransitionConfig(seed=seed))
-    return x, []
+    return Composition(x)

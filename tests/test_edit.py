@@ -448,10 +448,16 @@ def test_compose_continuous_length_and_start(tmp_path):
         clip0 = G(torch.tensor(zs[0][None], dtype=torch.float32))[0].numpy()
     key = Key(pose=clip0[5], label="k")
     segs = [Segment(z=zs[0]), Segment(keys=[key]), Segment(z=zs[2])]
-    x, seams = compose_continuous(G, ds.spec, segs, overlap=4, cfg=SearchConfig(generations=15, seed=0))
+    comp = compose_continuous(G, ds.spec, segs, overlap=4, cfg=SearchConfig(generations=15, seed=0))
+    x, seams = comp.clip, comp.seam_errors
     assert x.shape == (30 + 2 * (30 - 4), ds.spec.dim)
     assert np.allclose(x[:26], clip0[:26])  # the first segment plays untouched up to the first overlap
     assert len(seams) == 2 and all(np.isfinite(seams))
+    # the key segment's key, at its frame of the long clip (segment 1 starts at 26), is what the warp pins
+    assert comp.keys == [key] and 26 <= comp.key_frames[0] < 56
+    from dcmm.search.warp import exact_motion
+    _, warp = exact_motion(ds.spec, x, comp.keys, comp.key_frames, fps=30.0)
+    assert warp.keys[0].error_before_deg > 0.01 > warp.keys[0].max_error_after_deg
     with pytest.raises(ValueError, match="at least one segment"):
         compose_continuous(G, ds.spec, [])
 
