@@ -23,7 +23,7 @@ from dcmm.data import MotionDataset
 from dcmm.io.files import atomic_write_text
 from dcmm.modelfile import save_model
 from dcmm.models import ModelKind, MotionManifold, MotionManifoldConfig
-from dcmm.train import WindowSampler
+from dcmm.windows import WindowSampler
 
 
 @dataclass

@@ -32,6 +32,7 @@ from dcmm.errors import DCMMError, InputError
 from dcmm.io.files import atomic_path
 from dcmm.modelfile import save_model
 from dcmm.models import Discriminator, DiscriminatorConfig, Generator, GeneratorConfig, ModelKind, config_to_dict
+from dcmm.windows import WindowSampler  # lives in the data layer; still importable from here
 
 
 @dataclass
@@ -334,26 +335,6 @@ def train_step(st: State, cfg: TrainConfig, batch_fn, G=None, D=None) -> tuple[t
             for pe, p in zip(st.G_ema.parameters(), st.G.parameters()):
                 pe.lerp_(p.detach(), 1.0 - cfg.ema)
     return loss_d.detach(), loss_g.detach()
-
-
-class WindowSampler:
-    """Draws minibatches of training windows ``(B, T, D)`` with an explicit torch.Generator."""
-
-    def __init__(self, ds: MotionDataset, batch: int, split: str = "train", device: torch.device | str = "cpu"):
-        self.frames = torch.from_numpy(np.ascontiguousarray(ds.frames)).to(device)  # (N, D), on the device
-        ids = ds.window_indices(split)
-        if not len(ids):
-            raise InputError(f"the dataset has no {split} windows ({ds.summary.get('files')} files, all shorter than "
-                             f"one {ds.config.window}-frame window or held out): give longer takes, or prepare with "
-                             "--split none")
-        self.first = torch.from_numpy(ds.frame_index(ids)[:, 0])  # (W,)
-        self.offsets = torch.arange(ds.config.window)
-        self.batch = batch
-
-    def __call__(self, gen: torch.Generator) -> torch.Tensor:
-        pick = torch.randint(len(self.first), (self.batch,), generator=gen)  # drawn on the CPU generator
-        rows = (self.first[pick][:, None] + self.offsets).to(self.frames.device)  # (B, T)
-        return self.frames[rows]  # (B, T, D)
 
 
 # ---- the loop ----------------------------------------------------------------------------------
