@@ -24,7 +24,7 @@ torch.set_num_threads(1)
 from dcmm import metrics  # noqa: E402
 from dcmm.data import MotionDataset  # noqa: E402
 from dcmm.encoder import embed, window_labels  # noqa: E402
-from dcmm.evaluate import _real_sets  # noqa: E402
+from dcmm.evaluate import real_sets  # noqa: E402
 from dcmm.generate import generate, sample_latents  # noqa: E402
 from dcmm.io.files import atomic_write_text  # noqa: E402
 from dcmm.modelfile import DEFAULT_ENCODER, load_model  # noqa: E402
@@ -44,7 +44,7 @@ def main(argv: list[str] | None = None) -> int:
     a = p.parse_args(argv)
     ds = MotionDataset.load(a.data)
     enc = load_model(DEFAULT_ENCODER).net
-    _, test, ref, _ = _real_sets(ds, a.n, a.seed, 10)
+    _, test, ref, _ = real_sets(ds, a.n, a.seed, 10)
     ref_f = embed(enc, ref)
     fd = lambda x: metrics.frechet_distance(embed(enc, x.astype(np.float32)), ref_f)  # noqa: E731
     smooth = lambda x, s: gaussian_filter1d(x, s, axis=1, mode="nearest")  # noqa: E731

@@ -58,10 +58,11 @@ import torch  # noqa: E402
 torch.set_num_threads(1)
 
 from dcmm.data import MotionDataset  # noqa: E402
-from dcmm.evaluate import (clip_positions, joint_motion_stats, key_errors_deg, keypose_queries,  # noqa: E402
-                           nearest_distances, summarise_search)
+from dcmm.evaluate import (joint_motion_stats, key_errors_deg, keypose_queries, nearest_distances,  # noqa: E402
+                           summarise_search)
 from dcmm.io.files import atomic_write_text  # noqa: E402
 from dcmm.modelfile import load_model  # noqa: E402
+from dcmm.positions import clip_positions  # noqa: E402
 from dcmm.provenance import provenance  # noqa: E402
 from dcmm.retrieval import Retrieval  # noqa: E402
 from dcmm.search import METHODS, Key, SearchConfig, channel_weights, search_keys  # noqa: E402

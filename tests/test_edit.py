@@ -379,7 +379,7 @@ def test_cli_end_to_end(G, spec, clip_true, tmp_path, capsys):
 
 
 def test_position_decoder_matches_numpy_fk(tmp_path):
-    from dcmm.evaluate import clip_positions
+    from dcmm.positions import clip_positions
     from dcmm.features_torch import PositionDecoder
     from tests.tinydata import tiny_dataset
     ds = tiny_dataset(tmp_path)

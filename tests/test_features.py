@@ -383,7 +383,7 @@ def test_encode_motion_and_clip_to_motion(syn):
 def test_position_decoder_matches_numpy_fk_for_both_rotation_kinds(syn, rotation):
     import torch
 
-    from dcmm.evaluate import clip_positions
+    from dcmm.positions import clip_positions
     from dcmm.features_torch import PositionDecoder
 
     motions, clips, _ = syn
