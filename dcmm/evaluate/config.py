@@ -9,12 +9,16 @@ from dcmm.cleanup import CleanupConfig
 
 @dataclass
 class FootConfig:
+    """When a planted foot counts as skating (:func:`dcmm.evaluate.foot_sliding_fraction`)."""
+
     slide_speed: float = 15.0  # cm/s: a planted foot moving faster than this is skating
     contact: CleanupConfig = field(default_factory=CleanupConfig)  # how contacts are detected
 
 
 @dataclass
 class EvalConfig:
+    """Sizes and seeds of every section of ``dcmm evaluate`` (the CLI's ``--quick`` shrinks them)."""
+
     n: int = 1000  # clips per set
     seed: int = 0  # every section derives its own seeds from this one
     train_subsample: int = 10  # every k-th training window is the reference (dense windows overlap)
