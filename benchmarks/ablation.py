@@ -23,7 +23,6 @@ import argparse  # noqa: E402
 import json  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
-from dataclasses import replace  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import torch  # noqa: E402
@@ -79,7 +78,7 @@ def main(argv: list[str] | None = None) -> int:
     ds = MotionDataset.load(a.data)
     rows = []
     for name in a.variants:
-        cfg = replace(TrainConfig(steps=a.steps, preview_every=0, ckpt_every=a.steps), **VARIANTS[name])
+        cfg = TrainConfig(steps=a.steps, preview_every=0, ckpt_every=a.steps).updated(VARIANTS[name])
         out = Path(a.runs) / name
         t = time.perf_counter()
         train(ds, out, cfg, resume=(out / "checkpoint.safetensors").exists(), progress=False)

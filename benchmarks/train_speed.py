@@ -38,7 +38,7 @@ def sync(device: str) -> None:
 
 
 def measure(loss: str, bf16: bool, steps: int, device: str, dim: int = 62, frames: int = 30, **arch) -> float:
-    cfg = TrainConfig(loss=loss, bf16=bf16, **arch).resolved()
+    cfg = TrainConfig(loss=loss, bf16=bf16).updated(arch).resolved()
     st = build_state(cfg, dim, frames, device=device)
     sampler = RandomWindows(cfg.batch, frames, dim, device)
     for _ in range(2):  # warm-up

@@ -1,4 +1,7 @@
-"""The end-of-training summary: what a run did and how good its model is on its own test split.
+"""What a training run shows of itself: previews while it trains, and the end-of-training summary.
+
+Every ``preview_every`` steps, ``OUT/losses.png`` and fixed-seed samples of the EMA generator
+(``OUT/preview/stepNNNNNNN``: BVH and a viewer page).
 
 Written after ``dcmm train``: the steps and time, a page of samples (``OUT/samples/index.html``),
 and quick quality figures of the run's model file (``dcmm.evaluate.quality_report``: nearest
@@ -10,10 +13,14 @@ from __future__ import annotations
 
 import json
 import os
+from dataclasses import asdict
 from pathlib import Path
 
+import numpy as np
+import torch
+
 from dcmm.data import MotionDataset
-from dcmm.io.files import atomic_write_text
+from dcmm.io.files import atomic_path, atomic_write_text
 
 QUICK_CLIPS = 200  # clips per set: seconds on one core; the full `dcmm evaluate` uses 1000
 SAMPLES = 8  # clips on the samples page
@@ -70,3 +77,41 @@ def run_summary(st, ds: MotionDataset, out: str | os.PathLike, seconds: float, q
                      "replaying its data (more data, or fewer steps)")
     lines.append(f"figures also in {out / 'summary.json'}")
     return "\n".join(lines)
+
+
+def data_summary(ds: MotionDataset) -> dict:
+    """What a model file keeps of the data it was trained on (counts, the prepare config, the test files)."""
+    s = ds.summary
+    keys = ("files", "files_test", "windows", "windows_train", "windows_test", "pose_dims", "dropped_channels")
+    return {k: s[k] for k in keys if k in s} | {"config": asdict(ds.config), "test_files": s.get("test_files", [])}
+
+
+def write_preview(out: Path, st, ds: MotionDataset, n: int = 4) -> None:
+    """Loss plot and fixed-seed samples of the EMA generator as BVH plus a viewer page."""
+    from dcmm.generate import sample_latents, write_clips
+
+    plot_losses(st.history, out / "losses.png")
+    z = sample_latents(n, st.G_ema.cfg.latent_dim, seed=1234)
+    with torch.no_grad():
+        x = st.G_ema(z).numpy()
+    write_clips(ds.spec, x, out / "preview" / f"step{st.step:07d}", prefix="sample")
+
+
+def plot_losses(history: list, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    if not history:
+        return
+    h = np.asarray(history)
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    ax.plot(h[:, 0], h[:, 1], label="loss D")
+    ax.plot(h[:, 0], h[:, 2], label="loss G")
+    ax.set_xlabel("generator step")
+    ax.legend()
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png", dpi=100)
+    plt.close(fig)

@@ -1,12 +1,14 @@
 """GAN training (paper Algorithm 1) with exact resume, EMA, bf16 autocast and DDP, on CPU or CUDA.
 
 Reads top to bottom: config -> data -> models -> optimisers -> loop. Each block of the loop is
-labelled with the objective it optimises. Checkpoints are safetensors (weights, Adam moments,
-RNG states) plus JSON metadata, written atomically; ``resume=True`` continues bit-exactly.
+labelled with the objective it optimises. Checkpoints (:mod:`dcmm.checkpoint`) are safetensors
+(weights, Adam moments, RNG states) plus JSON metadata, written atomically; ``resume=True``
+continues bit-exactly.
 
-The device is a run-time choice, not part of the configuration: a checkpoint written on the CPU
-resumes on CUDA and back. All randomness (minibatch picks, latents, penalty mixes) is drawn from one
-CPU ``torch.Generator`` and moved to the device, so a run's random stream is the same on every device.
+The device is a run-time choice, not part of the configuration (:mod:`dcmm.devices`): a checkpoint
+written on the CPU resumes on CUDA and back. All randomness (minibatch picks, latents, penalty
+mixes) is drawn from one CPU ``torch.Generator`` and moved to the device, so a run's random stream
+is the same on every device.
 """
 from __future__ import annotations
 
@@ -17,21 +19,31 @@ import os
 import signal
 import threading
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 
 import numpy as np
 import torch
 import torch.nn.functional as F
-from safetensors import safe_open
-from safetensors.torch import save_file
 from tqdm import tqdm
 
+from dcmm.checkpoint import check_init_layout, checkpoint_meta, load_checkpoint, load_init, read_init, save_checkpoint
 from dcmm.data import MotionDataset
+from dcmm.devices import rank_and_world, rank_device
 from dcmm.errors import DCMMError, InputError
-from dcmm.io.files import atomic_path
 from dcmm.modelfile import save_model
-from dcmm.models import Discriminator, DiscriminatorConfig, Generator, GeneratorConfig, ModelKind, config_to_dict
+from dcmm.models import Discriminator, DiscriminatorConfig, Generator, GeneratorConfig, ModelKind
+from dcmm.runsummary import data_summary, write_preview
+
+# The networks' shapes by the flat names that the CLI flags and every stored run config (a
+# checkpoint's, a model file's ``train_config``) use: name -> (part of TrainConfig, field of its config).
+ARCHITECTURE = {"latent_dim": ("generator", "latent_dim"), "g_widths": ("generator", "widths"),
+                "g_kernel": ("generator", "kernel"), "d_widths": ("discriminator", "widths"),
+                "minibatch_std": ("discriminator", "minibatch_std")}
+G_FIELDS = tuple(k for k, (part, _) in ARCHITECTURE.items() if part == "generator")  # the generator's shape
+D_FIELDS = tuple(k for k, (part, _) in ARCHITECTURE.items() if part == "discriminator")  # the discriminator's
+ARCHITECTURE_FIELDS = (*G_FIELDS, *D_FIELDS)  # fixed for a run
+_PARTS = ("generator", "discriminator")
 
 
 @dataclass
@@ -50,16 +62,15 @@ class TrainConfig:
     log_every: int = 100  # steps between log lines
     ckpt_every: int = 2000  # steps between checkpoints
     preview_every: int = 10_000  # steps between BVH/viewer previews and loss plots; 0 = off
-    latent_dim: int = 50
-    g_widths: tuple[int, ...] = (128, 128, 96, 96, 64)  # stages 1-5 (--g-widths); the wide run: 256 256 128 128 64
-    g_kernel: int = 3  # temporal kernel of generator stages 2-6 (--g-kernel; the wide run: 5)
-    d_widths: tuple[int, ...] = (64, 128, 128)  # discriminator stages (--d-widths)
-    minibatch_std: bool = True
+    # The networks' shapes (ARCHITECTURE names their fields; the wide run: G widths 256 256 128 128 64,
+    # kernel 5). Their frames and pose_dim are the dataset's: build_state fills them in.
+    generator: GeneratorConfig = field(default_factory=GeneratorConfig)
+    discriminator: DiscriminatorConfig = field(default_factory=DiscriminatorConfig)
     max_loss: float = 1e4  # a loss above this (or NaN) stops training: diverged
     init_from: str | None = None  # model file (G, EMA; fresh D) or checkpoint (G, D, EMA) to start from: fine-tuning
 
     def resolved(self) -> "TrainConfig":
-        c = TrainConfig(**asdict(self))
+        c = self.updated({})
         wgan = self.loss == "wgan-gp"
         if self.loss not in ("sn", "wgan-gp"):
             raise InputError(f"loss must be 'sn' or 'wgan-gp', not {self.loss!r}")
@@ -69,6 +80,34 @@ class TrainConfig:
             if getattr(c, name) < 1:
                 raise InputError(f"{name} must be at least 1, not {getattr(c, name)}")
         return c
+
+    def flat(self) -> dict:
+        """Every setting by its flat name (the networks' shapes as ARCHITECTURE names them), in field order."""
+        d = {}
+        for f in fields(self):
+            value = getattr(self, f.name)
+            d |= ({k: getattr(value, name) for k, (part, name) in ARCHITECTURE.items() if part == f.name}
+                  if f.name in _PARTS else {f.name: value})
+        return d
+
+    def to_dict(self) -> dict:
+        """The flat layout checkpoints and model files store (tuples as lists, as JSON has them)."""
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in self.flat().items()}
+
+    def updated(self, settings: dict) -> "TrainConfig":
+        """A copy with ``settings`` (flat names, lists or tuples) on top; names it does not know are ignored
+        (settings of older versions in stored configs)."""
+        own = {f.name for f in fields(self)} - set(_PARTS)
+        settings = {k: tuple(v) if isinstance(v, list) else v for k, v in settings.items()}
+        parts = {p: {name: settings[k] for k, (part, name) in ARCHITECTURE.items() if part == p and k in settings}
+                 for p in _PARTS}
+        return replace(self, **{k: v for k, v in settings.items() if k in own},
+                       **{part: replace(getattr(self, part), **parts[part]) for part in _PARTS})
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "TrainConfig":
+        """The config of a stored flat layout (:meth:`to_dict`; a checkpoint's ``config``)."""
+        return cls().updated(d)
 
 
 class TrainingDiverged(DCMMError, RuntimeError):
@@ -87,29 +126,12 @@ class State:
     history: list = field(default_factory=list)  # (step, loss_d, loss_g)
 
 
-G_FIELDS = ("latent_dim", "g_widths", "g_kernel")  # the generator's shape
-D_FIELDS = ("d_widths", "minibatch_std")  # the discriminator's shape
-ARCHITECTURE_FIELDS = (*G_FIELDS, *D_FIELDS)  # fixed for a run
-
-
-def resolve_device(device: str = "cpu") -> torch.device:
-    """``cpu``, ``cuda`` (``cuda:N``) or ``auto`` (CUDA when available) as a torch.device."""
-    if device == "auto":
-        device = "cuda" if torch.cuda.is_available() else "cpu"
-    dev = torch.device(device)  # raises for a name torch does not know
-    if dev.type == "cuda" and not torch.cuda.is_available():
-        raise InputError(f"device {device!r}: this machine has no CUDA device (or this torch build has no CUDA); "
-                         "use --device cpu or auto")
-    return dev
-
-
 def build_state(cfg: TrainConfig, pose_dim: int, frames: int, rank: int = 0,
                 device: torch.device | str = "cpu") -> State:
     torch.manual_seed(cfg.seed)  # weights are initialised on the CPU, then moved: the same on every device
-    G = Generator(GeneratorConfig(latent_dim=cfg.latent_dim, frames=frames, pose_dim=pose_dim, widths=tuple(cfg.g_widths),
-                                  kernel=cfg.g_kernel))
-    D = Discriminator(DiscriminatorConfig(frames=frames, pose_dim=pose_dim, widths=tuple(cfg.d_widths),
-                                          minibatch_std=cfg.minibatch_std))
+    G = Generator(replace(cfg.generator, frames=frames, pose_dim=pose_dim, widths=tuple(cfg.generator.widths)))
+    D = Discriminator(replace(cfg.discriminator, frames=frames, pose_dim=pose_dim,
+                              widths=tuple(cfg.discriminator.widths)))
     G_ema = Generator(G.cfg)
     G_ema.load_state_dict(G.state_dict())
     G_ema.requires_grad_(False)
@@ -119,68 +141,23 @@ def build_state(cfg: TrainConfig, pose_dim: int, frames: int, rank: int = 0,
                  torch.optim.Adam(D.parameters(), cfg.lr, betas=cfg.betas), gen)
 
 
-# ---- checkpoints -------------------------------------------------------------------------------
-
-
-def _flat_opt(prefix: str, opt: torch.optim.Optimizer) -> tuple[dict, dict]:
-    sd = opt.state_dict()
-    tensors = {f"{prefix}.{i}.{k}": v for i, s in sd["state"].items() for k, v in s.items()}
-    return tensors, {"param_groups": sd["param_groups"], "keys": {str(i): list(s) for i, s in sd["state"].items()}}
-
-
-def _unflat_opt(prefix: str, tensors: dict, meta: dict) -> dict:
-    state = {int(i): {k: tensors[f"{prefix}.{i}.{k}"] for k in keys} for i, keys in meta["keys"].items()}
-    return {"state": state, "param_groups": meta["param_groups"]}
-
-
-def save_checkpoint(path: Path, st: State, cfg: TrainConfig, extra: dict) -> None:
-    tensors = {f"G.{k}": v for k, v in st.G.state_dict().items()}
-    tensors |= {f"D.{k}": v for k, v in st.D.state_dict().items()}
-    tensors |= {f"E.{k}": v for k, v in st.G_ema.state_dict().items()}
-    og, og_meta = _flat_opt("optG", st.opt_g)
-    od, od_meta = _flat_opt("optD", st.opt_d)
-    tensors |= og | od
-    tensors["rng.gen"] = st.gen.get_state()
-    tensors["rng.torch"] = torch.get_rng_state()
-    meta = {"step": st.step, "config": config_to_dict(cfg), "optG": og_meta, "optD": od_meta,
-            "history": st.history, **extra}
-    tensors = {k: v.detach().contiguous().cpu() for k, v in tensors.items()}
-    with atomic_path(path) as tmp:
-        save_file(tensors, str(tmp), metadata={"dcmm_checkpoint": json.dumps(meta)})
-
-
-def _checkpoint_meta(path: Path) -> dict:
-    try:
-        with safe_open(str(path), framework="pt") as f:
-            return json.loads(f.metadata()["dcmm_checkpoint"])
-    except Exception as e:  # safetensors raises several types for damaged files
-        raise InputError(f"{path}: damaged or not a DCMM training checkpoint ({e})") from e
-
-
-def checkpoint_step(path: str | os.PathLike) -> int:
-    """The generator step a checkpoint was written at."""
-    return int(_checkpoint_meta(Path(path))["step"])
-
-
-def checkpoint_config(path: Path) -> TrainConfig:
+def checkpoint_config(path: str | os.PathLike) -> TrainConfig:
     """The TrainConfig a checkpoint was written with (to resume with identical settings)."""
-    meta = _checkpoint_meta(path)
-    fields = TrainConfig.__dataclass_fields__
-    return TrainConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in meta["config"].items() if k in fields})
+    return TrainConfig.from_dict(checkpoint_meta(path)["config"])
 
 
-def load_checkpoint(path: Path, st: State) -> dict:
-    with safe_open(str(path), framework="pt") as f:
-        meta = json.loads(f.metadata()["dcmm_checkpoint"])
-        t = {k: f.get_tensor(k) for k in f.keys()}
-    for prefix, net in (("G", st.G), ("D", st.D), ("E", st.G_ema)):
-        net.load_state_dict({k[len(prefix) + 1:]: v for k, v in t.items() if k.startswith(prefix + ".")})
-    st.opt_g.load_state_dict(_unflat_opt("optG", t, meta["optG"]))
-    st.opt_d.load_state_dict(_unflat_opt("optD", t, meta["optD"]))
-    st.gen.set_state(t["rng.gen"])
-    torch.set_rng_state(t["rng.torch"])
-    st.step, st.history = meta["step"], meta["history"]
-    return meta
+def check_resume_config(ckpt: Path, stored: TrainConfig, asked: dict) -> None:
+    """Refuse a resume whose requested architecture or precision differs from the checkpoint's.
+
+    ``asked``: the settings the user gave explicitly (None for those left out)."""
+    have_all = stored.flat()
+    for name in (*ARCHITECTURE_FIELDS, "bf16", "loss"):
+        want, have = asked.get(name), have_all[name]
+        if want is None:
+            continue
+        if (tuple(want) if isinstance(want, (list, tuple)) else want) != (tuple(have) if isinstance(have, (list, tuple)) else have):
+            raise InputError(f"{ckpt} was trained with {name}={have!r}, not {want!r}: a run keeps its architecture "
+                             "and precision; leave the option out to resume, or start a new run folder")
 
 
 # ---- starting from trained weights (fine-tuning) ----------------------------------------------
@@ -189,56 +166,17 @@ FINETUNE_STEPS = 3000  # default steps with --init-from: a few minutes of one co
 FINETUNE_LR = 5e-5  # default rate with --init-from: half the paper's, so a small set nudges the weights
 
 
-def _init_kind(path: str | os.PathLike) -> tuple[str, dict]:
-    """("model", model metadata) or ("checkpoint", checkpoint metadata) of an --init-from file."""
-    from dcmm.modelfile import read_metadata
-
-    try:
-        with safe_open(str(path), framework="pt") as f:
-            header = f.metadata() or {}
-    except Exception as e:  # safetensors raises several types for damaged files
-        raise InputError(f"--init-from {path}: not readable as a model file or training checkpoint ({e})") from e
-    if "dcmm_checkpoint" in header:
-        return "checkpoint", json.loads(header["dcmm_checkpoint"])
-    meta = read_metadata(path)
-    if meta["kind"] != ModelKind.DCMM:
-        raise InputError(f"--init-from {path}: a {meta['kind']} model; fine-tuning starts from a DCMM generator")
-    return "model", meta
-
-
-def _check_init_layout(path, kind: str, meta: dict, ds: MotionDataset) -> None:
-    """Refuse weights made for another skeleton, channel layout, scaling or window length."""
-    from dcmm.features import FeatureSpec, SkeletonMismatchError
-
-    fix = f"prepare the data with `dcmm prepare ... --spec-from {path}` (its skeleton, channels and scaling)"
-    spec = meta.get("spec")
-    if spec is None:  # checkpoints written before they held their spec: names only
-        layout = meta.get("layout", {})
-        if layout.get("skeleton") != list(ds.spec.skeleton.names) or layout.get("channels") != ds.spec.names:
-            raise SkeletonMismatchError(f"--init-from {path}: trained on another skeleton or channel layout than "
-                                        f"this dataset ({ds.spec.dim} channels); {fix}")
-    else:
-        theirs = FeatureSpec.from_dict(spec)
-        theirs.check_skeleton(ds.spec.skeleton, "the dataset")
-        if not theirs.same_layout(ds.spec):
-            raise SkeletonMismatchError(f"--init-from {path}: same skeleton, but the dataset's channels or scaling "
-                                        f"differ ({ds.spec.dim} vs {theirs.dim} channels); {fix}")
-    frames = meta["config"]["frames"] if kind == "model" else ds.config.window
-    if frames != ds.config.window:
-        raise InputError(f"--init-from {path}: the model makes {frames}-frame windows, the dataset has "
-                         f"{ds.config.window}; {fix}")
-
-
 def _init_shapes(path: str | os.PathLike, ds: MotionDataset) -> tuple[str, dict]:
     """(kind, shapes) of the networks whose weights ``path`` brings: G's from a model file (D starts
     fresh, so its shape is the run's own), G's and D's from a checkpoint."""
-    kind, meta = _init_kind(path)
-    _check_init_layout(path, kind, meta, ds)
+    kind, meta = read_init(path)
+    check_init_layout(path, kind, meta, ds)
     if kind == "checkpoint":
-        src, keys = meta["config"], (*G_FIELDS, *D_FIELDS)
-    else:
+        src, keys = meta["config"], ARCHITECTURE_FIELDS
+    else:  # a model file stores the generator's own GeneratorConfig
         g = meta["config"]
-        src, keys = dict(latent_dim=g["latent_dim"], g_widths=g["widths"], g_kernel=g["kernel"]), G_FIELDS
+        src = {k: g[name] for k, (part, name) in ARCHITECTURE.items() if part == "generator" and name in g}
+        keys = G_FIELDS
     return kind, {k: tuple(src[k]) if isinstance(src[k], list) else src[k] for k in keys if k in src}
 
 
@@ -246,7 +184,7 @@ def init_config(cfg: TrainConfig, path: str | os.PathLike, ds: MotionDataset) ->
     """``cfg`` with the shapes of the networks whose weights ``path`` brings (checked against ``ds``):
     G's from a model file, G's and D's from a checkpoint."""
     _, shapes = _init_shapes(path, ds)
-    return TrainConfig(**(asdict(cfg) | shapes)).resolved()
+    return cfg.updated(shapes).resolved()
 
 
 def check_init_config(path: str | os.PathLike, ds: MotionDataset, asked: dict) -> None:
@@ -264,20 +202,6 @@ def check_init_config(path: str | os.PathLike, ds: MotionDataset, asked: dict) -
                 "you ask for)" if name in D_FIELDS else "leave the option out: the weights fix the generator's shape")
         raise InputError(f"--init-from {path}: its {'discriminator' if name in D_FIELDS else 'generator'} has "
                          f"{name}={have!r}, not {want!r}; {hint}")
-
-
-def load_init(st: State, path: str | os.PathLike) -> None:
-    """Weights from ``path`` into ``st``: a model file gives G and its EMA copy (D stays fresh), a
-    checkpoint G, D and EMA. Optimiser moments and the step count start fresh."""
-    kind, _ = _init_kind(path)
-    with safe_open(str(path), framework="pt") as f:
-        t = {k: f.get_tensor(k) for k in f.keys()}
-    if kind == "model":
-        st.G.load_state_dict(t)
-        st.G_ema.load_state_dict(t)
-        return
-    for prefix, net in (("G", st.G), ("D", st.D), ("E", st.G_ema)):
-        net.load_state_dict({k[len(prefix) + 1:]: v for k, v in t.items() if k.startswith(prefix + ".")})
 
 
 # ---- losses (Algorithm 1) ----------------------------------------------------------------------
@@ -306,7 +230,7 @@ def train_step(st: State, cfg: TrainConfig, batch_fn, G=None, D=None) -> tuple[t
     for _ in range(cfg.d_steps):
         # (1) Update D: maximise log D(x) + log(1 - D(G(z)))   [wgan-gp: maximise D(x) - D(G(z)) - GP]
         real = batch_fn(st.gen)
-        z = torch.randn(B, cfg.latent_dim, generator=st.gen).to(device)
+        z = torch.randn(B, cfg.generator.latent_dim, generator=st.gen).to(device)
         with amp:
             with torch.no_grad():
                 fake = G(z)
@@ -321,7 +245,7 @@ def train_step(st: State, cfg: TrainConfig, batch_fn, G=None, D=None) -> tuple[t
         loss_d.backward()
         st.opt_d.step()
     # (2) Update G: minimise -log D(G(z))   [wgan-gp: minimise -D(G(z))]
-    z = torch.randn(B, cfg.latent_dim, generator=st.gen).to(device)
+    z = torch.randn(B, cfg.generator.latent_dim, generator=st.gen).to(device)
     with amp:
         d_gen = D(G(z)).float()
     loss_g = F.softplus(-d_gen).mean() if cfg.loss == "sn" else -d_gen.mean()
@@ -356,50 +280,9 @@ class WindowSampler:
         return self.frames[rows]  # (B, T, D)
 
 
+
+
 # ---- the loop ----------------------------------------------------------------------------------
-
-
-def init_distributed(device: str = "cpu") -> bool:
-    """Join the process group when launched by torchrun: NCCL for CUDA (one GPU per rank, by
-    LOCAL_RANK), gloo for the CPU."""
-    import torch.distributed as dist
-
-    if int(os.environ.get("WORLD_SIZE", "1")) <= 1 or dist.is_initialized():
-        return dist.is_available() and dist.is_initialized()
-    if resolve_device(device).type == "cuda":
-        torch.cuda.set_device(int(os.environ.get("LOCAL_RANK", "0")))
-        dist.init_process_group(backend="nccl")
-    else:
-        dist.init_process_group(backend="gloo")
-    return True
-
-
-def rank_device(device: str = "cpu") -> torch.device:
-    """This process's device: under torchrun with CUDA, the GPU of its LOCAL_RANK."""
-    dev = resolve_device(device)
-    if dev.type == "cuda" and dev.index is None and int(os.environ.get("WORLD_SIZE", "1")) > 1:
-        return torch.device("cuda", int(os.environ.get("LOCAL_RANK", "0")))
-    return dev
-
-
-def check_resume_config(ckpt: Path, stored: TrainConfig, asked: dict) -> None:
-    """Refuse a resume whose requested architecture or precision differs from the checkpoint's.
-
-    ``asked``: the settings the user gave explicitly (None for those left out)."""
-    for name in (*ARCHITECTURE_FIELDS, "bf16", "loss"):
-        want = asked.get(name)
-        if want is None:
-            continue
-        have = getattr(stored, name)
-        if (tuple(want) if isinstance(want, (list, tuple)) else want) != (tuple(have) if isinstance(have, (list, tuple)) else have):
-            raise InputError(f"{ckpt} was trained with {name}={have!r}, not {want!r}: a run keeps its architecture "
-                             "and precision; leave the option out to resume, or start a new run folder")
-
-
-def _dist():
-    import torch.distributed as dist
-
-    return (dist.get_rank(), dist.get_world_size()) if dist.is_available() and dist.is_initialized() else (0, 1)
 
 
 class _DeferredInterrupt:
@@ -428,6 +311,69 @@ class _DeferredInterrupt:
         return False
 
 
+
+def _start_state(ds: MotionDataset, cfg: TrainConfig, ckpt: Path, resume: bool, starting: bool, rank: int,
+                 dev: torch.device) -> State:
+    """Fresh networks, then the weights the run starts from (``--init-from``) or continues (its checkpoint)."""
+    st = build_state(cfg, ds.spec.dim, ds.config.window, rank, dev)
+    if starting:
+        load_init(st, cfg.init_from)
+    if resume and ckpt.exists():
+        if checkpoint_meta(ckpt).get("layout", _layout(ds)) != _layout(ds):
+            raise InputError(f"{ckpt} was trained on another skeleton or channel layout than this dataset "
+                             f"({len(ds.spec.names)} channels of {ds.spec.skeleton.names[:3]}...); resume with the "
+                             "dataset the run was started on")
+        load_checkpoint(ckpt, st)
+    elif resume:
+        raise FileNotFoundError(f"--resume: no checkpoint at {ckpt}")
+    return st
+
+
+def _layout(ds: MotionDataset) -> dict:
+    return {"skeleton": list(ds.spec.skeleton.names), "channels": ds.spec.names}
+
+
+def _parallel(st: State, world: int, dev: torch.device) -> tuple:
+    """G and D as the loop calls them: DDP-wrapped across ranks, else the state's own modules."""
+    if world == 1:
+        return st.G, st.D
+    from torch.nn.parallel import DistributedDataParallel as DDP
+
+    ids = [dev.index] if dev.type == "cuda" else None
+    return DDP(st.G, device_ids=ids), DDP(st.D, broadcast_buffers=False, device_ids=ids)
+
+
+class _RunFolder:
+    """What rank 0 writes into the run folder: the checkpoint, the model file, train.log and previews."""
+
+    def __init__(self, out: Path, ds: MotionDataset, cfg: TrainConfig, st: State, rank: int, extra: dict):
+        self.out, self.ds, self.cfg, self.st, self.rank, self.extra = out, ds, cfg, st, rank, extra
+        self.ckpt = out / "checkpoint.safetensors"
+        self.log = (out / "train.log").open("a") if rank == 0 else None
+
+    def save(self) -> None:
+        st, cfg = self.st, self.cfg
+        if self.rank == 0:
+            save_checkpoint(self.ckpt, st, cfg, self.extra)
+            save_model(self.out / "model.safetensors", ModelKind.DCMM, st.G_ema if cfg.ema else st.G, self.ds.spec,
+                       {"steps": st.step, "train_config": cfg.to_dict(), "data_summary": data_summary(self.ds),
+                        "ema": bool(cfg.ema)})
+
+    def log_line(self, ld: float, lg: float, rate: float, dev: torch.device) -> None:
+        if self.log:
+            self.log.write(json.dumps({"step": self.st.step, "loss_d": ld, "loss_g": lg, "steps_per_s": rate,
+                                       "time": time.time(), "device": str(dev)}) + "\n")
+            self.log.flush()
+
+    def preview(self) -> None:
+        if self.rank == 0 and self.cfg.preview_every and self.st.step % self.cfg.preview_every == 0:
+            write_preview(self.out, self.st, self.ds)
+
+    def close(self) -> None:
+        if self.log:
+            self.log.close()
+
+
 def train(ds: MotionDataset, out: str | os.PathLike, cfg: TrainConfig, resume: bool = False,
           progress: bool = True, on_step=None, device: str = "cpu") -> State:
     """Train a DCMM GAN on ``ds`` into ``out`` (checkpoint.safetensors, model.safetensors, train.log)
@@ -439,121 +385,62 @@ def train(ds: MotionDataset, out: str | os.PathLike, cfg: TrainConfig, resume: b
         cfg = init_config(cfg, cfg.init_from, ds)  # the networks' shapes come from the weights
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    rank, world = _dist()
+    rank, world = rank_and_world()
     if cfg.batch % world:
         raise InputError(f"batch {cfg.batch} does not split evenly over {world} ranks")
     dev = rank_device(device)
     if dev.type == "cuda":
         torch.backends.cudnn.benchmark = True  # fixed shapes: let cuDNN pick its fastest kernels
-    st = build_state(cfg, ds.spec.dim, ds.config.window, rank, dev)
-    if starting:
-        load_init(st, cfg.init_from)
-    layout = {"skeleton": list(ds.spec.skeleton.names), "channels": ds.spec.names}
-    if resume and ckpt.exists():
-        if _checkpoint_meta(ckpt).get("layout", layout) != layout:
-            raise InputError(f"{ckpt} was trained on another skeleton or channel layout than this dataset "
-                             f"({len(ds.spec.names)} channels of {ds.spec.skeleton.names[:3]}...); resume with the "
-                             "dataset the run was started on")
-        load_checkpoint(ckpt, st)
-    elif resume:
-        raise FileNotFoundError(f"--resume: no checkpoint at {ckpt}")
-    G, D = st.G, st.D
-    if world > 1:
-        from torch.nn.parallel import DistributedDataParallel as DDP
-
-        ids = [dev.index] if dev.type == "cuda" else None
-        G, D = DDP(st.G, device_ids=ids), DDP(st.D, broadcast_buffers=False, device_ids=ids)
+    st = _start_state(ds, cfg, ckpt, resume, starting, rank, dev)
+    G, D = _parallel(st, world, dev)
     sampler = WindowSampler(ds, cfg.batch // world, device=dev)
-    log = (out / "train.log").open("a") if rank == 0 else None
-    extra = {"data": ds.summary.get("files"), "windows_train": int(len(sampler.first)), "world": world,
-             "layout": layout, "spec": ds.spec.to_dict()}  # the spec: a later --init-from checks the scaling
-
-    def save():
-        if rank == 0:
-            save_checkpoint(ckpt, st, cfg, extra)
-            save_model(out / "model.safetensors", ModelKind.DCMM, st.G_ema if cfg.ema else st.G, ds.spec,
-                       {"steps": st.step, "train_config": config_to_dict(cfg), "data_summary": _short_summary(ds),
-                        "ema": bool(cfg.ema)})
-
+    folder = _RunFolder(out, ds, cfg, st, rank, {"data": ds.summary.get("files"), "windows_train": int(len(sampler.first)),
+                                                  "world": world, "layout": _layout(ds),
+                                                  "spec": ds.spec.to_dict()})  # the spec: a later --init-from checks the scaling
     bar = tqdm(total=cfg.steps, initial=st.step, desc=f"train {cfg.loss}", disable=not progress or rank, unit="step")
-    t0, s0 = time.time(), st.step
     torch.set_flush_denormal(True)  # denormals made steps crawl on this CPU; undone in `finally`
+    try:
+        _loop(st, cfg, lambda: train_step(st, cfg, sampler, G, D), folder, bar, on_step, dev)
+    finally:
+        bar.close()
+        folder.close()
+        torch.set_flush_denormal(False)  # process-wide CPU state: give it back (hypothesis etc. need it)
+    return st
+
+
+def _loop(st: State, cfg: TrainConfig, step, folder: _RunFolder, bar, on_step, dev: torch.device) -> None:
+    """Steps until ``cfg.steps``, logging, saving and previewing on their schedules; Ctrl-C saves at a
+    step boundary (:class:`_DeferredInterrupt`)."""
+    t0, s0 = time.time(), st.step
     interrupt = _DeferredInterrupt()
     in_step = False  # True while a step may have updated part of the state
     try:
         with interrupt:
             while st.step < cfg.steps:
                 in_step = True
-                ld, lg = (float(v) for v in train_step(st, cfg, sampler, G, D))
+                ld, lg = (float(v) for v in step())
                 st.step += 1
                 in_step = False
                 if not (math.isfinite(ld) and math.isfinite(lg)) or max(abs(ld), abs(lg)) > cfg.max_loss:
                     raise TrainingDiverged(f"step {st.step}: loss_d={ld:.4g}, loss_g={lg:.4g} is not finite or above "
-                                           f"{cfg.max_loss:g}; the last good checkpoint ({ckpt}) is kept. Lower --lr "
-                                           "or try --loss wgan-gp.")
+                                           f"{cfg.max_loss:g}; the last good checkpoint ({folder.ckpt}) is kept. "
+                                           "Lower --lr or try --loss wgan-gp.")
                 bar.update(1)
                 if st.step % cfg.log_every == 0:
                     rate = (st.step - s0) / max(time.time() - t0, 1e-9)
                     st.history.append([st.step, ld, lg])
                     bar.set_postfix(loss_d=f"{ld:.3f}", loss_g=f"{lg:.3f}", steps_s=f"{rate:.1f}")
-                    if log:
-                        log.write(json.dumps({"step": st.step, "loss_d": ld, "loss_g": lg, "steps_per_s": rate,
-                                              "time": time.time(), "device": str(dev)}) + "\n")
-                        log.flush()
+                    folder.log_line(ld, lg, rate, dev)
                 if st.step % cfg.ckpt_every == 0 or st.step == cfg.steps:
-                    save()
-                if rank == 0 and cfg.preview_every and st.step % cfg.preview_every == 0:
-                    write_preview(out, st, ds)
+                    folder.save()
+                folder.preview()
                 if on_step:
                     on_step(st)
                 if interrupt.requested:
                     raise KeyboardInterrupt
     except KeyboardInterrupt:
         if in_step:  # a second Ctrl-C inside a step: the state is half-updated, keep the last checkpoint
-            bar.write(f"interrupted inside step {st.step + 1}: not saved; the last checkpoint ({ckpt}) is kept")
+            bar.write(f"interrupted inside step {st.step + 1}: not saved; the last checkpoint ({folder.ckpt}) is kept")
         else:
-            save()
-            bar.write(f"interrupted at step {st.step}: checkpoint saved to {ckpt}; continue with --resume")
-    finally:
-        bar.close()
-        if log:
-            log.close()
-        torch.set_flush_denormal(False)  # process-wide CPU state: give it back (hypothesis etc. need it)
-    return st
-
-
-def _short_summary(ds: MotionDataset) -> dict:
-    s = ds.summary
-    keys = ("files", "files_test", "windows", "windows_train", "windows_test", "pose_dims", "dropped_channels")
-    return {k: s[k] for k in keys if k in s} | {"config": asdict(ds.config), "test_files": s.get("test_files", [])}
-
-
-def write_preview(out: Path, st: State, ds: MotionDataset, n: int = 4) -> None:
-    """Loss plot and fixed-seed samples of the EMA generator as BVH plus a viewer page."""
-    from dcmm.generate import sample_latents, write_clips
-
-    plot_losses(st.history, out / "losses.png")
-    z = sample_latents(n, st.G_ema.cfg.latent_dim, seed=1234)
-    with torch.no_grad():
-        x = st.G_ema(z).numpy()
-    write_clips(ds.spec, x, out / "preview" / f"step{st.step:07d}", prefix="sample")
-
-
-def plot_losses(history: list, path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    if not history:
-        return
-    h = np.asarray(history)
-    fig, ax = plt.subplots(figsize=(7, 3.5))
-    ax.plot(h[:, 0], h[:, 1], label="loss D")
-    ax.plot(h[:, 0], h[:, 2], label="loss G")
-    ax.set_xlabel("generator step")
-    ax.legend()
-    fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png", dpi=100)
-    plt.close(fig)
+            folder.save()
+            bar.write(f"interrupted at step {st.step}: checkpoint saved to {folder.ckpt}; continue with --resume")

@@ -7,15 +7,18 @@ import torch
 import torch.distributed as dist
 
 from dcmm.data import MotionDataset
-from dcmm.train import TrainConfig, WindowSampler, init_distributed, train
+from dcmm.devices import init_distributed
+from dcmm.models import DiscriminatorConfig, GeneratorConfig
+from dcmm.train import TrainConfig, WindowSampler, train
 
 out = Path(sys.argv[1])
 torch.set_num_threads(1)
 init_distributed()
 rank, world = dist.get_rank(), dist.get_world_size()
 ds = MotionDataset.load(out / "ds.safetensors")
-cfg = TrainConfig(steps=6, batch=16, ckpt_every=100, preview_every=0, log_every=2, latent_dim=8,
-                  g_widths=(16, 16, 8, 8, 8), d_widths=(8, 8, 8))
+cfg = TrainConfig(steps=6, batch=16, ckpt_every=100, preview_every=0, log_every=2,
+                  generator=GeneratorConfig(latent_dim=8, widths=(16, 16, 8, 8, 8)),
+                  discriminator=DiscriminatorConfig(widths=(8, 8, 8)))
 batches = []
 orig = WindowSampler.__call__
 WindowSampler.__call__ = lambda self, gen: (batches.append(self.batch), orig(self, gen))[1]

@@ -592,7 +592,7 @@ def test_sample_into_an_earlier_runs_folder_is_all_new_or_all_old(tmp_path, monk
 
 
 def test_dry_run_resume_past_four_steps_writes_the_model_it_names(tmp_path, capsys):
-    from dcmm.train import checkpoint_step
+    from dcmm.checkpoint import checkpoint_step
     from tests.tinydata import tiny_dataset
 
     ds = tiny_dataset(tmp_path)

@@ -12,11 +12,13 @@ import torch
 from dcmm.errors import InputError
 from dcmm.generate import generate, sample_latents
 from dcmm.modelfile import ModelFileError, load_model, save_model
-from dcmm.models import Generator, GeneratorConfig, project_latent
+from dcmm.models import DiscriminatorConfig, Generator, GeneratorConfig, project_latent
 from dcmm.train import TrainConfig, TrainingDiverged, checkpoint_config, train
 from tests.tinydata import tiny_dataset
 
-SMALL = dict(g_widths=(16, 16, 8, 8, 8), d_widths=(8, 8, 8), latent_dim=8, log_every=5, preview_every=0)
+G_SMALL = GeneratorConfig(latent_dim=8, widths=(16, 16, 8, 8, 8))
+D_SMALL = DiscriminatorConfig(widths=(8, 8, 8))
+SMALL = dict(generator=G_SMALL, discriminator=D_SMALL, log_every=5, preview_every=0)
 
 
 @pytest.fixture(scope="module")
@@ -146,7 +148,7 @@ def test_resume_refuses_other_layout(ds, tmp_path):
 
 
 def test_auto_device_picks_cuda_only_when_available(monkeypatch):
-    from dcmm.train import resolve_device
+    from dcmm.devices import resolve_device
 
     # Mocked: this machine may have no GPU; the choice is what is under test, not CUDA itself.
     monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
@@ -188,7 +190,7 @@ def test_widths_are_options_stored_and_kept_on_resume(ds, tmp_path, capsys):
     m = load_model(run / "model.safetensors")
     assert m.net.cfg.widths == (24, 16, 16, 8, 8) and m.net.cfg.kernel == 5
     stored = checkpoint_config(run / "checkpoint.safetensors")
-    assert (stored.g_widths, stored.g_kernel, stored.d_widths) == ((24, 16, 16, 8, 8), 5, (8, 16))
+    assert (stored.generator.widths, stored.generator.kernel, stored.discriminator.widths) == ((24, 16, 16, 8, 8), 5, (8, 16))
     capsys.readouterr()
     assert main(["train", "--data", str(data), "--out", str(run), "--resume", "--g-kernel", "3"]) == 2
     assert "g_kernel=5, not 3" in capsys.readouterr().err
@@ -196,7 +198,7 @@ def test_widths_are_options_stored_and_kept_on_resume(ds, tmp_path, capsys):
     assert "bf16=False, not True" in capsys.readouterr().err
     assert main(["train", "--data", str(data), "--out", str(run), "--resume", "--g-kernel", "5", "--steps", "6",
                  "--preview-every", "0"]) == 0  # the same settings, stated again, resume
-    assert checkpoint_config(run / "checkpoint.safetensors").g_widths == (24, 16, 16, 8, 8)
+    assert checkpoint_config(run / "checkpoint.safetensors").generator.widths == (24, 16, 16, 8, 8)
 
 
 def _sigint_inside_steps(monkeypatch, calls_to_interrupt: set[int]):
@@ -259,10 +261,11 @@ def test_init_from_model_file_gives_g_and_ema_with_a_fresh_d(ds, tmp_path):
     model = tmp_path / "src" / "model.safetensors"
     # the defaults' (larger) G widths give way to the weights' own shapes; D starts fresh at the run's
     cfg = init_config(TrainConfig(init_from=str(model)), model, ds)
-    assert (cfg.g_widths, cfg.latent_dim) == (SMALL["g_widths"], 8) and cfg.d_widths == TrainConfig().d_widths
-    cfg = init_config(TrainConfig(init_from=str(model), d_widths=(4, 12)), model, ds)
-    assert cfg.d_widths == (4, 12) and cfg.g_widths == SMALL["g_widths"]
-    cfg = init_config(TrainConfig(init_from=str(model), d_widths=SMALL["d_widths"]), model, ds)
+    assert (cfg.generator.widths, cfg.generator.latent_dim) == (G_SMALL.widths, 8)
+    assert cfg.discriminator.widths == TrainConfig().discriminator.widths
+    cfg = init_config(TrainConfig(init_from=str(model), discriminator=DiscriminatorConfig(widths=(4, 12))), model, ds)
+    assert cfg.discriminator.widths == (4, 12) and cfg.generator.widths == G_SMALL.widths
+    cfg = init_config(TrainConfig(init_from=str(model), discriminator=D_SMALL), model, ds)
     st = build_state(cfg, ds.spec.dim, ds.config.window)
     fresh_d = _flat(st.D)
     load_init(st, model)
@@ -293,7 +296,7 @@ def test_init_from_refuses_stated_shapes_that_the_weights_override(ds, tmp_path)
 
     train(ds, tmp_path / "src", TrainConfig(steps=2, ckpt_every=2, **SMALL), progress=False)
     ckpt, model = tmp_path / "src" / "checkpoint.safetensors", tmp_path / "src" / "model.safetensors"
-    same = {"g_widths": list(SMALL["g_widths"]), "d_widths": list(SMALL["d_widths"]), "g_kernel": None}
+    same = {"g_widths": list(G_SMALL.widths), "d_widths": list(D_SMALL.widths), "g_kernel": None}
     check_init_config(ckpt, ds, same)  # stating the weights' own shapes is fine
     check_init_config(model, ds, {"d_widths": [4, 12]})  # a model file's D starts fresh: any widths
     with pytest.raises(InputError, match="discriminator has d_widths.*model.safetensors"):

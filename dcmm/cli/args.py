@@ -1,0 +1,60 @@
+"""Argument types of the ``dcmm`` command line: a bad value is one argparse error line naming the flag."""
+from __future__ import annotations
+
+import argparse
+import math
+
+EXPORT_FPS = (1.0, 240.0)  # export frame rates (the server's range too)
+
+def _finite(text: str) -> float:
+    v = float(text)  # argparse reports a ValueError as "invalid _finite value"
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"{text!r} is not a finite number")
+    return v
+
+
+def _positive(text: str) -> float:
+    v = _finite(text)
+    if v <= 0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be > 0")
+    return v
+
+
+def _non_negative(text: str) -> float:
+    v = _finite(text)
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be >= 0")
+    return v
+
+
+def _count(low: int):
+    """An integer argument of at least ``low``."""
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+        if v < low:
+            raise argparse.ArgumentTypeError(f"{text!r} must be >= {low}")
+        return v
+    parse.__name__ = f"integer >= {low}"
+    return parse
+
+
+def _at_least(low: float, above: bool = False):
+    """A finite number of at least ``low`` (greater than it with ``above``)."""
+    def parse(text: str) -> float:
+        v = _finite(text)
+        if v < low or (above and v == low):
+            raise argparse.ArgumentTypeError(f"{text!r} must be {'>' if above else '>='} {low:g}")
+        return v
+    parse.__name__ = f"number {'>' if above else '>='} {low:g}"
+    return parse
+
+
+def _export_fps(text: str) -> float:
+    v = _finite(text)
+    if not EXPORT_FPS[0] <= v <= EXPORT_FPS[1]:
+        raise argparse.ArgumentTypeError(f"{text!r} is outside {EXPORT_FPS[0]:g}-{EXPORT_FPS[1]:g} fps")
+    return v
+

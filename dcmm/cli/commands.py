@@ -1,0 +1,315 @@
+"""What each ``dcmm`` command does: read the parsed flags, call the public API, print what was written.
+
+The flags themselves are declared in :mod:`dcmm.cli.parser`; torch's thread count is set once per
+process by :func:`dcmm.cli.main` (``--threads``), never by a command.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+from dcmm.baselines import MMTrainConfig, train_motion_manifold
+from dcmm.blender import write_addon_zip
+from dcmm.checkpoint import checkpoint_step
+from dcmm.data import MotionDataset, PrepareConfig, format_summary, prepare
+from dcmm.demo import run_demo
+from dcmm.devices import init_distributed
+from dcmm.encoder import EncoderTrainConfig, train_motion_encoder
+from dcmm.errors import InputError
+from dcmm.evaluate import EvalConfig, format_report, run_evaluation, write_report
+from dcmm.export import OnnxGenerator, export_onnx
+from dcmm.generate import generate, sample_latents, save_latent, write_clips, write_motion
+from dcmm.io.bvh import format_bvh
+from dcmm.io.files import atomic_write_text
+from dcmm.modelfile import load_companion, load_model
+from dcmm.models import ModelKind
+from dcmm.paths import decode, interpolate, lerp_details, slerp
+from dcmm.runsummary import run_summary
+from dcmm.search import (config_from_options, load_model_code, load_timeline, parse_key, parse_position_key,
+                         read_timeline, search_keys)
+from dcmm.search.warp import WarpConfig, exact_motion
+from dcmm.timeline import compose_timeline
+from dcmm.train import (FINETUNE_LR, FINETUNE_STEPS, TrainConfig, check_init_config, check_resume_config,
+                        checkpoint_config, train)
+from dcmm.transition import TransitionConfig, make_transition
+from dcmm.viewer import write_viewer_page_from_files
+
+
+
+def _json_safe(value):
+    """``value`` with every non-finite float replaced by None (JSON has no NaN or Infinity)."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_safe(v) for v in value]
+    return value
+
+
+def _cmd_prepare(a: argparse.Namespace) -> None:
+    cfg = PrepareConfig(fps=a.fps or 10.0, window=a.window or 30, stride=a.stride or 10, source_stride=a.source_stride,
+                        rotation=a.rotation or "euler", split=a.split,
+                        dense_below=0 if a.stride else PrepareConfig.dense_below)  # a stride given: as asked
+    spec = None
+    if a.spec_from:
+        spec, cfg = _spec_from(a, cfg)
+    ds = prepare(a.sources, cfg, progress=not a.quiet, workers=a.workers, spec=spec)
+    ds.save(a.out)
+    print(format_summary(ds))
+    print(f"wrote {a.out}")
+
+
+def _spec_from(a: argparse.Namespace, cfg):
+    """A model's feature spec and the settings it implies (frame rate, rotation features, window)."""
+    m = load_model(a.spec_from)
+    frames = m.net.cfg.frames
+    wanted = {"--fps": (a.fps, m.spec.fps), "--rotation": (a.rotation, m.spec.rotation), "--window": (a.window, frames)}
+    for flag, (given, model) in wanted.items():
+        if given is not None and given != model:
+            raise InputError(f"{flag} {given} contradicts --spec-from {a.spec_from} (the model uses {model}); "
+                             f"leave {flag} out")
+    return m.spec, replace(cfg, fps=m.spec.fps, rotation=m.spec.rotation, window=frames)
+
+
+def _cmd_view(a: argparse.Namespace) -> None:
+    write_viewer_page_from_files(a.bvh, a.out)
+    print(f"wrote {a.out}")
+
+# ---- training ----------------------------------------------------------------------------------
+
+# --dry-run: each trainer's smoke test, DRY_RUN_STEPS steps (after a resumed checkpoint's) with every
+# output it has written on a short schedule (checkpoints, a preview, the model file).
+DRY_RUN_STEPS = 4
+DRY_RUN = {ModelKind.DCMM: dict(ckpt_every=2, preview_every=4, log_every=1),
+           ModelKind.MOTION_MANIFOLD: dict(ckpt_every=2, log_every=1),
+           ModelKind.MOTION_ENCODER: dict(log_every=1)}
+
+
+def dry_run(kind: ModelKind, cfg, done: int = 0):
+    """``cfg`` (a TrainConfig, MMTrainConfig or EncoderTrainConfig) as the dry run of ``kind``."""
+    return replace(cfg, steps=done + DRY_RUN_STEPS, **DRY_RUN[kind])
+
+
+def _train_defaults(a: argparse.Namespace) -> tuple[int, float]:
+    """Steps and learning rate: the flags, else the from-scratch or the fine-tuning defaults."""
+    if a.init_from:
+        return a.steps or FINETUNE_STEPS, a.lr or FINETUNE_LR
+    return a.steps or TrainConfig.steps, a.lr or TrainConfig.lr
+
+
+def _architecture(a: argparse.Namespace) -> dict:
+    """The network shapes the user gave (None for those left out), by their flat names."""
+    return {"g_widths": a.g_widths, "g_kernel": a.g_kernel, "d_widths": a.d_widths}
+
+
+def _dcmm_config(a: argparse.Namespace, ds: MotionDataset, ckpt: Path) -> TrainConfig:
+    """The run's TrainConfig: a resumed checkpoint's own (checked against the flags), else the flags'."""
+    arch = _architecture(a)
+    if a.resume and ckpt.exists():
+        cfg = checkpoint_config(ckpt)  # continue exactly with the settings the run started with
+        check_resume_config(ckpt, cfg, arch | {"bf16": True if a.bf16 else None})
+        cfg = replace(cfg, steps=a.steps or cfg.steps)
+    else:
+        if a.init_from:
+            check_init_config(a.init_from, ds, arch)
+        steps, lr = _train_defaults(a)
+        cfg = TrainConfig(loss=a.loss, steps=steps, batch=a.batch or TrainConfig.batch, lr=lr, seed=a.seed,
+                          bf16=a.bf16, ema=a.ema, ckpt_every=a.ckpt_every, preview_every=a.preview_every,
+                          r1_weight=a.r1, init_from=a.init_from).updated({k: v for k, v in arch.items() if v is not None})
+    if a.dry_run:  # the model file named at the end is written even when resuming past 4 steps
+        cfg = dry_run(ModelKind.DCMM, cfg, checkpoint_step(ckpt) if a.resume and ckpt.exists() else 0)
+    return cfg
+
+
+def _cmd_train(a: argparse.Namespace) -> None:
+    init_distributed(a.device)  # no-op unless launched with torchrun
+    ds = MotionDataset.load(a.data)
+    kind = ModelKind(a.model)
+    if kind is ModelKind.MOTION_MANIFOLD:
+        mm = MMTrainConfig(seed=a.seed, ckpt_every=a.ckpt_every)
+        mm = replace(mm, steps=a.steps or mm.steps, batch=a.batch or mm.batch)
+        train_motion_manifold(ds, a.out, dry_run(kind, mm) if a.dry_run else mm, resume=a.resume)
+        return
+    if kind is ModelKind.MOTION_ENCODER:
+        ec = EncoderTrainConfig(seed=a.seed)
+        ec = replace(ec, steps=a.steps or ec.steps, batch=a.batch or ec.batch)
+        train_motion_encoder(ds, a.out, dry_run(kind, ec) if a.dry_run else ec)  # minutes: no checkpoints
+        print(f"model: {Path(a.out) / 'model.safetensors'}")
+        return
+    cfg = _dcmm_config(a, ds, Path(a.out) / "checkpoint.safetensors")
+    t0 = time.time()
+    st = train(ds, a.out, cfg, resume=a.resume, device=a.device)
+    if int(os.environ.get("RANK", "0")) == 0:  # torchrun: one summary, once rank 0 has written the model
+        print(run_summary(st, ds, a.out, time.time() - t0, quick=a.dry_run))
+
+
+# ---- generating and editing --------------------------------------------------------------------
+
+
+def _cmd_evaluate(a: argparse.Namespace) -> None:
+    m = load_model(a.model)
+    if m.kind is ModelKind.MOTION_ENCODER:
+        raise InputError(f"{a.model}: a motion encoder (evaluation features) does not generate motion")
+    ds = MotionDataset.load(a.data)
+    m.spec.check_layout(ds.spec, a.data)
+    cfg = EvalConfig(n=a.n, seed=a.seed, train_subsample=a.train_subsample, keypose_queries=a.queries,
+                     inbetween_windows=a.inbetween_windows)
+    if a.quick:
+        cfg.birthday_sizes, cfg.birthday_trials, cfg.keypose_max_iter, cfg.transitions = (10, 20), 4, 20, 8
+        cfg.world_clips = 20
+    encoder = load_companion(a.encoder, ModelKind.MOTION_ENCODER, ds.spec)
+    if encoder is None:
+        print("no motion encoder for this dataset's layout: training one on its train split")
+        steps = 20 if a.quick else EncoderTrainConfig.steps
+        train_motion_encoder(ds, Path(a.out) / "encoder", EncoderTrainConfig(steps=steps))
+        encoder = load_model(Path(a.out) / "encoder" / "model.safetensors")
+    baseline = None if a.no_baseline else load_companion(a.baseline, ModelKind.MOTION_MANIFOLD, ds.spec)
+    res = run_evaluation(m, ds, cfg, encoder=encoder, baseline=baseline)
+    write_report(res, a.out)
+    print(format_report(res).split("## What the figures mean")[0])
+    print(f"wrote {a.out}/report.md, metrics.json, quality.png, support.png, inbetween.png")
+
+
+def _cmd_export_onnx(a: argparse.Namespace) -> None:
+    out = export_onnx(load_model(a.model), a.out)
+    print(f"wrote {out} and {out.with_suffix('.json')} (decoding spec)")
+
+
+def _cmd_demo(a: argparse.Namespace) -> None:
+    run_demo(a.model, a.out, a.seed)
+
+
+def _cmd_sample(a: argparse.Namespace) -> None:
+    m = load_model(a.model)
+    if m.kind is not ModelKind.DCMM:
+        raise InputError(f"{a.model}: sampling needs a DCMM generator; a {m.kind} model has no latent prior")
+    z = sample_latents(a.n, m.latent_dim, a.seed)
+    paths = write_clips(m.spec, generate(m.net, z), a.out, prefix="sample", latents=z.numpy(), fps=a.fps,
+                        cleanup=a.cleanup, model=m)
+    print(f"wrote {len(paths)} BVH clips and {Path(a.out) / 'index.html'}")
+
+
+def _search_config(a: argparse.Namespace, G=None):
+    """The chosen method's settings with every search flag the user gave on top (dcmm.search)."""
+    return config_from_options(a.method, vars(a), G)
+
+
+def _cmd_keypose(a: argparse.Namespace) -> None:
+    pos_keys = [parse_position_key(p) for p in a.pos or []]  # checked before the model loads
+    m = load_model(a.model)
+    keys = [parse_key(m.spec, k, a.joints) for k in a.key or []] + pos_keys
+    if not keys:
+        raise InputError("give at least one --key or --pos")
+    G = m.generator
+    cfg = _search_config(a, G)
+    if a.backend == "onnx":
+        if cfg.refine_steps or cfg.gradient_steps or cfg.detail_steps:
+            raise InputError(f"--backend onnx has no gradients and these settings use them (method {a.method!r}, "
+                             "refinement or detail steps): choose --method paper or restarts without --refine and "
+                             "--detail-steps, or use --backend torch")
+        G = OnnxGenerator(m)
+    r = search_keys(G, m.spec, keys, cfg)
+    warp = None
+    if a.no_exact:
+        write_motion(a.out, m.spec, r.clip, a.fps, a.cleanup)
+    else:  # the keys win: warped after clean-up and resampling, at the output rate
+        motion, warp = exact_motion(m.spec, r.clip, keys, r.key_frames, a.fps, a.cleanup, WarpConfig(fade=a.warp_fade))
+        atomic_write_text(a.out, format_bvh(motion))
+    latent = Path(a.out).with_suffix(".latent.json")
+    save_latent(latent, r.z, r.detail, model=m, error=r.error, keys=[k.label for k in keys])
+    if a.json:
+        report = _json_safe(r.to_json() | {"method": a.method, "bvh": str(a.out), "latent": str(latent),
+                                           "warp": None if warp is None else warp.to_json()})
+        print(json.dumps(report, allow_nan=False))
+        return
+    print(f"error {r.error:.4f} after {r.iterations} iterations ({r.seconds:.2f} s, method {a.method}); "
+          f"wrote {a.out} and {latent}")
+    for i, (k, f, e, cm) in enumerate(zip(keys, r.key_frames, r.key_errors_deg, r.key_errors_cm)):
+        err = f"{cm:.1f} cm from the target" if k.pose is None else f"mean joint-angle error {e:.2f} deg"
+        if warp is not None:
+            w = warp.keys[i]
+            before = f"{w.position_before_cm:.1f} cm" if k.pose is None else f"{w.error_before_deg:.2f} deg"
+            after = f"{w.position_after_cm:.2f} cm" if k.pose is None else f"{w.max_error_after_deg:.4f} deg"
+            err += (f"; warped: {before} -> {after} (largest offset {w.max_offset_deg:.1f} deg, "
+                    f"jerk {w.jerk_added_pct:+.1f} % near the key)")
+        print(f"  key {k.label}: landed at frame {f}, {err}")
+    if warp is not None:
+        print(f"  warp: jerk {warp.jerk_added_pct:+.1f} % over the clip, largest offset {warp.max_offset_deg:.1f} deg")
+
+
+def _load_pair(a):
+    """The model and the (z, detail code or None) of latent files A and B, checked against it."""
+    m = load_model(a.model)
+    return m, load_model_code(m, a.a), load_model_code(m, a.b)
+
+
+def _cmd_interpolate(a: argparse.Namespace) -> None:
+    if not 0.0 <= a.t <= 1.0:
+        raise InputError(f"--t must be in [0, 1], not {a.t}")
+    m, (z0, d0), (z1, d1) = _load_pair(a)
+    write_motion(a.out, m.spec, interpolate(m.generator, z0, z1, a.t, d0, d1), a.fps, a.cleanup)
+    save_latent(Path(a.out).with_suffix(".latent.json"), slerp(z0, z1, a.t), lerp_details(m.generator, d0, d1, a.t),
+                model=m)
+    print(f"wrote {a.out}")
+
+
+def _cmd_transition(a: argparse.Namespace) -> None:
+    m, (z0, d0), (z1, d1) = _load_pair(a)
+    cfg = TransitionConfig(via=a.via, frames=a.frames, leave=a.leave, enter=a.enter, match=a.match, blend=a.blend,
+                           feet=a.feet, edge=a.edge, smooth=a.smooth, pin_feet=not a.free_feet, seed=a.seed)
+    tr = make_transition(m.net, m.spec, z0, z1, d0, d1, cfg)
+    x = tr.motion(decode(m.net, z0, d0)[0], decode(m.net, z1, d1)[0]) if a.whole else tr.clip
+    write_motion(a.out, m.spec, x, a.fps, a.cleanup)
+    err = f", key error {tr.key_error_deg:.2f} deg before inertialization" if a.via == "search" else ""
+    print(f"wrote {a.out}: {len(x)} frames (--via {a.via}: leaves A at frame {tr.leave}, enters B at frame "
+          f"{tr.enter}{err})")
+
+
+def _cmd_compose(a: argparse.Namespace) -> None:
+    checked = read_timeline(a.timeline)  # before the model loads
+    m = load_model(a.model)
+    timeline = load_timeline(a.timeline, m, checked)
+    cfg = _search_config(a, m.generator)
+    x, seams = compose_timeline(m.generator, m.spec, timeline, cfg, seed=cfg.seed)
+    if timeline.mode == "continuous":
+        print(f"seam continuity errors: {', '.join(f'{e:.3f}' for e in seams) or 'none'}")
+    write_motion(a.out, m.spec, x, a.fps, a.cleanup)
+    print(f"wrote {a.out}: {len(x)} frames ({len(x) / m.spec.fps:.1f} s) from {len(timeline.segments)} segments "
+          f"({timeline.mode})")
+
+
+def _cmd_serve(a: argparse.Namespace) -> None:
+    import uvicorn
+
+    from dcmm.server.app import create_app, serve_hosts, token_file, write_token_file
+
+    hosts, loopback = serve_hosts(a.host, a.allow_host)
+    if not loopback:
+        print(f"dcmm serve: warning: listening on {a.host}, reachable from other machines; every request needs "
+              f"the token below, and Host must be one of {hosts}", file=sys.stderr)
+    app = create_app(a.model, a.data, allowed_hosts=hosts, open_session=loopback)
+    shown = f"[{a.host}]" if ":" in a.host else a.host
+    url = f"http://{shown}:{a.port}/"
+    path = write_token_file(token_file(a.port), url, app.state.token)
+    print(f"DCMM editor: {url}#token={app.state.token}  (API description: /openapi.json)")
+    print(f"token for scripts (header X-DCMM-Token): {app.state.token}  (also in {path}, owner-only)")
+    try:
+        uvicorn.run(app, host=a.host, port=a.port, log_level="warning")
+    finally:
+        path.unlink(missing_ok=True)
+
+
+def _cmd_blender_addon(a: argparse.Namespace) -> None:
+    try:
+        path = write_addon_zip(a.out)
+    except ValueError as e:
+        raise InputError(str(e)) from None
+    print(f"wrote {path}: in Blender 4.2-4.5, Preferences > Add-ons > Install from Disk, enable "
+          "'DCMM motion in-betweening', start `dcmm serve`, then 3D View > Sidebar > DCMM")
