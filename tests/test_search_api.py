@@ -179,3 +179,21 @@ def test_a_time_limit_stops_the_search_with_the_best_so_far(G, spec, clip_true):
     assert np.isfinite(cut.error) and cut.error >= full.error
     a = build_parser().parse_args(["keypose", "--out", "o.bvh", "--max-seconds", "30"])
     assert config_from_options(a.method, vars(a)).max_seconds == 30
+
+
+def test_a_search_runs_at_the_process_thread_count_and_leaves_it(G, spec, clip_true):
+    """torch's thread count is process-wide: a search that changed it would race with the server's
+    other workers; it is set once per process (dcmm.cli.main), and the search only reads it."""
+    from dcmm.cli import main
+
+    before = torch.get_num_threads()
+    seen = []
+    try:
+        torch.set_num_threads(2)
+        search_keys(G, spec, [Key(pose=clip_true[5])], method_config("fast", max_iter=2),
+                    callback=lambda it, err: seen.append(torch.get_num_threads()))
+        assert seen and set(seen) == {2} and torch.get_num_threads() == 2
+        assert main(["keypose", "--out", "/nonexistent-dir/x.bvh"]) == 2  # no keys: an error after --threads 1
+        assert torch.get_num_threads() == 2  # the command gave the process's count back
+    finally:
+        torch.set_num_threads(before)

@@ -60,33 +60,33 @@ class _Stop:
 
 
 def search_keys(decoder: Decoder, spec: FeatureSpec, keys: list[Key], config: SearchConfig | None = None,
-                callback=None, *, threads: int = 1) -> SearchResult:
+                callback=None) -> SearchResult:
     """Find the latent whose clip contains the key poses (paper 4.2, with this package's extensions).
 
     ``config``: the search's settings (default: the default method, :func:`method_config`).
     ``callback(iteration, best_error) -> bool``, if given, is called after every CMA-ES generation
     and Adam step; returning True stops the search early with the best latent found so far (no later
-    stage runs after that). ``threads``: torch threads during the search (default threading measured
-    5x slower).
+    stage runs after that).
+
+    Threads: the search runs at the process's torch thread count and never changes it. That count is
+    process-wide, so a search that set (and restored) it would race with every other search or
+    request running in the server's threads; it is set once per process instead: by the command line
+    (``--threads``, default 1: torch's default threading measured 5x slower here), by ``dcmm serve``
+    before its workers start, or by a library caller (``torch.set_num_threads``).
     """
     cfg = config if config is not None else method_config()
     cfg.check(decoder)
-    previous = torch.get_num_threads()
-    torch.set_num_threads(threads)
     t0 = time.perf_counter()
-    try:
-        rng = np.random.default_rng(cfg.seed)
-        obj = KeyObjective(decoder, keys, channel_weights(spec, cfg.weighting), cfg.prior, spec, cfg.position_weight,
-                           cfg.ordered)
-        stop = _Stop(callback, cfg.max_seconds)
-        z, it, evals, history = _find_latent(obj, cfg, rng, stop)
-        detail = None
-        if cfg.detail_steps and not stop.stopped:
-            detail, _, steps = adam_on_detail(obj, z, cfg, stop, it)
-            it, evals = it + steps, evals + steps
-        return _result(obj, spec, keys, z, it, evals, time.perf_counter() - t0, history, detail)
-    finally:
-        torch.set_num_threads(previous)
+    rng = np.random.default_rng(cfg.seed)
+    obj = KeyObjective(decoder, keys, channel_weights(spec, cfg.weighting), cfg.prior, spec, cfg.position_weight,
+                       cfg.ordered)
+    stop = _Stop(callback, cfg.max_seconds)
+    z, it, evals, history = _find_latent(obj, cfg, rng, stop)
+    detail = None
+    if cfg.detail_steps and not stop.stopped:
+        detail, _, steps = adam_on_detail(obj, z, cfg, stop, it)
+        it, evals = it + steps, evals + steps
+    return _result(obj, spec, keys, z, it, evals, time.perf_counter() - t0, history, detail)
 
 
 def _find_latent(obj: KeyObjective, cfg: SearchConfig, rng: np.random.Generator, stop: _Stop):

@@ -5,6 +5,11 @@ A job reports progress through :func:`dcmm.search.search_keys`' callback (:func:
 also how it is cancelled or stopped at its time limit. The job clock and an ``on_progress(job)``
 hook are injectable: tests hold a job at a known iteration and move time on, so that no test
 depends on the machine's speed (``tests/jobgate.py``).
+
+Threads: torch's thread count is process-wide. The workers (``workers`` of them) and the request
+threads run their searches at the count the process set once at start (``dcmm serve --threads``,
+:func:`dcmm.cli.main`); :func:`dcmm.search.search_keys` never changes it, so no worker's search
+resets another's.
 """
 from __future__ import annotations
 
