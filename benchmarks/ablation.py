@@ -29,11 +29,12 @@ import torch  # noqa: E402
 
 torch.set_num_threads(1)
 
+from dcmm.checkpoint import load_checkpoint  # noqa: E402
 from dcmm.data import MotionDataset  # noqa: E402
 from dcmm.evaluate import quality_report  # noqa: E402
 from dcmm.io.files import atomic_write_text  # noqa: E402
 from dcmm.provenance import provenance  # noqa: E402
-from dcmm.train import TrainConfig, build_state, load_checkpoint, train  # noqa: E402
+from dcmm.train import TrainConfig, build_state, train  # noqa: E402
 
 VARIANTS = {
     "shipped": {},

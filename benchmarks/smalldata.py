@@ -61,7 +61,7 @@ def train_for(ds: MotionDataset, out: Path, seconds: float, init: bool, seed: in
             raise KeyboardInterrupt  # train() saves checkpoint and model on an interrupt
 
     cfg = TrainConfig(steps=10**9, seed=seed, ckpt_every=10**9, preview_every=0,
-                      lr=FINETUNE_LR if init else 1e-4, init_from=str(DEFAULT_MODEL) if init else None)
+                      lr=FINETUNE_LR if init else TrainConfig.lr, init_from=str(DEFAULT_MODEL) if init else None)
     t0 = time.time()
     st = train(ds, out, cfg, progress=False, on_step=stop)
     return {"steps": st.step, "seconds": round(time.time() - t0, 1)}

@@ -17,12 +17,13 @@ from pathlib import Path
 
 import torch
 
+from dcmm.checkpoint import load_checkpoint
 from dcmm.data import MotionDataset
 from dcmm.evaluate import format_rows, quality_report
 from dcmm.generate import generate, sample_latents
 from dcmm.io.files import atomic_path, atomic_write_text
 from dcmm.modelfile import DEFAULT_MODEL, load_companion, load_model, save_model
-from dcmm.train import build_state, checkpoint_config, load_checkpoint
+from dcmm.train import build_state, checkpoint_config
 
 ROOT = Path(__file__).resolve().parents[1]
 
