@@ -394,9 +394,9 @@ def train(ds: MotionDataset, out: str | os.PathLike, cfg: TrainConfig, resume: b
     st = _start_state(ds, cfg, ckpt, resume, starting, rank, dev)
     G, D = _parallel(st, world, dev)
     sampler = WindowSampler(ds, cfg.batch // world, device=dev)
-    folder = _RunFolder(out, ds, cfg, st, rank, {"data": ds.summary.get("files"), "windows_train": int(len(sampler.first)),
-                                                  "world": world, "layout": _layout(ds),
-                                                  "spec": ds.spec.to_dict()})  # the spec: a later --init-from checks the scaling
+    extra = {"data": ds.summary.get("files"), "windows_train": int(len(sampler.first)), "world": world,
+             "layout": _layout(ds), "spec": ds.spec.to_dict()}  # the spec: a later --init-from checks the scaling
+    folder = _RunFolder(out, ds, cfg, st, rank, extra)
     bar = tqdm(total=cfg.steps, initial=st.step, desc=f"train {cfg.loss}", disable=not progress or rank, unit="step")
     torch.set_flush_denormal(True)  # denormals made steps crawl on this CPU; undone in `finally`
     try:

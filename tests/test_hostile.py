@@ -514,7 +514,7 @@ def test_cli_bug_keeps_its_traceback(monkeypatch, capsys):
     def bug(a):
         raise KeyError("an internal bug")
 
-    monkeypatch.setattr(cli, "_cmd_view", bug)
+    monkeypatch.setattr(cli.commands, "cmd_view", bug)
     with pytest.raises(KeyError):
         cli.main(["view", "x.bvh", "--out", "x.html"])
 

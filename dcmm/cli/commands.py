@@ -53,7 +53,7 @@ def _json_safe(value):
     return value
 
 
-def _cmd_prepare(a: argparse.Namespace) -> None:
+def cmd_prepare(a: argparse.Namespace) -> None:
     cfg = PrepareConfig(fps=a.fps or 10.0, window=a.window or 30, stride=a.stride or 10, source_stride=a.source_stride,
                         rotation=a.rotation or "euler", split=a.split,
                         dense_below=0 if a.stride else PrepareConfig.dense_below)  # a stride given: as asked
@@ -78,7 +78,7 @@ def _spec_from(a: argparse.Namespace, cfg):
     return m.spec, replace(cfg, fps=m.spec.fps, rotation=m.spec.rotation, window=frames)
 
 
-def _cmd_view(a: argparse.Namespace) -> None:
+def cmd_view(a: argparse.Namespace) -> None:
     write_viewer_page_from_files(a.bvh, a.out)
     print(f"wrote {a.out}")
 
@@ -122,13 +122,14 @@ def _dcmm_config(a: argparse.Namespace, ds: MotionDataset, ckpt: Path) -> TrainC
         steps, lr = _train_defaults(a)
         cfg = TrainConfig(loss=a.loss, steps=steps, batch=a.batch or TrainConfig.batch, lr=lr, seed=a.seed,
                           bf16=a.bf16, ema=a.ema, ckpt_every=a.ckpt_every, preview_every=a.preview_every,
-                          r1_weight=a.r1, init_from=a.init_from).updated({k: v for k, v in arch.items() if v is not None})
+                          r1_weight=a.r1, init_from=a.init_from)
+        cfg = cfg.updated({k: v for k, v in arch.items() if v is not None})
     if a.dry_run:  # the model file named at the end is written even when resuming past 4 steps
         cfg = dry_run(ModelKind.DCMM, cfg, checkpoint_step(ckpt) if a.resume and ckpt.exists() else 0)
     return cfg
 
 
-def _cmd_train(a: argparse.Namespace) -> None:
+def cmd_train(a: argparse.Namespace) -> None:
     init_distributed(a.device)  # no-op unless launched with torchrun
     ds = MotionDataset.load(a.data)
     kind = ModelKind(a.model)
@@ -153,7 +154,7 @@ def _cmd_train(a: argparse.Namespace) -> None:
 # ---- generating and editing --------------------------------------------------------------------
 
 
-def _cmd_evaluate(a: argparse.Namespace) -> None:
+def cmd_evaluate(a: argparse.Namespace) -> None:
     m = load_model(a.model)
     if m.kind is ModelKind.MOTION_ENCODER:
         raise InputError(f"{a.model}: a motion encoder (evaluation features) does not generate motion")
@@ -177,16 +178,16 @@ def _cmd_evaluate(a: argparse.Namespace) -> None:
     print(f"wrote {a.out}/report.md, metrics.json, quality.png, support.png, inbetween.png")
 
 
-def _cmd_export_onnx(a: argparse.Namespace) -> None:
+def cmd_export_onnx(a: argparse.Namespace) -> None:
     out = export_onnx(load_model(a.model), a.out)
     print(f"wrote {out} and {out.with_suffix('.json')} (decoding spec)")
 
 
-def _cmd_demo(a: argparse.Namespace) -> None:
+def cmd_demo(a: argparse.Namespace) -> None:
     run_demo(a.model, a.out, a.seed)
 
 
-def _cmd_sample(a: argparse.Namespace) -> None:
+def cmd_sample(a: argparse.Namespace) -> None:
     m = load_model(a.model)
     if m.kind is not ModelKind.DCMM:
         raise InputError(f"{a.model}: sampling needs a DCMM generator; a {m.kind} model has no latent prior")
@@ -201,7 +202,7 @@ def _search_config(a: argparse.Namespace, G=None):
     return config_from_options(a.method, vars(a), G)
 
 
-def _cmd_keypose(a: argparse.Namespace) -> None:
+def cmd_keypose(a: argparse.Namespace) -> None:
     pos_keys = [parse_position_key(p) for p in a.pos or []]  # checked before the model loads
     m = load_model(a.model)
     keys = [parse_key(m.spec, k, a.joints) for k in a.key or []] + pos_keys
@@ -250,7 +251,7 @@ def _load_pair(a):
     return m, load_model_code(m, a.a), load_model_code(m, a.b)
 
 
-def _cmd_interpolate(a: argparse.Namespace) -> None:
+def cmd_interpolate(a: argparse.Namespace) -> None:
     if not 0.0 <= a.t <= 1.0:
         raise InputError(f"--t must be in [0, 1], not {a.t}")
     m, (z0, d0), (z1, d1) = _load_pair(a)
@@ -260,7 +261,7 @@ def _cmd_interpolate(a: argparse.Namespace) -> None:
     print(f"wrote {a.out}")
 
 
-def _cmd_transition(a: argparse.Namespace) -> None:
+def cmd_transition(a: argparse.Namespace) -> None:
     m, (z0, d0), (z1, d1) = _load_pair(a)
     cfg = TransitionConfig(via=a.via, frames=a.frames, leave=a.leave, enter=a.enter, match=a.match, blend=a.blend,
                            feet=a.feet, edge=a.edge, smooth=a.smooth, pin_feet=not a.free_feet, seed=a.seed)
@@ -272,7 +273,7 @@ def _cmd_transition(a: argparse.Namespace) -> None:
           f"{tr.enter}{err})")
 
 
-def _cmd_compose(a: argparse.Namespace) -> None:
+def cmd_compose(a: argparse.Namespace) -> None:
     checked = read_timeline(a.timeline)  # before the model loads
     m = load_model(a.model)
     timeline = load_timeline(a.timeline, m, checked)
@@ -285,7 +286,7 @@ def _cmd_compose(a: argparse.Namespace) -> None:
           f"({timeline.mode})")
 
 
-def _cmd_serve(a: argparse.Namespace) -> None:
+def cmd_serve(a: argparse.Namespace) -> None:
     import uvicorn
 
     from dcmm.server.app import create_app, serve_hosts, token_file, write_token_file
@@ -306,7 +307,7 @@ def _cmd_serve(a: argparse.Namespace) -> None:
         path.unlink(missing_ok=True)
 
 
-def _cmd_blender_addon(a: argparse.Namespace) -> None:
+def cmd_blender_addon(a: argparse.Namespace) -> None:
     try:
         path = write_addon_zip(a.out)
     except ValueError as e:

@@ -7,10 +7,8 @@ from __future__ import annotations
 import argparse
 
 from dcmm.baselines import MMTrainConfig
+from dcmm.cli import commands
 from dcmm.cli.args import _at_least, _count, _export_fps, _finite, _non_negative, _positive
-from dcmm.cli.commands import (DRY_RUN_STEPS, _cmd_blender_addon, _cmd_compose, _cmd_demo, _cmd_evaluate,
-                               _cmd_export_onnx, _cmd_interpolate, _cmd_keypose, _cmd_prepare, _cmd_sample, _cmd_serve,
-                               _cmd_train, _cmd_transition, _cmd_view)
 from dcmm.models import DiscriminatorConfig, GeneratorConfig, ModelKind
 from dcmm.search.config import DEFAULT_METHOD, METHOD_HELP, METHODS, search_options
 from dcmm.train import FINETUNE_LR, FINETUNE_STEPS, TrainConfig
@@ -60,14 +58,14 @@ def _add_prepare(sub) -> None:
                         "data for `dcmm train --init-from` the same model")
     s.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
     s.add_argument("--quiet", action="store_true", help="no progress bars")
-    s.set_defaults(fn=_cmd_prepare)
+    s.set_defaults(fn=commands.cmd_prepare)
 
 
 def _add_view(sub) -> None:
     s = sub.add_parser("view", help="write a self-contained HTML page that plays BVH clips side by side")
     s.add_argument("bvh", nargs="+", help="BVH files")
     s.add_argument("--out", required=True, help="HTML page to write")
-    s.set_defaults(fn=_cmd_view)
+    s.set_defaults(fn=commands.cmd_view)
 
 
 def _add_train(sub) -> None:
@@ -87,7 +85,8 @@ def _add_train(sub) -> None:
                    help=f"Adam learning rate (paper and default: {_rate(d.lr)}; {_rate(FINETUNE_LR)} with --init-from)")
     s.add_argument("--init-from", default=None,
                    help="start from a model file (G and EMA, fresh D) or a checkpoint (G, D, EMA); data prepared "
-                        f"with `dcmm prepare --spec-from` it. Defaults then: {FINETUNE_STEPS} steps, lr {_rate(FINETUNE_LR)}")
+                        f"with `dcmm prepare --spec-from` it. Defaults then: {FINETUNE_STEPS} steps, "
+                        f"lr {_rate(FINETUNE_LR)}")
     s.add_argument("--seed", type=int, default=d.seed, help="random seed")
     s.add_argument("--bf16", action="store_true", help="bf16 autocast (fast with AMX or CUDA, slow on AVX2); "
                    "never switched on by the machine, and a resumed run keeps its precision")
@@ -105,8 +104,8 @@ def _add_train(sub) -> None:
     _add_threads_flag(s, "leave a core free for other work")
     s.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.safetensors")
     s.add_argument("--dry-run", action="store_true",
-                   help=f"{DRY_RUN_STEPS} steps with checkpoints and a preview (smoke test)")
-    s.set_defaults(fn=_cmd_train)
+                   help=f"{commands.DRY_RUN_STEPS} steps with checkpoints and a preview (smoke test)")
+    s.set_defaults(fn=commands.cmd_train)
 
 
 def _add_sample(sub) -> None:
@@ -117,7 +116,7 @@ def _add_sample(sub) -> None:
     s.add_argument("--seed", type=int, default=0, help="random seed (same seed, same clips)")
     s.add_argument("--fps", type=_export_fps, default=None, help="export frame rate, 1-240 (e.g. 30 or 60; slerp)")
     s.add_argument("--cleanup", action="store_true", help="remove foot sliding (contacts + two-bone leg IK)")
-    s.set_defaults(fn=_cmd_sample)
+    s.set_defaults(fn=commands.cmd_sample)
 
 
 def _add_keypose(sub) -> None:
@@ -137,12 +136,13 @@ def _add_keypose(sub) -> None:
     _add_out_flags(s)
     _add_search_flags(s)
     _add_threads_flag(s, SEARCH_THREADS)
-    s.set_defaults(fn=_cmd_keypose)
+    s.set_defaults(fn=commands.cmd_keypose)
 
 
 def _add_latent_pair(sub) -> None:
-    for name, helptext, fn in (("interpolate", "the clip of a latent between A and B (slerp)", _cmd_interpolate),
-                               ("transition", "a transition clip from latent A to latent B", _cmd_transition)):
+    for name, helptext, fn in (
+            ("interpolate", "the clip of a latent between A and B (slerp)", commands.cmd_interpolate),
+            ("transition", "a transition clip from latent A to latent B", commands.cmd_transition)):
         s = sub.add_parser(name, help=helptext)
         s.add_argument("a", help="latent file A (.latent.json from sample, keypose or the server)")
         s.add_argument("b", help="latent file B")
@@ -161,7 +161,7 @@ def _add_compose(sub) -> None:
     _add_out_flags(s)
     _add_search_flags(s)
     _add_threads_flag(s, SEARCH_THREADS)
-    s.set_defaults(fn=_cmd_compose)
+    s.set_defaults(fn=commands.cmd_compose)
 
 
 def _add_evaluate(sub) -> None:
@@ -182,14 +182,14 @@ def _add_evaluate(sub) -> None:
     s.add_argument("--no-baseline", action="store_true", help="leave out the Motion Manifold rows")
     s.add_argument("--quick", action="store_true", help="small budgets everywhere (smoke test, not for reporting)")
     _add_threads_flag(s)
-    s.set_defaults(fn=_cmd_evaluate)
+    s.set_defaults(fn=commands.cmd_evaluate)
 
 
 def _add_export_onnx(sub) -> None:
     s = sub.add_parser("export-onnx", help="the generator as ONNX (dynamic batch) plus its decoding spec JSON")
     s.add_argument("--model", default=None, help="model file (default: the shipped model)")
     s.add_argument("--out", required=True, help=".onnx file to write")
-    s.set_defaults(fn=_cmd_export_onnx)
+    s.set_defaults(fn=commands.cmd_export_onnx)
 
 
 def _add_demo(sub) -> None:
@@ -198,7 +198,7 @@ def _add_demo(sub) -> None:
     s.add_argument("--out", default="out/demo", help="output folder")
     s.add_argument("--seed", type=int, default=0, help="random seed")
     _add_threads_flag(s, SEARCH_THREADS)
-    s.set_defaults(fn=_cmd_demo)
+    s.set_defaults(fn=commands.cmd_demo)
 
 
 def _add_serve(sub) -> None:
@@ -210,13 +210,13 @@ def _add_serve(sub) -> None:
     s.add_argument("--allow-host", action="append", default=None,
                    help="a host name clients use to reach a server on the network (checked against Host); repeat")
     _add_threads_flag(s, "leave cores free for other work; every search runs at this count")
-    s.set_defaults(fn=_cmd_serve)
+    s.set_defaults(fn=commands.cmd_serve)
 
 
 def _add_blender_addon(sub) -> None:
     s = sub.add_parser("blender-addon", help="write the Blender add-on (a zip to install in Blender 4.2-4.5)")
     s.add_argument("--out", default="dcmm_blender.zip", help="zip file to write (default dcmm_blender.zip)")
-    s.set_defaults(fn=_cmd_blender_addon)
+    s.set_defaults(fn=commands.cmd_blender_addon)
 
 
 def _add_search_flags(s) -> None:
