@@ -54,9 +54,10 @@ def _json_safe(value):
 
 
 def cmd_prepare(a: argparse.Namespace) -> None:
-    cfg = PrepareConfig(fps=a.fps or 10.0, window=a.window or 30, stride=a.stride or 10, source_stride=a.source_stride,
-                        rotation=a.rotation or "euler", split=a.split,
-                        dense_below=0 if a.stride else PrepareConfig.dense_below)  # a stride given: as asked
+    d = PrepareConfig()
+    cfg = PrepareConfig(fps=a.fps or d.fps, window=a.window or d.window, stride=a.stride or d.stride,
+                        source_stride=a.source_stride, rotation=a.rotation or d.rotation, split=a.split,
+                        dense_below=0 if a.stride else d.dense_below)  # a stride given: as asked
     spec = None
     if a.spec_from:
         spec, cfg = _spec_from(a, cfg)

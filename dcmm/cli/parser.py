@@ -9,6 +9,7 @@ import argparse
 from dcmm.baselines import MMTrainConfig
 from dcmm.cli import commands
 from dcmm.cli.args import _at_least, _count, _export_fps, _finite, _non_negative, _positive
+from dcmm.data import PrepareConfig
 from dcmm.models import DiscriminatorConfig, GeneratorConfig, ModelKind
 from dcmm.search.config import DEFAULT_METHOD, METHOD_HELP, METHODS, search_options
 from dcmm.train import FINETUNE_LR, FINETUNE_STEPS, TrainConfig
@@ -41,17 +42,20 @@ def _add_threads_flag(s, why: str = "") -> None:
 
 
 def _add_prepare(sub) -> None:
+    d = PrepareConfig()
     s = sub.add_parser("prepare", help="BVH folders/files/zips -> one dataset file of training windows")
     s.add_argument("sources", nargs="+", help="BVH files, folders (searched recursively) or .zip archives")
     s.add_argument("--out", required=True, help="dataset file to write (.safetensors)")
-    s.add_argument("--fps", type=_positive, default=None, help="target frame rate (default and paper: 10)")
-    s.add_argument("--window", type=int, default=None, help="frames per window (default and paper: 30 = 3 s)")
-    s.add_argument("--stride", type=int, default=None,
-                   help="window stride in target frames (paper: 10; default 10, or dense windows below 2,000 windows)")
+    s.add_argument("--fps", type=_positive, default=None, help=f"target frame rate (default and paper: {d.fps:g})")
+    s.add_argument("--window", type=int, default=None,
+                   help=f"frames per window (default and paper: {d.window} = {d.window / d.fps:g} s)")
+    s.add_argument("--stride", type=int, default=None, help=f"window stride in target frames (paper: 10; default "
+                   f"{d.stride}, or dense windows below {d.dense_below:,} windows)")
     s.add_argument("--source-stride", type=int, default=None,
                    help="dense windows: stride in source frames, using every sampling phase (1 = all)")
-    s.add_argument("--rotation", choices=["euler", "6d"], default=None, help="joint rotation features (default euler)")
-    s.add_argument("--split", choices=["auto", "files", "time", "none"], default="auto",
+    s.add_argument("--rotation", choices=["euler", "6d"], default=None,
+                   help=f"joint rotation features (default {d.rotation})")
+    s.add_argument("--split", choices=["auto", "files", "time", "none"], default=d.split,
                    help="test split: whole files, the end of each take, or none (auto: files from 20 files up, else time)")
     s.add_argument("--spec-from", default=None,
                    help="encode with this model's feature spec (Euler orders, channels, scaling, fps, window): "
@@ -150,7 +154,7 @@ def _add_latent_pair(sub) -> None:
             s.add_argument("--t", type=_finite, required=True, help="position between A (0) and B (1)")
         else:
             _add_transition_flags(s)
-        _add_threads_flag(s, SEARCH_THREADS)
+            _add_threads_flag(s, SEARCH_THREADS)
         _add_out_flags(s)
         s.set_defaults(fn=fn)
 
