@@ -7,8 +7,8 @@ one release, with a DeprecationWarning naming its new home:
 
 ``dcmm.edit.SearchConfig`` also takes the settings it had before they were split: ``max_iter`` (CMA-ES
 generations, and a cap on the Adam and detail steps), ``restarts`` (CMA-ES runs or Adam starts) and
-``gradient_only`` (now ``gradient_steps``), with their old meaning; ``threads`` is accepted and left
-to :func:`dcmm.search.search_keys` (one thread, as before).
+``gradient_only`` (now ``gradient_steps``), with their old meaning; ``threads`` is accepted and ignored
+(a search runs at the process's torch thread count: :func:`dcmm.search.search_keys`).
 """
 from __future__ import annotations
 
