@@ -23,18 +23,18 @@ import argparse  # noqa: E402
 import json  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
-from dataclasses import replace  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import torch  # noqa: E402
 
 torch.set_num_threads(1)
 
+from dcmm.checkpoint import load_checkpoint  # noqa: E402
 from dcmm.data import MotionDataset  # noqa: E402
 from dcmm.evaluate import quality_report  # noqa: E402
 from dcmm.io.files import atomic_write_text  # noqa: E402
 from dcmm.provenance import provenance  # noqa: E402
-from dcmm.train import TrainConfig, build_state, load_checkpoint, train  # noqa: E402
+from dcmm.train import TrainConfig, build_state, train  # noqa: E402
 
 VARIANTS = {
     "shipped": {},
@@ -79,7 +79,7 @@ def main(argv: list[str] | None = None) -> int:
     ds = MotionDataset.load(a.data)
     rows = []
     for name in a.variants:
-        cfg = replace(TrainConfig(steps=a.steps, preview_every=0, ckpt_every=a.steps), **VARIANTS[name])
+        cfg = TrainConfig(steps=a.steps, preview_every=0, ckpt_every=a.steps).updated(VARIANTS[name])
         out = Path(a.runs) / name
         t = time.perf_counter()
         train(ds, out, cfg, resume=(out / "checkpoint.safetensors").exists(), progress=False)

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import subprocess
 import sys
 
@@ -370,6 +371,10 @@ def test_cli_end_to_end(G, spec, clip_true, tmp_path, capsys):
     timeline.write_text(json.dumps({"overlap": 4, "segments": segments}))  # default mode: continuous
     r = _cli("compose", timeline, "--model", model, "--max-iter", 20, "--out", dst)
     assert f"{T + 2 * (T - 4)} frames" in r.stdout and "(continuous)" in r.stdout
+    met = re.search(r"keys of the key segments met within ([0-9.]+) deg \(before the warp up to ([0-9.]+) deg", r.stdout)
+    assert met and float(met[1]) < 0.01 < float(met[2])  # the key segment's key holds in the file, as in keypose
+    r = _cli("compose", timeline, "--model", model, "--max-iter", 20, "--no-exact", "--out", dst)
+    assert "met within" not in r.stdout
 
     from dcmm.cli import main  # the error path, in-process (a subprocess costs seconds of imports)
 
