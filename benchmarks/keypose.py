@@ -100,9 +100,9 @@ def edited_keys(spec, window: np.ndarray, frames: list[int], degrees: float, rng
     window (T, D)."""
     from scipy.spatial.transform import Rotation
 
-    from dcmm.features import decode, encode
+    from dcmm.features import decode_normalised, encode
 
-    lrot, lpos = decode(spec, window.astype(np.float64))
+    lrot, lpos = decode_normalised(spec, window.astype(np.float64))
     for f in frames:
         for j in rng.choice(spec.joints, int(rng.integers(2, 5)), replace=False):
             axis = rng.normal(size=3)
@@ -154,10 +154,10 @@ class HeldOutRealism:
 def warp_record(spec, clip: np.ndarray, keys: list[Key], frames: list[int], realism, cfg=None) -> dict:
     """Before/after figures of the exact-key warp of one result (at the model's rate); ``realism``:
     clips (N, T, D) -> (N,) distances."""
-    from dcmm.features import decode, encode
+    from dcmm.features import decode_normalised, encode
     from dcmm.search.warp import WarpConfig, pins_from_keys, warp_to_pins
 
-    lrot, lpos = decode(spec, clip)
+    lrot, lpos = decode_normalised(spec, clip)
     t0 = time.perf_counter()  # what `dcmm keypose` adds to the search: the pins and the warp
     pins = pins_from_keys(spec, keys, frames, spec.fps, len(clip))
     w_rot, w_pos, rep = warp_to_pins(spec, lrot, lpos, spec.fps, pins, cfg or WarpConfig())

@@ -52,7 +52,7 @@ torch.set_num_threads(1)
 
 from dcmm.provenance import provenance  # noqa: E402
 from dcmm.data import MotionDataset  # noqa: E402
-from dcmm.paths import decode, interpolate, transition  # noqa: E402
+from dcmm.paths import decode_latents, interpolate, transition  # noqa: E402
 from dcmm.search import Key, method_config, search_keys  # noqa: E402
 from dcmm.timeline import compose as compose_paper  # noqa: E402
 from dcmm.evaluate import foot_sliding_fraction, joint_motion_stats, nearest_distances  # noqa: E402
@@ -257,7 +257,7 @@ def compose_rows(G, spec, n: int, seed: int, p99: dict) -> dict:
             good, w = seam_ok(spec, x, seams, SEAM_RADIUS, p99)
             ok.append(good)
             worst.append(w)
-            own = own_steps(x, [decode(G, zz)[0].astype(np.float64) for zz in zs])
+            own = own_steps(x, [decode_latents(G, zz)[0].astype(np.float64) for zz in zs])
             but_own.append(seams_ok_but_own(spec, x, seams, SEAM_RADIUS, p99, own))
         out[name] = {"timelines_within_p99": float(np.mean(ok)),
                      "timelines_within_p99_but_own_steps": float(np.mean(but_own)),
@@ -339,7 +339,7 @@ def main(argv: list[str] | None = None) -> int:
 
     z = sample_latents(2 * a.pairs, G.cfg.latent_dim, a.seed + 11).numpy().astype(np.float64)
     zA, zB = z[:a.pairs], z[a.pairs:]
-    A, B = decode(G, zA).astype(np.float64), decode(G, zB).astype(np.float64)
+    A, B = decode_latents(G, zA).astype(np.float64), decode_latents(G, zB).astype(np.float64)
     print("latent pairs", file=sys.stderr, flush=True)
     latent_rows, latent_interp = pair_rows(G, spec, A, B, zA, zB, reference, p99, a.seed, a.precise, path_steps)
 

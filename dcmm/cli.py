@@ -329,14 +329,14 @@ def _cmd_interpolate(a: argparse.Namespace) -> None:
 
 def _cmd_transition(a: argparse.Namespace) -> None:
     from dcmm.generate import write_motion
-    from dcmm.paths import decode
+    from dcmm.paths import decode_latents
     from dcmm.transition import TransitionConfig, make_transition
 
     m, (z0, d0), (z1, d1) = _load_pair(a)
     cfg = TransitionConfig(via=a.via, frames=a.frames, leave=a.leave, enter=a.enter, match=a.match, blend=a.blend,
                            feet=a.feet, edge=a.edge, smooth=a.smooth, pin_feet=not a.free_feet, seed=a.seed)
     tr = make_transition(m.net, m.spec, z0, z1, d0, d1, cfg)
-    x = tr.motion(decode(m.net, z0, d0)[0], decode(m.net, z1, d1)[0]) if a.whole else tr.clip
+    x = tr.motion(decode_latents(m.net, z0, d0)[0], decode_latents(m.net, z1, d1)[0]) if a.whole else tr.clip
     write_motion(a.out, m.spec, x, a.fps, a.cleanup)
     err = f", key error {tr.key_error_deg:.2f} deg before inertialization" if a.via == "search" else ""
     print(f"wrote {a.out}: {len(x)} frames (--via {a.via}: leaves A at frame {tr.leave}, enters B at frame "

@@ -2,7 +2,7 @@
 one release, with a DeprecationWarning naming its new home:
 
     keys, settings, objective, search   :mod:`dcmm.search`
-    slerp, interpolate, transition      :mod:`dcmm.paths`
+    slerp, interpolate, transition      :mod:`dcmm.paths` (``decode`` is ``decode_latents`` there)
     compose, compose_continuous         :mod:`dcmm.timeline`
 
 ``dcmm.edit.SearchConfig`` also takes the settings it had before they were split: ``max_iter`` (CMA-ES
@@ -24,6 +24,7 @@ MOVED = {  # old name -> the module that holds it now
     **dict.fromkeys(["slerp", "decode", "lerp_details", "interpolate", "transition"], "dcmm.paths"),
     **dict.fromkeys(["crossfade_concat", "compose", "continuity_keys", "compose_continuous"], "dcmm.timeline"),
 }
+RENAMED = {"decode": "decode_latents"}  # old name -> its name in the module that holds it now
 __all__ = sorted([*MOVED, "SearchConfig"])
 
 
@@ -53,9 +54,10 @@ def __getattr__(name: str):
     if name == "SearchConfig":
         where, value = "dcmm.search", _legacy_search_config()
     elif name in MOVED:
-        value = getattr(importlib.import_module(MOVED[name]), name)
+        value = getattr(importlib.import_module(MOVED[name]), RENAMED.get(name, name))
         where = "dcmm.search" if MOVED[name].startswith("dcmm.search.") else MOVED[name]  # the public path
     else:
         raise AttributeError(f"module 'dcmm.edit' has no attribute {name!r}")
-    warnings.warn(f"dcmm.edit is deprecated: import {name} from {where}", DeprecationWarning, stacklevel=2)
+    warnings.warn(f"dcmm.edit is deprecated: import {RENAMED.get(name, name)} from {where}", DeprecationWarning,
+                  stacklevel=2)
     return value

@@ -38,7 +38,7 @@ from tqdm import tqdm
 from dcmm.cleanup import CleanupConfig, clean_foot_contacts, sliding_frames
 from dcmm.data import MotionDataset
 from dcmm.errors import InputError
-from dcmm.features import FeatureSpec, decode
+from dcmm.features import FeatureSpec, decode_normalised
 from dcmm.kinematics import forward_kinematics
 from dcmm.models import ModelKind
 from dcmm import metrics
@@ -89,7 +89,7 @@ def clip_positions(spec: FeatureSpec, x: np.ndarray) -> np.ndarray:
 
 def clip_globals(spec: FeatureSpec, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(T, J, 4) global quaternions and (T, J, 3) world positions of a normalised clip."""
-    lrot, lpos = decode(spec, x)
+    lrot, lpos = decode_normalised(spec, x)
     return forward_kinematics(spec.skeleton.parents, lrot, lpos)
 
 
@@ -103,7 +103,7 @@ def foot_sliding_fraction(spec: FeatureSpec, clips: np.ndarray, cfg: FootConfig 
     """
     sliding, total = 0, 0
     for x in clips:
-        lrot, lpos = decode(spec, x)
+        lrot, lpos = decode_normalised(spec, x)
         if cleanup:
             lrot, lpos = clean_foot_contacts(spec.skeleton, lrot, lpos, spec.fps)
         mask = sliding_frames(spec.skeleton, lrot, lpos, spec.fps, cfg.slide_speed, cfg.contact)
@@ -155,7 +155,7 @@ def manifold_sampler(mm, ds: MotionDataset, fit_windows: int = 4000, seed: int =
         g = torch.Generator().manual_seed(int(s))
         c = (mean + std * torch.randn((n,) + tuple(mean.shape), generator=g)).clamp_min(0.0)  # codes are ReLU'd
         with torch.no_grad():
-            return mm.decode(c).clamp(-1.0, 1.0).numpy()
+            return mm.decode_code(c).clamp(-1.0, 1.0).numpy()
 
     return sample
 
@@ -436,7 +436,7 @@ def inbetween_section(G: torch.nn.Module | None, kind: ModelKind | str, ds: Moti
         gt_q, gt_p = [], []
         seconds, warp_deg, warp_jerk = [], [], []
         for i, x in enumerate(clips):
-            lrot, lpos = decode(spec, x)
+            lrot, lpos = decode_normalised(spec, x)
             q, p = forward_kinematics(spec.skeleton.parents, lrot, lpos)
             gt_q.append(q)
             gt_p.append(p)

@@ -5,7 +5,7 @@ The exported graph has one input and one output:
 - ``motion``: float32 (batch, T, D) normalised pose vectors in [-1, 1].
 Decoding to joint rotations (the channel layout, Euler orders, [-1, 1] scaling and root
 integration) is described by the JSON written next to the .onnx file (``<name>.json``: the model's
-feature spec); :func:`dcmm.features.decode` is the reference implementation.
+feature spec); :func:`dcmm.features.decode_normalised` is the reference implementation.
 """
 from __future__ import annotations
 

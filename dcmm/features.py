@@ -1,6 +1,7 @@
-"""Per-frame pose features (SPEC section 2) and their exact inverse.
+"""Per-frame pose features and their exact inverse (README, "Features (how poses are represented)").
 
-A pose vector is built from named segments:
+A pose vector is built from named segments (sliced by name: :attr:`FeatureSpec.root_slice`,
+:attr:`FeatureSpec.joint_slice`, :meth:`FeatureSpec.root_values`, :meth:`FeatureSpec.joint_values`):
 - ``root.*`` (6 values, the paper's root): ``vel_x``, ``vel_z`` (horizontal velocity in the root's
   heading frame, file units per frame), ``yaw_rate`` (radians per frame about the up axis Y),
   ``height`` (root Y), ``tilt_x``, ``tilt_z`` (the root rotation left after removing heading);
@@ -14,7 +15,7 @@ constant; the rest are scaled linearly into [-1, 1] with the training split's mi
 Root decomposition: R_world = R_y(yaw) R_x(tilt_x) R_z(tilt_z) R_ref, where R_ref (fitted) turns
 the root's mean "up" axis onto world Y, so both tilts stay small whatever the skeleton's rest frame.
 Absolute position and heading are recovered by integrating velocity and yaw rate from a start
-``(x, z, yaw)``; see :func:`decode_raw`.
+``(x, z, yaw)``; see :func:`integrate_root`.
 """
 from __future__ import annotations
 
@@ -68,6 +69,35 @@ class FeatureSpec:
             axes = per_joint or tuple(order)
             names += [f"{self.skeleton.names[j]}.{a}" for a in axes]
         return names
+
+    @property
+    def joint_width(self) -> int:
+        """Channels per rotating joint: 3 Euler angles, or the 6 values of two matrix columns."""
+        return len(ROT6D_CHANNELS) if self.rotation == "6d" else 3
+
+    @property
+    def all_dim(self) -> int:
+        """D_all: channels of a raw vector (root segment, then ``joint_width`` per joint)."""
+        return len(ROOT_CHANNELS) + self.joint_width * len(self.joints)
+
+    @property
+    def root_slice(self) -> slice:
+        """Columns of the root segment (``ROOT_CHANNELS``) in a raw vector ``(..., D_all)``."""
+        return slice(0, len(ROOT_CHANNELS))
+
+    @property
+    def joint_slice(self) -> slice:
+        """Columns of the joint segment (the joints of ``joints``, in order) in a raw vector."""
+        return slice(len(ROOT_CHANNELS), self.all_dim)
+
+    def root_values(self, raw) -> dict:
+        """Root channels of raw vectors ``(..., D_all)`` (numpy or torch) by name: ``{"vel_x": (...), ...}``."""
+        return {c: raw[..., i] for i, c in enumerate(ROOT_CHANNELS)}
+
+    def joint_values(self, raw):
+        """Joint segment of raw vectors ``(..., D_all)`` as ``(..., J', joint_width)``."""
+        seg = raw[..., self.joint_slice]
+        return seg.reshape(tuple(seg.shape[:-1]) + (len(self.joints), self.joint_width))
 
     @property
     def names(self) -> list[str]:
@@ -262,8 +292,8 @@ def fit_spec(skeleton: Skeleton, reference_values: np.ndarray, clips: list[tuple
     spec = FeatureSpec(skeleton=skeleton, reference_values=np.asarray(reference_values, float), root=root,
                        joints=joints, orders=orders, rotation=rotation, fps=fps,
                        root_ref=np.array([0, 0, 0, 1.0]), branch_centers=np.zeros(3 * len(joints)),
-                       keep=np.ones(6 + (3 if rotation == "euler" else 6) * len(joints), bool),
-                       fill=np.zeros(0), lo=np.zeros(0), hi=np.zeros(0))
+                       keep=np.zeros(0, bool), fill=np.zeros(0), lo=np.zeros(0), hi=np.zeros(0))
+    spec.keep = np.ones(spec.all_dim, bool)
 
     # R_ref turns the root's mean local "up" direction onto world Y, so tilts stay small.
     up = np.concatenate([quat_apply(quat_inv(_root_world(spec, lr, lp)[0]), np.array([0, 1.0, 0]))
@@ -277,7 +307,7 @@ def fit_spec(skeleton: Skeleton, reference_values: np.ndarray, clips: list[tuple
     raw = np.concatenate([encode_raw(spec, lr, lp)[0] for lr, lp in clips])  # (N, D_all)
     lo_all, hi_all = np.percentile(raw, 0.1, axis=0), np.percentile(raw, 99.9, axis=0)
     spec.keep = (hi_all - lo_all) >= DROP_RANGE[rotation]
-    spec.keep[:6] = True  # the root segment always stays
+    spec.keep[spec.root_slice] = True  # the root segment always stays
     spec.fill = np.median(raw, axis=0)
     spec.lo, spec.hi = raw[:, spec.keep].min(0), raw[:, spec.keep].max(0)
     spec.hi = np.where(spec.hi - spec.lo < 1e-9, spec.lo + 1e-9, spec.hi)
@@ -325,8 +355,9 @@ def encode_raw(spec: FeatureSpec, lrot: np.ndarray, lpos: np.ndarray) -> tuple[n
     vx, vz = _yaw_rotate(d[:, 0], d[:, 2], -yaw[:-1])  # into the heading frame of frame t
     rate = np.diff(yaw)
     pad = lambda a: np.concatenate([a, a[-1:]]) if len(a) else np.zeros(T)  # noqa: E731
-    cols = [pad(vx), pad(vz), pad(rate), gpos[:, 1], tilt_x, tilt_z]
-    cols = np.stack(cols, axis=1)
+    root = {"vel_x": pad(vx), "vel_z": pad(vz), "yaw_rate": pad(rate), "height": gpos[:, 1],
+            "tilt_x": tilt_x, "tilt_z": tilt_z}
+    cols = np.stack([root[c] for c in ROOT_CHANNELS], axis=1)  # (T, 6) the root segment
     if spec.rotation == "6d":
         m = Rotation.from_quat(lrot[:, spec.joints].reshape(-1, 4)).as_matrix().reshape(T, -1, 3, 3)
         joint_cols = m[..., :2].transpose(0, 1, 3, 2).reshape(T, -1)  # (T, 6J): columns 0 and 1
@@ -358,38 +389,49 @@ def encode_motion(spec: FeatureSpec, motion: Motion) -> tuple[np.ndarray, np.nda
     return encode(spec, lrot, lpos)
 
 
-def _rot6d_to_quat(r6: np.ndarray) -> np.ndarray:
-    """Gram-Schmidt on the two stored columns (Zhou et al. 2019), ``[..., 6] -> [..., 4]``."""
-    a, b = r6[..., :3], r6[..., 3:]
+def rot6d_matrix(r6: np.ndarray) -> np.ndarray:
+    """Gram-Schmidt on the two stored columns (Zhou et al. 2019), ``[..., 6] -> [..., 3, 3]``;
+    :func:`dcmm.features_torch.rot6d_matrix` is the torch twin (tests/test_features.py compares them)."""
+    a, b = r6[..., :3], r6[..., 3:]  # columns 0 and 1 (ROT6D_CHANNELS)
     x = a / np.linalg.norm(a, axis=-1, keepdims=True)
     b = b - np.sum(x * b, axis=-1, keepdims=True) * x
     y = b / np.linalg.norm(b, axis=-1, keepdims=True)
     z = np.cross(x, y)
-    m = np.stack([x, y, z], axis=-1)  # [..., 3, 3], columns x, y, z
-    return Rotation.from_matrix(m.reshape(-1, 3, 3)).as_quat().reshape(r6.shape[:-1] + (4,))
+    return np.stack([x, y, z], axis=-1)  # [..., 3, 3], columns x, y, z
+
+
+def _rot6d_to_quat(r6: np.ndarray) -> np.ndarray:
+    """``[..., 6] -> [..., 4]``: the rotation :func:`rot6d_matrix` spans, as a quaternion."""
+    return Rotation.from_matrix(rot6d_matrix(r6).reshape(-1, 3, 3)).as_quat().reshape(r6.shape[:-1] + (4,))
+
+
+def integrate_root(root: dict, start=(0.0, 0.0, 0.0)) -> tuple[np.ndarray, np.ndarray]:
+    """Heading ``(T,)`` and world root position ``(T, 3)`` from named root channels (``(T,)`` each),
+    from ``start = (x, z, yaw)``: yaw_0 = start yaw, yaw_{t+1} = yaw_t + yaw_rate_t ; p_{t+1} = p_t +
+    R_y(yaw_t) v_t. :func:`dcmm.features_torch.integrate_root` is the torch twin (start 0)."""
+    x0, z0, yaw0 = start
+    yaw = yaw0 + np.concatenate([[0.0], np.cumsum(root["yaw_rate"][:-1])])
+    dx, dz = _yaw_rotate(root["vel_x"], root["vel_z"], yaw)
+    px = x0 + np.concatenate([[0.0], np.cumsum(dx[:-1])])
+    pz = z0 + np.concatenate([[0.0], np.cumsum(dz[:-1])])
+    return yaw, np.stack([px, root["height"], pz], axis=1)
 
 
 def decode_raw(spec: FeatureSpec, raw: np.ndarray, start=(0.0, 0.0, 0.0)) -> tuple[np.ndarray, np.ndarray]:
-    """Local poses ``(T, J, 4)``, ``(T, J, 3)`` from raw features, integrating the root from ``start``.
-
-    yaw_0 = start yaw, yaw_{t+1} = yaw_t + yaw_rate_t ; p_{t+1} = p_t + R_y(yaw_t) v_t.
-    """
+    """Local poses ``(T, J, 4)``, ``(T, J, 3)`` from raw features, integrating the root from ``start``
+    (:func:`integrate_root`)."""
     T = raw.shape[0]
     ref = Motion(spec.skeleton, 1.0, spec.reference_values[None])
     lrot0, lpos0 = motion_to_local(ref)
     lrot, lpos = np.repeat(lrot0, T, axis=0), np.repeat(lpos0, T, axis=0)
-    x0, z0, yaw0 = start
-    yaw = yaw0 + np.concatenate([[0.0], np.cumsum(raw[:-1, 2])])
-    dx, dz = _yaw_rotate(raw[:, 0], raw[:, 1], yaw)
-    px = x0 + np.concatenate([[0.0], np.cumsum(dx[:-1])])
-    pz = z0 + np.concatenate([[0.0], np.cumsum(dz[:-1])])
-    gpos = np.stack([px, raw[:, 3], pz], axis=1)
-    rel = Rotation.from_euler("YXZ", np.stack([yaw, raw[:, 4], raw[:, 5]], axis=1)).as_quat()
+    root = spec.root_values(raw)
+    yaw, gpos = integrate_root(root, start)
+    rel = Rotation.from_euler("YXZ", np.stack([yaw, root["tilt_x"], root["tilt_z"]], axis=1)).as_quat()
     grot = quat_mul(rel, spec.root_ref)
     prot, ppos = spec.parent_world
     lrot[:, spec.root] = quat_mul(quat_inv(prot), grot)
     lpos[:, spec.root] = quat_apply(quat_inv(prot), gpos - ppos)
-    seg = raw[:, 6:].reshape(T, len(spec.joints), -1)  # (T, J', 3 or 6)
+    seg = spec.joint_values(raw)  # (T, J', 3 or 6)
     if spec.rotation == "6d":
         lrot[:, spec.joints] = _rot6d_to_quat(seg)
     else:
@@ -400,7 +442,7 @@ def decode_raw(spec: FeatureSpec, raw: np.ndarray, start=(0.0, 0.0, 0.0)) -> tup
     return lrot, lpos
 
 
-def decode(spec: FeatureSpec, x: np.ndarray, start=(0.0, 0.0, 0.0)) -> tuple[np.ndarray, np.ndarray]:
+def decode_normalised(spec: FeatureSpec, x: np.ndarray, start=(0.0, 0.0, 0.0)) -> tuple[np.ndarray, np.ndarray]:
     """Local poses from normalised pose vectors ``(T, D)``; dropped channels get their constant."""
     x = np.asarray(x, dtype=np.float64)
     raw = np.broadcast_to(spec.fill, (x.shape[0], spec.fill.shape[0])).copy()

@@ -1,9 +1,11 @@
 """Differentiable decoding of normalised pose vectors to world joint positions (PyTorch).
 
-The same mapping as :func:`dcmm.features.decode` followed by forward kinematics, written with
-rotation matrices so that joint-position keys can be searched with CMA-ES batches and refined by
+The same mapping as :func:`dcmm.features.decode_normalised` followed by forward kinematics, written
+with rotation matrices so that joint-position keys can be searched with CMA-ES batches and refined by
 gradient through the generator. Positions are in the clip's own frame: the root starts at (0, 0)
-horizontally with heading 0, as :func:`dcmm.features.decode` does by default.
+horizontally with heading 0, as :func:`dcmm.features.decode_normalised` does by default.
+:func:`integrate_root` and :func:`rot6d_matrix` are twins of the numpy functions of the same names
+in :mod:`dcmm.features` (tests/test_features.py checks they agree in float64).
 """
 from __future__ import annotations
 
@@ -32,6 +34,28 @@ def euler_matrix(order: str, angles: torch.Tensor) -> torch.Tensor:
     return m
 
 
+def integrate_root(root: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+    """Heading (B, T) and world root position (B, T, 3) from named root channels (B, T) each
+    (:meth:`FeatureSpec.root_values`), from (0, 0) with heading 0:
+    yaw_{t+1} = yaw_t + rate_t ; p_{t+1} = p_t + R_y(yaw_t) v_t (:func:`dcmm.features.integrate_root`)."""
+    rate = root["yaw_rate"]
+    yaw = torch.cumsum(rate, dim=1) - rate  # (B, T) exclusive cumsum, start 0
+    vx, vz = root["vel_x"], root["vel_z"]
+    dx = torch.cos(yaw) * vx + torch.sin(yaw) * vz
+    dz = -torch.sin(yaw) * vx + torch.cos(yaw) * vz
+    px, pz = torch.cumsum(dx, 1) - dx, torch.cumsum(dz, 1) - dz
+    return yaw, torch.stack([px, root["height"], pz], dim=-1)  # (B, T), (B, T, 3)
+
+
+def rot6d_matrix(r6: torch.Tensor) -> torch.Tensor:
+    """Gram-Schmidt on the two stored columns (Zhou et al. 2019), ``[..., 6] -> [..., 3, 3]``."""
+    a, b = r6[..., :3], r6[..., 3:]  # columns 0 and 1
+    xa = a / a.norm(dim=-1, keepdim=True)
+    yb = b - (xa * b).sum(-1, keepdim=True) * xa
+    yb = yb / yb.norm(dim=-1, keepdim=True)
+    return torch.stack([xa, yb, torch.cross(xa, yb, dim=-1)], dim=-1)  # [..., 3, 3], columns
+
+
 class PositionDecoder(torch.nn.Module):
     """x (B, T, D) normalised -> (B, T, J, 3) world joint positions (joints under the root)."""
 
@@ -57,19 +81,13 @@ class PositionDecoder(torch.nn.Module):
         B, T, _ = x.shape
         raw = self.fill.expand(B, T, -1).clone()
         raw[..., self.keep] = (x + 1) * 0.5 * (self.hi - self.lo) + self.lo  # (B, T, D_all)
-        # Root: yaw_{t+1} = yaw_t + rate_t ; p_{t+1} = p_t + R_y(yaw_t) v_t (see features.decode_raw)
-        yaw = torch.cumsum(raw[..., 2], dim=1) - raw[..., 2]  # (B, T) exclusive cumsum, start 0
-        vx, vz = raw[..., 0], raw[..., 1]
-        dx = torch.cos(yaw) * vx + torch.sin(yaw) * vz
-        dz = -torch.sin(yaw) * vx + torch.cos(yaw) * vz
-        px, pz = torch.cumsum(dx, 1) - dx, torch.cumsum(dz, 1) - dz
-        root_pos = torch.stack([px, raw[..., 3], pz], dim=-1)  # (B, T, 3)
-        tilt = torch.stack([yaw, raw[..., 4], raw[..., 5]], dim=-1)
+        root = spec.root_values(raw)  # channel name -> (B, T)
+        yaw, root_pos = integrate_root(root)  # (B, T), (B, T, 3)
+        tilt = torch.stack([yaw, root["tilt_x"], root["tilt_z"]], dim=-1)
         if frames is not None:
             root_pos, tilt, raw = root_pos[:, frames], tilt[:, frames], raw[:, frames]
         root_rot = euler_matrix("YXZ", tilt) @ self.root_ref  # (B, T', 3, 3) world rotation of the root
-        width = 6 if spec.rotation == "6d" else 3
-        seg = raw[..., 6:].reshape(B, raw.shape[1], len(spec.joints), width)
+        seg = spec.joint_values(raw)  # (B, T', J', 3 or 6)
         J = spec.skeleton.num_joints
         parents = spec.skeleton.parents
         needed = set(range(J)) if joints is None else self._ancestors(joints)
@@ -103,11 +121,7 @@ class PositionDecoder(torch.nn.Module):
         per-joint small tensor ops cost more than the arithmetic."""
         joints = self.spec.joints
         if self.spec.rotation == "6d":
-            a, b = seg[..., columns, :3], seg[..., columns, 3:]
-            xa = a / a.norm(dim=-1, keepdim=True)
-            yb = b - (xa * b).sum(-1, keepdim=True) * xa
-            yb = yb / yb.norm(dim=-1, keepdim=True)
-            m = torch.stack([xa, yb, torch.cross(xa, yb, dim=-1)], dim=-1)  # (B, T, C, 3, 3)
+            m = rot6d_matrix(seg[..., columns, :])  # (B, T, C, 3, 3)
             return {joints[k]: m[..., i, :, :] for i, k in enumerate(columns)}
         out = {}
         for order in dict.fromkeys(self.spec.orders[k] for k in columns):

@@ -85,10 +85,10 @@ def clip_to_local(spec: FeatureSpec, x: np.ndarray, fps: float | None = None, st
                   cleanup: bool = False) -> tuple[np.ndarray, np.ndarray, float]:
     """Decode a normalised clip (T, D) to local poses, optionally with foot-contact clean-up
     (:mod:`dcmm.cleanup`, at the model's frame rate) and resampled to ``fps`` (slerp): (lrot, lpos, fps)."""
-    from dcmm.features import decode
+    from dcmm.features import decode_normalised
     from dcmm.kinematics import resample_local
 
-    lrot, lpos = decode(spec, x, start)
+    lrot, lpos = decode_normalised(spec, x, start)
     if cleanup:
         from dcmm.cleanup import clean_foot_contacts
 

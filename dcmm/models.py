@@ -233,13 +233,13 @@ class MotionManifold(nn.Module):
         h = F.relu(self.enc(self.drop(x.transpose(1, 2))))
         return F.max_pool1d(h, 2)
 
-    def decode(self, code: torch.Tensor) -> torch.Tensor:  # (B, H, T/2) -> (B, T, D)
+    def decode_code(self, code: torch.Tensor) -> torch.Tensor:  # (B, H, T/2) -> (B, T, D)
         # Un-pooling: each code frame is repeated twice (the published model spreads it evenly).
         h = code.repeat_interleave(2, dim=-1)  # (B, H, T)
         return self.dec(self.drop(h)).transpose(1, 2)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.decode(self.encode(x))
+        return self.decode_code(self.encode(x))
 
     def l1_penalty(self) -> torch.Tensor:
         return self.cfg.l1 * torch.cat([p.abs().flatten() for n, p in self.named_parameters() if "weight" in n]).mean()
@@ -318,7 +318,7 @@ class ManifoldDecoder(ConfigSizes, torch.nn.Module):
         if detail is not None:
             raise ValueError("the Motion Manifold decoder has no detail code")
         H, L = self.mm.code_shape
-        return self.mm.decode(code.reshape(-1, H, L))  # (B, H * L) -> (B, H, L) -> (B, T, D)
+        return self.mm.decode_code(code.reshape(-1, H, L))  # (B, H * L) -> (B, H, L) -> (B, T, D)
 
 
 def config_to_dict(cfg) -> dict:

@@ -49,7 +49,7 @@ def _orthogonal(z: np.ndarray) -> np.ndarray:
 
 
 @torch.no_grad()
-def decode(G: Decoder, z: np.ndarray, detail: np.ndarray | None = None) -> np.ndarray:
+def decode_latents(G: Decoder, z: np.ndarray, detail: np.ndarray | None = None) -> np.ndarray:
     """Clips G(z, detail) for latents (N,) or (B, N) and detail codes (C, T) (one for all),
     (B, C, T) or None: (B, T, D)."""
     zt = torch.tensor(np.atleast_2d(z), dtype=torch.float32)
@@ -73,7 +73,7 @@ def interpolate(G: Decoder, z0: np.ndarray, z1: np.ndarray, s: float,
                 d0: np.ndarray | None = None, d1: np.ndarray | None = None) -> np.ndarray:
     """Whole clip G(z(s)) for one 0 <= s <= 1 (paper: 0 < t_c < T). Detail codes of the ends, if
     any (results of a detail-refined key-pose search), are interpolated linearly alongside."""
-    return decode(G, slerp(z0, z1, s), lerp_details(G, d0, d1, s))[0]
+    return decode_latents(G, slerp(z0, z1, s), lerp_details(G, d0, d1, s))[0]
 
 
 def transition(G: Decoder, z0: np.ndarray, z1: np.ndarray,
@@ -82,5 +82,5 @@ def transition(G: Decoder, z0: np.ndarray, z1: np.ndarray,
     codes, if any, interpolated linearly with the same s_t)."""
     T = G.frames
     s = np.linspace(0.0, 1.0, T)
-    clips = decode(G, slerp(z0, z1, s), lerp_details(G, d0, d1, s))  # (T, T, D): clip of every z(s_t)
+    clips = decode_latents(G, slerp(z0, z1, s), lerp_details(G, d0, d1, s))  # (T, T, D): clip of every z(s_t)
     return clips[np.arange(T), np.arange(T)]  # frame t of clip t

@@ -15,7 +15,7 @@ import numpy as np
 from dcmm.errors import InputError
 from dcmm.features import FeatureSpec
 from dcmm.models import Decoder
-from dcmm.paths import decode, transition
+from dcmm.paths import decode_latents, transition
 from dcmm.search import Key, SearchConfig, Segment, Timeline, method_config, search_keys
 
 __all__ = ["Segment", "compose", "compose_continuous", "compose_timeline", "continuity_keys", "crossfade_concat"]
@@ -52,7 +52,7 @@ def compose(G: Decoder, latents: list[np.ndarray], hold: list[bool] | None = Non
         raise InputError("a timeline needs at least one segment")
     hold = hold or [False] * len(latents)
     details = details or [None] * len(latents)
-    clips = [decode(G, z, d)[0] for z, d in zip(latents, details)]
+    clips = [decode_latents(G, z, d)[0] for z, d in zip(latents, details)]
     if len(latents) == 1:
         return clips[0]
     parts = []
@@ -94,14 +94,14 @@ def compose_continuous(G: Decoder, spec: FeatureSpec, segments: list[Segment], o
         raise InputError(f"overlap must be between 1 and {T - 1} frames, not {overlap}")
     first = segments[0]
     if first.z is not None:
-        out = decode(G, first.z, first.detail)[0]
+        out = decode_latents(G, first.z, first.detail)[0]
     else:
         out = search_keys(G, spec, first.keys, cfg).clip
     seam_errors = []
     for i, seg in enumerate(segments[1:], start=1):
         if seg.z is not None:  # eq. (1) of dcmm.transition with A = the motion's last T frames
             tcfg = TransitionConfig(leave=T - overlap, enter=T - 1, match=min(2, overlap), seed=cfg.seed + i)
-            tr = search_transition(G, spec, out[-T:].astype(np.float64), decode(G, seg.z, seg.detail)[0], tcfg)
+            tr = search_transition(G, spec, out[-T:].astype(np.float64), decode_latents(G, seg.z, seg.detail)[0], tcfg)
             seam_errors.append(float(sum(np.linalg.norm(tr.raw[f] - out[len(out) - overlap + f])
                                          for f in range(tcfg.match))))
             out = np.concatenate([out[:len(out) - overlap], tr.clip])

@@ -139,11 +139,11 @@ def _diagonal(clips: np.ndarray) -> np.ndarray:
 
 def eased_transition(G: torch.nn.Module, z0, z1, d0=None, d1=None) -> np.ndarray:
     """Frame t of G(z(s_t)) with smoothstep s_t (slow near both ends)."""
-    from dcmm.paths import decode, lerp_details, slerp
+    from dcmm.paths import decode_latents, lerp_details, slerp
 
     u = np.linspace(0.0, 1.0, G.cfg.frames)
     s = u * u * (3.0 - 2.0 * u)
-    return _diagonal(decode(G, slerp(z0, z1, s), lerp_details(G, d0, d1, s)))
+    return _diagonal(decode_latents(G, slerp(z0, z1, s), lerp_details(G, d0, d1, s)))
 
 
 def path_transition(G: torch.nn.Module, z0, z1, d0=None, d1=None, steps: int = 50, lr: float = 0.01) -> np.ndarray:
@@ -265,14 +265,14 @@ def pin_feet(spec: FeatureSpec, x: np.ndarray, a: np.ndarray, leave: int, b: np.
     the whole transition goes from one to the other at constant speed
     (:func:`dcmm.cleanup.clean_foot_contacts_within`). Only the legs' channels change."""
     from dcmm.cleanup import clean_foot_contacts_within
-    from dcmm.features import decode, encode_raw
+    from dcmm.features import decode_normalised, encode_raw
 
     L = len(x)
     if L < 3:
         return x.copy()
     c0 = min(context, leave)
     w = np.concatenate([a[leave - c0:leave], x, b[enter + 1:enter + 1 + context]])
-    lrot, lpos = decode(spec, w)
+    lrot, lpos = decode_normalised(spec, w)
     new, _ = clean_foot_contacts_within(spec.skeleton, lrot, lpos, spec.fps, c0 + 1, c0 + L - 1)
     new, lrot, lpos = new[c0:c0 + L], lrot[c0:c0 + L], lpos[c0:c0 + L]  # X's frames
     raw = encode_raw(spec, new, lpos)[0][:, spec.keep]  # (L, D) unscaled
@@ -308,7 +308,7 @@ def transition_keys(a: np.ndarray, leave: int, b: np.ndarray, enter: int, L: int
 def search_transition(G: torch.nn.Module, spec: FeatureSpec, a: np.ndarray, b: np.ndarray,
                       cfg: TransitionConfig = TransitionConfig()) -> Transition:
     """The searched, inertialized transition from clip ``a`` to clip ``b`` (T, D) (module docstring)."""
-    from dcmm.paths import decode
+    from dcmm.paths import decode_latents
     from dcmm.search import method_config, pose_error_deg, search_keys
 
     T = G.cfg.frames
@@ -322,7 +322,7 @@ def search_transition(G: torch.nn.Module, spec: FeatureSpec, a: np.ndarray, b: n
     z, detail = r.z, r.detail
     if cfg.feet > 0 and cfg.feet_steps > 0:
         z = refine_feet(G, spec, keys, z, detail, cfg.feet, cfg.feet_steps, cfg.feet_lr, search.prior)
-    clip = decode(G, z, detail)[0].astype(np.float64)  # (T, D)
+    clip = decode_latents(G, z, detail)[0].astype(np.float64)  # (T, D)
     err = np.mean([pose_error_deg(spec, clip[k.frame], k.pose) for k in keys])
     raw = clip[first:first + L]
     x = finish(spec, raw, first, T, a, leave, b, enter, cfg)
@@ -378,12 +378,12 @@ def make_transition(G: torch.nn.Module, spec: FeatureSpec, z0: np.ndarray, z1: n
                     d0: np.ndarray | None = None, d1: np.ndarray | None = None,
                     cfg: TransitionConfig = TransitionConfig()) -> Transition:
     """The transition from latent z0's clip to z1's (with detail codes, if any) made ``cfg.via``."""
-    from dcmm.paths import decode, transition
+    from dcmm.paths import decode_latents, transition
 
     T = G.cfg.frames
     L, leave, enter = resolve(cfg, T)
     if cfg.via == "search":
-        a, b = decode(G, z0, d0)[0].astype(np.float64), decode(G, z1, d1)[0].astype(np.float64)
+        a, b = decode_latents(G, z0, d0)[0].astype(np.float64), decode_latents(G, z1, d1)[0].astype(np.float64)
         return search_transition(G, spec, a, b, cfg)
     if cfg.via == "paper":
         x = transition(G, z0, z1, d0, d1)
@@ -413,12 +413,12 @@ def compose(G: torch.nn.Module, spec: FeatureSpec, latents: list[np.ndarray], ho
         raise ValueError("a timeline needs at least one segment")
     if cfg.via != "search":
         raise ValueError(f"compose joins clips by searched transitions; --via {cfg.via} is dcmm.timeline.compose's")
-    from dcmm.paths import decode
+    from dcmm.paths import decode_latents
 
     T, k, e, n = G.cfg.frames, cfg.match, cfg.edge, len(latents)
     hold = hold or [False] * n
     details = details or [None] * n
-    clips = [decode(G, z, d)[0].astype(np.float64) for z, d in zip(latents, details)]
+    clips = [decode_latents(G, z, d)[0].astype(np.float64) for z, d in zip(latents, details)]
     if n == 1:
         return clips[0], []
     parts, seams, start, at = [], [], 0, 0
@@ -455,10 +455,10 @@ class FrameChange:
 
 def frame_changes(spec: FeatureSpec, x: np.ndarray) -> FrameChange:
     """Frame-to-frame root and joint changes of a normalised motion (T, D)."""
-    from dcmm.features import decode
+    from dcmm.features import decode_normalised
     from dcmm.kinematics import forward_kinematics, rotation_angle_deg
 
-    lrot, lpos = decode(spec, x)
+    lrot, lpos = decode_normalised(spec, x)
     grot, gpos = forward_kinematics(spec.skeleton.parents, lrot, lpos)  # (T, J, 4), (T, J, 3)
     r = spec.root
     others = [j for j in range(spec.skeleton.num_joints) if j != r]

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 import torch
 
-from dcmm.features import decode
+from dcmm.features import decode_normalised
 from dcmm.generate import sample_latents, save_latent, write_motion
 from dcmm.models import Generator, GeneratorConfig, project_latent
 from dcmm.paths import interpolate, slerp, transition
@@ -288,7 +288,7 @@ def test_crossfade_blends_between_the_parts():
 
 def _root_steps(spec, x: np.ndarray) -> np.ndarray:
     """Frame-to-frame horizontal root displacement of a decoded clip (the tiny skeleton's root has no parent)."""
-    _, lpos = decode(spec, x)
+    _, lpos = decode_normalised(spec, x)
     return np.linalg.norm(np.diff(lpos[:, spec.root][:, [0, 2]], axis=0), axis=1)
 
 
@@ -303,7 +303,7 @@ def test_compose_root_path_has_no_jump(G, spec):
     steps = _root_steps(spec, x)
     assert steps.max() <= inside * (1 + 1e-6) + 1e-9
     # Concatenating the decoded parts (absolute positions, each from the origin) would jump.
-    naive = np.concatenate([decode(spec, p)[1][:, spec.root][:, [0, 2]] for p in parts])
+    naive = np.concatenate([decode_normalised(spec, p)[1][:, spec.root][:, [0, 2]] for p in parts])
     assert np.linalg.norm(np.diff(naive, axis=0), axis=1).max() > inside
 
 
@@ -554,7 +554,7 @@ def test_zero_detail_code_is_the_plain_generator(G):
 
 
 def test_detail_refinement_meets_keys_closer_and_its_clip_is_reproducible(G, spec):
-    from dcmm.paths import decode
+    from dcmm.paths import decode_latents
 
     other = gen(G, latent(21))  # keys from another latent's clip and timed elsewhere: no z meets them exactly
     keys = [Key(pose=other[3], frame=20), Key(pose=other[25], frame=6)]
@@ -567,7 +567,7 @@ def test_detail_refinement_meets_keys_closer_and_its_clip_is_reproducible(G, spe
     assert fine.iterations == plain.iterations + 40 == SearchConfig(**base, detail_steps=40).budget
     assert SearchConfig(generations=50, refine_steps=7, detail_steps=60).budget == 50 + 7 + 60
     assert method_config("paper", max_iter=50, refine_steps=7, detail_steps=60).budget == 50 + 7 + 50  # a cap
-    np.testing.assert_allclose(decode(G, fine.z, fine.detail[None])[0], fine.clip, atol=1e-5)
+    np.testing.assert_allclose(decode_latents(G, fine.z, fine.detail[None])[0], fine.clip, atol=1e-5)
     tight = search_keys(G, spec, keys, SearchConfig(**base, detail_steps=40, detail_weight=1e5))
     rms = lambda d: float(np.sqrt(np.mean(d ** 2)))  # noqa: E731
     tight_rms = 0.0 if tight.detail is None else rms(tight.detail)  # None: the best code was zero
@@ -582,11 +582,11 @@ def test_detail_refinement_needs_a_detail_code(G, spec, clip_true):
 
 
 def test_edits_carry_detail_codes(G):
-    from dcmm.paths import decode, lerp_details
+    from dcmm.paths import decode_latents, lerp_details
 
     z0, z1 = latent(10), latent(11)
     d0 = np.random.default_rng(0).normal(0.0, 0.3, G.detail_shape)
-    end0 = decode(G, z0, d0[None])[0]
+    end0 = decode_latents(G, z0, d0[None])[0]
     np.testing.assert_allclose(interpolate(G, z0, z1, 0.0, d0, None), end0, atol=1e-6)
     np.testing.assert_allclose(interpolate(G, z0, z1, 1.0, d0, None), gen(G, z1), atol=1e-6)
     x = transition(G, z0, z1, d0, None)
@@ -756,11 +756,11 @@ def test_slerp_survives_rounding_past_plus_minus_one():
 
 
 def test_interpolation_and_transition_reach_the_second_detail_code(G):
-    from dcmm.paths import decode
+    from dcmm.paths import decode_latents
     z0, z1 = latent(10), latent(11)
     rng = np.random.default_rng(2)
     d0, d1 = rng.normal(0.0, 0.3, G.detail_shape), rng.normal(0.0, 0.3, G.detail_shape)
-    end1 = decode(G, z1, d1[None])[0]
+    end1 = decode_latents(G, z1, d1[None])[0]
     np.testing.assert_allclose(interpolate(G, z0, z1, 1.0, d0, d1), end1, atol=1e-6)
     np.testing.assert_allclose(transition(G, z0, z1, d0, d1)[-1], end1[T - 1], atol=1e-5)
     np.testing.assert_allclose(transition(G, z0, z1, None, d1)[-1], end1[T - 1], atol=1e-5)

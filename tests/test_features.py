@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from dcmm.features import (DROP_RANGE, EULER_ORDERS, ORDER_TIE_DEG, FeatureSpec, SkeletonMismatchError, decode, decode_raw,
-                           encode, encode_motion, encode_raw, fit_spec)
+from dcmm.features import (DROP_RANGE, EULER_ORDERS, ORDER_TIE_DEG, ROOT_CHANNELS, FeatureSpec, SkeletonMismatchError,
+                           decode_normalised, decode_raw, encode, encode_motion, encode_raw, fit_spec)
 from dcmm.io.bvh import Motion, parse_bvh
 from dcmm.kinematics import forward_kinematics, motion_to_local, quat_apply, quat_mul, resample_local, \
     rotation_angle_deg
@@ -64,7 +64,7 @@ def round_trip_errors(spec, clips, raw: bool):
             lr2, lp2 = decode_raw(spec, feats, start)
         else:
             feats, start = encode(spec, lr, lp)
-            lr2, lp2 = decode(spec, feats, start)
+            lr2, lp2 = decode_normalised(spec, feats, start)
         rot = max(rot, float(rotation_angle_deg(lr, lr2).max()))
         path = max(path, float(np.abs(root_path(spec, lr, lp) - root_path(spec, lr2, lp2)).max()))
     return rot, path
@@ -114,7 +114,8 @@ def test_raw_round_trip_below_a_rotated_static_root():
     assert spec.root == 1 and 0 not in spec.joints
     rot, path = round_trip_errors(spec, clips, raw=True)
     assert rot < ROT_TOL_DEG and path < PATH_TOL_CM
-    tilts = np.concatenate([encode_raw(spec, lr, lp)[0][:, 4:6] for lr, lp in clips])
+    root = [spec.root_values(encode_raw(spec, lr, lp)[0]) for lr, lp in clips]
+    tilts = np.concatenate([np.stack([r["tilt_x"], r["tilt_z"]], axis=1) for r in root])
     assert np.degrees(np.abs(tilts)).max() < 30  # R_ref removed the 90-degree lie: tilts stay small
 
 
@@ -128,7 +129,7 @@ def test_raw_round_trip_real(real):
 def _dropped_deviation_deg(spec, raw):
     """Per frame and feature joint: summed |value - fill| of its dropped channels, in degrees."""
     dev = np.abs(raw - spec.fill) * ~spec.keep
-    per_joint = dev[:, 6:].reshape(len(raw), len(spec.joints), 3).sum(-1)
+    per_joint = spec.joint_values(dev).sum(-1)  # (T, J')
     return np.degrees(per_joint)
 
 
@@ -141,7 +142,7 @@ def test_normal_round_trip_real_loses_only_dropped_channels(real):
     worst_free, worst = 0.0, 0.0
     for lr, lp in clips:
         x, start = encode(spec, lr, lp)
-        lr2, lp2 = decode(spec, x, start)
+        lr2, lp2 = decode_normalised(spec, x, start)
         err = rotation_angle_deg(lr, lr2)  # (T, J)
         bound = np.zeros_like(err)
         bound[:, spec.joints] = _dropped_deviation_deg(spec, encode_raw(spec, lr, lp)[0])
@@ -231,7 +232,7 @@ def test_spec_json_round_trip(which, request):
         x2, start2 = encode(back, lr, lp)
         np.testing.assert_array_equal(x, x2)
         np.testing.assert_array_equal(start, start2)
-        d1, d2 = decode(spec, x, start), decode(back, x, start)
+        d1, d2 = decode_normalised(spec, x, start), decode_normalised(back, x, start)
         np.testing.assert_array_equal(d1[0], d2[0])
         np.testing.assert_array_equal(d1[1], d2[1])
 
@@ -267,7 +268,7 @@ def test_heading_invariance(which, request):
                                                 -s * start[0] + c * start[1] + shift[2]], atol=1e-9)
         assert np.cos(start2[2] - start[2] - theta) == pytest.approx(1.0, abs=1e-12)
         # and decoding the unchanged features from the new start gives the turned clip
-        lr3, lp3 = decode(spec, x, start2)
+        lr3, lp3 = decode_normalised(spec, x, start2)
         np.testing.assert_allclose(root_path(spec, lr3, lp3), root_path(spec, lr2, lp2), atol=1e-6)
 
 
@@ -287,7 +288,7 @@ def test_euler_orders_are_well_conditioned_on_real_data(real):
     assert order != "ZXY" and _middle_p999(q, order) < 20
     assert spec.diagnostics["joints"]["Spine"]["middle_p999_deg"] == pytest.approx(_middle_p999(q, order), abs=0.5)
     raw = np.concatenate([encode_raw(spec, lr, lp)[0] for lr, lp in clips])
-    lo, hi = np.percentile(raw[:, 6:], [0.1, 99.9], axis=0)
+    lo, hi = np.percentile(raw[:, spec.joint_slice], [0.1, 99.9], axis=0)
     assert np.degrees(hi - lo).max() < 360
     for j, order in zip(spec.joints, spec.orders):
         qj = np.concatenate([lr[:, j] for lr, _ in clips])
@@ -393,6 +394,49 @@ def test_position_decoder_matches_numpy_fk_for_both_rotation_kinds(syn, rotation
     np.testing.assert_allclose(pos, clip_positions(spec, x), atol=1e-2)  # cm; float32 against float64
     some = PositionDecoder(spec)(torch.tensor(x[None], dtype=torch.float32), frames=[0, 29], joints=[2, 1])[0].numpy()
     np.testing.assert_allclose(some, pos[[0, 29]][:, [2, 1]], atol=1e-4)
+
+
+@pytest.mark.parametrize("rotation", ["euler", "6d"])
+def test_named_segments_cover_the_raw_vector_in_order(syn, rotation):
+    motions, clips, _ = syn
+    spec = fit_spec(motions[0].skeleton, motions[0].values[0], clips, FPS, rotation=rotation)
+    names = np.array(spec.all_names)
+    assert spec.all_dim == len(names) == len(spec.keep)
+    assert list(names[spec.root_slice]) == [f"root.{c}" for c in ROOT_CHANNELS]
+    assert spec.root_slice.stop == spec.joint_slice.start and spec.joint_slice.stop == len(names)
+    per_joint = spec.joint_values(names[None])[0]  # (J', joint_width) names, one row per feature joint
+    assert per_joint.shape == (len(spec.joints), spec.joint_width)
+    for j, row in zip(spec.joints, per_joint):
+        assert all(n.startswith(spec.skeleton.names[j] + ".") for n in row)
+    raw, _ = encode_raw(spec, *clips[0])
+    root = spec.root_values(raw)
+    assert list(root) == list(ROOT_CHANNELS)
+    assert np.array_equal(root["height"], raw[:, list(names).index("root.height")])
+
+
+def test_torch_twins_of_root_integration_and_gram_schmidt_match_numpy_in_float64():
+    """features_torch restates the root integration, the Euler matrices and the 6-D Gram-Schmidt for
+    autograd; on random inputs in float64 they give the numpy (scipy) results."""
+    import torch
+
+    from dcmm import features, features_torch
+
+    rng = np.random.default_rng(11)
+    scale = {"vel_x": 4.0, "vel_z": 4.0, "yaw_rate": 0.4, "height": 90.0, "tilt_x": 0.3, "tilt_z": 0.3}
+    root = {c: rng.normal(size=(3, 60)) * scale[c] for c in ROOT_CHANNELS}  # (B, T) each
+    yaw_t, pos_t = features_torch.integrate_root({c: torch.from_numpy(v) for c, v in root.items()})
+    for b in range(3):
+        yaw, pos = features.integrate_root({c: v[b] for c, v in root.items()})
+        np.testing.assert_allclose(yaw_t[b].numpy(), yaw, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(pos_t[b].numpy(), pos, rtol=0, atol=1e-10)
+    assert np.abs(pos).max() > 10  # the path went somewhere: a sign error in R_y would show
+    angles = rng.uniform(-np.pi, np.pi, (50, 3))
+    for order in EULER_ORDERS:
+        m = features_torch.euler_matrix(order, torch.from_numpy(angles)).numpy()
+        np.testing.assert_allclose(m, Rotation.from_euler(order, angles).as_matrix(), rtol=0, atol=1e-12)
+    r6 = rng.normal(size=(4, 5, 6))  # neither unit nor orthogonal columns
+    np.testing.assert_allclose(features_torch.rot6d_matrix(torch.from_numpy(r6)).numpy(),
+                               features.rot6d_matrix(r6), rtol=0, atol=1e-12)
 
 
 # ------------------------------------------------------------------ partial keys and layouts
@@ -618,7 +662,7 @@ def test_float32_features_are_scaled_in_float64(syn):
     motions, clips, spec = syn
     x32 = np.random.default_rng(0).uniform(-1, 1, (4, spec.dim)).astype(np.float32)
     np.testing.assert_array_equal(spec.denormalise(x32), spec.denormalise(x32.astype(np.float64)))
-    a, b = decode(spec, x32), decode(spec, x32.astype(np.float64))
+    a, b = decode_normalised(spec, x32), decode_normalised(spec, x32.astype(np.float64))
     np.testing.assert_array_equal(a[0], b[0])
     np.testing.assert_array_equal(a[1], b[1])
 
@@ -628,7 +672,7 @@ def test_which_channels_are_angles(syn):
     angles = {n for n in spec.all_names if spec.is_angle(n)}
     assert {"root.yaw_rate", "root.tilt_x", "root.tilt_z"} <= angles
     assert not angles & {"root.vel_x", "root.vel_z", "root.height"}
-    assert all(spec.is_angle(n) for n in spec.all_names[6:])  # Euler joint channels
+    assert all(spec.is_angle(n) for n in spec.all_names[spec.joint_slice])  # Euler joint channels
     six = _with(spec, rotation="6d")
     assert not six.is_angle("J1.r0") and six.is_angle("root.tilt_z")
 

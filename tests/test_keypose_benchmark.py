@@ -8,7 +8,7 @@ from scipy.spatial.transform import Rotation
 
 from benchmarks.keypose import HeldOutRealism, edited_keys, ordered_retrieval
 from dcmm.search import channel_weights
-from dcmm.features import decode, encode
+from dcmm.features import decode_normalised, encode
 from dcmm.retrieval import Retrieval
 from tests.tinydata import tiny_dataset
 
@@ -60,7 +60,7 @@ def test_realism_leaves_out_the_query_files(ds):
 def test_edited_keys_turn_two_to_four_joints_by_the_angle(ds):
     spec = ds.spec
     window = ds.windows(ds.window_indices("test")[:1])[0].astype(np.float64)
-    lrot, _ = decode(spec, window)
+    lrot, _ = decode_normalised(spec, window)
     frames = [4, 17]
     keys, poses, x = edited_keys(spec, window, frames, 20.0, np.random.default_rng(0), ["a", "b"])
     assert poses.shape == (2, spec.dim) and np.allclose(poses, x[frames])
@@ -70,6 +70,6 @@ def test_edited_keys_turn_two_to_four_joints_by_the_angle(ds):
         assert 2 <= turned.sum() <= 4 and np.allclose(angle[turned], 20.0, atol=1e-6)
         assert not turned[spec.root]  # only the joints the model moves (spec.joints) are edited
     untouched = [t for t in range(len(window)) if t not in frames]
-    same = encode(spec, *decode(spec, window))[0]  # the round trip (the last frame's velocities are re-derived)
+    same = encode(spec, *decode_normalised(spec, window))[0]  # the round trip (the last frame's velocities are re-derived)
     assert np.allclose(x[untouched], same[untouched], atol=1e-6)
     assert np.abs(x[frames] - same[frames]).max() > 0.05

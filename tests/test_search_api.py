@@ -103,9 +103,11 @@ def test_the_deprecated_edit_module_answers_with_the_new_objects():
     import dcmm.edit as edit
 
     for name, where in edit.MOVED.items():
-        with pytest.warns(DeprecationWarning, match=f"import {name} from dcmm"):
+        new_name = edit.RENAMED.get(name, name)
+        with pytest.warns(DeprecationWarning, match=f"import {new_name} from dcmm"):
             old = getattr(edit, name)
-        assert old is getattr(importlib.import_module(where), name)
+        assert old is getattr(importlib.import_module(where), new_name)
+    assert edit.RENAMED == {"decode": "decode_latents"}  # the one name that changed on the way
     with pytest.warns(DeprecationWarning, match="dcmm.search.warp"):
         from dcmm.warp import exact_motion
     from dcmm.search.warp import exact_motion as new

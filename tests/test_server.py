@@ -439,9 +439,9 @@ def test_keypose_job(client, samples, uploaded, model):
     assert res["kind"] == "keypose" and res["frames"] == 30 and len(res["latent"]) == 50
     assert np.shape(res["detail"]) == (96, 30)
     start = client.post("/api/interpolate", json={"a": s["result_id"], "b": samples[0], "t": 0.0}).json()
-    from dcmm.paths import decode
+    from dcmm.paths import decode_latents
 
-    raw = decode(model.net, np.asarray(res["latent"]), np.asarray(res["detail"]))[0]  # G(z, detail), before the warp
+    raw = decode_latents(model.net, np.asarray(res["latent"]), np.asarray(res["detail"]))[0]  # G(z, detail), before the warp
     same = clip_to_motion(model.spec, raw).values
     assert np.allclose(parse_bvh(start["bvh"]).values, same, atol=1e-3)  # edits carry the detail code
     warped = parse_bvh(client.get(f"/api/results/{s['result_id']}/bvh").text).values

@@ -212,9 +212,9 @@ def standing_then_swaying(spec, leave: int, enter: int):
 
 def ankle_drift_cm(spec, motion: np.ndarray, frame: int) -> float:
     """Largest horizontal distance of either ankle from where it is at ``frame``."""
-    from dcmm.features import decode
+    from dcmm.features import decode_normalised
 
-    lrot, lpos = decode(spec, motion)
+    lrot, lpos = decode_normalised(spec, motion)
     p = forward_kinematics(spec.skeleton.parents, lrot, lpos)[1]
     feet = [spec.skeleton.index("Foot_L"), spec.skeleton.index("Foot_R")]
     return float(np.linalg.norm((p[:, feet] - p[frame, feet])[..., [0, 2]], axis=-1).max())

@@ -175,7 +175,7 @@ def test_position_keys_root_and_ik(setup, tmp_path, capsys):
 def test_pose_vector_keys_hold_as_decoded(setup, tmp_path, capsys):
     """A pose .json key (normalised values, no source frame) holds as its decoded pose, values outside
     the training range included."""
-    from dcmm.features import decode, encode_motion
+    from dcmm.features import decode_normalised, encode_motion
 
     spec, model, src, _ = setup
     pose = encode_motion(spec, read_bvh(src))[0][12].copy()
@@ -185,7 +185,7 @@ def test_pose_vector_keys_hold_as_decoded(setup, tmp_path, capsys):
     out = tmp_path / "out.bvh"
     rep = _keypose(capsys, model, out, "--key", key, "--fps", 60)
     f = rep["warp"]["keys"][0]["frame"]
-    target = decode(spec, pose[None])[0][0]
+    target = decode_normalised(spec, pose[None])[0][0]
     lr, _ = motion_to_local(read_bvh(out))
     assert rotation_angle_deg(lr[f, spec.joints], target[spec.joints]).max() < 0.01
     assert rep["warp"]["keys"][0]["error_before_deg"] > 0.1

@@ -37,7 +37,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from dcmm.errors import InputError
-from dcmm.features import FeatureSpec, decode
+from dcmm.features import FeatureSpec, decode_normalised
 from dcmm.kinematics import forward_kinematics, quat_apply, quat_inv, quat_mul, rotation_angle_deg
 
 KERNELS = ("smootherstep", "linear")
@@ -172,7 +172,7 @@ def key_target_pose(spec: FeatureSpec, key) -> tuple[np.ndarray, np.ndarray]:
     if key.local_rot is not None:
         lpos = key.local_pos if key.local_pos is not None else spec.skeleton.offsets
         return np.asarray(key.local_rot, np.float64), np.asarray(lpos, np.float64)
-    lrot, lpos = decode(spec, np.asarray(key.pose)[None])
+    lrot, lpos = decode_normalised(spec, np.asarray(key.pose)[None])
     return lrot[0], lpos[0]
 
 
