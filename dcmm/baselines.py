@@ -1,4 +1,4 @@
-"""The Motion Manifold baseline (Holden et al. 2016, SPEC section 7): training and a search view.
+"""The Motion Manifold baseline (Holden et al. 2016, the paper's comparison): training and a search view.
 
 The autoencoder (:class:`dcmm.models.MotionManifold`) is trained on the same windows and features as
 DCMM with the published loss, mean squared reconstruction error + 0.01 mean |W|. Their setting was

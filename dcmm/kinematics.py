@@ -5,7 +5,8 @@ Notation (declared once for the whole project):
 - ``grot`` / ``gpos``: global (world) rotations and positions of the same shapes;
 - quaternions are scipy's scalar-last ``(x, y, z, w)``;
 - Euler orders are uppercase = intrinsic, as BVH means them: channels "Zrotation Xrotation
-  Yrotation" -> ``"ZXY"`` -> R = Rz @ Rx @ Ry; radians inside, degrees only at the BVH boundary.
+  Yrotation" -> ``"ZXY"`` (scipy ``Rotation.from_euler("ZXY", [z, x, y])``) -> R = Rz @ Rx @ Ry;
+  radians inside, degrees only at the BVH boundary (:mod:`dcmm.io.bvh`, ``Motion.values``).
 - world axes: Y up (BVH convention), units of the file (centimetres in the shared data).
 """
 from __future__ import annotations

@@ -1,5 +1,5 @@
 """Networks: the DCMM generator and discriminator (paper section 3) and the Motion Manifold
-autoencoder of Holden et al. 2016 (the paper's baseline, SPEC section 7).
+autoencoder of Holden et al. 2016 (the paper's baseline, built as published; README "Evaluation").
 
 Tensors follow PyTorch's 1-D convolution layout: ``(B, C, T)`` with the pose axis as channels.
 
@@ -204,7 +204,7 @@ class Discriminator(nn.Module):
 
 @dataclass
 class MotionManifoldConfig:
-    """Holden et al. 2016 convolutional autoencoder, as published (SPEC section 7)."""
+    """Holden et al. 2016 convolutional autoencoder, as published (their sizes and loss weight)."""
 
     frames: int = 30
     pose_dim: int = 62

@@ -19,7 +19,8 @@ from dcmm.models import Decoder
 
 
 def slerp(z0: np.ndarray, z1: np.ndarray, s: float | np.ndarray) -> np.ndarray:
-    """Spherical interpolation z(s) of SPEC 5; ``s`` scalar or (S,) -> (N,) or (S, N).
+    """Slerp (paper section 4.3), z(s) = sin((1 - s) theta) / sin(theta) z0 + sin(s theta) / sin(theta) z1
+    with theta the angle between z0 and z1; ``s`` scalar or (S,) -> (N,) or (S, N).
 
     theta ~ 0 (parallel latents): sin(theta) -> 0, the formula tends to linear interpolation,
     which we use below theta = 1e-6. theta ~ pi (opposite latents): every great circle joins

@@ -5,11 +5,8 @@ channel values, one row per frame, columns in hierarchy order. We keep the table
 file has it (`Motion.values`, degrees and file units) so that read -> write -> read is lossless;
 interpretation (rotations, positions) happens in :mod:`dcmm.kinematics` and :mod:`dcmm.features`.
 
-Notation used across the project:
-- rotation channel order "Zrotation Xrotation Yrotation" means the intrinsic order "ZXY"
-  (scipy ``Rotation.from_euler("ZXY", [z, x, y])``, uppercase = intrinsic), R = Rz @ Rx @ Ry;
-- angles are radians inside the library and degrees only at the BVH boundary;
-- quaternions are scipy's scalar-last ``(x, y, z, w)``.
+The project's notation (Euler orders, radians vs degrees, quaternion order, axes) is declared once,
+in :mod:`dcmm.kinematics`; this module is the boundary where angles are degrees.
 
 Every malformed input raises :class:`BVHError` naming the file, the line and the problem.
 """
