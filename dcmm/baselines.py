@@ -36,9 +36,10 @@ class MMTrainConfig:
     ckpt_every: int = 1000
 
 
-def train_motion_manifold(ds: MotionDataset, out: str | os.PathLike, cfg: MMTrainConfig = MMTrainConfig(),
+def train_motion_manifold(ds: MotionDataset, out: str | os.PathLike, cfg: MMTrainConfig | None = None,
                           resume: bool = False, progress: bool = True) -> MotionManifold:
     """Train the autoencoder on the train split; writes OUT/model.safetensors and OUT/train.log."""
+    cfg = MMTrainConfig() if cfg is None else cfg
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(cfg.seed)

@@ -288,13 +288,14 @@ def _out_of_range(spec: FeatureSpec, encoded: list[np.ndarray]) -> dict:
             "channels": {spec.names[c]: int(per_channel[c]) for c in worst if per_channel[c]}}
 
 
-def prepare(sources: list[str | os.PathLike], cfg: PrepareConfig = PrepareConfig(), progress: bool = True,
+def prepare(sources: list[str | os.PathLike], cfg: PrepareConfig | None = None, progress: bool = True,
             spec: FeatureSpec | None = None, workers: int | None = None) -> MotionDataset:
     """Build a dataset from BVH sources. ``spec``: encode with a fitted representation (e.g. a
     model's, for fine-tuning) instead of fitting one; values outside its range are kept and counted.
 
     ``workers``: processes for reading and encoding (default: all cores, at most 8).
     """
+    cfg = PrepareConfig() if cfg is None else cfg
     workers = workers or min(8, os.cpu_count() or 1)
     given_spec = spec is not None
     if spec is not None and (spec.fps != cfg.fps or spec.rotation != cfg.rotation):

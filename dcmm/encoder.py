@@ -68,9 +68,10 @@ def accuracy(enc: MotionEncoder, ds: MotionDataset, split: str, limit: int = 500
             "style": float((ps.argmax(1).numpy() == s[ids]).mean()), "windows": int(len(ids))}
 
 
-def train_motion_encoder(ds: MotionDataset, out: str | os.PathLike, cfg: EncoderTrainConfig = EncoderTrainConfig(),
+def train_motion_encoder(ds: MotionDataset, out: str | os.PathLike, cfg: EncoderTrainConfig | None = None,
                          progress: bool = True) -> MotionEncoder:
     """Train on the train split; writes OUT/model.safetensors (with test accuracy) and OUT/train.log."""
+    cfg = EncoderTrainConfig() if cfg is None else cfg
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(cfg.seed)

@@ -147,7 +147,7 @@ def search_budget(cfg: SearchConfig, T: int, keys: list[Key]) -> int:
     return cfg.budget * len(segment_starts(T, max(k.frame for k in keys)))
 
 
-def search_segments(G, spec: FeatureSpec, keys: list[Key], cfg: SearchConfig = SearchConfig(), callback=None,
+def search_segments(G, spec: FeatureSpec, keys: list[Key], cfg: SearchConfig | None = None, callback=None,
                     overlap: int = OVERLAP) -> SearchResult:
     """:func:`dcmm.search.search_keys` for timed keys anywhere in a motion longer than one clip.
 
@@ -158,6 +158,7 @@ def search_segments(G, spec: FeatureSpec, keys: list[Key], cfg: SearchConfig = S
     frames. ``callback(iteration, best)`` counts iterations over all segments; when it stops one
     search (cancel, time limit) the remaining ones stop at their first iteration. The result has no
     latent (``z`` None): the motion is several; its error is the worst segment's."""
+    cfg = SearchConfig() if cfg is None else cfg
     T = G.cfg.frames
     starts = segment_starts(T, max(k.frame for k in keys), overlap)
     if len(starts) == 1:
@@ -216,12 +217,13 @@ def _warp_ground(spec: FeatureSpec, lrot, lpos, frames: list[int], xz: list[np.n
 
 
 def exact_pose_keys(spec: FeatureSpec, x: np.ndarray, keys: list[PoseKey], out_fps: float, cleanup: bool = False,
-                    cfg: WarpConfig = WarpConfig(), root_keys: list[bool] | None = None,
+                    cfg: WarpConfig | None = None, root_keys: list[bool] | None = None,
                     ) -> tuple[np.ndarray, np.ndarray, list[int], WarpReport]:
     """Decode a found clip (T, D) at ``out_fps``, place it at the first key and warp it through every
     key exactly: (lrot (F, J, 4), lpos (F, J, 3), the keys' output frames, the warp report).
     ``root_keys[i]`` False: key i pins the pose, the root's height and tilt, but not where the root
     stands on the ground nor its heading (those stay the clip's; the first key always places it)."""
+    cfg = WarpConfig() if cfg is None else cfg
     from dcmm.generate import clip_to_local
 
     lrot, lpos, out_fps = clip_to_local(spec, x, out_fps, cleanup=cleanup)

@@ -332,9 +332,10 @@ def _added_pct(raw: np.ndarray, warped: np.ndarray) -> float:
 
 
 def warp_to_pins(spec: FeatureSpec, lrot: np.ndarray, lpos: np.ndarray, fps: float, pins: list[Pin],
-                 cfg: WarpConfig = WarpConfig()) -> tuple[np.ndarray, np.ndarray, WarpReport]:
+                 cfg: WarpConfig | None = None) -> tuple[np.ndarray, np.ndarray, WarpReport]:
     """Warp local poses (F, J, 4), (F, J, 3) at ``fps`` so that every pin holds; returns new arrays
     and the report."""
+    cfg = WarpConfig() if cfg is None else cfg
     if cfg.kernel not in KERNELS:
         raise InputError(f"warp kernel must be one of {KERNELS}, not {cfg.kernel!r}")
     fade = cfg.fade * fps
@@ -362,9 +363,10 @@ def warp_to_pins(spec: FeatureSpec, lrot: np.ndarray, lpos: np.ndarray, fps: flo
 
 
 def exact_motion(spec: FeatureSpec, x: np.ndarray, keys: list, key_frames: list[int], fps: float | None = None,
-                 cleanup: bool = False, cfg: WarpConfig = WarpConfig(), source: str = "<generated>"):
+                 cleanup: bool = False, cfg: WarpConfig | None = None, source: str = "<generated>"):
     """Decode a clip (T, D) as :func:`dcmm.generate.clip_to_motion` does (clean-up, resampling) and
     warp it at the output rate so that every key holds: (BVH Motion, WarpReport)."""
+    cfg = WarpConfig() if cfg is None else cfg
     from dcmm.generate import clip_to_local, local_to_motion
 
     lrot, lpos, out_fps = clip_to_local(spec, x, fps, cleanup=cleanup)
