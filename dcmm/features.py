@@ -292,8 +292,7 @@ def fit_spec(skeleton: Skeleton, reference_values: np.ndarray, clips: list[tuple
     spec = FeatureSpec(skeleton=skeleton, reference_values=np.asarray(reference_values, float), root=root,
                        joints=joints, orders=orders, rotation=rotation, fps=fps,
                        root_ref=np.array([0, 0, 0, 1.0]), branch_centers=np.zeros(3 * len(joints)),
-                       keep=np.zeros(0, bool), fill=np.zeros(0), lo=np.zeros(0), hi=np.zeros(0))
-    spec.keep = np.ones(spec.all_dim, bool)
+                       keep=np.zeros(0, bool), fill=np.zeros(0), lo=np.zeros(0), hi=np.zeros(0))  # set below
 
     # R_ref turns the root's mean local "up" direction onto world Y, so tilts stay small.
     up = np.concatenate([quat_apply(quat_inv(_root_world(spec, lr, lp)[0]), np.array([0, 1.0, 0]))
