@@ -29,7 +29,7 @@ import torch
 
 import dcmm.search.optimise as optimise
 from dcmm.data import MotionDataset
-from dcmm.features import decode
+from dcmm.features import decode_normalised
 from dcmm.io.bvh import parse_bvh
 from dcmm.io.files import atomic_write_text, read_source_text
 from dcmm.modelfile import DEFAULT_MODEL, load_model
@@ -49,7 +49,7 @@ def queries(ds: MotionDataset, n: int, seed: int) -> list[list[Key]]:
     out = []
     for w, x in zip(wins, ds.windows(wins)):
         frames = np.sort(rng.choice(np.arange(1, x.shape[0] - 1), size=3, replace=False))
-        lrot, lpos = decode(ds.spec, x)
+        lrot, lpos = decode_normalised(ds.spec, x)
         out.append([Key(pose=x[f], local_rot=lrot[f], local_pos=lpos[f], label=f"w{w}:{f}") for f in frames])
     return out
 
@@ -72,7 +72,7 @@ def per_search(m, keys_list: list[list[Key]], method: str) -> list[dict]:
 
     def default(keys):
         r = search_keys(m.net, m.spec, keys, cfg)
-        lrot, lpos = decode(m.spec, r.clip)
+        lrot, lpos = decode_normalised(m.spec, r.clip)
         pins = pins_from_keys(m.spec, keys, list(r.key_frames), m.spec.fps, len(r.clip))
         warp_to_pins(m.spec, lrot, lpos, m.spec.fps, pins, WarpConfig())
         return r

@@ -1,4 +1,4 @@
-"""The Motion Manifold baseline (Holden et al. 2016, SPEC section 7): training and a search view.
+"""The Motion Manifold baseline (Holden et al. 2016, the paper's comparison): training and a search view.
 
 The autoencoder (:class:`dcmm.models.MotionManifold`) is trained on the same windows and features as
 DCMM with the published loss, mean squared reconstruction error + 0.01 mean |W|. Their setting was
@@ -36,9 +36,10 @@ class MMTrainConfig:
     ckpt_every: int = 1000
 
 
-def train_motion_manifold(ds: MotionDataset, out: str | os.PathLike, cfg: MMTrainConfig = MMTrainConfig(),
+def train_motion_manifold(ds: MotionDataset, out: str | os.PathLike, cfg: MMTrainConfig | None = None,
                           resume: bool = False, progress: bool = True) -> MotionManifold:
     """Train the autoencoder on the train split; writes OUT/model.safetensors and OUT/train.log."""
+    cfg = MMTrainConfig() if cfg is None else cfg
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(cfg.seed)

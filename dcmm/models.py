@@ -1,5 +1,5 @@
 """Networks: the DCMM generator and discriminator (paper section 3) and the Motion Manifold
-autoencoder of Holden et al. 2016 (the paper's baseline, SPEC section 7).
+autoencoder of Holden et al. 2016 (the paper's baseline, built as published; README "Evaluation").
 
 Tensors follow PyTorch's 1-D convolution layout: ``(B, C, T)`` with the pose axis as channels.
 
@@ -204,7 +204,7 @@ class Discriminator(nn.Module):
 
 @dataclass
 class MotionManifoldConfig:
-    """Holden et al. 2016 convolutional autoencoder, as published (SPEC section 7)."""
+    """Holden et al. 2016 convolutional autoencoder, as published (their sizes and loss weight)."""
 
     frames: int = 30
     pose_dim: int = 62
@@ -233,13 +233,13 @@ class MotionManifold(nn.Module):
         h = F.relu(self.enc(self.drop(x.transpose(1, 2))))
         return F.max_pool1d(h, 2)
 
-    def decode(self, code: torch.Tensor) -> torch.Tensor:  # (B, H, T/2) -> (B, T, D)
+    def decode_code(self, code: torch.Tensor) -> torch.Tensor:  # (B, H, T/2) -> (B, T, D)
         # Un-pooling: each code frame is repeated twice (the published model spreads it evenly).
         h = code.repeat_interleave(2, dim=-1)  # (B, H, T)
         return self.dec(self.drop(h)).transpose(1, 2)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.decode(self.encode(x))
+        return self.decode_code(self.encode(x))
 
     def l1_penalty(self) -> torch.Tensor:
         return self.cfg.l1 * torch.cat([p.abs().flatten() for n, p in self.named_parameters() if "weight" in n]).mean()
@@ -318,7 +318,7 @@ class ManifoldDecoder(ConfigSizes, torch.nn.Module):
         if detail is not None:
             raise ValueError("the Motion Manifold decoder has no detail code")
         H, L = self.mm.code_shape
-        return self.mm.decode(code.reshape(-1, H, L))  # (B, H * L) -> (B, H, L) -> (B, T, D)
+        return self.mm.decode_code(code.reshape(-1, H, L))  # (B, H * L) -> (B, H, L) -> (B, T, D)
 
 
 def config_to_dict(cfg) -> dict:

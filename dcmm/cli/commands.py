@@ -29,7 +29,7 @@ from dcmm.io.bvh import format_bvh
 from dcmm.io.files import atomic_write_text
 from dcmm.modelfile import load_companion, load_model
 from dcmm.models import ModelKind
-from dcmm.paths import decode, interpolate, lerp_details, slerp
+from dcmm.paths import decode_latents, interpolate, lerp_details, slerp
 from dcmm.runsummary import run_summary
 from dcmm.search import (config_from_options, load_model_code, load_timeline, parse_key, parse_position_key,
                          read_timeline, search_keys)
@@ -267,7 +267,7 @@ def cmd_transition(a: argparse.Namespace) -> None:
     cfg = TransitionConfig(via=a.via, frames=a.frames, leave=a.leave, enter=a.enter, match=a.match, blend=a.blend,
                            feet=a.feet, edge=a.edge, smooth=a.smooth, pin_feet=not a.free_feet, seed=a.seed)
     tr = make_transition(m.net, m.spec, z0, z1, d0, d1, cfg)
-    x = tr.motion(decode(m.net, z0, d0)[0], decode(m.net, z1, d1)[0]) if a.whole else tr.clip
+    x = tr.motion(decode_latents(m.net, z0, d0)[0], decode_latents(m.net, z1, d1)[0]) if a.whole else tr.clip
     write_motion(a.out, m.spec, x, a.fps, a.cleanup)
     err = f", key error {tr.key_error_deg:.2f} deg before inertialization" if a.via == "search" else ""
     print(f"wrote {a.out}: {len(x)} frames (--via {a.via}: leaves A at frame {tr.leave}, enters B at frame "

@@ -11,7 +11,7 @@ from dcmm import metrics
 from dcmm.data import MotionDataset
 from dcmm.evaluate.config import EvalConfig
 from dcmm.evaluate.keypose import search_config_for
-from dcmm.features import FeatureSpec, decode
+from dcmm.features import FeatureSpec, decode_normalised
 from dcmm.kinematics import forward_kinematics
 from dcmm.models import ModelKind
 from dcmm.positions import clip_globals, clip_positions
@@ -105,7 +105,7 @@ def inbetween_section(G: torch.nn.Module | None, kind: ModelKind | str, ds: Moti
         fills = {m: [] for m in ((own, warped) if G is not None else ()) + ("slerp", "zero-velocity")}
         truth, seconds, reports = [], [], []
         for i, x in enumerate(clips):
-            lrot, lpos = decode(spec, x)
+            lrot, lpos = decode_normalised(spec, x)
             q, p = forward_kinematics(spec.skeleton.parents, lrot, lpos)
             truth.append((q, p))
             for name, qp in _interpolated(spec, lrot, lpos, keyf).items():

@@ -15,7 +15,7 @@ from dcmm.data import MotionDataset
 from dcmm.encoder import embed
 from dcmm.errors import InputError
 from dcmm.evaluate.config import FootConfig
-from dcmm.features import FeatureSpec, decode
+from dcmm.features import FeatureSpec, decode_normalised
 from dcmm.generate import generate, sample_latents
 from dcmm.positions import clip_positions
 
@@ -48,7 +48,7 @@ def foot_sliding_fraction(spec: FeatureSpec, clips: np.ndarray, cfg: FootConfig 
     cfg = cfg if cfg is not None else FootConfig()
     sliding, total = 0, 0
     for x in clips:
-        lrot, lpos = decode(spec, x)
+        lrot, lpos = decode_normalised(spec, x)
         if cleanup:
             lrot, lpos = clean_foot_contacts(spec.skeleton, lrot, lpos, spec.fps)
         mask = sliding_frames(spec.skeleton, lrot, lpos, spec.fps, cfg.slide_speed, cfg.contact)

@@ -24,7 +24,7 @@ def manifold_sampler(mm, ds: MotionDataset, fit_windows: int = 4000, seed: int =
         g = torch.Generator().manual_seed(int(s))
         c = (mean + std * torch.randn((n,) + tuple(mean.shape), generator=g)).clamp_min(0.0)  # codes are ReLU'd
         with torch.no_grad():
-            return mm.decode(c).clamp(-1.0, 1.0).numpy()
+            return mm.decode_code(c).clamp(-1.0, 1.0).numpy()
 
     return sample
 
