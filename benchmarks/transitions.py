@@ -20,7 +20,7 @@ nearest real test window, normalised features; test windows of files no pair use
 with seams (search): the same jerk and peak over the motion A[:leave] ++ X ++ B[enter+1:] within 3
 frames of the transition, and the share of transitions whose seams (the 4 steps within 2 frames of
 each) never change more from frame to frame than the 99th percentile of real motion (root and joint,
-cm and degrees; :func:`dcmm.transition.frame_changes`), and that share counting a step between two
+cm and degrees; :func:`dcmm.seams.frame_changes`), and that share counting a step between two
 of A's or B's own frames as passing (the change there is the clip's, not the seam's: :func:`own_steps`).
 Also: `compose` timelines (3 segments) with the default against the previous default and the paper's
 crossfaded transitions, the same test on 3 spots of real and of generated clips (its calibration: real
@@ -59,9 +59,9 @@ from dcmm.evaluate import foot_sliding_fraction, joint_motion_stats, nearest_dis
 from dcmm.generate import sample_latents  # noqa: E402
 from dcmm.io.files import atomic_write_text  # noqa: E402
 from dcmm.modelfile import load_model  # noqa: E402
-from dcmm.transition import (FrameChange, TransitionConfig, compose, eased_transition, finish,  # noqa: E402
-                             frame_changes, path_transition, real_change_percentile, resolve,
-                             search_transition)
+from dcmm.seams import FrameChange, frame_changes, real_change_percentile  # noqa: E402
+from dcmm.transition import (TransitionConfig, compose, eased_transition, finish, path_transition,  # noqa: E402
+                             resolve, search_transition)
 
 DEFAULT_OUT = Path(__file__).parent / "results" / "transitions.json"
 D = TransitionConfig()

@@ -22,8 +22,7 @@ from scipy.spatial.transform import Rotation
 
 from dcmm.io.bvh import Motion, Skeleton
 from dcmm.kinematics import forward_kinematics, motion_from_local, motion_to_local, quat_apply, quat_inv, quat_mul
-
-EPS = 1e-9  # lengths (cm) below this count as zero
+from dcmm.legik import EPS, LegChain, children, solve_leg_ik
 
 
 class NoLegChainWarning(UserWarning):
@@ -51,40 +50,6 @@ class CleanupConfig:
     #                           lowest height of that point of this foot over the clip)
 
 
-@dataclass
-class LegChain:
-    """Joint indices of one leg; ``toe`` is a toe joint, or -1 when the foot has none."""
-
-    hip: int  # upper leg joint (its translation is the hip position)
-    knee: int  # lower leg joint
-    ankle: int  # foot joint
-    toe: int  # toe joint (child of the ankle named "toe"), -1 if none
-
-
-# --------------------------------------------------------------------------------------------
-# Quaternion helpers
-
-
-def _unit(v: np.ndarray) -> np.ndarray:
-    """``v [..., 3]`` scaled to unit length (zero vectors stay zero)."""
-    n = np.linalg.norm(v, axis=-1, keepdims=True)
-    return v / np.maximum(n, EPS)
-
-
-def _axis_angle_quat(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
-    """Quaternions ``[..., 4]`` rotating by ``angle [...]`` about unit ``axis [..., 3]``."""
-    half = 0.5 * angle[..., None]
-    return np.concatenate([axis * np.sin(half), np.cos(half)], axis=-1)
-
-
-def _frames_rotation(e1: np.ndarray, n1: np.ndarray, e2: np.ndarray, n2: np.ndarray) -> np.ndarray:
-    """Quaternions ``[..., 4]`` of the rotation taking orthonormal pair (e1, n1) onto (e2, n2)."""
-    f1 = np.stack([e1, n1, np.cross(e1, n1)], axis=-1)  # [..., 3, 3], columns
-    f2 = np.stack([e2, n2, np.cross(e2, n2)], axis=-1)
-    m = f2 @ np.swapaxes(f1, -1, -2)
-    return Rotation.from_matrix(m.reshape(-1, 3, 3)).as_quat().reshape(e1.shape[:-1] + (4,))
-
-
 def _scale_rotation(q: np.ndarray, w: float) -> np.ndarray:
     """slerp(identity, q, w) for quaternions ``[..., 4]`` (shortest path)."""
     rv = Rotation.from_quat(q.reshape(-1, 4)).as_rotvec() * w
@@ -93,10 +58,6 @@ def _scale_rotation(q: np.ndarray, w: float) -> np.ndarray:
 
 # --------------------------------------------------------------------------------------------
 # Skeleton: which joints are legs
-
-
-def _children(parents: np.ndarray, j: int) -> list[int]:
-    return [int(c) for c in np.flatnonzero(np.asarray(parents) == j)]
 
 
 def find_leg_chains(skeleton: Skeleton) -> list[LegChain]:
@@ -110,7 +71,7 @@ def find_leg_chains(skeleton: Skeleton) -> list[LegChain]:
     par = skeleton.parents
     feet = [j for j, n in enumerate(names) if "foot" in n and "toe" not in n and par[j] >= 0 and par[par[j]] >= 0
             and "foot" not in names[par[j]] and "foot" not in names[par[par[j]]]]  # legs must not overlap
-    toe_of = {j: next((c for c in _children(par, j) if "toe" in names[c]), -1) for j in feet}
+    toe_of = {j: next((c for c in children(par, j) if "toe" in names[c]), -1) for j in feet}
     if any(t >= 0 for t in toe_of.values()):
         feet = [j for j in feet if toe_of[j] >= 0]
     return [LegChain(hip=int(par[par[j]]), knee=int(par[j]), ankle=j, toe=toe_of[j]) for j in feet]
@@ -124,7 +85,7 @@ def foot_points(skeleton: Skeleton, chains: list[LegChain], grot: np.ndarray, gp
     ankle = gpos[:, [c.ankle for c in chains]]
     toes = []
     for c in chains:
-        kids = _children(skeleton.parents, c.ankle)
+        kids = children(skeleton.parents, c.ankle)
         if c.toe >= 0:
             toes.append(gpos[:, c.toe])
         elif skeleton.end_sites[c.ankle] is not None:
@@ -186,13 +147,14 @@ def _contacts_from_points(ankle: np.ndarray, toe: np.ndarray, fps: float, cfg: C
 
 
 def detect_contacts(skeleton: Skeleton, lrot: np.ndarray, lpos: np.ndarray, fps: float,
-                    cfg: CleanupConfig = CleanupConfig()) -> np.ndarray:
+                    cfg: CleanupConfig | None = None) -> np.ndarray:
     """(T, n_feet) bool: foot f (``find_leg_chains(skeleton)[f]``) is planted at frame t.
 
     The foot's planted point (its ankle, or its toe where the heel is lifted: :func:`toe_pivots`)
     is low (within ``contact_height`` of its floor) and slow (horizontal speed below
     ``contact_speed``); flickers are then removed (:func:`clean_runs`). No legs: a ``(T, 0)`` mask.
     """
+    cfg = CleanupConfig() if cfg is None else cfg
     chains = find_leg_chains(skeleton)
     if not chains or not len(lrot):
         return np.zeros((lrot.shape[0], len(chains)), dtype=bool)
@@ -201,9 +163,10 @@ def detect_contacts(skeleton: Skeleton, lrot: np.ndarray, lpos: np.ndarray, fps:
 
 
 def sliding_frames(skeleton: Skeleton, lrot: np.ndarray, lpos: np.ndarray, fps: float, slide_speed: float,
-                   cfg: CleanupConfig = CleanupConfig()) -> np.ndarray:
+                   cfg: CleanupConfig | None = None) -> np.ndarray:
     """(T, n_feet) bool: foot f is planted (:func:`detect_contacts`) yet its planted point moves
     horizontally faster than ``slide_speed`` (units/s): foot skating."""
+    cfg = CleanupConfig() if cfg is None else cfg
     chains = find_leg_chains(skeleton)
     if not chains or not len(lrot):
         return np.zeros((lrot.shape[0], len(chains)), dtype=bool)
@@ -213,87 +176,6 @@ def sliding_frames(skeleton: Skeleton, lrot: np.ndarray, lpos: np.ndarray, fps: 
     speed = np.where(toe_pivots(ankle, toe, cfg), horizontal_speed(toe, fps), horizontal_speed(ankle, fps))
     return contact & (speed > slide_speed)
 
-
-# --------------------------------------------------------------------------------------------
-# Two-bone IK
-
-
-def _perpendicular(v: np.ndarray, u: np.ndarray, fallback: np.ndarray) -> np.ndarray:
-    """Unit part of ``v [..., 3]`` perpendicular to unit ``u``; ``fallback`` where that part is ~0."""
-    p = v - np.sum(v * u, axis=-1, keepdims=True) * u
-    scale = np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1.0)
-    small = np.linalg.norm(p, axis=-1, keepdims=True) < 1e-6 * scale  # v (nearly) along u
-    if np.any(small):
-        fb = fallback - np.sum(fallback * u, axis=-1, keepdims=True) * u
-        any_axis = np.where(np.abs(u[..., :1]) < 0.9, np.array([1.0, 0, 0]), np.array([0, 0, 1.0]))
-        fb = np.where(np.linalg.norm(fb, axis=-1, keepdims=True) < 1e-6, np.cross(u, any_axis), fb)
-        p = np.where(small, fb, p)
-    return _unit(p)
-
-
-def knee_direction(a: np.ndarray, b: np.ndarray, c: np.ndarray, bend: np.ndarray) -> np.ndarray:
-    """Unit direction ``[..., 3]`` from the hip-ankle line to the knee (``bend`` where it is straight)."""
-    return _perpendicular(b - a, _unit(c - a), bend)
-
-
-def two_bone_positions(a: np.ndarray, c: np.ndarray, pole: np.ndarray, target: np.ndarray,
-                       l1: np.ndarray, l2: np.ndarray):
-    """New knee, ankle ``[..., 3]`` and bending-plane normal for hip ``a``, ankle ``c``, ``target``.
-
-    Law of cosines for the hip angle; the knee goes the way of ``pole`` (a unit direction, the
-    current knee's, see :func:`knee_direction`) made perpendicular to the hip-target line.
-    Out-of-reach targets give a straight leg pointing at them; too-close ones a fully folded leg.
-    """
-    to_t = target - a
-    d = np.linalg.norm(to_t, axis=-1)  # [...]
-    u = np.where(d[..., None] > EPS, to_t / np.maximum(d, EPS)[..., None], _unit(c - a))
-    d = np.clip(d, np.abs(l1 - l2), l1 + l2)
-    cos_a = np.clip((l1 ** 2 + d ** 2 - l2 ** 2) / np.maximum(2 * l1 * d, EPS), -1.0, 1.0)
-    p = _perpendicular(pole, u, pole)
-    knee = a + l1[..., None] * (cos_a[..., None] * u + np.sqrt(1 - cos_a ** 2)[..., None] * p)
-    return knee, a + d[..., None] * u, _unit(np.cross(u, p))
-
-
-def leg_world_rotations(a, b, c, knee, ankle, n_old, n_new, g_upper, g_lower):
-    """New world rotations ``[..., 4]`` of the upper and lower leg that move (b, c) to (knee, ankle).
-
-    The upper leg turns so that its bone and the bending-plane normal ``n_old`` land on the new
-    ones (no spurious twist); the lower leg then turns about ``n_new`` only (the knee stays a hinge).
-    """
-    r1 = _frames_rotation(_unit(b - a), n_old, _unit(knee - a), n_new)
-    shin = quat_apply(r1, c - b)  # lower leg after r1, in the new plane
-    want = ankle - knee
-    angle = np.arctan2(np.sum(n_new * np.cross(shin, want), axis=-1), np.sum(shin * want, axis=-1))
-    r2 = _axis_angle_quat(n_new, angle)
-    return quat_mul(r1, g_upper), quat_mul(r2, quat_mul(r1, g_lower))
-
-
-def solve_leg_ik(parents: np.ndarray, lrot: np.ndarray, lpos: np.ndarray, chain: LegChain,
-                 target: np.ndarray, bend: np.ndarray | None = None) -> np.ndarray:
-    """Local rotations ``(T, J, 4)`` (a new array) that put the chain's ankle on ``target (T, 3)``.
-
-    Only the upper leg, lower leg and foot rotations change; the foot keeps its world rotation.
-    Bone lengths are the norms of the knee and ankle translations. ``bend (T, 3)``: knee direction
-    for straight legs (default: the foot's forward, i.e. its toe or first child direction).
-    """
-    grot, gpos = forward_kinematics(parents, lrot, lpos)
-    h, k, f = chain.hip, chain.knee, chain.ankle
-    a, b, c = gpos[:, h], gpos[:, k], gpos[:, f]
-    if bend is None:
-        kids = _children(parents, f)
-        tip = gpos[:, kids[0]] if kids else c + quat_apply(grot[:, f], np.array([0.0, 0.0, 1.0]))
-        bend = tip - c
-    l1, l2 = np.linalg.norm(lpos[:, k], axis=-1), np.linalg.norm(lpos[:, f], axis=-1)  # (T,)
-    pole = knee_direction(a, b, c, bend)
-    knee, ankle, n_new = two_bone_positions(a, c, pole, target, l1, l2)
-    n_old = _unit(np.cross(_unit(c - a), pole))
-    g_up, g_lo = leg_world_rotations(a, b, c, knee, ankle, n_old, n_new, grot[:, h], grot[:, k])
-    g_par = grot[:, parents[h]] if parents[h] >= 0 else np.broadcast_to([0.0, 0, 0, 1], g_up.shape)
-    out = lrot.copy()
-    out[:, h] = quat_mul(quat_inv(g_par), g_up)
-    out[:, k] = quat_mul(quat_inv(g_up), g_lo)
-    out[:, f] = quat_mul(quat_inv(g_lo), grot[:, f])
-    return out
 
 
 # --------------------------------------------------------------------------------------------
@@ -433,13 +315,14 @@ def pin_leg(parents, lrot, lpos, chain: LegChain, spans: list[tuple[int, int]], 
 
 
 def clean_foot_contacts(skeleton: Skeleton, lrot: np.ndarray, lpos: np.ndarray, fps: float,
-                        cfg: CleanupConfig = CleanupConfig()) -> tuple[np.ndarray, np.ndarray]:
+                        cfg: CleanupConfig | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Pin every planted foot (:func:`detect_contacts`) with two-bone IK; new ``(lrot, lpos)`` arrays.
 
     Within a contact the planted point stays where it was planted (:func:`pinned_targets`); the
     correction fades out over ``cfg.blend`` frames on both sides. Without legs the input comes
     back unchanged (copied) and a :class:`NoLegChainWarning` says so.
     """
+    cfg = CleanupConfig() if cfg is None else cfg
     lrot, lpos = np.asarray(lrot, dtype=np.float64), np.asarray(lpos, dtype=np.float64)
     chains = find_leg_chains(skeleton)
     if not len(lrot):
@@ -460,8 +343,9 @@ def clean_foot_contacts(skeleton: Skeleton, lrot: np.ndarray, lpos: np.ndarray, 
     return out, lpos.copy()
 
 
-def clean_motion(motion: Motion, cfg: CleanupConfig = CleanupConfig(), source: str | None = None) -> Motion:
+def clean_motion(motion: Motion, cfg: CleanupConfig | None = None, source: str | None = None) -> Motion:
     """:func:`clean_foot_contacts` of a BVH motion at its own frame rate, as a new motion."""
+    cfg = CleanupConfig() if cfg is None else cfg
     lrot, lpos = clean_foot_contacts(motion.skeleton, *motion_to_local(motion), motion.fps, cfg)
     return motion_from_local(motion.skeleton, lrot, lpos, motion.fps, motion.source if source is None else source)
 
@@ -499,11 +383,12 @@ def anchored_targets(ankle: np.ndarray, toe: np.ndarray, pivot: np.ndarray, s: i
 
 
 def clean_foot_contacts_within(skeleton: Skeleton, lrot: np.ndarray, lpos: np.ndarray, fps: float, lo: int, hi: int,
-                               cfg: CleanupConfig = CleanupConfig()) -> tuple[np.ndarray, np.ndarray]:
+                               cfg: CleanupConfig | None = None) -> tuple[np.ndarray, np.ndarray]:
     """:func:`clean_foot_contacts` that changes only frames ``lo..hi-1``; the frames before and after
     are fixed, and a contact that reaches them is pinned where they hold the foot
     (:func:`anchored_targets`), so the cleaned frames join the fixed ones with no jump of the foot.
     Contacts are detected over all frames (those that cross into the fixed frames included)."""
+    cfg = CleanupConfig() if cfg is None else cfg
     lrot, lpos = np.asarray(lrot, dtype=np.float64), np.asarray(lpos, dtype=np.float64)
     T = len(lrot)
     if not 0 <= lo <= hi <= T:

@@ -75,9 +75,10 @@ class PoseTransition:
 
 
 def transition_between(G, spec: FeatureSpec, a: list[PoseKey], b: list[PoseKey], out_fps: float | None = None,
-                       cfg: TransitionConfig = TransitionConfig(), cleanup: bool = False) -> PoseTransition:
+                       cfg: TransitionConfig | None = None, cleanup: bool = False) -> PoseTransition:
     """The searched transition from the pose sequence ``a`` (its last poses) into ``b`` (its first),
     both at the model's frame rate, at ``out_fps`` (default: the model's rate)."""
+    cfg = TransitionConfig() if cfg is None else cfg
     if cfg.via != "search":
         raise InputError(f"a transition between poses is searched (via 'search'); --via {cfg.via} needs latents")
     T = G.cfg.frames

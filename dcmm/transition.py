@@ -306,8 +306,9 @@ def transition_keys(a: np.ndarray, leave: int, b: np.ndarray, enter: int, L: int
 
 
 def search_transition(G: torch.nn.Module, spec: FeatureSpec, a: np.ndarray, b: np.ndarray,
-                      cfg: TransitionConfig = TransitionConfig()) -> Transition:
+                      cfg: TransitionConfig | None = None) -> Transition:
     """The searched, inertialized transition from clip ``a`` to clip ``b`` (T, D) (module docstring)."""
+    cfg = TransitionConfig() if cfg is None else cfg
     from dcmm.paths import decode
     from dcmm.search import method_config, pose_error_deg, search_keys
 
@@ -376,8 +377,9 @@ def refine_feet(G: torch.nn.Module, spec: FeatureSpec, keys: list, z: np.ndarray
 
 def make_transition(G: torch.nn.Module, spec: FeatureSpec, z0: np.ndarray, z1: np.ndarray,
                     d0: np.ndarray | None = None, d1: np.ndarray | None = None,
-                    cfg: TransitionConfig = TransitionConfig()) -> Transition:
+                    cfg: TransitionConfig | None = None) -> Transition:
     """The transition from latent z0's clip to z1's (with detail codes, if any) made ``cfg.via``."""
+    cfg = TransitionConfig() if cfg is None else cfg
     from dcmm.paths import decode, transition
 
     T = G.cfg.frames
@@ -399,7 +401,7 @@ def make_transition(G: torch.nn.Module, spec: FeatureSpec, z0: np.ndarray, z1: n
 
 def compose(G: torch.nn.Module, spec: FeatureSpec, latents: list[np.ndarray], hold: list[bool] | None = None,
             details: list[np.ndarray | None] | None = None,
-            cfg: TransitionConfig = TransitionConfig()) -> tuple[np.ndarray, list[int]]:
+            cfg: TransitionConfig | None = None) -> tuple[np.ndarray, list[int]]:
     """One long motion through segment latents z_1..z_n joined by searched transitions (eq. (1) at
     each join), and the frames where each seam falls (the first frame after a join).
 
@@ -409,6 +411,7 @@ def compose(G: torch.nn.Module, spec: FeatureSpec, latents: list[np.ndarray], ho
     transitions), a middle one entered at match - 1 + edge and left at once. ``cfg.via`` must be
     "search"; :func:`dcmm.timeline.compose` is the paper's.
     """
+    cfg = TransitionConfig() if cfg is None else cfg
     if not latents:
         raise ValueError("a timeline needs at least one segment")
     if cfg.via != "search":
@@ -436,49 +439,3 @@ def compose(G: torch.nn.Module, spec: FeatureSpec, latents: list[np.ndarray], ho
         start = enter + 1
     parts.append(clips[-1][start:])
     return np.concatenate(parts), [s for s in seams if 0 < s < at + T - start]
-
-
-# ---- seam figures -------------------------------------------------------------------------------
-
-
-@dataclass
-class FrameChange:
-    """Frame-to-frame change of a motion, per step t -> t + 1 (arrays of T - 1)."""
-
-    root_cm: np.ndarray  # root (world) displacement, cm
-    root_deg: np.ndarray  # root (world) rotation, degrees
-    joint_cm: np.ndarray  # largest world displacement of any joint, cm
-    joint_deg: np.ndarray  # largest local rotation of any non-root joint, degrees
-
-    FIELDS = ("root_cm", "root_deg", "joint_cm", "joint_deg")
-
-
-def frame_changes(spec: FeatureSpec, x: np.ndarray) -> FrameChange:
-    """Frame-to-frame root and joint changes of a normalised motion (T, D)."""
-    from dcmm.features import decode
-    from dcmm.kinematics import forward_kinematics, rotation_angle_deg
-
-    lrot, lpos = decode(spec, x)
-    grot, gpos = forward_kinematics(spec.skeleton.parents, lrot, lpos)  # (T, J, 4), (T, J, 3)
-    r = spec.root
-    others = [j for j in range(spec.skeleton.num_joints) if j != r]
-    return FrameChange(root_cm=np.linalg.norm(np.diff(gpos[:, r], axis=0), axis=-1),
-                       root_deg=rotation_angle_deg(grot[1:, r], grot[:-1, r]),
-                       joint_cm=np.linalg.norm(np.diff(gpos, axis=0), axis=-1).max(-1),
-                       joint_deg=rotation_angle_deg(lrot[1:, others], lrot[:-1, others]).max(-1))
-
-
-def real_change_percentile(spec: FeatureSpec, windows: np.ndarray, q: float = 99.0) -> dict[str, float]:
-    """The q-th percentile of each frame-to-frame change over real windows (W, T, D)."""
-    ch = [frame_changes(spec, w) for w in windows]
-    return {f: float(np.percentile(np.concatenate([getattr(c, f) for c in ch]), q)) for f in FrameChange.FIELDS}
-
-
-def seam_changes(spec: FeatureSpec, x: np.ndarray, seams: list[int], radius: int = 2) -> dict[str, float]:
-    """The largest frame-to-frame change in steps within ``radius`` frames of each seam (a seam at
-    frame s is the step s - 1 -> s)."""
-    ch = frame_changes(spec, x)
-    steps = sorted({t for s in seams for t in range(s - radius, s + radius) if 0 <= t < len(x) - 1})
-    if not steps:
-        return {f: float("nan") for f in FrameChange.FIELDS}
-    return {f: float(getattr(ch, f)[steps].max()) for f in FrameChange.FIELDS}

@@ -5,8 +5,9 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from dcmm.cleanup import (CleanupConfig, LegChain, NoLegChainWarning, clean_foot_contacts, clean_motion,
-                          clean_runs, detect_contacts, find_leg_chains, pinned_targets, solve_leg_ik, two_bone_positions)
+from dcmm.cleanup import (CleanupConfig, NoLegChainWarning, clean_foot_contacts, clean_motion, clean_runs,
+                          detect_contacts, find_leg_chains, pinned_targets)
+from dcmm.legik import LegChain, solve_leg_ik, two_bone_positions
 from dcmm.io.bvh import Skeleton
 from dcmm.kinematics import forward_kinematics, motion_from_local, motion_to_local, quat_apply, rotation_angle_deg
 from tests.tinydata import tiny_skeleton

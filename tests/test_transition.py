@@ -14,9 +14,10 @@ import torch
 from dcmm.paths import transition as paper_transition
 from dcmm.generate import save_latent
 from dcmm.kinematics import forward_kinematics
-from dcmm.transition import (Transition, TransitionConfig, compose, finish, first_frame, foot_skate, frame_changes,
-                             inertialize, low_pass, make_transition, pin_feet, quintic_offset, refine_feet,
-                             repair_edges, resolve, search_transition, seam_changes, transition_keys)
+from dcmm.seams import frame_changes, seam_changes
+from dcmm.transition import (Transition, TransitionConfig, compose, finish, first_frame, foot_skate, inertialize,
+                             low_pass, make_transition, pin_feet, quintic_offset, refine_feet, repair_edges, resolve,
+                             search_transition, transition_keys)
 from tests.test_edit import G, N, T, latent, spec  # noqa: F401  (the tiny seeded generator and its fixtures)
 
 FAST = TransitionConfig(method="fast")

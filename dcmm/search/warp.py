@@ -268,8 +268,8 @@ def _pose_constraints(spec: FeatureSpec, pins: list[Pin]):
 
 
 def chain_of(spec: FeatureSpec, joint: int):
-    """The two-bone chain (grandparent, parent, joint) that moves ``joint``, as a cleanup LegChain."""
-    from dcmm.cleanup import LegChain
+    """The two-bone chain (grandparent, parent, joint) that moves ``joint``, as a leg-IK LegChain."""
+    from dcmm.legik import LegChain
 
     par = spec.skeleton.parents
     p = par[joint]
@@ -283,7 +283,7 @@ def chain_of(spec: FeatureSpec, joint: int):
 def _ik_constraints(spec: FeatureSpec, pins: list[Pin]):
     """Second pass: each position key's chain rotations from the two-bone solver at its frame; the
     chain joints hold (zero offset) at every other pin's frame so that the first pass stays exact."""
-    from dcmm.cleanup import solve_leg_ik
+    from dcmm.legik import solve_leg_ik
 
     def constraints_of(lrot, lpos):
         c: dict = {}
