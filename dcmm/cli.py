@@ -316,12 +316,14 @@ def _load_pair(a):
 
 def _cmd_interpolate(a: argparse.Namespace) -> None:
     from dcmm.generate import save_latent, write_motion
-    from dcmm.paths import interpolate, lerp_details, slerp
+    from dcmm.interpolation import FinishConfig, interpolate
+    from dcmm.paths import lerp_details, slerp
 
     if not 0.0 <= a.t <= 1.0:
         raise InputError(f"--t must be in [0, 1], not {a.t}")
     m, (z0, d0), (z1, d1) = _load_pair(a)
-    write_motion(a.out, m.spec, interpolate(m.generator, z0, z1, a.t, d0, d1), a.fps, a.cleanup)
+    finish = FinishConfig(edge=a.edge, smooth=a.smooth, pin_feet=not a.free_feet)
+    write_motion(a.out, m.spec, interpolate(m.generator, m.spec, z0, z1, a.t, d0, d1, finish), a.fps, a.cleanup)
     save_latent(Path(a.out).with_suffix(".latent.json"), slerp(z0, z1, a.t), lerp_details(m.generator, d0, d1, a.t),
                 model=m)
     print(f"wrote {a.out}")
@@ -439,6 +441,17 @@ def _cmd_blender_addon(a: argparse.Namespace) -> None:
         raise InputError(str(e)) from None
     print(f"wrote {path}: in Blender 4.2-4.5, Preferences > Add-ons > Install from Disk, enable "
           "'DCMM motion in-betweening', start `dcmm serve`, then 3D View > Sidebar > DCMM")
+
+
+def _add_finish_flags(s: argparse.ArgumentParser) -> None:
+    from dcmm.interpolation import FinishConfig
+
+    d = FinishConfig()
+    s.add_argument("--edge", type=_count(0), default=d.edge, help="frames at each end of the generated clip replaced "
+                                                              "by extrapolation (its jerkiest; 0 = play them)")
+    s.add_argument("--smooth", type=_non_negative, default=d.smooth, help="std in frames of the low-pass on the clip "
+                                                                   "(0 = none)")
+    s.add_argument("--free-feet", action="store_true", help="do not pin planted feet (they slide as generated)")
 
 
 def _add_transition_flags(s: argparse.ArgumentParser) -> None:
@@ -562,6 +575,7 @@ def build_parser() -> argparse.ArgumentParser:
         s.add_argument("b", help="latent file B")
         if name == "interpolate":
             s.add_argument("--t", type=_finite, required=True, help="position between A (0) and B (1)")
+            _add_finish_flags(s)
         else:
             _add_transition_flags(s)
         _add_out_flags(s)

@@ -265,7 +265,7 @@ def pin_feet(spec: FeatureSpec, x: np.ndarray, a: np.ndarray, leave: int, b: np.
     the whole transition goes from one to the other at constant speed
     (:func:`dcmm.cleanup.clean_foot_contacts_within`). Only the legs' channels change."""
     from dcmm.cleanup import clean_foot_contacts_within
-    from dcmm.features import decode, encode_raw
+    from dcmm.features import decode
 
     L = len(x)
     if L < 3:
@@ -274,12 +274,19 @@ def pin_feet(spec: FeatureSpec, x: np.ndarray, a: np.ndarray, leave: int, b: np.
     w = np.concatenate([a[leave - c0:leave], x, b[enter + 1:enter + 1 + context]])
     lrot, lpos = decode(spec, w)
     new, _ = clean_foot_contacts_within(spec.skeleton, lrot, lpos, spec.fps, c0 + 1, c0 + L - 1)
-    new, lrot, lpos = new[c0:c0 + L], lrot[c0:c0 + L], lpos[c0:c0 + L]  # X's frames
+    return legs_onto(spec, x, new[c0:c0 + L], lrot[c0:c0 + L], lpos[c0:c0 + L])  # X's frames
+
+
+def legs_onto(spec: FeatureSpec, x: np.ndarray, new: np.ndarray, lrot: np.ndarray, lpos: np.ndarray) -> np.ndarray:
+    """``x`` (L, D) normalised, decoded as ``lrot, lpos``, with the legs' channels of each frame whose
+    local rotations leg IK changed (``new`` (L, J, 4)) encoded from ``new``; the others bit for bit."""
+    from dcmm.features import encode_raw
+
     raw = encode_raw(spec, new, lpos)[0][:, spec.keep]  # (L, D) unscaled
     if spec.rotation == "euler":  # back onto x's branch of each angle (encoding picks the window's own)
         raw += 2 * np.pi * np.round((spec.denormalise(x) - raw) / (2 * np.pi))
     out = x.copy()
-    moved = np.flatnonzero((new != lrot).any(axis=(1, 2)))  # frames IK changed; the others stay bit for bit
+    moved = np.flatnonzero((new != lrot).any(axis=(1, 2)))  # frames IK changed
     legs = _leg_channels(spec)
     out[np.ix_(moved, legs)] = spec.normalise(raw)[np.ix_(moved, legs)]
     return out

@@ -438,7 +438,8 @@ def test_keypose_job(client, samples, uploaded, model):
     res = client.get(f"/api/results/{s['result_id']}").json()
     assert res["kind"] == "keypose" and res["frames"] == 30 and len(res["latent"]) == 50
     assert np.shape(res["detail"]) == (96, 30)
-    start = client.post("/api/interpolate", json={"a": s["result_id"], "b": samples[0], "t": 0.0}).json()
+    raw_finish = {"edge": 0, "smooth": 0.0, "free_feet": True}  # the clip as generated
+    start = client.post("/api/interpolate", json={"a": s["result_id"], "b": samples[0], "t": 0.0, **raw_finish}).json()
     from dcmm.paths import decode
 
     raw = decode(model.net, np.asarray(res["latent"]), np.asarray(res["detail"]))[0]  # G(z, detail), before the warp

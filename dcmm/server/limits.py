@@ -23,6 +23,7 @@ MAX_ITER = BUDGETS["max_iter"].most  # the search API's own bounds (dcmm.search.
 MAX_RESTARTS = BUDGETS["restarts"].most
 MAX_SAMPLES = 64
 MAX_SEGMENTS = 16
+MAX_FINISH_FRAMES = 10  # edge and low-pass std of an interpolation, frames (a clip is 30; bounds the filter)
 MIN_EXPORT_FPS = 1.0
 MAX_EXPORT_FPS = 240.0
 MAX_CLIP_SECONDS = 600.0  # longest clip an upload or data-root file may last (10 minutes)

@@ -10,10 +10,11 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from dcmm.interpolation import FinishConfig
 from dcmm.server.poses import PlacedSampleRequest, PoseSpec, TransitionPlacement, TransitionPosesRequest  # noqa: F401
 from dcmm.server.searchfields import search_request_model
-from dcmm.server.limits import (MAX_CLIP_SECONDS, MAX_EXPORT_FPS, MAX_EXPORT_FRAMES, MAX_ITER, MAX_KEYS, MAX_RESTARTS,
-                                MAX_SAMPLES, MAX_SEGMENTS, MIN_EXPORT_FPS, SEED_MAX)
+from dcmm.server.limits import (MAX_CLIP_SECONDS, MAX_EXPORT_FPS, MAX_EXPORT_FRAMES, MAX_FINISH_FRAMES, MAX_ITER, MAX_KEYS,
+                                MAX_RESTARTS, MAX_SAMPLES, MAX_SEGMENTS, MIN_EXPORT_FPS, SEED_MAX)
 from dcmm.server.sessions import TOKEN_HEADER
 
 
@@ -78,9 +79,18 @@ class PoseKeysRequest(_Strict):
 class InterpolateRequest(_Strict):
     a: ItemId
     b: ItemId
-    t: float = Field(ge=0.0, le=1.0, allow_inf_nan=False, description="0 gives a, 1 gives b")
+    t: float = Field(ge=0.0, le=1.0, allow_inf_nan=False, description="0 gives a's latent, 1 b's")
     keep: bool = Field(False, description="keep in the session store; otherwise it lives among the last "
                                           "few interpolations only (slider previews)")
+    edge: int = Field(FinishConfig.edge, ge=0, le=MAX_FINISH_FRAMES,
+                      description="frames at each end of the generated clip replaced by extrapolation (0 = as generated)")
+    smooth: float = Field(FinishConfig.smooth, ge=0.0, le=MAX_FINISH_FRAMES, allow_inf_nan=False,
+                          description="std in frames of the low-pass on the clip (0 = none)")
+    free_feet: bool = Field(False, description="leave planted feet as generated (default: pinned with leg IK)")
+
+    def finish(self) -> FinishConfig:
+        """How the interpolated clip is finished (dcmm.interpolation)."""
+        return FinishConfig(edge=self.edge, smooth=self.smooth, pin_feet=not self.free_feet)
 
 
 class TransitionRequest(_Strict):

@@ -7,7 +7,8 @@ import warnings
 from fastapi import APIRouter, HTTPException
 
 from dcmm.cleanup import clean_motion
-from dcmm.paths import interpolate, lerp_details, slerp
+from dcmm.interpolation import interpolate
+from dcmm.paths import lerp_details, slerp
 from dcmm.timeline import compose
 from dcmm.server.items import bvh_of, latent_of, motion_of, store_generated, summary
 from dcmm.server.schemas import ComposeRequest, InterpolateRequest, InterpolateResponse, ItemSummary, \
@@ -23,9 +24,12 @@ router = APIRouter(tags=["edit"])
 
 @router.post("/api/interpolate", response_model=InterpolateResponse)
 def interpolate_(req: InterpolateRequest, ws: Ws):
-    """The clip of the latent ``slerp(a, b, t)``; includes its BVH (the slider preview needs no second call)."""
+    """The clip of the latent ``slerp(a, b, t)``, finished as transitions are (edges extrapolated,
+    low-passed, feet pinned: :mod:`dcmm.interpolation`); includes its BVH (the slider preview needs no
+    second call)."""
     (za, da), (zb, db) = latent_of(ws.store, req.a, "a"), latent_of(ws.store, req.b, "b")
-    item = store_generated(ws.store, "interpolate", f"interp {req.t:.2f}", interpolate(ws.G, za, zb, req.t, da, db),
+    clip = interpolate(ws.G, ws.spec, za, zb, req.t, da, db, req.finish())
+    item = store_generated(ws.store, "interpolate", f"interp {req.t:.2f}", clip,
                            slerp(za, zb, req.t), detail=lerp_details(ws.G, da, db, req.t),
                            scratch=not req.keep, parents=[req.a, req.b], meta={"t": req.t})
     return summary(ws.spec, item) | {"bvh": bvh_of(ws.spec, ws.store, item)}
