@@ -25,9 +25,10 @@ of A's or B's own frames as passing (the change there is the clip's, not the sea
 Also: `compose` timelines (3 segments) with the default against the previous default and the paper's
 crossfaded transitions, the same test on 3 spots of real and of generated clips (its calibration: real
 motion itself passes it only so often), and interpolation at t = 0.25 / 0.5 / 0.75 against the source
-clips.
+clips, as generated (raw) and finished by default (dcmm.interpolation: edges, low-pass, feet pinned).
 
     python benchmarks/transitions.py --data dataset.safetensors [--pairs 50] [--quick]
+    python benchmarks/transitions.py --data dataset.safetensors --only interpolation   # that part alone
 """
 from __future__ import annotations
 
@@ -52,7 +53,8 @@ torch.set_num_threads(1)
 
 from dcmm.provenance import provenance  # noqa: E402
 from dcmm.data import MotionDataset  # noqa: E402
-from dcmm.paths import decode, interpolate, transition  # noqa: E402
+from dcmm.interpolation import RAW, FinishConfig, finish_clip, interpolate  # noqa: E402
+from dcmm.paths import decode, transition  # noqa: E402
 from dcmm.search import Key, method_config, search_keys  # noqa: E402
 from dcmm.timeline import compose as compose_paper  # noqa: E402
 from dcmm.evaluate import foot_sliding_fraction, joint_motion_stats, nearest_distances  # noqa: E402
@@ -206,8 +208,8 @@ def searched_rows(G, spec, A, B, reference, p99, name: str, search: TransitionCo
     return rows
 
 
-def pair_rows(G, spec, A, B, zA, zB, reference, p99, seed: int, precise: bool, path_steps: int) -> tuple[dict, dict]:
-    """(transition rows, interpolation rows) for pairs of clips A, B with latents zA, zB."""
+def pair_rows(G, spec, A, B, zA, zB, reference, p99, seed: int, precise: bool, path_steps: int) -> dict:
+    """Transition rows for pairs of clips A, B with latents zA, zB."""
     T = A.shape[1]
     s = np.linspace(0.0, 1.0, T)[None, :, None]
     rows = {"source clips": figures(spec, np.concatenate([A, B]), reference),
@@ -225,11 +227,18 @@ def pair_rows(G, spec, A, B, zA, zB, reference, p99, seed: int, precise: bool, p
         t0 = time.perf_counter()
         rows |= searched_rows(G, spec, A, B, reference, p99, name, search, steps, seed)
         print(f"  {name}: {time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
-    interp = {"source clips": rows["source clips"]}
+    return rows
+
+
+def interpolation_rows(G, spec, A, B, zA, zB, reference) -> dict:
+    """Interpolation at t = 0.25 / 0.5 / 0.75 between latents zA, zB against the source clips A, B:
+    the clip as generated (raw) and finished by default (dcmm.interpolation: edges, low-pass, feet)."""
+    rows = {"source clips": figures(spec, np.concatenate([A, B]), reference)}
     for t in (0.25, 0.5, 0.75):
-        interp[f"interpolate t={t}"] = figures(spec, np.stack([interpolate(G, a, b, t) for a, b in zip(zA, zB)]),
-                                               reference)
-    return rows, interp
+        raw = np.stack([interpolate(G, spec, a, b, t, cfg=RAW) for a, b in zip(zA, zB)])
+        rows[f"interpolate t={t}, raw"] = figures(spec, raw, reference)
+        rows[f"interpolate t={t} [default]"] = figures(spec, np.stack([finish_clip(spec, x) for x in raw]), reference)
+    return rows
 
 
 def compose_rows(G, spec, n: int, seed: int, p99: dict) -> dict:
@@ -308,6 +317,62 @@ def format_compose(rows: dict, p99: dict) -> str:
     return "\n".join(lines)
 
 
+PARTS = ("transitions", "compose", "interpolation")
+
+
+def measured_parts(G, spec, ds, a, path_steps: int) -> tuple[dict, dict]:
+    """(results by key, extra provenance) of the parts in ``a.only``."""
+    pair_windows, ref_windows = split_test(ds, a.seed)
+    reference = ds.windows(ref_windows[::5])
+    rng = np.random.default_rng(a.seed + 5)
+    p99 = real_change_percentile(spec, ds.windows(np.sort(rng.choice(ref_windows, min(500, len(ref_windows)),
+                                                                     replace=False))))
+    print(f"{a.pairs} latent + {a.pairs} real pairs; reference {len(reference)} test windows; real p99 frame "
+          f"change {p99}", file=sys.stderr, flush=True)
+    out, extra = {"real_change_p99": p99}, {}
+    z = sample_latents(2 * a.pairs, G.cfg.latent_dim, a.seed + 11).numpy().astype(np.float64)
+    zA, zB = z[:a.pairs], z[a.pairs:]
+    A, B = decode(G, zA).astype(np.float64), decode(G, zB).astype(np.float64)
+    RA, RB = real_pairs(ds, pair_windows, a.pairs, a.seed + 3)
+    if "transitions" in a.only or "interpolation" in a.only:
+        t0 = time.perf_counter()
+        enc = [encode_by_search(G, spec, x, a.seed + i) for i, x in enumerate(np.concatenate([RA, RB]))]
+        zRA, zRB = np.stack([e[0] for e in enc[:a.pairs]]), np.stack([e[0] for e in enc[a.pairs:]])
+        extra["encoding_error_deg"] = float(np.mean([e[1] for e in enc]))
+        print(f"real pairs encoded by search in {time.perf_counter() - t0:.0f} s, mean error "
+              f"{extra['encoding_error_deg']:.2f} deg", file=sys.stderr, flush=True)
+    if "transitions" in a.only:
+        print("latent pairs", file=sys.stderr, flush=True)
+        out["latent_pairs"] = pair_rows(G, spec, A, B, zA, zB, reference, p99, a.seed, a.precise, path_steps)
+        print("real pairs", file=sys.stderr, flush=True)
+        out["real_pairs"] = pair_rows(G, spec, RA, RB, zRA, zRB, reference, p99, a.seed + 1000, a.precise, path_steps)
+    if "compose" in a.only:
+        t0 = time.perf_counter()
+        comp = compose_rows(G, spec, a.timelines, a.seed, p99)
+        comp["real test windows (3 spots each, no seam)"] = baseline_seams(spec, RA, p99)
+        comp["generated clips (3 spots each, no seam)"] = baseline_seams(spec, A, p99)
+        out["compose"] = comp
+        print(f"compose: {time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
+    if "interpolation" in a.only:
+        out["interpolation"] = {"latent_pairs": interpolation_rows(G, spec, A, B, zA, zB, reference),
+                                "real_pairs": interpolation_rows(G, spec, RA, RB, zRA, zRB, reference)}
+    return out, extra
+
+
+def print_tables(res: dict, a) -> None:
+    err = res.get("encoding_error_deg", float("nan"))
+    if "latent_pairs" in res:
+        print(format_rows(f"{a.pairs} latent pairs", res["latent_pairs"]))
+        print(format_rows(f"{a.pairs} real test pairs (latent paths join their encodings, mean error {err:.2f} deg)",
+                          res["real_pairs"]))
+    if "compose" in res:
+        print(format_compose(res["compose"], res["real_change_p99"]))
+    if "interpolation" in res:
+        print(format_rows("interpolation, latent pairs", res["interpolation"]["latent_pairs"]))
+        print(format_rows(f"interpolation, real pairs (encoded, mean error {err:.2f} deg)",
+                          res["interpolation"]["real_pairs"]))
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--model", default=None, help="model file (default: the shipped model)")
@@ -317,6 +382,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0, help="seed of the pairs and searches")
     p.add_argument("--precise", action="store_true", help="also measure the search with the precise method")
     p.add_argument("--quick", action="store_true", help="8 pairs, 3 timelines, 20 path steps (smoke test)")
+    p.add_argument("--only", nargs="+", choices=PARTS, default=list(PARTS),
+                   help="measure only these parts; the others' results stay as they are in --out (each part "
+                        "measured keeps its own run's provenance under runs)")
     p.add_argument("--out", default=str(DEFAULT_OUT), help="JSON results file")
     a = p.parse_args(argv)
     if a.quick:
@@ -327,58 +395,26 @@ def main(argv: list[str] | None = None) -> int:
     m = load_model(a.model)
     ds = MotionDataset.load(a.data)
     m.spec.check_layout(ds.spec, a.data)
-    G, spec = m.net, m.spec
-
-    pair_windows, ref_windows = split_test(ds, a.seed)
-    reference = ds.windows(ref_windows[::5])
-    rng = np.random.default_rng(a.seed + 5)
-    p99 = real_change_percentile(spec, ds.windows(np.sort(rng.choice(ref_windows, min(500, len(ref_windows)),
-                                                                     replace=False))))
-    print(f"{a.pairs} latent + {a.pairs} real pairs; reference {len(reference)} test windows; real p99 frame "
-          f"change {p99}", file=sys.stderr, flush=True)
-
-    z = sample_latents(2 * a.pairs, G.cfg.latent_dim, a.seed + 11).numpy().astype(np.float64)
-    zA, zB = z[:a.pairs], z[a.pairs:]
-    A, B = decode(G, zA).astype(np.float64), decode(G, zB).astype(np.float64)
-    print("latent pairs", file=sys.stderr, flush=True)
-    latent_rows, latent_interp = pair_rows(G, spec, A, B, zA, zB, reference, p99, a.seed, a.precise, path_steps)
-
-    RA, RB = real_pairs(ds, pair_windows, a.pairs, a.seed + 3)
-    t0 = time.perf_counter()
-    enc = [encode_by_search(G, spec, x, a.seed + i) for i, x in enumerate(np.concatenate([RA, RB]))]
-    zRA, zRB = np.stack([e[0] for e in enc[:a.pairs]]), np.stack([e[0] for e in enc[a.pairs:]])
-    enc_err = float(np.mean([e[1] for e in enc]))
-    print(f"real pairs (encoded by search in {time.perf_counter() - t0:.0f} s, mean error {enc_err:.2f} deg)",
-          file=sys.stderr, flush=True)
-    real_rows, real_interp = pair_rows(G, spec, RA, RB, zRA, zRB, reference, p99, a.seed + 1000, a.precise,
-                                       path_steps)
-    t0 = time.perf_counter()
-    comp = compose_rows(G, spec, a.timelines, a.seed, p99)
-    comp["real test windows (3 spots each, no seam)"] = baseline_seams(spec, RA, p99)
-    comp["generated clips (3 spots each, no seam)"] = baseline_seams(spec, A, p99)
-    print(f"compose: {time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
-
-    print(format_rows(f"{a.pairs} latent pairs", latent_rows))
-    print(format_rows(f"{a.pairs} real test pairs (latent paths join their encodings, mean error {enc_err:.2f} deg)",
-                      real_rows))
-    print(format_compose(comp, p99))
-    print(format_rows("interpolation, latent pairs", latent_interp))
-    print(format_rows("interpolation, real pairs (encoded)", real_interp))
-    result = {
-        "command": " ".join(sys.argv), "git_commit": commit, "model": str(a.model or "shipped"),
-        "model_info": {"steps": m.info.get("steps")}, "data": str(a.data), "data_sha256": sha256(a.data),
-        "seed": a.seed, "seeds": {"latent_pairs": a.seed + 11, "real_pairs": a.seed + 3, "searches": a.seed,
-                                  "real_searches": a.seed + 1000, "timelines": a.seed + 23},
-        "pairs": a.pairs, "timelines": a.timelines, "path_steps": path_steps,
-        "cpu_capability": torch.backends.cpu.get_cpu_capability(), "threads": torch.get_num_threads(),
-        "default": asdict(TransitionConfig()), "real_change_p99": p99, "encoding_error_deg": enc_err,
-        "latent_pairs": latent_rows, "real_pairs": real_rows, "compose": comp,
-        "interpolation": {"latent_pairs": latent_interp, "real_pairs": real_interp},
-        "seconds_total": time.perf_counter() - t_start,
-        "provenance": provenance(seeds={"seed": a.seed}, data=[a.data, a.model], started_at_commit=commit),
-    }
+    res, extra = measured_parts(m.net, m.spec, ds, a, path_steps)
+    res |= extra
+    print_tables(res, a)
+    run = {"command": " ".join(sys.argv), "git_commit": commit, "model": str(a.model or "shipped"),
+           "model_info": {"steps": m.info.get("steps")}, "data": str(a.data), "data_sha256": sha256(a.data),
+           "seed": a.seed, "seeds": {"latent_pairs": a.seed + 11, "real_pairs": a.seed + 3, "searches": a.seed,
+                                     "real_searches": a.seed + 1000, "timelines": a.seed + 23},
+           "pairs": a.pairs, "timelines": a.timelines, "path_steps": path_steps,
+           "cpu_capability": torch.backends.cpu.get_cpu_capability(), "threads": torch.get_num_threads(),
+           "default": asdict(TransitionConfig()), "interpolation_default": asdict(FinishConfig()),
+           "seconds_total": time.perf_counter() - t_start,
+           "provenance": provenance(seeds={"seed": a.seed}, data=[a.data, a.model], started_at_commit=commit)}
+    if set(a.only) == set(PARTS):
+        result = run | res
+    else:  # the earlier run's other parts and provenance stay; this run's is kept for the parts it measured
+        result = json.loads(Path(a.out).read_text()) if Path(a.out).exists() else {}
+        result |= res
+        result["runs"] = result.get("runs", {}) | {"+".join(a.only): run}
     atomic_write_text(a.out, json.dumps(result, indent=1))
-    print(f"wrote {a.out} ({result['seconds_total']:.0f} s)", file=sys.stderr)
+    print(f"wrote {a.out} ({run['seconds_total']:.0f} s)", file=sys.stderr)
     return 0
 
 
