@@ -6,7 +6,8 @@ as a model file) or on the shipped model, and compares the SHA-256 of what it wr
 latent file's z and detail code) with a constant captured from the code before the search API was
 reorganised. A refactor that changes any number a user gets fails here. Recaptured once since, on
 purpose: the searched transition's edge frames, low-pass and pinned feet (the default transition and
-the compose cases that use it; the paper's transition and timelines are unchanged). Torch runs on one thread, so
+the compose cases that use it; the paper's transition and timelines are unchanged); and the interpolate
+cases, once interpolated clips were finished by default as transitions are (dcmm.interpolation). Torch runs on one thread, so
 that the constants do not depend on the machine's core count (the searches set one thread anyway).
 
 To recapture after a deliberate change of results: ``DCMM_PIN_CAPTURE=FILE pytest tests/test_search_pinned.py``
@@ -77,7 +78,7 @@ EXPECTED: dict[str, str] = {
     "server keypose fields": "67c6757fedae447c64a80f4f",
     "shipped compose continuous": "d291aaab841b29514ca3ac8d",
     "shipped compose transitions paper": "63db0a71d8c579f6b5bbefd1",
-    "shipped interpolate": "a7fec021a4a58962db4845c1",
+    "shipped interpolate": "4ad97b3e134a91ca55a31a7a",
     "shipped keypose default": "216a8b870d2285ed4319060d",
     "shipped keypose fast": "8453681b7436e77437b3cf8e",
     "shipped keypose paper": "0296ec6e4f568259344fb105",
@@ -86,8 +87,8 @@ EXPECTED: dict[str, str] = {
     "tiny compose continuous": "38b1ea014540aada097f5809",
     "tiny compose transitions paper": "d7a64b5b318f9b7325238669",
     "tiny compose transitions search": "53565538eb86f988e06d65e9",
-    "tiny interpolate": "02e4509033ed27f089d9996e",
-    "tiny interpolate 24 fps cleanup": "25cd82c3f894cca6f981f59e",
+    "tiny interpolate": "ade6134ad54038124cf51b8b",
+    "tiny interpolate 24 fps cleanup": "bb8e49afa41a750734724668",
     "tiny keypose any order, position key, raw": "929eea62ae4637335fd355f6",
     "tiny keypose cma flags": "29d97175be1fbaf2f6651c1e",
     "tiny keypose default": "08ce1eb2962e985443cedd39",
