@@ -31,7 +31,9 @@ class FinishConfig:
     """How a generated clip is finished; the defaults are the transition's (benchmarks/transitions.py
     measures both, raw and finished, at t = 0.25 / 0.5 / 0.75)."""
 
-    edge: int = TransitionConfig.edge  # frames at each end replaced by extrapolation (0 = play them as generated)
+    edge: int = TransitionConfig.edge  # frames at each end replaced by extrapolation (0 = play them as generated;
+    #                                    measured at t = 0.5 on 50 latent pairs: edges take jerk 2,247 -> 1,891 and
+    #                                    foot sliding 0.175 -> 0.147, and cost realism, nearest real window 5.31 -> 6.56)
     smooth: float = TransitionConfig.smooth  # std (frames) of the Gaussian low-pass (0 = none)
     pin_feet: bool = TransitionConfig.pin_feet  # pin planted feet (leg IK); off: they slide as the generator's do
 
