@@ -16,7 +16,7 @@ from dcmm.io.bvh import format_bvh
 from dcmm.io.files import atomic_write_text
 from dcmm.modelfile import load_model
 from dcmm.models import ModelKind
-from dcmm.paths import interpolate
+from dcmm.interpolation import interpolate
 from dcmm.search import Key, Segment, method_config, search_keys
 from dcmm.search.warp import exact_motion
 from dcmm.timeline import compose_continuous
@@ -48,7 +48,7 @@ def run_demo(model: str | None, out: str, seed: int = 0) -> list[Path]:
     results.append(("keypose", r.clip, keys, r.key_frames))
     save_latent(out_dir / "keypose.latent.json", r.z, r.detail, model=m, error=r.error)
 
-    results.append(("interpolate_0_1_t0.5", interpolate(m.net, z[0], z[1], 0.5), [], []))
+    results.append(("interpolate_0_1_t0.5", interpolate(m.net, m.spec, z[0], z[1], 0.5), [], []))
     tr = make_transition(m.net, m.spec, z[0], z[1], cfg=TransitionConfig(seed=seed))  # the default: searched
     results.append(("transition_0_to_1", tr.clip, [], []))
     segments = [Segment(z=z[0]), Segment(z=z[1]), Segment(keys=keys), Segment(z=z[2])]

@@ -29,7 +29,8 @@ from dcmm.io.bvh import format_bvh
 from dcmm.io.files import atomic_write_text
 from dcmm.modelfile import load_companion, load_model
 from dcmm.models import ModelKind
-from dcmm.paths import decode_latents, interpolate, lerp_details, slerp
+from dcmm.interpolation import FinishConfig, interpolate
+from dcmm.paths import decode_latents, lerp_details, slerp
 from dcmm.runsummary import run_summary
 from dcmm.search import (config_from_options, load_model_code, load_timeline, parse_key, parse_position_key,
                          read_timeline, search_keys)
@@ -256,7 +257,8 @@ def cmd_interpolate(a: argparse.Namespace) -> None:
     if not 0.0 <= a.t <= 1.0:
         raise InputError(f"--t must be in [0, 1], not {a.t}")
     m, (z0, d0), (z1, d1) = _load_pair(a)
-    write_motion(a.out, m.spec, interpolate(m.generator, z0, z1, a.t, d0, d1), a.fps, a.cleanup)
+    finish = FinishConfig(edge=a.edge, smooth=a.smooth, pin_feet=not a.free_feet)
+    write_motion(a.out, m.spec, interpolate(m.generator, m.spec, z0, z1, a.t, d0, d1, finish), a.fps, a.cleanup)
     save_latent(Path(a.out).with_suffix(".latent.json"), slerp(z0, z1, a.t), lerp_details(m.generator, d0, d1, a.t),
                 model=m)
     print(f"wrote {a.out}")

@@ -10,6 +10,7 @@ from dcmm.baselines import MMTrainConfig
 from dcmm.cli import commands
 from dcmm.cli.args import _at_least, _count, _export_fps, _finite, _non_negative, _positive
 from dcmm.data import PrepareConfig
+from dcmm.interpolation import FinishConfig
 from dcmm.models import DiscriminatorConfig, GeneratorConfig, ModelKind
 from dcmm.search.config import DEFAULT_METHOD, METHOD_HELP, METHODS, search_options
 from dcmm.train import FINETUNE_LR, FINETUNE_STEPS, TrainConfig
@@ -156,6 +157,7 @@ def _add_latent_pair(sub) -> None:
         s.add_argument("b", help="latent file B")
         if name == "interpolate":
             s.add_argument("--t", type=_finite, required=True, help="position between A (0) and B (1)")
+            _add_finish_flags(s)
         else:
             _add_transition_flags(s)
             _add_threads_flag(s, SEARCH_THREADS)
@@ -271,6 +273,15 @@ def _add_out_flags(s) -> None:
     s.add_argument("--fps", type=_export_fps, default=None, help="export frame rate, 1-240 (e.g. 30 or 60; slerp)")
     s.add_argument("--cleanup", action="store_true", help="remove foot sliding (contacts + two-bone leg IK)")
 
+
+
+def _add_finish_flags(s: argparse.ArgumentParser) -> None:
+    d = FinishConfig()
+    s.add_argument("--edge", type=_count(0), default=d.edge, help="frames at each end of the generated clip replaced "
+                                                              "by extrapolation (its jerkiest; 0 = play them)")
+    s.add_argument("--smooth", type=_non_negative, default=d.smooth, help="std in frames of the low-pass on the clip "
+                                                                   "(0 = none)")
+    s.add_argument("--free-feet", action="store_true", help="do not pin planted feet (they slide as generated)")
 
 
 def _add_transition_flags(s: argparse.ArgumentParser) -> None:
