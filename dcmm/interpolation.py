@@ -45,9 +45,9 @@ def pin_clip_feet(spec: FeatureSpec, x: np.ndarray) -> np.ndarray:
     """Normalised clip ``x`` (T, D) with every planted foot pinned (leg IK); only the legs' channels
     of the frames IK changes move (a skeleton without legs: a copy)."""
     from dcmm.cleanup import clean_foot_contacts_within
-    from dcmm.features import decode
+    from dcmm.features import decode_normalised
 
-    lrot, lpos = decode(spec, x)
+    lrot, lpos = decode_normalised(spec, x)
     new, _ = clean_foot_contacts_within(spec.skeleton, lrot, lpos, spec.fps, 0, len(x))
     return legs_onto(spec, x, new, lrot, lpos)
 

@@ -25,10 +25,10 @@ class FrameChange:
 
 def frame_changes(spec: FeatureSpec, x: np.ndarray) -> FrameChange:
     """Frame-to-frame root and joint changes of a normalised motion (T, D)."""
-    from dcmm.features import decode
+    from dcmm.features import decode_normalised
     from dcmm.kinematics import forward_kinematics, rotation_angle_deg
 
-    lrot, lpos = decode(spec, x)
+    lrot, lpos = decode_normalised(spec, x)
     grot, gpos = forward_kinematics(spec.skeleton.parents, lrot, lpos)  # (T, J, 4), (T, J, 3)
     r = spec.root
     others = [j for j in range(spec.skeleton.num_joints) if j != r]

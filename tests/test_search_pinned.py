@@ -6,9 +6,11 @@ as a model file) or on the shipped model, and compares the SHA-256 of what it wr
 latent file's z and detail code) with a constant captured from the code before the search API was
 reorganised. A refactor that changes any number a user gets fails here. Recaptured once since, on
 purpose: the searched transition's edge frames, low-pass and pinned feet (the default transition and
-the compose cases that use it; the paper's transition and timelines are unchanged); and the interpolate
-cases, once interpolated clips were finished by default as transitions are (dcmm.interpolation). Torch runs on one thread, so
-that the constants do not depend on the machine's core count (the searches set one thread anyway).
+the compose cases that use it; the paper's transition and timelines are unchanged); the interpolate
+cases, once interpolated clips were finished by default as transitions are (dcmm.interpolation); and
+the continuous compose cases, once their key segments' keys were met exactly (the exact-key warp, as
+in keypose). Torch runs on one thread, so that the constants do not depend on the machine's core
+count (the searches set one thread anyway).
 
 To recapture after a deliberate change of results: ``DCMM_PIN_CAPTURE=FILE pytest tests/test_search_pinned.py``
 writes the new hashes to FILE as JSON; say in the commit why the numbers changed.
@@ -76,7 +78,7 @@ EXPECTED: dict[str, str] = {
     "server keypose cma": "cf7e59cf39d010cd50061745",
     "server keypose default": "29901573a2f450c8b66cb7d4",
     "server keypose fields": "67c6757fedae447c64a80f4f",
-    "shipped compose continuous": "d291aaab841b29514ca3ac8d",
+    "shipped compose continuous": "767bf44da340e5a03e2ce939",
     "shipped compose transitions paper": "63db0a71d8c579f6b5bbefd1",
     "shipped interpolate": "4ad97b3e134a91ca55a31a7a",
     "shipped keypose default": "216a8b870d2285ed4319060d",
@@ -84,7 +86,7 @@ EXPECTED: dict[str, str] = {
     "shipped keypose paper": "0296ec6e4f568259344fb105",
     "shipped transition default": "f90068af08634ec05d39b71f",
     "shipped transition paper": "00fba0f12bd79c6a5a0003d9",
-    "tiny compose continuous": "38b1ea014540aada097f5809",
+    "tiny compose continuous": "22b828052438e78f79896d40",
     "tiny compose transitions paper": "d7a64b5b318f9b7325238669",
     "tiny compose transitions search": "53565538eb86f988e06d65e9",
     "tiny interpolate": "ade6134ad54038124cf51b8b",
