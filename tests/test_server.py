@@ -448,6 +448,10 @@ def test_keypose_job(client, samples, uploaded, model):
     assert not np.allclose(warped, same, atol=1e-3)  # the result's own BVH meets its keys (dcmm.search.warp)
     assert len(res["key_frames"]) == 3 and res["key_frames"][1] == 20  # the timed key lands on its frame
     assert set(res["parents"]) == {samples[0], samples[1], uploaded["id"]}
+    # each key's source and its warp, in request order (what the editor draws its ghosts from)
+    assert res["meta"]["key_sources"] == [{"clip_id": k["clip_id"], "frame": k["frame"]} for k in keys]
+    warp_keys = res["meta"]["warp"]["keys"]
+    assert [w["frame"] for w in warp_keys] == res["key_frames"] and all(w["max_offset_deg"] >= 0 for w in warp_keys)
     assert res["meta"]["error"] == pytest.approx(s["best_error"])
     m = parse_bvh(client.get(f"/api/results/{s['result_id']}/bvh", params={"fps": 30}).text)
     assert abs(m.fps - 30) < 1e-6

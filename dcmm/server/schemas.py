@@ -114,7 +114,10 @@ class ItemSummary(BaseModel):
     has_latent: bool
     key_frames: list[int] = Field(description="frames of this item where key poses landed (keypose results)")
     parents: list[str] = Field(default_factory=list, description="ids this item was made from")
-    meta: dict = Field(default_factory=dict)
+    meta: dict = Field(default_factory=dict, description="what made the item; a keypose result: error, "
+                       "key_errors_deg, keys (labels), key_sources ({clip_id, frame} per key, in request "
+                       "order), warp (dcmm.search.warp.WarpReport: per key frame, max_offset_deg, "
+                       "error_before_deg, error_after_deg; null when not exact)")
 
 
 class ItemDetail(ItemSummary):

@@ -45,31 +45,38 @@ def keypose_config(req: KeyposeRequest, decoder) -> SearchConfig:
     return config_from_options(req.method, req.model_dump(exclude={"keys", "exact"}), decoder)
 
 
-def store_keypose(spec: FeatureSpec, keys: list[Key], parents: list[str], exact: bool, seed: int,
+def store_keypose(spec: FeatureSpec, keys: list[Key], sources: list[dict], exact: bool, seed: int,
                   job: Job, r: SearchResult) -> Item:
     """Store a finished key-pose search as a result of the job's session (warped to meet ``keys``
-    exactly in its BVH when ``exact``)."""
+    exactly in its BVH when ``exact``). Its meta names, per key in request order, where the key's
+    pose came from (``key_sources``: clip id and frame), where it landed (``key_frames``) and what
+    the warp did there (``warp.keys``), so that a client can show each key next to the result."""
     n = len(keys)
+    parents = list(dict.fromkeys(s["clip_id"] for s in sources))
     warp = exact_motion(spec, r.clip, keys, r.key_frames)[1].to_json() if exact else None
     return store_generated(
         job.owner.store, "keypose", f"keypose {n} key{'s' if n != 1 else ''} seed {seed}", r.clip, r.z,
         detail=r.detail, key_frames=[int(f) for f in r.key_frames], parents=parents, warp_keys=keys if exact else None,
         meta={"error": finite(r.error), "key_errors_deg": [finite(e) for e in r.key_errors_deg],
               "iterations": r.iterations, "evaluations": r.evaluations, "seconds": r.seconds,
-              "stop_reason": job.stop_reason, "keys": [k.label for k in keys], "job_id": job.id, "warp": warp})
+              "stop_reason": job.stop_reason, "keys": [k.label for k in keys], "key_sources": sources, "job_id": job.id, "warp": warp})
 
 
 @router.post("/api/keypose", response_model=JobStatus, status_code=202,
              responses={429: {"description": "too many searches waiting"}})
 def keypose(req: KeyposeRequest, ws: Ws):
-    """Start a key-pose search (CMA-ES); poll ``GET /api/jobs/{id}`` for progress and the result."""
+    """Start a key-pose search; poll ``GET /api/jobs/{id}`` for progress and the result. The result's
+    ``meta`` holds, per key in request order, ``key_sources[i]`` (``clip_id``, ``frame``: the pose it
+    was taken from), its landed frame ``key_frames[i]`` and, with ``exact``, ``warp.keys[i]``: the
+    warp's report there (``max_offset_deg``, the largest rotation offset; ``error_before_deg`` ->
+    ``error_after_deg``, the mean pinned-rotation error before and after)."""
     ws.limits.check_max_iter(req.max_iter)
     keys = [make_key(ws.spec, ws.frames, ws.store, i, k) for i, k in enumerate(req.keys)]
     cfg = keypose_config(req, ws.G)
     if cfg.ordered:  # refuse an order the keys cannot take now rather than fail the job later
         check_key_order(keys, ws.frames)
-    parents = list(dict.fromkeys(k.clip_id for k in req.keys))
-    return start_search(ws, keys, cfg, partial(store_keypose, ws.spec, keys, parents, req.exact, req.seed))
+    sources = [{"clip_id": k.clip_id, "frame": k.frame} for k in req.keys]
+    return start_search(ws, keys, cfg, partial(store_keypose, ws.spec, keys, sources, req.exact, req.seed))
 
 
 # ---- keys as raw poses (a DCC's keyframes) ------------------------------------------------------
