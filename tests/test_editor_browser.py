@@ -15,6 +15,7 @@ import os
 import shutil
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from tests.livesrv import live_server
@@ -24,6 +25,7 @@ CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-
                  "--disable-background-networking", "--disable-component-update", "--disable-sync"]
 TIMEOUT_MS = 90_000
 DOCS_PNG = Path(__file__).resolve().parents[1] / "docs" / "editor.png"
+GHOSTS_PNG = DOCS_PNG.with_name("editor_ghosts.png")
 
 if not os.path.exists(CHROMIUM):
     pytest.skip(f"{CHROMIUM} not found: browser tests need the Debian chromium package", allow_module_level=True)
@@ -218,3 +220,85 @@ def test_editor_shows_api_errors(page, tmp_path):
     assert not page.is_visible("#error")
     page.click("#sample")
     page.wait_for_function("window.dcmmEditor.current !== null && window.dcmmEditor.current.kind === 'sample'")
+
+
+def test_editor_ghosts_show_each_key_beside_the_result(page, upload_file, tmp_path):
+    """A key-pose result shows each key as a ghost beside the figure, within a frame of where the key
+    landed: the source clip's pose at the key frame, turned to the figure's heading (and, the warp
+    being exact, the figure's own pose there), labelled with the server's warp report."""
+    from dcmm.io.bvh import parse_bvh
+    from dcmm.kinematics import forward_kinematics, motion_to_local
+
+    page.set_input_files("#upload", str(upload_file))
+    wait_for(page, "ed.current !== null && ed.current.kind === 'clip'")
+    clip_id = state(page, "current.id")
+    source_frames, pinned = [10, 45, 80], {0: 4, 2: 24}  # the first and last key pinned far apart
+    for f in source_frames:
+        page.evaluate(f"window.dcmmEditor.setFrame({f})")
+        page.click("#mark-key")
+    for i, target in pinned.items():
+        page.fill(f"#keys li:nth-child({i + 1}) input[type=number]", str(target))
+        page.dispatch_event(f"#keys li:nth-child({i + 1}) input[type=number]", "change")
+    page.fill("#max-iter", "10")
+    page.click("#run-search")
+    wait_for(page, "ed.job !== null && ed.job.status === 'done' && ed.current.kind === 'keypose'")
+    wait_for(page, "ed.ghosts.length === 3 && ed.ghosts.every((g) => g.offset !== undefined)")
+    result_id = state(page, "current.id")
+    res = next(r for r in state(page, "results") if r["id"] == result_id)  # as GET /api/results/{id} gave it
+    meta = res["meta"]
+    assert meta["key_sources"] == [{"clip_id": clip_id, "frame": f} for f in source_frames]
+    landed = res["key_frames"]
+    assert landed[0] == 4 and landed[2] == 24
+    ghosts = state(page, "ghosts")
+    assert [g["frame"] for g in ghosts] == landed and not any(g["missing"] for g in ghosts)
+
+    # the playhead on the first key's frame: its ghost shows, the last key's (20 frames on) does not
+    page.evaluate(f"window.dcmmEditor.setFrame({landed[0]})")
+    ghosts = state(page, "ghosts")
+    assert ghosts[0]["visible"] and not ghosts[2]["visible"]
+    assert ghosts[1]["visible"] == (abs(landed[1] - landed[0]) <= 1)
+    assert page.is_visible("#ghost-legend li[data-key='0'].on") and not page.is_visible("#ghost-legend li[data-key='2'].on")
+    page.evaluate(f"window.dcmmEditor.setFrame({landed[0] + 2})")  # two frames off: hidden again
+    assert not state(page, "ghosts[0].visible")
+    page.evaluate(f"window.dcmmEditor.setFrame({landed[2] - 1})")  # within a frame of the last key
+    assert state(page, "ghosts[2].visible") and not state(page, "ghosts[0].visible")
+
+    # the warp size shown is the server's report, per key
+    legend = [page.text_content(f"#ghost-legend li[data-key='{i}']") for i in range(3)]
+    for i, w in enumerate(meta["warp"]["keys"]):
+        assert ghosts[i]["warp_deg"] == w["max_offset_deg"]
+        assert f"warp {w['max_offset_deg']:.1f}\u00b0" in legend[i]
+        assert f"error {w['error_before_deg']:.1f}\u00b0 \u2192 {w['error_after_deg']:.1f}\u00b0" in legend[i]
+    assert any(w["max_offset_deg"] > 0.1 for w in meta["warp"]["keys"])  # a real warp, not an empty report
+
+    # each ghost's joints: the source clip's pose at the key frame, turned about Y and set beside the
+    # figure; and, since the warp makes each key hold, the figure's own pose at the landed frame
+    src = parse_bvh(upload_file.read_text(), str(upload_file))
+    names = src.skeleton.names
+    lrot, lpos = motion_to_local(src)
+    _, gpos = forward_kinematics(src.skeleton.parents, lrot, lpos)  # (T, J, 3)
+    root = state(page, "skeleton.root")
+    height = float(np.ptp(gpos[0, :, 1]))
+    for i, g in enumerate(ghosts):
+        page.evaluate(f"window.dcmmEditor.setFrame({g['frame']})")
+        shown = page.evaluate(f"window.dcmmEditor.ghostJoints({i})")
+        figure = page.evaluate("window.dcmmEditor.figureJoints()")
+        joints = [n for n in names if n in shown and n != names[0]]
+        assert len(joints) == len(names) - 1  # every body joint (the reference root is no body part)
+        ghost = np.array([shown[n] for n in joints])
+        pose = gpos[source_frames[i], [names.index(n) for n in joints]]
+        a = np.radians(g["yaw_deg"])
+        turn = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])  # R_y(a)
+        r = joints.index(root)
+        np.testing.assert_allclose(ghost - ghost[r], (pose - pose[r]) @ turn.T, atol=1e-4 * height)
+        assert abs(ghost[r, 1] - pose[r, 1]) < 1e-4 * height  # the source's height
+        offset = np.array(g["offset"])
+        assert offset[1] == 0 and np.linalg.norm(offset) > 0.5 * height  # beside the figure, not in it
+        np.testing.assert_allclose(ghost - offset, np.array([figure[n] for n in joints]), atol=2e-3 * height)
+    page.evaluate(f"window.dcmmEditor.setFrame({landed[0]})")
+    animation_frames(page, 5)
+    shot = tmp_path / "ghosts.png"
+    page.screenshot(path=str(shot))
+    if os.environ.get("DCMM_UPDATE_DOCS") == "1":
+        shutil.copyfile(shot, GHOSTS_PNG)
+    assert page.remote_requests == [] and page.console_errors == [], (page.remote_requests, page.console_errors)

@@ -4,7 +4,10 @@
 //   {ready, info, current: {id, kind, label, frames, fps, keyFrames}, frame, playing, advanced,
 //    keys: [{clip_id, clipLabel, frame, target_frame}], results: [summaries], timeline: [ids],
 //    job: {id, status, iteration, max_iter, best_error, result_id}, interp: {a, b, t, requests, resultId},
-//    lastError, errors, setFrame(i), play(), pause(), show(id)}
+//    ghosts: [{key, label, clip_id, source_frame, frame, visible, missing, warp_deg, error_before_deg,
+//              error_after_deg, text, yaw_deg, offset}],
+//    lastError, errors, setFrame(i), play(), pause(), show(id),
+//    figureJoints(), ghostJoints(i): {joint: [x, y, z]} world positions of the figure / key i's ghost}
 import * as THREE from 'three';
 import { BVHLoader } from 'three/addons/loaders/BVHLoader.js';
 import { OrbitControls } from 'three/addons/controls/OrbitControls.js';
@@ -15,6 +18,7 @@ const FRONT_VIEW = new THREE.Vector3(0.55, 0.35, 1).normalize();
 const Y_AXIS = new THREE.Vector3(0, 1, 0);
 const COLOR = '#ff9f43';
 const KEY_COLOR = '#1dd1a1';
+const GHOST_COLOR = '#6fb1ff';
 
 // ------------------------------------------------------------------------------------------ API
 
@@ -120,7 +124,11 @@ class MotionView {
     this.scene.add(sun);
     this.jointMaterial = new THREE.MeshStandardMaterial({ color: COLOR, roughness: 0.55 });
     this.stickMaterial = new THREE.MeshStandardMaterial({ color: '#d5d9de', roughness: 0.7 });
+    const ghostly = { transparent: true, opacity: 0.45, depthWrite: false, roughness: 0.6 };
+    this.ghostJointMaterial = new THREE.MeshStandardMaterial({ color: GHOST_COLOR, ...ghostly });
+    this.ghostStickMaterial = new THREE.MeshStandardMaterial({ color: GHOST_COLOR, ...ghostly });
     this.entry = null;
+    this.ghosts = [];
     this.grid = null;
     this.resize();
     new ResizeObserver(() => { this.resize(); this.render(); }).observe(canvas);
@@ -135,6 +143,7 @@ class MotionView {
   }
 
   clear() {
+    this.clearGhosts();
     if (!this.entry) return;
     this.scene.remove(this.entry.group);
     for (const s of this.entry.sticks) this.scene.remove(s);
@@ -143,42 +152,19 @@ class MotionView {
 
   /** Show a BVH text; returns {frames, frameTime}. keepView: leave the camera where it is. */
   load(text, name, keepView = false) {
-    const { skeleton, clip } = parseBvh(text, name);
-    const frames = clip.tracks.length ? clip.tracks[0].times.length : 0;
-    if (!frames) throw new Error(`${name} has no frames`);
+    const rig = makeRig(text, name);
+    const frames = rig.frames;
     this.clear();
-    const root = skeleton.bones[0];
-    const group = new THREE.Group();
-    group.add(root);
-    this.scene.add(group);
-    const byName = new Map(skeleton.bones.map((b) => [b.name, b]));
-    const channels = clip.tracks.map((track) => {
-      const { nodeName, propertyName } = THREE.PropertyBinding.parseTrackName(track.name);
-      return { target: byName.get(nodeName)[propertyName], size: track.getValueSize(), values: track.values };
-    });
-    // A root whose one child bone translates relative to it (a reference joint at the origin above
-    // the hips) is not a body part: no sphere, no stick to the body, not counted for framing.
-    const detached = detachedRoot(skeleton, clip);
-    const bodyBones = skeleton.bones.filter((b) => !detached || b !== root);
-    const entry = { skeleton, root, group, frames, channels, bodyBones, frameTime: frameTimeOf(text, clip), sticks: [] };
+    this.scene.add(rig.group);
+    const entry = Object.assign(rig, { sticks: [] });
     this.entry = entry;
     this.applyFrame(0);
     // size from the first pose, then spheres and sticks scaled to it
     const box = this.poseBox(new THREE.Box3());
     const size = box.getSize(new THREE.Vector3());
     entry.size = size.y > 1e-6 ? size.y : Math.max(size.x, size.z, 1);
-    const joint = new THREE.SphereGeometry(0.024 * entry.size, 14, 10);
-    const end = new THREE.SphereGeometry(0.016 * entry.size, 10, 8);
-    const stick = new THREE.CylinderGeometry(1, 1, 1, 8).translate(0, 0.5, 0);
-    for (const bone of bodyBones) {
-      bone.add(new THREE.Mesh(bone.name === 'ENDSITE' ? end : joint, this.jointMaterial));
-      if (bone.parent && bone.parent.isBone && !(detached && bone.parent === root)) {
-        const mesh = new THREE.Mesh(stick, this.stickMaterial);
-        mesh.userData = { child: bone, parent: bone.parent, radius: 0.011 * entry.size };
-        this.scene.add(mesh);
-        entry.sticks.push(mesh);
-      }
-    }
+    entry.sticks = dressRig(entry, entry.size, this.jointMaterial, this.stickMaterial);
+    for (const mesh of entry.sticks) this.scene.add(mesh);
     if (!keepView || !this.framed) {
       const swept = new THREE.Box3();
       const step = Math.max(1, Math.floor(frames / 60));
@@ -187,6 +173,7 @@ class MotionView {
       this.poseBox(swept);
       this.frameCamera(swept, entry.size);
       this.framed = true;
+      entry.swept = swept;  // what frameGhosts widens to take the ghosts in
     }
     this.applyFrame(0);
     return { frames, frameTime: entry.frameTime };
@@ -220,32 +207,171 @@ class MotionView {
   }
 
   applyFrame(frame) {
-    const e = this.entry;
-    if (!e) return;
-    const k = Math.max(0, Math.min(e.frames - 1, frame));
-    for (const ch of e.channels) ch.target.fromArray(ch.values, k * ch.size);
-    e.group.updateMatrixWorld(true);
+    if (this.entry) poseRig(this.entry, frame);
   }
 
   setHighlight(on) { this.jointMaterial.color.set(on ? KEY_COLOR : COLOR); }
 
   render() {
-    if (this.entry) {
-      const a = new THREE.Vector3();
-      const b = new THREE.Vector3();
-      for (const mesh of this.entry.sticks) {
-        const { child, parent, radius } = mesh.userData;
-        parent.getWorldPosition(a);
-        child.getWorldPosition(b);
-        const len = b.sub(a).length();
-        mesh.visible = len > 1e-6;
-        if (!mesh.visible) continue;
-        mesh.position.copy(a);
-        mesh.quaternion.setFromUnitVectors(Y_AXIS, b.divideScalar(len));
-        mesh.scale.set(radius, len, radius);
-      }
-    }
+    if (this.entry) placeSticks(this.entry.sticks, true);
+    for (const g of this.ghosts) placeSticks(g.rig.sticks, g.rig.group.visible);
     this.renderer.render(this.scene, this.camera);
+    this.placeTags();
+  }
+
+  // ---- ghosts: a key-pose result's keys, each standing beside the figure at its landed frame
+
+  clearGhosts() {
+    for (const g of this.ghosts) {
+      this.scene.remove(g.rig.group);
+      for (const s of g.rig.sticks) this.scene.remove(s);
+      g.tag.remove();
+    }
+    this.ghosts = [];
+  }
+
+  /** The side the ghosts stand on: the camera's right, on the ground, one figure width or so away. */
+  ghostOffset() {
+    const right = new THREE.Vector3().setFromMatrixColumn(this.camera.matrixWorld, 0);
+    right.y = 0;
+    if (right.lengthSq() < 1e-9) right.set(1, 0, 0);
+    return right.normalize().multiplyScalar(0.75 * this.entry.size);
+  }
+
+  /**
+   * Add a ghost: ``frame`` of a BVH text (a key's source clip), turned about Y to the figure's heading
+   * at ``landed`` and set beside it (``offset``, horizontal); its height is the source's own.
+   * ``anchorName``: the model's root joint (its heading and position are the figure's).
+   */
+  addGhost(text, name, frame, landed, offset, anchorName, tag) {
+    const e = this.entry;
+    const rig = makeRig(text, name);
+    poseRig(rig, frame);
+    const shown = e.frame;
+    poseRig(e, landed);
+    const anchorOf = (r) => r.bodyBones.find((b) => b.name === anchorName) || r.bodyBones[0];
+    const fq = anchorOf(e).getWorldQuaternion(new THREE.Quaternion());
+    const fp = anchorOf(e).getWorldPosition(new THREE.Vector3());
+    poseRig(e, shown);
+    const gq = anchorOf(rig).getWorldQuaternion(new THREE.Quaternion());
+    const gp = anchorOf(rig).getWorldPosition(new THREE.Vector3());
+    // the yaw taking the source's root onto the figure's: exact where the warp made their tilts equal
+    const yaw = new THREE.Euler().setFromQuaternion(fq.multiply(gq.invert()), 'YXZ').y;
+    rig.group.quaternion.setFromAxisAngle(Y_AXIS, yaw);
+    const target = new THREE.Vector3(fp.x + offset.x, gp.y, fp.z + offset.z);
+    rig.group.position.copy(target.sub(gp.applyQuaternion(rig.group.quaternion)));
+    rig.group.updateMatrixWorld(true);
+    rig.sticks = dressRig(rig, e.size, this.ghostJointMaterial, this.ghostStickMaterial);
+    for (const s of rig.sticks) { s.renderOrder = 1; this.scene.add(s); }
+    rig.group.visible = false;
+    this.scene.add(rig.group);
+    const ghost = { rig, tag, yaw, anchor: anchorOf(rig) };
+    this.ghosts.push(ghost);
+    return ghost;
+  }
+
+  /** Frame the camera on the figure's sweep and every ghost (where load framed it: not on keepView). */
+  frameGhosts() {
+    if (!this.entry.swept || !this.ghosts.length) return;
+    const box = this.entry.swept.clone();
+    const p = new THREE.Vector3();
+    for (const g of this.ghosts) for (const b of g.rig.bodyBones) box.expandByPoint(b.getWorldPosition(p));
+    this.frameCamera(box, this.entry.size);
+  }
+
+  /** Keep each visible ghost's label above its head. */
+  placeTags() {
+    const rect = this.canvas.getBoundingClientRect();
+    const p = new THREE.Vector3();
+    for (const g of this.ghosts) {
+      g.tag.hidden = !g.rig.group.visible;
+      if (g.tag.hidden) continue;
+      const box = new THREE.Box3();
+      for (const b of g.rig.bodyBones) box.expandByPoint(b.getWorldPosition(p));
+      box.getCenter(p);
+      p.y = box.max.y + 0.06 * this.entry.size;
+      p.project(this.camera);
+      g.tag.style.left = `${((p.x + 1) / 2) * rect.width}px`;
+      g.tag.style.top = `${((1 - p.y) / 2) * rect.height}px`;
+    }
+  }
+}
+
+/** Body-bone world positions of a rig: {name: [x, y, z]} (end sites left out). */
+function jointPositions(rig) {
+  const p = new THREE.Vector3();
+  const out = {};
+  for (const b of rig.bodyBones) if (b.name !== 'ENDSITE') out[b.name] = b.getWorldPosition(p).toArray();
+  return out;
+}
+
+/** A BVH text as a posable rig: its bones under a group, one channel per track, the body bones. */
+function makeRig(text, name) {
+  const { skeleton, clip } = parseBvh(text, name);
+  const frames = clip.tracks.length ? clip.tracks[0].times.length : 0;
+  if (!frames) throw new Error(`${name} has no frames`);
+  const root = skeleton.bones[0];
+  const group = new THREE.Group();
+  group.add(root);
+  const byName = new Map(skeleton.bones.map((b) => [b.name, b]));
+  const channels = clip.tracks.map((track) => {
+    const { nodeName, propertyName } = THREE.PropertyBinding.parseTrackName(track.name);
+    const bone = byName.get(nodeName);
+    let values = track.values;
+    if (propertyName === 'position') {
+      // BVHLoader adds the joint's OFFSET to its position channels; DCMM (dcmm.kinematics, Blender)
+      // reads the channels as the translation itself. Undo the addition (bone.position is still the
+      // OFFSET here) so that the figure stands where the server's kinematics puts it.
+      const offset = bone.position.toArray();
+      values = values.map((v, i) => v - offset[i % 3]);
+    }
+    return { target: bone[propertyName], size: track.getValueSize(), values };
+  });
+  // A root whose one child bone translates relative to it (a reference joint at the origin above
+  // the hips) is not a body part: no sphere, no stick to the body, not counted for framing.
+  const detached = detachedRoot(skeleton, clip);
+  const bodyBones = skeleton.bones.filter((b) => !detached || b !== root);
+  return { skeleton, root, group, frames, channels, bodyBones, detached, frameTime: frameTimeOf(text, clip), frame: 0 };
+}
+
+function poseRig(rig, frame) {
+  const k = Math.max(0, Math.min(rig.frames - 1, frame));
+  for (const ch of rig.channels) ch.target.fromArray(ch.values, k * ch.size);
+  rig.frame = k;
+  rig.group.updateMatrixWorld(true);
+}
+
+/** Spheres on a rig's body bones (sized to a figure of height ``size``); returns its sticks, which
+ * live in the scene (world space) and follow the bones in placeSticks. */
+function dressRig(rig, size, jointMaterial, stickMaterial) {
+  const joint = new THREE.SphereGeometry(0.024 * size, 14, 10);
+  const end = new THREE.SphereGeometry(0.016 * size, 10, 8);
+  const stick = new THREE.CylinderGeometry(1, 1, 1, 8).translate(0, 0.5, 0);
+  const sticks = [];
+  for (const bone of rig.bodyBones) {
+    bone.add(new THREE.Mesh(bone.name === 'ENDSITE' ? end : joint, jointMaterial));
+    if (bone.parent && bone.parent.isBone && !(rig.detached && bone.parent === rig.root)) {
+      const mesh = new THREE.Mesh(stick, stickMaterial);
+      mesh.userData = { child: bone, parent: bone.parent, radius: 0.011 * size };
+      sticks.push(mesh);
+    }
+  }
+  return sticks;
+}
+
+function placeSticks(sticks, visible) {
+  const a = new THREE.Vector3();
+  const b = new THREE.Vector3();
+  for (const mesh of sticks) {
+    const { child, parent, radius } = mesh.userData;
+    parent.getWorldPosition(a);
+    child.getWorldPosition(b);
+    const len = b.sub(a).length();
+    mesh.visible = visible && len > 1e-6;
+    if (!mesh.visible) continue;
+    mesh.position.copy(a);
+    mesh.quaternion.setFromUnitVectors(Y_AXIS, b.divideScalar(len));
+    mesh.scale.set(radius, len, radius);
   }
 }
 
@@ -270,7 +396,7 @@ function niceStep(x) {
 
 Object.assign(ed, {
   info: null, current: null, frame: 0, playing: false, advanced: 0, keys: [], results: [], timeline: [],
-  job: null, interp: { a: null, b: null, t: 0, requests: 0, resultId: null },
+  job: null, interp: { a: null, b: null, t: 0, requests: 0, resultId: null }, ghosts: [], skeleton: null,
 });
 let view = null;
 let clock = { time: 0, last: performance.now() };
@@ -291,6 +417,7 @@ async function show(summary, bvh, { keepView = false, remember = true } = {}) {
   const { frames, frameTime } = view.load(text, summary.label, keepView);
   ed.current = { id: summary.id, kind: summary.kind, label: summary.label, frames, fps: 1 / frameTime,
                  frameTime, keyFrames: summary.key_frames || [], hasLatent: summary.has_latent };
+  await showGhosts(summary);
   if (remember && summary.kind !== 'interpolate') ed.lastShown = summary.id;
   $('empty-hint').hidden = true;
   $('current-kind').textContent = summary.kind;
@@ -326,7 +453,82 @@ function setFrameInternal(f) {
   $('key-badge').textContent = isKey ? 'KEY POSE' : 'MARKED';
   view.setHighlight(isKey || isMark);
   $('mark-key').textContent = `Mark frame ${frame} as key`;
+  updateGhosts();
 }
+
+// ------------------------------------------------------------------------------------------ ghosts
+// A key-pose result's keys as translucent figures beside the result, each shown within a frame of
+// where it landed, with the warp it took (the result's meta: key_sources, key_frames, warp.keys).
+
+const sourceTexts = new Map();  // clip id -> its BVH text (a key's source clip, fetched once)
+const GHOST_REACH = 1;  // a ghost shows while the playhead is this many frames from its key or nearer
+
+async function sourceText(id) {
+  if (!sourceTexts.has(id)) sourceTexts.set(id, await apiText(`/api/results/${encodeURIComponent(id)}/bvh`));
+  return sourceTexts.get(id);
+}
+
+const deg = (v) => (v === null || v === undefined ? '\u2013' : `${v.toFixed(1)}\u00b0`);
+
+function warpText(w) {
+  if (!w) return 'not warped';
+  return `warp ${deg(w.max_offset_deg)} \u00b7 error ${deg(w.error_before_deg)} \u2192 ${deg(w.error_after_deg)}`;
+}
+
+let ghostRun = 0;  // the latest showGhosts call; an older one still fetching gives up
+
+async function showGhosts(summary) {
+  const run = ++ghostRun;
+  ed.ghosts = [];
+  const meta = summary.meta || {};
+  const sources = meta.key_sources || [];
+  const warps = meta.warp ? meta.warp.keys : [];
+  const offset = sources.length ? view.ghostOffset() : null;
+  for (const [i, src] of sources.entries()) {
+    const w = warps[i] || null;
+    const g = { key: i, label: `K${i + 1}`, clip_id: src.clip_id, source_frame: src.frame, frame: summary.key_frames[i],
+                visible: false, missing: null, warp_deg: w ? w.max_offset_deg : null,
+                error_before_deg: w ? w.error_before_deg : null, error_after_deg: w ? w.error_after_deg : null };
+    g.text = `${g.label} \u00b7 frame ${g.frame} \u00b7 ${warpText(w)}`;
+    let text = null;
+    try { text = await sourceText(src.clip_id); } catch (err) { g.missing = `source ${src.clip_id} is gone (${err.message})`; }
+    if (run !== ghostRun) return;
+    if (text !== null) {
+      const tag = el('div', { class: 'ghost-tag', text: `${g.label} \u00b7 ${w ? `warp ${deg(w.max_offset_deg)}` : 'raw'}` });
+      tag.hidden = true;
+      $('viewport').appendChild(tag);
+      const ghost = view.addGhost(text, src.clip_id, src.frame, g.frame, offset, ed.skeleton.root, tag);
+      ghost.key = i;
+      g.yaw_deg = THREE.MathUtils.radToDeg(ghost.yaw);
+      g.offset = offset.toArray();
+    }
+    ed.ghosts.push(g);
+  }
+  view.frameGhosts();
+  renderLegend();
+}
+
+function renderLegend() {
+  const list = $('ghost-legend');
+  list.textContent = '';
+  for (const g of ed.ghosts) {
+    list.appendChild(el('li', { class: 'ghost-key', 'data-key': String(g.key), title: g.missing || `${g.clip_id}, frame ${g.source_frame}` }, [
+      el('span', { class: 'swatch' }), el('span', { text: g.missing ? `${g.label} \u00b7 source gone` : g.text })]));
+  }
+  list.hidden = ed.ghosts.length === 0;
+}
+
+function updateGhosts() {
+  const rows = $('ghost-legend').children;
+  for (const g of ed.ghosts) {
+    const ghost = ghostOf(g.key);
+    g.visible = ghost !== undefined && Math.abs(ed.frame - g.frame) <= GHOST_REACH;
+    if (ghost) ghost.rig.group.visible = g.visible;
+    if (rows[g.key]) rows[g.key].classList.toggle('on', g.visible);
+  }
+}
+
+function ghostOf(key) { return view.ghosts.find((v) => v.key === key); }
 
 function setPlaying(on) {
   ed.playing = Boolean(on) && ed.current !== null && ed.current.frames > 1;
@@ -665,6 +867,7 @@ async function main() {
   await startSession();
   const info = await api('GET', '/api/info');
   ed.info = info;
+  ed.skeleton = await api('GET', '/api/skeleton');
   $('model-facts').textContent = `${info.model} \u00b7 latent ${info.latent_dim} \u00b7 ${info.frames} frames @ ${info.fps} fps`
     + ` \u00b7 ${info.joint_names.length} joints`;
   $('max-iter').max = String(info.limits.max_iter);
@@ -683,6 +886,8 @@ async function main() {
     setFrame: (i) => { setPlaying(false); setFrameInternal(Math.round(Number(i)) || 0); return ed.frame; },
     play: () => setPlaying(true),
     pause: () => setPlaying(false),
+    ghostJoints: (i) => jointPositions(ghostOf(i).rig),
+    figureJoints: () => jointPositions(view.entry),
     show: (id) => busy(async () => { const r = resultById(id) || await api('GET', `/api/results/${encodeURIComponent(id)}`); await show(r); }),
   });
   ed.ready = true;
