@@ -295,10 +295,20 @@ def test_editor_ghosts_show_each_key_beside_the_result(page, upload_file, tmp_pa
         offset = np.array(g["offset"])
         assert offset[1] == 0 and np.linalg.norm(offset) > 0.5 * height  # beside the figure, not in it
         np.testing.assert_allclose(ghost - offset, np.array([figure[n] for n in joints]), atol=2e-3 * height)
+
+    # another item shows no ghosts; the result shown again draws them from its summary
+    page.click(f"#results li[data-id='{clip_id}']")
+    wait_for(page, f"ed.current.id === '{clip_id}'")
+    assert state(page, "ghosts") == [] and not page.is_visible("#ghost-legend") and page.locator(".ghost-tag").count() == 0
+    page.click(f"#results li[data-id='{result_id}']")
+    wait_for(page, f"ed.current.id === '{result_id}' && ed.ghosts.length === 3")
     page.evaluate(f"window.dcmmEditor.setFrame({landed[0]})")
+    assert [g["visible"] for g in state(page, "ghosts")][::2] == [True, False]
     animation_frames(page, 5)
+    assert page.is_visible(".ghost-tag") and page.locator(".ghost-tag:visible").count() == sum(
+        g["visible"] for g in state(page, "ghosts"))
     shot = tmp_path / "ghosts.png"
-    page.screenshot(path=str(shot))
+    page.locator("#viewport").screenshot(path=str(shot))
     if os.environ.get("DCMM_UPDATE_DOCS") == "1":
         shutil.copyfile(shot, GHOSTS_PNG)
     assert page.remote_requests == [] and page.console_errors == [], (page.remote_requests, page.console_errors)
