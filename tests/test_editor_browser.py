@@ -3,8 +3,9 @@
 Upload a BVH, mark two keys, run a (small) key-pose search, watch the result play, drag the
 interpolation slider between two results, build a transition and a timeline, download a BVH and
 parse it. Every request the page makes must go to the test server (three.js is served from the
-vendored files). Screenshots go to the test's tmp folder; with ``DCMM_UPDATE_DOCS=1`` the final
-one also replaces ``docs/editor.png``.
+vendored files). A key-pose result's keys stand as ghosts beside it, checked joint by joint against
+the source clip. Screenshots go to the test's tmp folder; with ``DCMM_UPDATE_DOCS=1`` the final ones
+also replace ``docs/editor.png`` and ``docs/editor_ghosts.png``.
 
 Needs ``/usr/bin/chromium`` (Debian package) and Playwright for Python; its own browser downloads
 are never used. Skipped with a reason when either is missing.
