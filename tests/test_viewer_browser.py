@@ -229,6 +229,47 @@ def test_single_clip_loads_and_draws(tmp_path, open_viewer):
     assert _count_near(pixels, ORANGE) > 50, "no skeleton-coloured pixels on the canvas"
 
 
+# Every joint with position channels equal to its OFFSET, as the shared data's files (and DCMM's
+# exports of them) have: the channels are the joint's translation, not an addition to the OFFSET.
+POSITIONED_BVH = """HIERARCHY
+ROOT Hips
+{
+  OFFSET 0 0 0
+  CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation
+  JOINT Spine
+  {
+    OFFSET 0 25 0
+    CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation
+    End Site
+    {
+      OFFSET 0 20 0
+    }
+  }
+}
+MOTION
+Frames: 2
+Frame Time: 0.1
+0 90 0 0 0 0 0 25 0 0 0 0
+10 90 0 0 0 0 0 25 0 0 0 0
+"""
+
+
+def test_position_channels_are_the_joints_translation(tmp_path, open_viewer):
+    """A joint's position channels place it at that translation from its parent (as dcmm.kinematics and
+    Blender read them), not at OFFSET + channels: limbs keep their length against the root's path."""
+    viewer = open_viewer(write_viewer_page([("positioned", POSITIONED_BVH)], tmp_path / "p.html"))
+    _assert_loaded(viewer)
+    for frame, root_x in ((0, 0.0), (1, 10.0)):
+        viewer.set_frame(frame)
+        joints = viewer.page.evaluate("() => window.dcmmViewer.jointPositions(0)")
+        hips, spine = np.array(joints["Hips"]), np.array(joints["Spine"])
+        assert np.linalg.norm(spine - hips) == pytest.approx(25.0, abs=1e-3)  # not 50
+        assert spine[1] - hips[1] == pytest.approx(25.0, abs=1e-3)
+    first, second = (np.array(viewer.page.evaluate(f"() => (window.dcmmViewer.setFrame({f}), "
+                                                    "window.dcmmViewer.jointPositions(0).Hips)")) for f in (0, 1))
+    assert np.linalg.norm(second - first) == pytest.approx(10.0, abs=1e-3)  # the root moves 10 units
+
+
 def test_two_clips_side_by_side(tmp_path, open_viewer):
     clips = [("five", FIVE_JOINT_BVH), ("three", THREE_JOINT_BVH)]
     viewer = open_viewer(write_viewer_page(clips, tmp_path / "two.html"))
