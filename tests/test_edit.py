@@ -422,6 +422,45 @@ def test_timed_position_keys_score_as_on_the_whole_clip(tmp_path):
         np.testing.assert_allclose(timed(z)[3].numpy(), whole(z)[3].numpy(), rtol=1e-5)
 
 
+def test_position_key_distance_is_the_weighted_euclidean_distance(tmp_path):
+    """A joint-position key scores position_weight (default 0.05 per cm) times the distance in cm at
+    every frame (free key) or at its frame (timed key), computed from the clip's own positions."""
+    from dcmm.positions import clip_positions
+    from tests.tinydata import tiny_dataset
+
+    ds = tiny_dataset(tmp_path)
+    torch.manual_seed(0)
+    G = Generator(GeneratorConfig(latent_dim=8, pose_dim=ds.spec.dim, widths=(16, 16, 8, 8, 8))).eval()
+    clips = torch.tensor(ds.windows(ds.window_indices("train")[:2]))  # (2, T, D)
+    head = ds.spec.skeleton.index("Head")
+    target = np.array([3.0, 150.0, -7.0])
+    want = 0.05 * np.stack([np.linalg.norm(clip_positions(ds.spec, c.numpy())[:, head] - target, axis=-1)
+                            for c in clips])  # (2, T)
+    w = channel_weights(ds.spec, "normalised")
+    free = KeyObjective(G, [Key(pose=None, joint="Head", position=target)], w, 0.0, ds.spec)
+    with torch.no_grad():
+        np.testing.assert_allclose(free.distances(clips)[:, 0].numpy(), want, rtol=1e-4)
+        timed = KeyObjective(G, [Key(pose=None, joint="Head", position=target, frame=7)], w, 0.0, ds.spec)
+        d = timed.distances(clips)[:, 0].numpy()
+    np.testing.assert_allclose(d[:, 7], want[:, 7], rtol=1e-4)
+    assert np.isinf(np.delete(d, 7, axis=1)).all()  # any other frame is not allowed
+
+
+def test_an_infeasible_latent_does_not_make_the_others_infeasible():
+    """Ordered landing per latent of a batch: a latent whose keys cannot land in order scores +inf,
+    the others keep their finite distances."""
+    class Tiny:
+        frames, latent_dim, spherical = 6, 4, True
+
+    keys = [Key(pose=np.zeros(2)), Key(pose=np.zeros(2))]
+    obj = KeyObjective(Tiny(), keys, np.ones(2), 0.0, ordered=True)
+    d = torch.rand(2, 2, 6)
+    d[0, 1] = float("inf")  # latent 0: the second key lands nowhere
+    per_key, frames = obj.landing(d)
+    assert torch.isinf(per_key[0]).all() and torch.isfinite(per_key[1]).all()
+    assert frames[1, 0] < frames[1, 1]
+
+
 def test_joint_position_key_search(tmp_path):
     from dcmm.features_torch import PositionDecoder
     from dcmm.models import Generator, GeneratorConfig
