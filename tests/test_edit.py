@@ -118,6 +118,16 @@ def test_slerp_opposite_latents_stay_on_the_sphere():
     assert steps.max() < 2 * math.pi * np.linalg.norm(z0) / 20
 
 
+def test_slerp_opposite_axis_latents_turn_through_an_orthogonal_direction():
+    """Opposite latents along a coordinate axis (the direction chosen to turn through must not be that
+    axis): the midpoint is finite, on the sphere and orthogonal to both ends."""
+    z0 = np.zeros(N)
+    z0[0] = 3.0
+    mid = slerp(z0, -z0, 0.5)
+    assert np.isfinite(mid).all()
+    assert np.linalg.norm(mid) == pytest.approx(3.0) and abs(np.dot(mid, z0)) < 1e-9
+
+
 def test_slerp_vectorised_equals_scalar():
     rng = np.random.default_rng(3)
     s = np.array([0.0, 0.1, 0.37, 0.5, 0.8, 1.0])
