@@ -7,8 +7,6 @@ from pathlib import Path
 import dcmm
 
 PACKAGE = Path(dcmm.__file__).parent
-# Modules still being reworked that keep config instances as defaults for now; remove as they are fixed.
-PENDING = ("cleanup.py", "transition.py", "evaluate")
 
 
 def _config_defaults(tree: ast.AST) -> list[tuple[str, int]]:
@@ -35,7 +33,17 @@ def test_no_function_shares_one_mutable_config_instance_as_its_default():
     bad = []
     for path in sorted(PACKAGE.rglob("*.py")):
         rel = path.relative_to(PACKAGE).as_posix()
-        if rel.startswith(PENDING):
-            continue
         bad += [f"{rel}:{line} {fn}" for fn, line in _config_defaults(ast.parse(path.read_text()))]
     assert not bad, bad
+
+
+def test_modules_and_functions_stay_readable_sizes():
+    """No module of the package over 450 lines, no function over 80 (docs/ARCHITECTURE.md's layout;
+    ``scripts/code_sizes.py dcmm`` lists the largest)."""
+    import subprocess
+    import sys
+
+    script = PACKAGE.parent / "scripts" / "code_sizes.py"
+    r = subprocess.run([sys.executable, str(script), str(PACKAGE), "--module-lines", "450", "--function-lines", "80"],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stdout
