@@ -415,6 +415,89 @@ def test_data_root_path_that_cannot_be_resolved_is_outside(tmp_path, monkeypatch
     assert dr._inside(tmp_path / "x.bvh") is False
 
 
+def _data_folder(tmp_path: Path) -> Path:
+    """A folder root: clips, a text file, an archive, a non-zip '.zip', a corrupt member, a clip not
+    in UTF-8, and links that resolve outside the root."""
+    root, outside = tmp_path / "root", tmp_path / "outside"
+    (root / "sub").mkdir(parents=True)
+    outside.mkdir()
+    (root / "a.bvh").write_text("HIERARCHY\n")
+    (root / "sub" / "b.bvh").write_text("HIERARCHY\n")
+    (root / "big.bvh").write_text("HIERARCHY\n" * 11)
+    (root / "notes.txt").write_text("hello")
+    (root / "latin1.bvh").write_bytes(b"HIERARCHY \xe9\n")
+    (root / "fake.zip").write_text("not an archive")
+    with zipfile.ZipFile(root / "x.zip", "w", zipfile.ZIP_STORED) as zf:
+        zf.writestr("m.bvh", "HIERARCHY\n")
+        zf.writestr("huge.bvh", "HIERARCHY\n" * 11)
+        zf.writestr("crc.bvh", "HIERARCHY CORRUPT MEMBER\n")
+    raw = bytearray((root / "x.zip").read_bytes())
+    at = raw.index(b"HIERARCHY CORRUPT")
+    raw[at] ^= 0xFF  # the member's bytes no longer match its CRC
+    (root / "x.zip").write_bytes(bytes(raw))
+    (outside / "o.bvh").write_text("HIERARCHY\n")
+    shutil.copy(root / "x.zip", outside / "o.zip")
+    (root / "link.bvh").symlink_to(outside / "o.bvh")
+    (root / "link.zip").symlink_to(outside / "o.zip")
+    return root
+
+
+@pytest.mark.parametrize("rel,status,says", [
+    ("", 403, "is not a valid data path"),
+    ("a\x00.bvh", 403, "is not a valid data path"),
+    ("/etc/a.bvh", 403, "absolute paths are not allowed"),
+    ("\\a.bvh", 403, "absolute paths are not allowed"),
+    ("C:a.bvh", 403, "absolute paths are not allowed"),
+    ("~/a.bvh", 403, "absolute paths are not allowed"),
+    ("../a.bvh", 403, "'..' is not allowed"),
+    ("sub/../../a.bvh", 403, "'..' is not allowed"),
+    ("x.zip::../m.bvh", 403, "'..' is not allowed"),
+    ("notes.txt", 403, "only .bvh files"),
+    ("link.bvh", 403, "resolves outside the data root"),
+    ("link.zip::m.bvh", 403, "resolves outside the data root"),
+    ("missing.bvh", 404, "no such clip"),
+    ("x.zip::nope.bvh", 404, "no such clip"),
+    ("fake.zip::m.bvh", 404, "no such archive"),
+    ("none.zip::m.bvh", 404, "no such archive"),
+    ("big.bvh", 413, "bytes; clips larger than 100 bytes"),
+    ("x.zip::huge.bvh", 413, "bytes; clips larger than 100 bytes"),
+    ("x.zip::crc.bvh", 422, "the archive member cannot be read"),
+    ("latin1.bvh", 422, "not a UTF-8 text file"),
+])
+def test_data_root_refusals_name_the_path_and_the_reason(tmp_path, rel, status, says):
+    """Every refusal of the data root has its own status and names the path as the user gave it."""
+    from fastapi import HTTPException
+
+    from dcmm.server.dataroot import DataRoot
+    dr = DataRoot(_data_folder(tmp_path), max_file_bytes=100)
+    with pytest.raises(HTTPException) as e:
+        dr.read(rel)
+    assert e.value.status_code == status
+    assert says in e.value.detail and (rel.replace("\x00", "") in e.value.detail or repr(rel) in e.value.detail)
+
+
+def test_data_root_reads_a_clip_of_exactly_the_size_limit_and_archive_members(tmp_path):
+    from dcmm.server.dataroot import DataRoot
+    root = _data_folder(tmp_path)
+    dr = DataRoot(root, max_file_bytes=len("HIERARCHY\n"))
+    assert dr.read("a.bvh") == dr.read("sub/b.bvh") == dr.read("x.zip::m.bvh") == "HIERARCHY\n"
+
+
+def test_a_zip_data_root_names_its_members_directly(tmp_path):
+    from fastapi import HTTPException
+
+    from dcmm.server.dataroot import DataRoot
+    archive = _data_folder(tmp_path) / "x.zip"
+    dr = DataRoot(archive)
+    assert dr.read("m.bvh") == "HIERARCHY\n"
+    with pytest.raises(HTTPException) as e:
+        dr.read("x.zip::m.bvh")
+    assert e.value.status_code == 403 and "the data root is one archive" in e.value.detail
+    with pytest.raises(HTTPException) as e:
+        dr.read("../m.bvh")
+    assert e.value.status_code == 403 and "'../m.bvh'" in e.value.detail
+
+
 @pytest.mark.parametrize("body", [{}, {"path": ""}, {"path": "x" * 1025}, {"path": 3}])
 def test_data_open_validation(client, body):
     assert client.post("/api/data/open", json=body).status_code == 422
