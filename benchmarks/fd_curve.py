@@ -28,6 +28,7 @@ from dcmm.data import MotionDataset  # noqa: E402
 from dcmm.evaluate import quality_report  # noqa: E402
 from dcmm.io.files import atomic_write_text  # noqa: E402
 from dcmm.modelfile import DEFAULT_ENCODER, DEFAULT_MODEL, load_model  # noqa: E402
+from dcmm.models import DiscriminatorConfig  # noqa: E402
 from dcmm.provenance import provenance  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -41,6 +42,19 @@ def summarise(rows: list[dict]) -> dict:
         v = np.array([r[f] for r in rows], dtype=float)
         out[f] = {"mean": float(v.mean()), "spread": float(v.max() - v.min())}
     return out
+
+
+def run_position(m) -> tuple[int, str]:
+    """(generator steps, architecture label) of a model file: a run started ``--init-from`` another
+    model counts that model's steps too (when its file is still there), and the label names the
+    discriminator's widths, so that one plot line is one training run."""
+    cfg = m.info.get("train_config") or {}
+    steps = int(m.info.get("steps") or 0)
+    start = cfg.get("init_from")
+    if start and Path(start).is_file():
+        steps += int(load_model(start).info.get("steps") or 0)
+    d = cfg.get("d_widths") or DiscriminatorConfig.widths
+    return steps, f"G {'/'.join(map(str, m.net.cfg.widths))}, D {'/'.join(map(str, d))}"
 
 
 def plot(results: list[dict], real: dict, path: Path) -> None:
@@ -89,8 +103,8 @@ def main(argv: list[str] | None = None) -> int:
             rows.append(next(r for r in report if r["set"] == "generated"))
             if len(real_rows) < len(a.seeds):
                 real_rows.append(next(r for r in report if r["set"] == "real test windows"))
-        res = {"model": str(path), "steps": int(m.info.get("steps") or 0), "arch": "G " + "/".join(map(str, m.net.cfg.widths)),
-               "rows": rows, "summary": summarise(rows)}
+        steps, arch = run_position(m)
+        res = {"model": str(path), "steps": steps, "arch": arch, "rows": rows, "summary": summarise(rows)}
         results.append(res)
         s = res["summary"]
         print(f"{Path(path).name} ({res['steps']} steps): FD {s['fd']['mean']:.1f} +/- {s['fd']['spread'] / 2:.1f}, "
