@@ -454,6 +454,10 @@ def test_position_key_distance_is_the_weighted_euclidean_distance(tmp_path):
         d = timed.distances(clips)[:, 0].numpy()
     np.testing.assert_allclose(d[:, 7], want[:, 7], rtol=1e-4)
     assert np.isinf(np.delete(d, 7, axis=1)).all()  # any other frame is not allowed
+    at = clip_positions(ds.spec, clips[0].numpy())[7, head]  # a key met exactly scores (nearly) zero
+    with torch.no_grad():
+        hit = KeyObjective(G, [Key(pose=None, joint="Head", position=at, frame=7)], w, 0.0, ds.spec)
+        assert float(hit.distances(clips)[0, 0, 7]) < 1e-3
 
 
 def test_an_infeasible_latent_does_not_make_the_others_infeasible():
