@@ -27,7 +27,7 @@ torch.set_num_threads(1)
 from dcmm.data import MotionDataset  # noqa: E402
 from dcmm.evaluate import quality_report  # noqa: E402
 from dcmm.io.files import atomic_write_text  # noqa: E402
-from dcmm.modelfile import DEFAULT_ENCODER, DEFAULT_MODEL, load_model  # noqa: E402
+from dcmm.modelfile import DEFAULT_ENCODER, DEFAULT_MODEL, load_model, read_metadata  # noqa: E402
 from dcmm.models import DiscriminatorConfig  # noqa: E402
 from dcmm.provenance import provenance  # noqa: E402
 
@@ -52,7 +52,7 @@ def run_position(m) -> tuple[int, str]:
     steps = int(m.info.get("steps") or 0)
     start = cfg.get("init_from")
     if start and Path(start).is_file():
-        steps += int(load_model(start).info.get("steps") or 0)
+        steps += int(read_metadata(start)["info"].get("steps") or 0)  # the header only, not the weights
     d = cfg.get("d_widths") or DiscriminatorConfig.widths
     return steps, f"G {'/'.join(map(str, m.net.cfg.widths))}, D {'/'.join(map(str, d))}"
 

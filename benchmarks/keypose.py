@@ -225,39 +225,60 @@ def source_path(name: str, data: str) -> str:
                      "or above it; run from the folder the dataset was prepared in")
 
 
-def time_process(data: str, model: str | None, ds: MotionDataset, runs: int, seed: int) -> dict:
-    """Wall and CPU (user + system) seconds of whole `dcmm keypose` processes (3 keys from one test
-    file at 30 fps, ``--fps 30``), ``runs`` with the warp (the default) and ``runs`` with
-    ``--no-exact``, alternating. On a shared machine the CPU seconds are the figure to compare: wall
-    time there is mostly waiting for a core."""
-    import resource
-    import subprocess
-    import tempfile
-
+def keypose_take(ds: MotionDataset, data: str, seed: int) -> tuple[str, str]:
+    """(source name, BVH text) of a random test file long enough for 3 keys 1 s apart at 30 fps
+    (frames 30, 60, 90): what the process timings key from."""
     from dcmm.io.bvh import parse_bvh
     from dcmm.io.files import read_source_text
 
     rng = np.random.default_rng(seed)
-    while True:  # a test file with frame 90 (3 keys 1 s apart at 30 fps)
+    while True:
         name, _ = ds.window_source(int(rng.choice(ds.window_indices("test"))))
         text = read_source_text(source_path(name, data))
         if len(parse_bvh(text, name).values) > 90:
-            break
-    out = {"source": name.split("::")[-1], "runs": runs, "exact": [], "no_exact": [], "exact_cpu": [], "no_exact_cpu": []}
+            return name, text
+
+
+def time_processes(cmds: dict[str, list[str]], runs: int, alternate: bool = False) -> dict:
+    """Wall and CPU (user + system) seconds of ``runs`` runs of each command (``name -> argv``), one of
+    each per round, in the order given (reversed every other round with ``alternate``); with each
+    one's medians. On a shared machine the CPU seconds are the figure to compare: wall time there is
+    mostly waiting for a core."""
+    import resource
+    import subprocess
+
+    names = list(cmds)
+    out: dict = {k: [] for n in names for k in (n, f"{n}_cpu")}
+    for r in range(runs):
+        for name in (names[::-1] if alternate and r % 2 else names):
+            t0, c0 = time.perf_counter(), resource.getrusage(resource.RUSAGE_CHILDREN)
+            subprocess.run(cmds[name], check=True, capture_output=True, cwd=Path(__file__).resolve().parents[1])
+            c1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+            out[name].append(time.perf_counter() - t0)
+            out[f"{name}_cpu"].append((c1.ru_utime - c0.ru_utime) + (c1.ru_stime - c0.ru_stime))
+    return out | {f"{k}_median": float(np.median(v)) for k, v in list(out.items())}
+
+
+def keypose_args(bvh: Path, out: Path, seed: int) -> list[str]:
+    """``dcmm keypose`` with 3 keys of ``bvh`` (frames 30, 60, 90) written at 30 fps."""
+    return ["keypose", *(f"--key={bvh}:{k}" for k in (30, 60, 90)), "--fps", "30", "--out", str(out),
+            "--seed", str(seed)]
+
+
+def time_process(data: str, model: str | None, ds: MotionDataset, runs: int, seed: int) -> dict:
+    """Wall and CPU seconds of whole `dcmm keypose` processes (3 keys from one test file at 30 fps,
+    ``--fps 30``), ``runs`` with the warp (the default) and ``runs`` with ``--no-exact``, alternating
+    (:func:`time_processes`)."""
+    import tempfile
+
+    name, text = keypose_take(ds, data, seed)
     with tempfile.TemporaryDirectory() as tmp:
         bvh = Path(tmp) / "keys.bvh"
         bvh.write_text(text)
-        base = [sys.executable, "-m", "dcmm.cli", "keypose", *(f"--key={bvh}:{k}" for k in (30, 60, 90)),
-                "--fps", "30", "--out", str(Path(tmp) / "out.bvh"), "--seed", str(seed)]
+        base = [sys.executable, "-m", "dcmm.cli", *keypose_args(bvh, Path(tmp) / "out.bvh", seed)]
         base += ["--model", model] if model else []
-        for _ in range(runs):
-            for kind, extra in (("exact", []), ("no_exact", ["--no-exact"])):
-                t0, c0 = time.perf_counter(), resource.getrusage(resource.RUSAGE_CHILDREN)
-                subprocess.run(base + extra, check=True, capture_output=True, cwd=Path(__file__).resolve().parents[1])
-                c1 = resource.getrusage(resource.RUSAGE_CHILDREN)
-                out[kind].append(time.perf_counter() - t0)
-                out[f"{kind}_cpu"].append((c1.ru_utime - c0.ru_utime) + (c1.ru_stime - c0.ru_stime))
-    out |= {f"{k}_median": float(np.median(out[k])) for k in ("exact", "no_exact", "exact_cpu", "no_exact_cpu")}
+        out = time_processes({"exact": base, "no_exact": base + ["--no-exact"]}, runs)
+    out = {"source": name.split("::")[-1], "runs": runs} | out
     out["exact_over_no_exact"] = out["exact_median"] / out["no_exact_median"]
     out["exact_over_no_exact_cpu"] = out["exact_cpu_median"] / out["no_exact_cpu_median"]
     return out

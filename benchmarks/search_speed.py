@@ -17,8 +17,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import resource
-import subprocess
 import sys
 import tempfile
 import time
@@ -30,8 +28,7 @@ import torch
 import dcmm.search.optimise as optimise
 from dcmm.data import MotionDataset
 from dcmm.features import decode_normalised
-from dcmm.io.bvh import parse_bvh
-from dcmm.io.files import atomic_write_text, read_source_text
+from dcmm.io.files import atomic_write_text
 from dcmm.modelfile import DEFAULT_MODEL, load_model
 from dcmm.provenance import provenance
 from dcmm.search import Key, method_config, search_keys
@@ -39,6 +36,9 @@ from dcmm.search.adam import Adam
 from dcmm.search.warp import WarpConfig, pins_from_keys, warp_to_pins
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "benchmarks"))
+from keypose import keypose_args, keypose_take, time_processes  # noqa: E402  (the process timing keypose.py reports)
+
 REFERENCE_PROCESS = ("import sys, torch, dcmm.search.optimise as o; o.Adam = torch.optim.Adam; "
                      "from dcmm.cli import main; sys.argv[0] = 'dcmm'; main()")
 
@@ -91,33 +91,15 @@ def per_search(m, keys_list: list[list[Key]], method: str) -> list[dict]:
 
 
 def per_process(ds: MotionDataset, data: str, runs: int, seed: int) -> dict:
-    rng = np.random.default_rng(seed)
-    sys.path.insert(0, str(ROOT / "benchmarks"))
-    from keypose import source_path  # the test file's BVH, from the dataset's own zip
-
-    while True:  # a test file with frame 90 (3 keys 1 s apart at 30 fps)
-        name, _ = ds.window_source(int(rng.choice(ds.window_indices("test"))))
-        text = read_source_text(source_path(name, data))
-        if len(parse_bvh(text, name).values) > 90:
-            break
-    out: dict = {"source": name.split("::")[-1], "runs": runs, "default": [], "reference": [], "default_cpu": [],
-                 "reference_cpu": []}
+    name, text = keypose_take(ds, data, seed)  # a test file's BVH, from the dataset's own zip
     with tempfile.TemporaryDirectory() as tmp:
         bvh = Path(tmp) / "keys.bvh"
         bvh.write_text(text)
-        args = ["keypose", *(f"--key={bvh}:{k}" for k in (30, 60, 90)), "--fps", "30", "--out",
-                str(Path(tmp) / "out.bvh"), "--seed", str(seed)]
-        cmds = {"default": [sys.executable, "-m", "dcmm.cli", *args],
-                "reference": [sys.executable, "-c", REFERENCE_PROCESS, *args, "--no-exact"]}
-        for r in range(runs):
-            for kind in (("default", "reference") if r % 2 == 0 else ("reference", "default")):
-                t0, c0 = time.perf_counter(), resource.getrusage(resource.RUSAGE_CHILDREN)
-                subprocess.run(cmds[kind], check=True, capture_output=True, cwd=ROOT)
-                c1 = resource.getrusage(resource.RUSAGE_CHILDREN)
-                out[kind].append(time.perf_counter() - t0)
-                out[f"{kind}_cpu"].append((c1.ru_utime - c0.ru_utime) + (c1.ru_stime - c0.ru_stime))
-    for k in ("default", "reference", "default_cpu", "reference_cpu"):
-        out[f"{k}_median"] = float(np.median(out[k]))
+        args = keypose_args(bvh, Path(tmp) / "out.bvh", seed)
+        out = time_processes({"default": [sys.executable, "-m", "dcmm.cli", *args],
+                              "reference": [sys.executable, "-c", REFERENCE_PROCESS, *args, "--no-exact"]},
+                             runs, alternate=True)
+    out = {"source": name.split("::")[-1], "runs": runs} | out
     out["default_over_reference_cpu"] = out["default_cpu_median"] / out["reference_cpu_median"]
     out["default_over_reference"] = out["default_median"] / out["reference_median"]
     return out

@@ -223,8 +223,7 @@ def cmd_keypose(a: argparse.Namespace) -> None:
     if a.no_exact:
         write_motion(a.out, m.spec, r.clip, a.fps, a.cleanup)
     else:  # the keys win: warped after clean-up and resampling, at the output rate
-        motion, warp = exact_motion(m.spec, r.clip, keys, r.key_frames, a.fps, a.cleanup, WarpConfig(fade=a.warp_fade))
-        atomic_write_text(a.out, format_bvh(motion))
+        warp = _write_exact(a, m, r.clip, keys, r.key_frames)
     latent = Path(a.out).with_suffix(".latent.json")
     save_latent(latent, r.z, r.detail, model=m, error=r.error, keys=[k.label for k in keys])
     if a.json:
@@ -276,6 +275,14 @@ def cmd_transition(a: argparse.Namespace) -> None:
           f"{tr.enter}{err})")
 
 
+def _write_exact(a: argparse.Namespace, m, clip, keys: list, frames: list[int]):
+    """Write ``clip`` to ``a.out`` warped so that every key holds at its frame (after clean-up and
+    resampling, at the output rate: the keys win); returns the warp's report."""
+    motion, warp = exact_motion(m.spec, clip, keys, frames, a.fps, a.cleanup, WarpConfig(fade=a.warp_fade))
+    atomic_write_text(a.out, format_bvh(motion))
+    return warp
+
+
 def cmd_compose(a: argparse.Namespace) -> None:
     checked = read_timeline(a.timeline)  # before the model loads
     m = load_model(a.model)
@@ -286,9 +293,7 @@ def cmd_compose(a: argparse.Namespace) -> None:
     if timeline.mode == "continuous":
         print(f"seam continuity errors: {', '.join(f'{e:.3f}' for e in comp.seam_errors) or 'none'}")
     if comp.keys and not a.no_exact:  # the key segments' keys win, as in keypose
-        motion, warp = exact_motion(m.spec, x, comp.keys, comp.key_frames, a.fps, a.cleanup,
-                                    WarpConfig(fade=a.warp_fade))
-        atomic_write_text(a.out, format_bvh(motion))
+        warp = _write_exact(a, m, x, comp.keys, comp.key_frames)
         print(f"keys of the key segments met within {max(k.max_error_after_deg for k in warp.keys):.4f} deg "
               f"(before the warp up to {max(k.error_before_deg for k in warp.keys):.2f} deg; largest offset "
               f"{warp.max_offset_deg:.1f} deg, jerk {warp.jerk_added_pct:+.1f} %)")
