@@ -10,6 +10,7 @@ from dcmm.baselines import MMTrainConfig
 from dcmm.cli import commands
 from dcmm.cli.args import _at_least, _count, _export_fps, _finite, _non_negative, _positive
 from dcmm.data import PrepareConfig
+from dcmm.evaluate import EvalConfig
 from dcmm.interpolation import FinishConfig
 from dcmm.models import DiscriminatorConfig, GeneratorConfig, ModelKind
 from dcmm.search.config import DEFAULT_METHOD, METHOD_HELP, METHODS, search_options
@@ -185,7 +186,8 @@ def _add_evaluate(sub) -> None:
     s.add_argument("--train-subsample", type=int, default=10,
                    help="every k-th training window is the reference (dense windows overlap; 1 = all)")
     s.add_argument("--queries", type=int, default=10, help="key-pose queries per number of keys (1 and 3)")
-    s.add_argument("--inbetween-windows", type=int, default=12, help="test windows per in-betweening gap")
+    s.add_argument("--inbetween-windows", type=int, default=EvalConfig.inbetween_windows,
+                   help="test windows per in-betweening gap")
     s.add_argument("--encoder", default=None,
                    help="motion-encoder model for the Frechet distance (default: the shipped one; trained on the "
                         "dataset when its layout differs)")

@@ -27,6 +27,6 @@ class EvalConfig:
     birthday_trials: int = 20  # batches drawn per size
     keypose_queries: int = 10  # per number of keys (1 and 3)
     keypose_max_iter: int = 300  # CMA-ES iteration cap of the search figures
-    inbetween_windows: int = 12  # test windows per gap
+    inbetween_windows: int = 100  # test windows per gap (the LAFAN1 figures need 100: ~1.2 s per window and gap)
     gaps: tuple[int, ...] = (5, 10, 15, 29)  # frames between in-betweening keys
     transitions: int = 50  # latent pairs for the transition figures
