@@ -303,6 +303,9 @@ def _start_state(ds: MotionDataset, cfg: TrainConfig, ckpt: Path, resume: bool, 
                              f"({len(ds.spec.names)} channels of {ds.spec.skeleton.names[:3]}...); resume with the "
                              "dataset the run was started on")
         load_checkpoint(ckpt, st)
+        for opt in (st.opt_g, st.opt_d):  # the optimisers' saved rate gives way to the config's (--lr on resume)
+            for group in opt.param_groups:
+                group["lr"] = cfg.lr
     elif resume:
         raise FileNotFoundError(f"--resume: no checkpoint at {ckpt}")
     return st

@@ -201,6 +201,41 @@ def test_widths_are_options_stored_and_kept_on_resume(ds, tmp_path, capsys):
     assert checkpoint_config(run / "checkpoint.safetensors").generator.widths == (24, 16, 16, 8, 8)
 
 
+def test_lr_on_resume_is_a_step_decay(ds, tmp_path):
+    from dcmm.cli import main
+
+    data = tmp_path / "ds.safetensors"
+    ds.save(data)
+    run = tmp_path / "run"
+    base = ["train", "--data", str(data), "--out", str(run), "--preview-every", "0", "--g-widths", "16", "16", "8",
+            "8", "8", "--d-widths", "8", "8"]
+    assert main(base + ["--steps", "4", "--lr", "2e-4"]) == 0
+    assert checkpoint_config(run / "checkpoint.safetensors").lr == 2e-4
+    seen = []
+    step = __import__("dcmm.train", fromlist=["train_step"]).train_step
+
+    def spy(st, cfg, *a, **k):
+        seen.append({g["lr"] for opt in (st.opt_g, st.opt_d) for g in opt.param_groups})
+        return step(st, cfg, *a, **k)
+
+    import dcmm.train
+    orig, dcmm.train.train_step = dcmm.train.train_step, spy
+    try:
+        assert main(["train", "--data", str(data), "--out", str(run), "--resume", "--steps", "6", "--lr", "5e-5",
+                     "--preview-every", "0"]) == 0
+    finally:
+        dcmm.train.train_step = orig
+    assert seen == [{5e-5}, {5e-5}]  # both optimisers, from the first resumed step
+    assert checkpoint_config(run / "checkpoint.safetensors").lr == 5e-5  # a later resume keeps the new rate
+    seen.clear()
+    dcmm.train.train_step = spy
+    try:
+        assert main(["train", "--data", str(data), "--out", str(run), "--resume", "--steps", "7", "--preview-every", "0"]) == 0
+    finally:
+        dcmm.train.train_step = orig
+    assert seen == [{5e-5}]
+
+
 def _sigint_inside_steps(monkeypatch, calls_to_interrupt: set[int]):
     """Send a real SIGINT from inside train_step: at these minibatch draws (wgan-gp draws 5 per step,
     so draw 5k + 3 falls between two discriminator updates of step k + 1)."""

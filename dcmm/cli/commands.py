@@ -117,7 +117,8 @@ def _dcmm_config(a: argparse.Namespace, ds: MotionDataset, ckpt: Path) -> TrainC
     if a.resume and ckpt.exists():
         cfg = checkpoint_config(ckpt)  # continue exactly with the settings the run started with
         check_resume_config(ckpt, cfg, arch | {"bf16": True if a.bf16 else None})
-        cfg = replace(cfg, steps=a.steps or cfg.steps)
+        # --lr on a resume is a step decay: the run continues at that rate, and its checkpoints say so
+        cfg = replace(cfg, steps=a.steps or cfg.steps, lr=a.lr or cfg.lr)
     else:
         if a.init_from:
             check_init_config(a.init_from, ds, arch)
