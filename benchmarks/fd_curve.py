@@ -83,6 +83,21 @@ def plot(results: list[dict], real: dict, path: Path) -> None:
     os.replace(tmp, path)
 
 
+def merged_results(files: list[str], seeds: list[int], n: int, skip: set[str]) -> list[dict]:
+    """The model rows of earlier results files, later files winning for a model measured twice and
+    models in ``skip`` (measured again now) left out. SystemExit when a file used other seeds or n:
+    FD is deterministic per model only for the same evaluation seeds and sample count."""
+    rows: dict[str, dict] = {}
+    for f in files:
+        d = json.loads(Path(f).read_text())
+        used = d.get("provenance", {}).get("seeds", {})
+        if used and (used.get("seeds") != list(seeds) or used.get("n") != n):
+            raise SystemExit(f"{f}: measured with seeds {used.get('seeds')} and n {used.get('n')}, not {list(seeds)} "
+                             f"and {n}: its figures do not compare with this run's")
+        rows |= {r["model"]: r for r in d["results"] if r["model"] not in skip}
+    return list(rows.values())
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--data", required=True)
@@ -91,7 +106,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--n", type=int, default=1000, help="clips per set")
     p.add_argument("--out", default=str(ROOT / "benchmarks/results/fd_curve.json"))
     p.add_argument("--plot", default=str(ROOT / "docs/fd_curve.png"))
+    p.add_argument("--merge", nargs="+", default=[], metavar="JSON",
+                   help="results files of earlier runs of this script (same seeds and n) to table and plot with "
+                        "these models: one curve over several sessions; a model measured again here replaces its row")
     a = p.parse_args(argv)
+    earlier = merged_results(a.merge, a.seeds, a.n, skip={str(m) for m in a.models})
     ds = MotionDataset.load(a.data)
     enc = load_model(DEFAULT_ENCODER)
     results, real_rows = [], []
@@ -110,6 +129,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{Path(path).name} ({res['steps']} steps): FD {s['fd']['mean']:.1f} +/- {s['fd']['spread'] / 2:.1f}, "
               f"coverage {s['coverage']['mean']:.3f}", flush=True)
     real = summarise(real_rows)
+    results = earlier + results
     print("\n| model | steps | " + " | ".join(FIGURES) + " |\n|" + "---|" * (len(FIGURES) + 2))
     for r in sorted(results, key=lambda r: (r["arch"], r["steps"])) + [{"model": "real test windows", "steps": "-",
                                                                        "summary": real}]:
@@ -118,6 +138,7 @@ def main(argv: list[str] | None = None) -> int:
     if a.plot:
         plot(results, real, Path(a.plot))
     atomic_write_text(a.out, json.dumps({"results": results, "real": {"rows": real_rows, "summary": real},
+                                         "merged": a.merge,
                                          "provenance": provenance(seeds={"seeds": a.seeds, "n": a.n},
                                                                   data=[a.data, *a.models])}, indent=1))
     return 0

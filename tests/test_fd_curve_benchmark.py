@@ -1,0 +1,30 @@
+"""benchmarks/fd_curve.py: merging earlier results files into one curve."""
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from benchmarks.fd_curve import merged_results
+
+
+def _write(path, models, seeds=(0, 1, 2), n=1000, fd=1.0):
+    rows = [{"model": m, "steps": i, "arch": "a", "rows": [], "summary": {"fd": {"mean": fd, "spread": 0.0}}}
+            for i, m in enumerate(models)]
+    path.write_text(json.dumps({"results": rows, "provenance": {"seeds": {"seeds": list(seeds), "n": n}}}))
+    return str(path)
+
+
+def test_later_files_win_and_remeasured_models_are_left_out(tmp_path):
+    a = _write(tmp_path / "a.json", ["m1", "m2", "m3"], fd=1.0)
+    b = _write(tmp_path / "b.json", ["m2"], fd=2.0)
+    rows = merged_results([a, b], [0, 1, 2], 1000, skip={"m3"})
+    assert sorted(r["model"] for r in rows) == ["m1", "m2"]
+    assert next(r for r in rows if r["model"] == "m2")["summary"]["fd"]["mean"] == 2.0
+
+
+@pytest.mark.parametrize("seeds,n", [((0, 1), 1000), ((0, 1, 2), 500)])
+def test_files_of_other_seeds_or_sizes_are_refused(tmp_path, seeds, n):
+    a = _write(tmp_path / "a.json", ["m1"], seeds=seeds, n=n)
+    with pytest.raises(SystemExit, match="do not compare"):
+        merged_results([a], [0, 1, 2], 1000, skip=set())
