@@ -84,6 +84,7 @@ class GeneratorConfig:
     widths: tuple[int, ...] = (128, 128, 96, 96, 64)  # channels of stages 1-5; stage 6 -> pose_dim
     kernel: int = 3  # temporal kernel of stages 2-6
     slope: float = 0.2  # LeakyReLU negative slope
+    smooth: float = 0.0  # sigma (frames) of a fixed Gaussian low-pass on the output along time; 0 = off
 
 
 @dataclass
@@ -104,6 +105,25 @@ def project_latent(z: torch.Tensor) -> torch.Tensor:
     """Project latents ``(..., N)`` onto the sphere of radius sqrt(N) (the model's latent space)."""
     n = z.shape[-1]
     return z * (math.sqrt(n) / z.norm(dim=-1, keepdim=True).clamp_min(1e-8))
+
+
+def gaussian_kernel(sigma: float, truncate: float = 4.0) -> torch.Tensor:
+    """(2r + 1,) float64 normalised Gaussian taps of ``sigma`` frames, radius ``int(truncate * sigma + 0.5)``
+    (scipy's ``gaussian_filter1d``)."""
+    r = int(truncate * sigma + 0.5)
+    t = torch.arange(-r, r + 1, dtype=torch.float64)
+    w = torch.exp(-0.5 * (t / sigma) ** 2)
+    return w / w.sum()
+
+
+def gaussian_lowpass(x: torch.Tensor, sigma: float, kernel: torch.Tensor | None = None) -> torch.Tensor:
+    """``x`` (B, C, T) filtered along time by a normalised Gaussian of ``sigma`` frames, edges
+    replicated: ``scipy.ndimage.gaussian_filter1d(x, sigma, axis=-1, mode="nearest")`` in torch (so
+    that it is differentiable and exports to ONNX). ``kernel`` (C, 1, K): the taps already made."""
+    if kernel is None:
+        kernel = gaussian_kernel(sigma).to(x.dtype).to(x.device).repeat(x.shape[1], 1, 1)
+    r = (kernel.shape[-1] - 1) // 2
+    return F.conv1d(F.pad(x, (r, r), mode="replicate"), kernel, groups=kernel.shape[0])
 
 
 class PixelNorm(nn.Module):
@@ -127,7 +147,9 @@ class Generator(ConfigSizes, nn.Module):
     (170k parameters; the 686k-parameter 256/256/128/128/64, kernel 5 variant trains at 4.5 steps/s
     on one core of the project's CPU against 9.0: see benchmarks/train_speed.py and the README.)
     LeakyReLU and pixel norm follow every stage but the last. Linear upsampling plus convolution
-    instead of transposed convolutions avoids checkerboard artefacts.
+    instead of transposed convolutions avoids checkerboard artefacts. ``cfg.smooth`` > 0 low-passes
+    the output along time (:func:`gaussian_lowpass`, no weights): the generators' excess jerk is
+    energy at the top of the 10 fps band that the Frechet distance does not see (checkpoints/README.md).
     """
 
     def __init__(self, cfg: GeneratorConfig):
@@ -139,6 +161,9 @@ class Generator(ConfigSizes, nn.Module):
         ins, outs = list(w[:-1]) + [w[-1]], list(w[1:]) + [cfg.pose_dim]
         self.convs = nn.ModuleList(nn.Conv1d(i, o, k, padding=k // 2) for i, o in zip(ins, outs))
         self.norm = PixelNorm()
+        if cfg.smooth > 0:  # fixed taps, not weights: model files without them load as they are
+            taps = gaussian_kernel(cfg.smooth).float().repeat(cfg.pose_dim, 1, 1)  # (D, 1, K)
+            self.register_buffer("smooth_taps", taps, persistent=False)
 
     DETAIL_STAGE = 4  # the stage whose output feature map a detail code offsets
     spherical = True  # latents are projected onto |z| = sqrt(N) (module docstring)
@@ -163,7 +188,10 @@ class Generator(ConfigSizes, nn.Module):
             x = conv(x)
             if s < len(self.convs) - 1:
                 x = self.norm(F.leaky_relu(x, self.cfg.slope))
-        return torch.tanh(x).transpose(1, 2)  # (B, T, D)
+        y = torch.tanh(x)  # (B, D, T)
+        if self.cfg.smooth > 0:
+            y = gaussian_lowpass(y, self.cfg.smooth, self.smooth_taps)
+        return y.transpose(1, 2)  # (B, T, D)
 
 
 class MinibatchStd(nn.Module):

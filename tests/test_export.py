@@ -36,6 +36,22 @@ def test_parity_dynamic_batch(model_file, tmp_path):
         assert np.abs(out - ref).max() <= 1e-4
 
 
+def test_parity_with_output_smoothing(model_file, tmp_path):
+    from dataclasses import replace
+
+    m = load_model(model_file)
+    G = Generator(replace(m.net.cfg, smooth=0.5))
+    G.load_state_dict(m.net.state_dict())
+    save_model(tmp_path / "s.safetensors", "dcmm", G, m.spec, {"steps": 0})
+    s = load_model(tmp_path / "s.safetensors")
+    sess = onnx_session(export_onnx(s, tmp_path / "s.onnx"))
+    z = np.random.default_rng(1).standard_normal((5, 12)).astype(np.float32) * 3
+    with torch.no_grad():
+        ref, plain = s.net(torch.from_numpy(z)).numpy(), m.net(torch.from_numpy(z)).numpy()
+    assert np.abs(run_onnx(sess, z) - ref).max() <= 1e-4
+    assert np.abs(ref - plain).max() > 1e-3  # the exported graph holds the low-pass
+
+
 def test_cli(model_file, tmp_path):
     r = subprocess.run([sys.executable, "-m", "dcmm.cli", "export-onnx", "--model", str(model_file),
                         "--out", str(tmp_path / "g.onnx")], capture_output=True, text=True)
