@@ -11,10 +11,11 @@ import os
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import argparse  # noqa: E402
+import contextlib  # noqa: E402
 import json  # noqa: E402
 import sys  # noqa: E402
-from contextlib import contextmanager  # noqa: E402
 from pathlib import Path  # noqa: E402
+from unittest import mock  # noqa: E402
 
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
@@ -54,18 +55,6 @@ VARIANTS = {"full warp (default)": {}, "no heading warp": {"_warp_heading": _ski
             "joints, tilt and height only": {"_place": _shift_only, "_warp_heading": _skip, "_warp_ground": _skip}}
 
 
-@contextmanager
-def patched(steps: dict):
-    saved = {name: getattr(posekeys, name) for name in steps}
-    try:
-        for name, fn in steps.items():
-            setattr(posekeys, name, fn)
-        yield
-    finally:
-        for name, fn in saved.items():
-            setattr(posekeys, name, fn)
-
-
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--model", default=None, help="model file (default: the shipped model)")
@@ -96,7 +85,7 @@ def main(argv: list[str] | None = None) -> int:
             pos["search, no warp"].append(clip_globals(spec, r.clip)[1])
             pose_keys = [PoseKey(time=f / spec.fps, lrot=lrot[f], root_pos=p_true[f, spec.root]) for f in keyf]
             for name, steps in VARIANTS.items():
-                with patched(steps):
+                with mock.patch.multiple(posekeys, **steps) if steps else contextlib.nullcontext():
                     w_rot, w_pos, _, _ = exact_pose_keys(spec, r.clip, pose_keys, spec.fps)
                 pos[name].append(forward_kinematics(par, w_rot, w_pos)[1])
         P = np.stack(truth)

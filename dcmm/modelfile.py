@@ -14,7 +14,7 @@ import torch
 from safetensors import SafetensorError, safe_open
 from safetensors.torch import save_file
 
-from dcmm.errors import DCMMError
+from dcmm.errors import DCMMError, InputError
 from dcmm.features import FeatureSpec
 from dcmm.io.files import atomic_path
 from dcmm.models import (Decoder, Generator, GeneratorConfig, ManifoldDecoder, ModelKind, MotionEncoder,
@@ -105,7 +105,10 @@ def load_model(path: str | os.PathLike | None = None) -> LoadedModel:
     except ValueError:
         raise ModelFileError(f"{path}: unknown model kind {meta['kind']!r}") from None
     network, config = NETWORKS[kind]
-    net = network(config_from_dict(config, meta["config"]))
+    try:
+        net = network(config_from_dict(config, meta["config"]))
+    except InputError as e:  # a stored setting out of range
+        raise ModelFileError(f"{path}: {e}") from None
     try:
         with safe_open(str(path), framework="pt") as f:
             state = {k: f.get_tensor(k) for k in f.keys()}

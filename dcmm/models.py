@@ -25,6 +25,8 @@ import torch.nn as nn
 import torch.nn.functional as F
 from torch.nn.utils.parametrizations import spectral_norm
 
+from dcmm.errors import InputError
+
 
 class ModelKind(str, Enum):
     """What a model file holds (its ``kind``; the value is what the file stores)."""
@@ -154,6 +156,10 @@ class Generator(ConfigSizes, nn.Module):
 
     def __init__(self, cfg: GeneratorConfig):
         super().__init__()
+        # a model file's settings are input like any other (NaN fails the range too)
+        if not isinstance(cfg.smooth, (int, float)) or not 0 <= cfg.smooth <= cfg.frames:
+            raise InputError(f"output smoothing sigma must be 0 or more and at most the window's {cfg.frames} "
+                             f"frames, not {cfg.smooth}")
         self.cfg = cfg
         w, k = cfg.widths, cfg.kernel
         self.lengths = stage_lengths(cfg.frames)

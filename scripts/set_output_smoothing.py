@@ -11,6 +11,7 @@ import argparse
 import sys
 from dataclasses import replace
 
+from dcmm.errors import InputError
 from dcmm.modelfile import load_model, save_model
 from dcmm.models import Generator, ModelKind
 
@@ -21,12 +22,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("out", help="model file to write")
     p.add_argument("--sigma", type=float, required=True, help="Gaussian sigma in frames (0 = off)")
     a = p.parse_args(argv)
-    if not a.sigma >= 0:
-        p.error(f"--sigma must be 0 or more, not {a.sigma}")
     m = load_model(a.model)
     if m.kind is not ModelKind.DCMM:
         p.error(f"{a.model}: a {m.kind} model; output smoothing belongs to DCMM generators")
-    G = Generator(replace(m.net.cfg, smooth=a.sigma))
+    try:
+        G = Generator(replace(m.net.cfg, smooth=a.sigma))
+    except InputError as e:  # the generator's own range check (NaN, negative, longer than the window)
+        p.error(f"--sigma: {e}")
     G.load_state_dict(m.net.state_dict())
     save_model(a.out, m.kind, G, m.spec, m.info | {"output_smooth_from": str(a.model)})
     print(f"wrote {a.out}: output low-pass sigma {a.sigma} frames")

@@ -57,3 +57,24 @@ def test_script_writes_a_smoothing_model_with_its_own_identity(tmp_path):
     bad = subprocess.run([sys.executable, "scripts/set_output_smoothing.py", str(tmp_path / "m.safetensors"),
                           str(tmp_path / "x.safetensors"), "--sigma", "-1"], capture_output=True, text=True)
     assert bad.returncode == 2 and "0 or more" in bad.stderr and not (tmp_path / "x.safetensors").exists()
+
+
+@pytest.mark.parametrize("bad", [float("nan"), -0.5, 1e9, "0.5"])
+def test_a_model_file_with_a_smoothing_out_of_range_is_refused_by_name(tmp_path, bad):
+    import json
+
+    from safetensors import safe_open
+    from safetensors.torch import save_file
+
+    from dcmm.modelfile import ModelFileError
+
+    ds = tiny_dataset(tmp_path)
+    save_model(tmp_path / "m.safetensors", "dcmm", Generator(GeneratorConfig(latent_dim=12, pose_dim=ds.spec.dim,
+                                                                               widths=(32, 32, 16, 16, 16))),
+               ds.spec, {"steps": 0})
+    with safe_open(str(tmp_path / "m.safetensors"), "pt") as f:
+        tensors, meta = {k: f.get_tensor(k) for k in f.keys()}, json.loads(f.metadata()["dcmm"])
+    meta["config"]["smooth"] = bad  # a hand-edited or hostile file: no huge filter, no crash deep inside
+    save_file(tensors, str(tmp_path / "bad.safetensors"), metadata={"dcmm": json.dumps(meta)})
+    with pytest.raises(ModelFileError, match="bad.safetensors: output smoothing sigma must be 0 or more"):
+        load_model(tmp_path / "bad.safetensors")

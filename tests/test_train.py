@@ -201,7 +201,8 @@ def test_widths_are_options_stored_and_kept_on_resume(ds, tmp_path, capsys):
     assert checkpoint_config(run / "checkpoint.safetensors").generator.widths == (24, 16, 16, 8, 8)
 
 
-def test_lr_on_resume_is_a_step_decay(ds, tmp_path):
+def test_lr_on_resume_is_a_step_decay(ds, tmp_path, monkeypatch):
+    import dcmm.train
     from dcmm.cli import main
 
     data = tmp_path / "ds.safetensors"
@@ -212,27 +213,19 @@ def test_lr_on_resume_is_a_step_decay(ds, tmp_path):
     assert main(base + ["--steps", "4", "--lr", "2e-4"]) == 0
     assert checkpoint_config(run / "checkpoint.safetensors").lr == 2e-4
     seen = []
-    step = __import__("dcmm.train", fromlist=["train_step"]).train_step
+    step = dcmm.train.train_step
 
     def spy(st, cfg, *a, **k):
         seen.append({g["lr"] for opt in (st.opt_g, st.opt_d) for g in opt.param_groups})
         return step(st, cfg, *a, **k)
 
-    import dcmm.train
-    orig, dcmm.train.train_step = dcmm.train.train_step, spy
-    try:
-        assert main(["train", "--data", str(data), "--out", str(run), "--resume", "--steps", "6", "--lr", "5e-5",
-                     "--preview-every", "0"]) == 0
-    finally:
-        dcmm.train.train_step = orig
+    monkeypatch.setattr(dcmm.train, "train_step", spy)
+    assert main(["train", "--data", str(data), "--out", str(run), "--resume", "--steps", "6", "--lr", "5e-5",
+                 "--preview-every", "0"]) == 0
     assert seen == [{5e-5}, {5e-5}]  # both optimisers, from the first resumed step
     assert checkpoint_config(run / "checkpoint.safetensors").lr == 5e-5  # a later resume keeps the new rate
     seen.clear()
-    dcmm.train.train_step = spy
-    try:
-        assert main(["train", "--data", str(data), "--out", str(run), "--resume", "--steps", "7", "--preview-every", "0"]) == 0
-    finally:
-        dcmm.train.train_step = orig
+    assert main(["train", "--data", str(data), "--out", str(run), "--resume", "--steps", "7", "--preview-every", "0"]) == 0
     assert seen == [{5e-5}]
 
 

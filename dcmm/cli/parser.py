@@ -88,7 +88,8 @@ def _add_train(sub) -> None:
     s.add_argument("--batch", type=int, default=None,
                    help=f"minibatch size (DCMM default and paper: {d.batch}; motion-manifold: {mm.batch})")
     s.add_argument("--lr", type=float, default=None,
-                   help=f"Adam learning rate (paper and default: {_rate(d.lr)}; {_rate(FINETUNE_LR)} with --init-from; with --resume: the run continues at this rate, a step decay)")
+                   help=f"Adam learning rate (paper and default: {_rate(d.lr)}; {_rate(FINETUNE_LR)} with --init-from; "
+                        "with --resume: the run continues at this rate, a step decay)")
     s.add_argument("--init-from", default=None,
                    help="start from a model file (G and EMA, fresh D) or a checkpoint (G, D, EMA); data prepared "
                         f"with `dcmm prepare --spec-from` it. Defaults then: {FINETUNE_STEPS} steps, "
