@@ -31,6 +31,7 @@ from dcmm.checkpoint import check_init_layout, checkpoint_meta, load_checkpoint,
 from dcmm.data import MotionDataset
 from dcmm.devices import rank_and_world, rank_device
 from dcmm.errors import DCMMError, InputError
+from dcmm.footskate import FootSkating
 from dcmm.modelfile import save_model
 from dcmm.models import Discriminator, DiscriminatorConfig, Generator, GeneratorConfig, ModelKind
 from dcmm.runsummary import data_summary, write_preview
@@ -57,6 +58,7 @@ class TrainConfig:
     d_steps: int | None = None  # D updates per G update; None: 1 for sn, 5 for wgan-gp
     gp_weight: float = 10.0  # WGAN-GP gradient penalty lambda
     r1_weight: float = 0.0  # optional R1 penalty on real data (Mescheder et al. 2018); 0 = off
+    foot_weight: float = 0.0  # weight of the foot-skating penalty on G's clips (dcmm.footskate); 0 = off (paper)
     ema: float = 0.999  # EMA decay of the generator weights; 0 = off
     bf16: bool = False  # bf16 autocast, only when asked for: 22x slower than fp32 on AVX2 without AMX (measured)
     seed: int = 0  # seeds weights, minibatches and latents
@@ -125,6 +127,8 @@ class State:
     gen: torch.Generator  # minibatch and latent randomness
     step: int = 0
     history: list = field(default_factory=list)  # (step, loss_d, loss_g)
+    foot: torch.nn.Module | None = None  # the foot-skating penalty when cfg.foot_weight > 0
+    last_foot: torch.Tensor | None = None  # its value at the last G update (logged)
 
 
 def build_state(cfg: TrainConfig, pose_dim: int, frames: int, rank: int = 0,
@@ -248,10 +252,18 @@ def train_step(st: State, cfg: TrainConfig, batch_fn, G=None, D=None) -> tuple[t
     # (2) Update G: minimise -log D(G(z))   [wgan-gp: minimise -D(G(z))]
     z = torch.randn(B, cfg.generator.latent_dim, generator=st.gen).to(device)
     with amp:
-        d_gen = D(G(z)).float()
+        clips = G(z)
+        d_gen = D(clips).float()
     loss_g = F.softplus(-d_gen).mean() if cfg.loss == "sn" else -d_gen.mean()
+    total = loss_g
+    if cfg.foot_weight:
+        if st.foot is None:
+            raise ValueError("cfg.foot_weight is set but the state has no foot-skating penalty (State.foot)")
+        st.last_foot = st.foot(clips.float())
+        total = loss_g + cfg.foot_weight * st.last_foot
+        st.last_foot = st.last_foot.detach()
     st.opt_g.zero_grad(set_to_none=True)
-    loss_g.backward()
+    total.backward()
     st.opt_g.step()
     # (3) EMA of the generator weights
     if cfg.ema:
@@ -343,7 +355,8 @@ class _RunFolder:
 
     def log_line(self, ld: float, lg: float, rate: float, dev: torch.device) -> None:
         if self.log:
-            self.log.write(json.dumps({"step": self.st.step, "loss_d": ld, "loss_g": lg, "steps_per_s": rate,
+            foot = {} if self.st.last_foot is None else {"loss_foot": float(self.st.last_foot)}
+            self.log.write(json.dumps({"step": self.st.step, "loss_d": ld, "loss_g": lg, **foot, "steps_per_s": rate,
                                        "time": time.time(), "device": str(dev)}) + "\n")
             self.log.flush()
 
@@ -374,6 +387,8 @@ def train(ds: MotionDataset, out: str | os.PathLike, cfg: TrainConfig, resume: b
     if dev.type == "cuda":
         torch.backends.cudnn.benchmark = True  # fixed shapes: let cuDNN pick its fastest kernels
     st = _start_state(ds, cfg, ckpt, resume, starting, rank, dev)
+    if cfg.foot_weight:
+        st.foot = FootSkating(ds.spec).to(dev)
     G, D = _parallel(st, world, dev)
     sampler = WindowSampler(ds, cfg.batch // world, device=dev)
     extra = {"data": ds.summary.get("files"), "windows_train": int(len(sampler.first)), "world": world,

@@ -106,6 +106,9 @@ def _add_train(sub) -> None:
                    help=f"discriminator stage widths (default {_words(dc.widths)})")
     s.add_argument("--ema", type=float, default=d.ema, help="EMA decay of generator weights (0 = off)")
     s.add_argument("--r1", type=float, default=d.r1_weight, help="R1 penalty weight (0 = off)")
+    s.add_argument("--foot-weight", type=_non_negative, default=None,
+                   help=f"weight of the foot-skating penalty on generated clips (default {d.foot_weight:g}: off, as "
+                        "in the paper; with --resume: from here on)")
     s.add_argument("--ckpt-every", type=int, default=d.ckpt_every, help="steps between checkpoints")
     s.add_argument("--preview-every", type=int, default=d.preview_every, help="steps between previews (0 = off)")
     _add_threads_flag(s, "leave a core free for other work")
