@@ -59,6 +59,7 @@ class TrainConfig:
     gp_weight: float = 10.0  # WGAN-GP gradient penalty lambda
     r1_weight: float = 0.0  # optional R1 penalty on real data (Mescheder et al. 2018); 0 = off
     foot_weight: float = 0.0  # weight of the foot-skating penalty on G's clips (dcmm.footskate); 0 = off (paper)
+    recall_weight: float = 0.0  # weight of the minibatch recall term (recall_loss); 0 = off (paper)
     ema: float = 0.999  # EMA decay of the generator weights; 0 = off
     bf16: bool = False  # bf16 autocast, only when asked for: 22x slower than fp32 on AVX2 without AMX (measured)
     seed: int = 0  # seeds weights, minibatches and latents
@@ -129,6 +130,7 @@ class State:
     history: list = field(default_factory=list)  # (step, loss_d, loss_g)
     foot: torch.nn.Module | None = None  # the foot-skating penalty when cfg.foot_weight > 0
     last_foot: torch.Tensor | None = None  # its value at the last G update (logged)
+    last_recall: torch.Tensor | None = None  # the recall term's value at the last G update (logged)
 
 
 def build_state(cfg: TrainConfig, pose_dim: int, frames: int, rank: int = 0,
@@ -225,6 +227,16 @@ def _r1_penalty(D, real):
     return grad.pow(2).flatten(1).sum(1).mean()
 
 
+def recall_loss(real: torch.Tensor, fake: torch.Tensor) -> torch.Tensor:
+    """Mean over the real windows (B, T, D) of the squared distance (per value) to the nearest
+    generated clip of the minibatch: it pulls the generated clip nearest to each real window towards
+    it, so real motion the generator misses (low coverage) gets a clip moving its way; the
+    adversarial loss keeps the clips realistic (an implicit-maximum-likelihood term, Li & Malik 2018,
+    over one minibatch)."""
+    d = torch.cdist(real.flatten(1), fake.flatten(1)).pow(2)  # (B_real, B_fake)
+    return d.min(dim=1).values.mean() / real[0].numel()
+
+
 def train_step(st: State, cfg: TrainConfig, batch_fn, G=None, D=None) -> tuple[torch.Tensor, torch.Tensor]:
     """One generator update and ``cfg.d_steps`` discriminator updates. Returns (loss_d, loss_g) as
     0-d tensors on the models' device (the caller reads them when it needs the numbers)."""
@@ -256,11 +268,15 @@ def train_step(st: State, cfg: TrainConfig, batch_fn, G=None, D=None) -> tuple[t
         d_gen = D(clips).float()
     loss_g = F.softplus(-d_gen).mean() if cfg.loss == "sn" else -d_gen.mean()
     total = loss_g
+    if cfg.recall_weight:
+        st.last_recall = recall_loss(real, clips.float())
+        total = total + cfg.recall_weight * st.last_recall
+        st.last_recall = st.last_recall.detach()
     if cfg.foot_weight:
         if st.foot is None:
             raise ValueError("cfg.foot_weight is set but the state has no foot-skating penalty (State.foot)")
         st.last_foot = st.foot(clips.float())
-        total = loss_g + cfg.foot_weight * st.last_foot
+        total = total + cfg.foot_weight * st.last_foot
         st.last_foot = st.last_foot.detach()
     st.opt_g.zero_grad(set_to_none=True)
     total.backward()
@@ -355,7 +371,8 @@ class _RunFolder:
 
     def log_line(self, ld: float, lg: float, rate: float, dev: torch.device) -> None:
         if self.log:
-            foot = {} if self.st.last_foot is None else {"loss_foot": float(self.st.last_foot)}
+            foot = {k: float(v) for k, v in (("loss_foot", self.st.last_foot), ("loss_recall", self.st.last_recall))
+                    if v is not None}
             self.log.write(json.dumps({"step": self.st.step, "loss_d": ld, "loss_g": lg, **foot, "steps_per_s": rate,
                                        "time": time.time(), "device": str(dev)}) + "\n")
             self.log.flush()
