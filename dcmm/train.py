@@ -31,7 +31,7 @@ from dcmm.checkpoint import check_init_layout, checkpoint_meta, load_checkpoint,
 from dcmm.data import MotionDataset
 from dcmm.devices import rank_and_world, rank_device
 from dcmm.errors import DCMMError, InputError
-from dcmm.footskate import FootSkating
+from dcmm.generator_terms import FootSkating, recall_loss
 from dcmm.modelfile import save_model
 from dcmm.models import Discriminator, DiscriminatorConfig, Generator, GeneratorConfig, ModelKind
 from dcmm.runsummary import data_summary, write_preview
@@ -58,7 +58,7 @@ class TrainConfig:
     d_steps: int | None = None  # D updates per G update; None: 1 for sn, 5 for wgan-gp
     gp_weight: float = 10.0  # WGAN-GP gradient penalty lambda
     r1_weight: float = 0.0  # optional R1 penalty on real data (Mescheder et al. 2018); 0 = off
-    foot_weight: float = 0.0  # weight of the foot-skating penalty on G's clips (dcmm.footskate); 0 = off (paper)
+    foot_weight: float = 0.0  # weight of the foot-skating penalty on G's clips (dcmm.generator_terms); 0 = off (paper)
     recall_weight: float = 0.0  # weight of the minibatch recall term (recall_loss); 0 = off (paper)
     ema: float = 0.999  # EMA decay of the generator weights; 0 = off
     bf16: bool = False  # bf16 autocast, only when asked for: 22x slower than fp32 on AVX2 without AMX (measured)
@@ -225,16 +225,6 @@ def _r1_penalty(D, real):
     real = real.detach().requires_grad_(True)
     (grad,) = torch.autograd.grad(D(real).sum(), real, create_graph=True)
     return grad.pow(2).flatten(1).sum(1).mean()
-
-
-def recall_loss(real: torch.Tensor, fake: torch.Tensor) -> torch.Tensor:
-    """Mean over the real windows (B, T, D) of the squared distance (per value) to the nearest
-    generated clip of the minibatch: it pulls the generated clip nearest to each real window towards
-    it, so real motion the generator misses (low coverage) gets a clip moving its way; the
-    adversarial loss keeps the clips realistic (an implicit-maximum-likelihood term, Li & Malik 2018,
-    over one minibatch)."""
-    d = torch.cdist(real.flatten(1), fake.flatten(1)).pow(2)  # (B_real, B_fake)
-    return d.min(dim=1).values.mean() / real[0].numel()
 
 
 def train_step(st: State, cfg: TrainConfig, batch_fn, G=None, D=None) -> tuple[torch.Tensor, torch.Tensor]:

@@ -10,8 +10,8 @@ import torch
 
 from dcmm.cleanup import sliding_frames
 from dcmm.features import decode_normalised
-from dcmm.footskate import FootSkating
-from dcmm.train import TrainConfig, checkpoint_config, recall_loss, train, train_step
+from dcmm.generator_terms import FootSkating, recall_loss
+from dcmm.train import TrainConfig, checkpoint_config, train, train_step
 from dcmm.windows import WindowSampler
 from tests.test_train import SMALL
 from tests.tinydata import tiny_dataset
