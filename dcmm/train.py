@@ -31,7 +31,7 @@ from dcmm.checkpoint import check_init_layout, checkpoint_meta, load_checkpoint,
 from dcmm.data import MotionDataset
 from dcmm.devices import rank_and_world, rank_device
 from dcmm.errors import DCMMError, InputError
-from dcmm.generator_terms import FootSkating, recall_loss
+from dcmm.footskate import FootSkating
 from dcmm.modelfile import save_model
 from dcmm.models import Discriminator, DiscriminatorConfig, Generator, GeneratorConfig, ModelKind
 from dcmm.runsummary import data_summary, write_preview
@@ -58,8 +58,7 @@ class TrainConfig:
     d_steps: int | None = None  # D updates per G update; None: 1 for sn, 5 for wgan-gp
     gp_weight: float = 10.0  # WGAN-GP gradient penalty lambda
     r1_weight: float = 0.0  # optional R1 penalty on real data (Mescheder et al. 2018); 0 = off
-    foot_weight: float = 0.0  # weight of the foot-skating penalty on G's clips (dcmm.generator_terms); 0 = off (paper)
-    recall_weight: float = 0.0  # weight of the minibatch recall term (recall_loss); 0 = off (paper)
+    foot_weight: float = 0.0  # weight of the foot-skating penalty on G's clips (dcmm.footskate); 0 = off (paper)
     ema: float = 0.999  # EMA decay of the generator weights; 0 = off
     bf16: bool = False  # bf16 autocast, only when asked for: 22x slower than fp32 on AVX2 without AMX (measured)
     seed: int = 0  # seeds weights, minibatches and latents
@@ -130,7 +129,6 @@ class State:
     history: list = field(default_factory=list)  # (step, loss_d, loss_g)
     foot: torch.nn.Module | None = None  # the foot-skating penalty when cfg.foot_weight > 0
     last_foot: torch.Tensor | None = None  # its value at the last G update (logged)
-    last_recall: torch.Tensor | None = None  # the recall term's value at the last G update (logged)
 
 
 def build_state(cfg: TrainConfig, pose_dim: int, frames: int, rank: int = 0,
@@ -258,10 +256,6 @@ def train_step(st: State, cfg: TrainConfig, batch_fn, G=None, D=None) -> tuple[t
         d_gen = D(clips).float()
     loss_g = F.softplus(-d_gen).mean() if cfg.loss == "sn" else -d_gen.mean()
     total = loss_g
-    if cfg.recall_weight:
-        st.last_recall = recall_loss(real, clips.float())
-        total = total + cfg.recall_weight * st.last_recall
-        st.last_recall = st.last_recall.detach()
     if cfg.foot_weight:
         if st.foot is None:
             raise ValueError("cfg.foot_weight is set but the state has no foot-skating penalty (State.foot)")
@@ -361,8 +355,7 @@ class _RunFolder:
 
     def log_line(self, ld: float, lg: float, rate: float, dev: torch.device) -> None:
         if self.log:
-            foot = {k: float(v) for k, v in (("loss_foot", self.st.last_foot), ("loss_recall", self.st.last_recall))
-                    if v is not None}
+            foot = {} if self.st.last_foot is None else {"loss_foot": float(self.st.last_foot)}
             self.log.write(json.dumps({"step": self.st.step, "loss_d": ld, "loss_g": lg, **foot, "steps_per_s": rate,
                                        "time": time.time(), "device": str(dev)}) + "\n")
             self.log.flush()

@@ -109,10 +109,6 @@ def _add_train(sub) -> None:
     s.add_argument("--foot-weight", type=_non_negative, default=None,
                    help=f"weight of the foot-skating penalty on generated clips (default {d.foot_weight:g}: off, as "
                         "in the paper; with --resume: from here on)")
-    s.add_argument("--recall-weight", type=_non_negative, default=None,
-                   help=f"weight of the minibatch recall term, which pulls the generated clip nearest to each real "
-                        f"window towards it (default {d.recall_weight:g}: off, as in the paper; with --resume: from "
-                        "here on)")
     s.add_argument("--ckpt-every", type=int, default=d.ckpt_every, help="steps between checkpoints")
     s.add_argument("--preview-every", type=int, default=d.preview_every, help="steps between previews (0 = off)")
     _add_threads_flag(s, "leave a core free for other work")

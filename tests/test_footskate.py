@@ -1,6 +1,5 @@
-"""The training's extra generator terms: the foot-skating penalty (zero for planted feet, grows with
-the glide, agrees with the evaluation's sliding frames, its gradient slows a gliding foot) and the
-minibatch recall term; ``dcmm train --foot-weight / --recall-weight``."""
+"""The training's foot-skating penalty: zero for planted feet, grows with the glide, agrees with the
+evaluation's sliding frames, and its gradient slows a gliding foot; ``dcmm train --foot-weight``."""
 from __future__ import annotations
 
 import json
@@ -10,7 +9,7 @@ import torch
 
 from dcmm.cleanup import sliding_frames
 from dcmm.features import decode_normalised
-from dcmm.generator_terms import FootSkating, recall_loss
+from dcmm.footskate import FootSkating
 from dcmm.train import TrainConfig, checkpoint_config, train, train_step
 from dcmm.windows import WindowSampler
 from tests.test_train import SMALL
@@ -57,7 +56,7 @@ def test_its_gradient_slows_the_glide(ds):
     assert float(after) < float(before.detach())
 
 
-def test_train_with_the_extra_terms_logs_them_and_a_resume_can_switch_them_on_and_off(ds, tmp_path):
+def test_train_with_foot_weight_logs_the_penalty_and_a_resume_can_switch_it_on_and_off(ds, tmp_path):
     from dcmm.cli import main
 
     data = tmp_path / "ds.safetensors"
@@ -66,16 +65,14 @@ def test_train_with_the_extra_terms_logs_them_and_a_resume_can_switch_them_on_an
     base = ["train", "--data", str(data), "--out", str(run), "--preview-every", "0"]
     assert main(base + ["--steps", "4", "--g-widths", "16", "16", "8", "8", "8", "--d-widths", "8", "8"]) == 0
     assert checkpoint_config(run / "checkpoint.safetensors").foot_weight == 0.0  # off unless asked for
-    assert main(base + ["--resume", "--steps", "200", "--foot-weight", "2", "--recall-weight", "3"]) == 0
-    cfg = checkpoint_config(run / "checkpoint.safetensors")
-    assert (cfg.foot_weight, cfg.recall_weight) == (2.0, 3.0)
+    assert main(base + ["--resume", "--steps", "200", "--foot-weight", "2"]) == 0
+    assert checkpoint_config(run / "checkpoint.safetensors").foot_weight == 2.0
     lines = [json.loads(line) for line in (run / "train.log").read_text().splitlines()]
-    assert lines and all(line["loss_foot"] >= 0 and line["loss_recall"] > 0 for line in lines)  # resumed steps
-    assert main(base + ["--resume", "--steps", "201"]) == 0  # a later resume keeps them
-    cfg = checkpoint_config(run / "checkpoint.safetensors")
-    assert (cfg.foot_weight, cfg.recall_weight) == (2.0, 3.0)
-    assert main(base + ["--resume", "--steps", "202", "--recall-weight", "0"]) == 0  # and one can switch off
-    assert checkpoint_config(run / "checkpoint.safetensors").recall_weight == 0.0
+    assert lines and all(line["loss_foot"] >= 0 for line in lines)  # the lines of the resumed steps carry it
+    assert main(base + ["--resume", "--steps", "201"]) == 0  # a later resume keeps it
+    assert checkpoint_config(run / "checkpoint.safetensors").foot_weight == 2.0
+    assert main(base + ["--resume", "--steps", "202", "--foot-weight", "0"]) == 0  # and one can switch it off
+    assert checkpoint_config(run / "checkpoint.safetensors").foot_weight == 0.0
 
 
 def test_a_step_with_foot_weight_needs_the_penalty(ds, tmp_path):
@@ -83,15 +80,3 @@ def test_a_step_with_foot_weight_needs_the_penalty(ds, tmp_path):
     sampler = WindowSampler(ds, 4)
     with pytest.raises(ValueError, match="foot-skating"):
         train_step(st, TrainConfig(steps=2, foot_weight=1.0, **SMALL).resolved(), sampler)
-
-
-def test_recall_is_zero_when_every_real_window_was_generated_and_pulls_the_nearest_clip():
-    g = torch.Generator().manual_seed(0)
-    real = torch.rand(4, 6, 3, generator=g)
-    fake = torch.cat([real, torch.rand(3, 6, 3, generator=g)]).requires_grad_(True)
-    assert float(recall_loss(real, fake)) == pytest.approx(0.0, abs=1e-6)
-    far = (real[:2] + 0.5).requires_grad_(True)  # two clips, each 0.5 from the real windows... of its own
-    loss = recall_loss(real[:2], far)
-    assert float(loss) == pytest.approx(0.25, rel=1e-5)  # squared distance per value
-    loss.backward()
-    assert torch.all(far.grad > 0)  # gradient descent moves each clip towards its real window

@@ -1,7 +1,6 @@
-"""Extra terms of the generator's loss, beyond the paper: a foot-skating penalty and a minibatch
-recall term (``dcmm train --foot-weight / --recall-weight``; both off by default).
+"""A differentiable foot-skating penalty for generated clips: a term of the generator's loss beyond
+the paper (``dcmm train --foot-weight``; off by default).
 
-**Foot skating** (:class:`FootSkating`).
 The same notion of skating as :func:`dcmm.evaluate.foot_sliding_fraction` (through
 :func:`dcmm.cleanup.sliding_frames`), made soft so that it has a gradient: a foot's planted point
 (ankle, or toe where the heel is lifted) that is low above its floor should not move horizontally
@@ -67,13 +66,3 @@ def _horizontal_speed(p: torch.Tensor, fps: float) -> torch.Tensor:
     at the ends (as ``numpy.gradient`` in :func:`dcmm.cleanup.horizontal_speed`)."""
     (grad,) = torch.gradient(p[..., [0, 2]], dim=1)
     return torch.sqrt(grad.pow(2).sum(-1) + 1e-12) * fps
-
-
-def recall_loss(real: torch.Tensor, fake: torch.Tensor) -> torch.Tensor:
-    """Mean over the real windows (B, T, D) of the squared distance (per value) to the nearest
-    generated clip of the minibatch: it pulls the generated clip nearest to each real window towards
-    it, so real motion the generator misses (low coverage) gets a clip moving its way; the
-    adversarial loss keeps the clips realistic (an implicit-maximum-likelihood term, Li & Malik 2018,
-    over one minibatch)."""
-    d = torch.cdist(real.flatten(1), fake.flatten(1)).pow(2)  # (B_real, B_fake)
-    return d.min(dim=1).values.mean() / real[0].numel()
