@@ -6,7 +6,10 @@ The same notion of skating as :func:`dcmm.evaluate.foot_sliding_fraction` (throu
 (ankle, or toe where the heel is lifted) that is low above its floor should not move horizontally
 faster than ``slide_speed``. The metric's hard thresholds become sigmoids (``softness`` cm of height,
 5x that in cm/s of speed); the contact weights are held constant (detached), so the penalty slows
-planted feet instead of lifting them or speeding them past the contact threshold.
+planted feet instead of lifting them or speeding them past the contact threshold. The root's own
+travel (its velocity and turning channels) is held constant too: with it free, a generator met the
+penalty by walking slower (mean root speed 50.5 -> 42.8 cm/s in 5,000 steps, real 56.7, and FD rose
+96 -> 148), where real feet stay planted by the legs' rotations while the body moves on.
 
 ``loss = mean over clips, frames and feet of  w_low * w_slow * relu(speed - slide_speed) / 100 cm/s``
 
@@ -24,6 +27,7 @@ from dcmm.features import FeatureSpec
 from dcmm.features_torch import PositionDecoder
 
 SPEED_SCALE = 100.0  # cm/s: the penalty's unit of excess speed
+TRAVEL_CHANNELS = ("vel_x", "vel_z", "yaw_rate")  # the root's travel over the ground
 SPEED_SOFTNESS = 5.0  # cm/s per cm of ``softness``: how soft the "slow" threshold is
 
 
@@ -44,9 +48,15 @@ class FootSkating(torch.nn.Module):
         self.fps, self.slide_speed, self.softness = float(spec.fps), float(slide_speed), float(softness)
         self.contact_height, self.pivot_margin = cfg.contact_height, cfg.toe_pivot_margin
         self.contact_speed = cfg.contact_speed
+        travel = torch.zeros(spec.dim, dtype=torch.bool)
+        for name in TRAVEL_CHANNELS:
+            if f"root.{name}" in spec.names:
+                travel[spec.channel(f"root.{name}")] = True
+        self.register_buffer("travel", travel)  # (D,) channels whose gradient the penalty leaves alone
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         n = len(self.ankles)
+        x = torch.where(self.travel, x.detach(), x)  # the root travels as it will; the legs must keep up
         p = self.decoder(x, joints=self.ankles + self.toes)  # (B, T, 2n, 3)
         with torch.no_grad():  # which point is planted, and how low: weights, not targets
             y = p[..., 1]

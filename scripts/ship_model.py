@@ -1,10 +1,14 @@
 """Ship a trained run as the package's default model, with its model card and quality evidence.
 
     python scripts/ship_model.py --run runs/dcmm-bandai --data data/bandai.safetensors
+    python scripts/ship_model.py --run runs/wide-d2x --model runs/wide-d2x-snap/model-76000.safetensors \
+        --prior checkpoints/wide-g/train.log --history docs/model_history.md --data data/bandai.safetensors
 
-Copies the run's EMA generator into dcmm/pretrained/, measures the quality figures of
-dcmm.evaluate (EMA and raw generator, real test windows, Gaussian noise), writes MODEL_CARD.md,
-and copies the training checkpoint to checkpoints/<run>/ so that a later session can --resume it.
+Copies the run's EMA generator (or the snapshot ``--model``) into dcmm/pretrained/, measures the
+quality figures of dcmm.evaluate (that model; the raw generator of the run's checkpoint when it is the
+same step; the model it replaces; real test windows; Gaussian noise), writes MODEL_CARD.md, and copies
+the training checkpoint to checkpoints/<run>/ so that a later session can --resume it. ``--prior``:
+train.log files of the runs this one started from (``--init-from``), for the steps and hours in all.
 """
 from __future__ import annotations
 
@@ -28,9 +32,18 @@ from dcmm.train import build_state, checkpoint_config
 ROOT = Path(__file__).resolve().parents[1]
 
 
+IDLE_GAP_S = 600  # log lines further apart than this are two sittings (a resumed run): the gap is not training
+
+
 def wall_hours(log: Path) -> float:
-    lines = [json.loads(x) for x in log.read_text().splitlines() if x.strip()]
-    return (lines[-1]["time"] - lines[0]["time"]) / 3600 if len(lines) > 1 else 0.0
+    """Hours of training in a train.log: the time between its lines, without the gaps between sittings."""
+    times = [json.loads(x)["time"] for x in log.read_text().splitlines() if x.strip()]
+    return sum(d for d in (b - a for a, b in zip(times, times[1:])) if d < IDLE_GAP_S) / 3600
+
+
+def last_step(log: Path) -> int:
+    lines = [x for x in log.read_text().splitlines() if x.strip()]
+    return int(json.loads(lines[-1])["step"]) if lines else 0
 
 
 def main() -> None:
@@ -39,23 +52,35 @@ def main() -> None:
     p.add_argument("--data", required=True, help="the dataset file the run was trained on")
     p.add_argument("--n", type=int, default=1000, help="samples for the quality figures")
     p.add_argument("--hardware", default=None, help="what trained it, for the card (default: this CPU)")
+    p.add_argument("--model", default=None, help="the EMA snapshot to ship (default: the run's model.safetensors)")
+    p.add_argument("--prior", nargs="*", default=[], help="train.log of each run this one started from")
+    p.add_argument("--history", default=None, help="markdown file: the card's training history section")
     a = p.parse_args()
     torch.set_num_threads(1)
     run = Path(a.run)
     ds = MotionDataset.load(a.data)
-    m = load_model(run / "model.safetensors")
+    m = load_model(a.model or run / "model.safetensors")
     cfg = checkpoint_config(run / "checkpoint.safetensors")
     st = build_state(cfg.resolved(), ds.spec.dim, ds.config.window)
     load_checkpoint(run / "checkpoint.safetensors", st)
     st.G.eval()
     t = time.time()
-    raw = generate(st.G, sample_latents(a.n, st.G.cfg.latent_dim, 0))
+    z = sample_latents(a.n, st.G.cfg.latent_dim, 0)
+    extra = {}
+    if st.step == m.info.get("steps"):  # the raw generator of the same step (a snapshot's is gone)
+        extra["generated (raw, no EMA)"] = generate(st.G, z)
+    if DEFAULT_MODEL.exists():
+        previous = load_model(DEFAULT_MODEL)
+        extra[f"previous default ({previous.info.get('steps')} steps)"] = generate(previous.generator, z)
     encoder = load_companion(None, "motion-encoder", ds.spec)  # the shipped evaluation encoder, if it fits
-    rows = quality_report(m.net, ds, n=a.n, train_subsample=1, extra={"generated (raw, no EMA)": raw}, encoder=encoder)
+    rows = quality_report(m.net, ds, n=a.n, train_subsample=1, extra=extra, encoder=encoder)
     print(format_rows(rows), f"\n({time.time() - t:.0f} s)")
 
     info = dict(m.info)
-    info |= {"wall_hours": round(wall_hours(run / "train.log"), 2), "hardware": a.hardware or cpu_name(),
+    logs = [Path(x) for x in a.prior] + [run / "train.log"]
+    info |= {"wall_hours": round(sum(wall_hours(x) for x in logs), 2), "hardware": a.hardware or cpu_name(),
+             "output_smooth": float(m.net.cfg.smooth),
+             "steps_total": int(m.info["steps"]) + sum(last_step(Path(x)) for x in a.prior),
              "quality": rows, "licence": "CC BY-NC 4.0",
              "data": "Bandai-Namco-Research-Motiondataset-2 (Kobayashi et al. 2023, arXiv:2306.08861)"}
     save_model(DEFAULT_MODEL, "dcmm", m.net, m.spec, info)
@@ -64,7 +89,7 @@ def main() -> None:
     for name in ("checkpoint.safetensors", "train.log"):
         with atomic_path(ck / name) as tmp:
             shutil.copy(run / name, tmp)
-    write_card(info, rows, ds, a.n)
+    write_card(info, rows, ds, a.n, Path(a.history).read_text() if a.history else "")
     print(f"shipped {DEFAULT_MODEL} ({DEFAULT_MODEL.stat().st_size / 1e6:.1f} MB) at step {info['steps']}")
 
 
@@ -76,7 +101,7 @@ def cpu_name() -> str:
         return f"{platform.machine()} CPU"
 
 
-def write_card(info: dict, rows: list[dict], ds: MotionDataset, n: int) -> None:
+def write_card(info: dict, rows: list[dict], ds: MotionDataset, n: int, history: str = "") -> None:
     tc = info["train_config"]
     s = info["data_summary"]
     card = f"""# DCMM default model: `dcmm-bandai-10fps.safetensors`
@@ -90,10 +115,10 @@ project's own code (`dcmm train`) on the train split of the shared dataset. EMA 
 | split | by file, {s['files_test']} of {s['files']} files held out for test (list inside the model file, `info.data_summary.test_files`) |
 | windows | dense (every 30 fps phase, source stride 1): {s['windows_train']} train / {s['windows_test']} test |
 | features | {ds.spec.dim} channels (66 minus 4 never-moving twist channels), re-ordered Euler angles, paper root |
-| generator steps | {info['steps']} (paper: 1,000,000) |
+| generator steps | {info.get('steps_total', info['steps'])} in all ({info['steps']} in the last run) (paper: 1,000,000) |
 | wall time | {info['wall_hours']} h |
 | hardware | {info['hardware']} |
-| settings | loss {tc['loss']}, batch {tc['batch']}, Adam lr {tc['lr']}, betas {tc['betas']}, D steps {tc['d_steps']}, fp32 (bf16 is 25x slower on this AVX2 CPU), G widths {tc['g_widths']} kernel {tc['g_kernel']}, D widths {tc['d_widths']}, minibatch std {tc['minibatch_std']} |
+| settings | loss {tc['loss']}, batch {tc['batch']}, Adam lr {tc['lr']}, betas {tc['betas']}, D steps {tc['d_steps']}, fp32 (bf16 is 25x slower on this AVX2 CPU), G widths {tc['g_widths']} kernel {tc['g_kernel']}, D widths {tc['d_widths']}, minibatch std {tc['minibatch_std']}, foot-skating weight {tc.get('foot_weight', 0.0)}, output smoothing sigma {info.get('output_smooth', 0.0)} |
 | licence | CC BY-NC 4.0 (inherited from the data): non-commercial use, attribution required |
 
 Attribution: Kobayashi et al., "Motion Capture Dataset for Practical Use of AI-based Motion Editing and
@@ -121,8 +146,9 @@ is measured by `benchmarks/ablation.py` (README).
 
 Same figures for a throwaway prototype (0.7M-parameter G, 31,600 steps, EMA): nn_train 6.0 vs 2.4 for
 test windows, nn_other 1.1 vs 3.7, std ratio 0.46 (raw G 0.72).
-
-Regenerate: `python scripts/ship_model.py --run runs/dcmm-bandai --data data/bandai.safetensors`.
+{history}
+Regenerate: `python scripts/ship_model.py` with the run, snapshot and logs named in the history above
+(`--run RUN --model SNAPSHOT --prior LOG... --history FILE --data data/bandai.safetensors`).
 """
     atomic_write_text(DEFAULT_MODEL.parent / "MODEL_CARD.md", card)
 

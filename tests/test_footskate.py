@@ -46,11 +46,14 @@ def test_the_penalty_is_positive_where_the_evaluation_sees_sliding(ds):
     assert float(FootSkating(ds.spec)(x)) > 0
 
 
-def test_its_gradient_slows_the_glide(ds):
+def test_its_gradient_slows_the_glide_with_the_legs_not_by_slowing_the_root(ds):
     fs = FootSkating(ds.spec)
     x = _standing(ds, 30.0).requires_grad_(True)
     before = fs(x)
     before.backward()
+    for name in ("vel_x", "vel_z", "yaw_rate"):
+        assert torch.all(x.grad[..., ds.spec.channel(f"root.{name}")] == 0)
+    assert x.grad.abs().sum() > 0
     with torch.no_grad():
         after = fs(x - 0.05 * x.grad / x.grad.abs().max())
     assert float(after) < float(before.detach())
