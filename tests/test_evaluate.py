@@ -69,6 +69,7 @@ def test_cli_evaluate(tmp_path):
     assert r.returncode == 0, r.stderr
     res = json.loads((tmp_path / "ev" / "metrics.json").read_text())
     assert [row["set"] for row in res["rows"]] == ["generated", "real test windows", "gaussian noise"]
+    assert set(res["provenance"]["data"]) == {str(tmp_path / "ds.safetensors"), str(tmp_path / "m.safetensors")}
     assert all(np.isfinite(row["fd"]) for row in res["rows"])  # an encoder was trained for this layout
     assert (tmp_path / "ev" / "encoder" / "model.safetensors").exists()
     real = res["rows"][1]

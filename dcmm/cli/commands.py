@@ -27,7 +27,8 @@ from dcmm.export import OnnxGenerator, export_onnx
 from dcmm.generate import generate, sample_latents, save_latent, write_clips, write_motion
 from dcmm.io.bvh import format_bvh
 from dcmm.io.files import atomic_write_text
-from dcmm.modelfile import load_companion, load_model
+from dcmm.modelfile import DEFAULT_MODEL, load_companion, load_model
+from dcmm.provenance import provenance
 from dcmm.models import ModelKind
 from dcmm.interpolation import FinishConfig, interpolate
 from dcmm.paths import decode_latents, lerp_details, slerp
@@ -178,6 +179,7 @@ def cmd_evaluate(a: argparse.Namespace) -> None:
         encoder = load_model(Path(a.out) / "encoder" / "model.safetensors")
     baseline = None if a.no_baseline else load_companion(a.baseline, ModelKind.MOTION_MANIFOLD, ds.spec)
     res = run_evaluation(m, ds, cfg, encoder=encoder, baseline=baseline)
+    res["provenance"] = provenance(seeds={"seed": cfg.seed}, data=[a.data, a.model or DEFAULT_MODEL])
     write_report(res, a.out)
     print(format_report(res).split("## What the figures mean")[0])
     print(f"wrote {a.out}/report.md, metrics.json, quality.png, support.png, inbetween.png")
