@@ -47,14 +47,20 @@ def summarise(rows: list[dict]) -> dict:
 def run_position(m) -> tuple[int, str]:
     """(generator steps, architecture label) of a model file: a run started ``--init-from`` another
     model counts that model's steps too (when its file is still there), and the label names the
-    discriminator's widths, so that one plot line is one training run."""
+    discriminator's widths (and the foot-skating weight and output smoothing where set), so that one
+    plot line is one training run."""
     cfg = m.info.get("train_config") or {}
     steps = int(m.info.get("steps") or 0)
     start = cfg.get("init_from")
     if start and Path(start).is_file():
         steps += int(read_metadata(start)["info"].get("steps") or 0)  # the header only, not the weights
     d = cfg.get("d_widths") or DiscriminatorConfig.widths
-    return steps, f"G {'/'.join(map(str, m.net.cfg.widths))}, D {'/'.join(map(str, d))}"
+    label = f"G {'/'.join(map(str, m.net.cfg.widths))}, D {'/'.join(map(str, d))}"
+    if cfg.get("foot_weight"):
+        label += f", foot {cfg['foot_weight']:g}"
+    if getattr(m.net.cfg, "smooth", 0):
+        label += f", sigma {m.net.cfg.smooth:g}"
+    return steps, label
 
 
 def plot(results: list[dict], real: dict, path: Path) -> None:

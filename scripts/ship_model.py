@@ -1,8 +1,8 @@
 """Ship a trained run as the package's default model, with its model card and quality evidence.
 
     python scripts/ship_model.py --run runs/dcmm-bandai --data data/bandai.safetensors
-    python scripts/ship_model.py --run runs/wide-d2x --model runs/wide-d2x-snap/model-76000.safetensors \
-        --prior checkpoints/wide-g/train.log --history docs/model_history.md --data data/bandai.safetensors
+    python scripts/ship_model.py --run runs/wide-d2x --model checkpoints/wide-d2x/model-70000-smooth04.safetensors \
+        --prior checkpoints/wide-g/train.log --history HISTORY.md --data data/bandai.safetensors
 
 Copies the run's EMA generator (or the snapshot ``--model``) into dcmm/pretrained/, measures the
 quality figures of dcmm.evaluate (that model; the raw generator of the run's checkpoint when it is the
