@@ -259,9 +259,9 @@ def train_step(st: State, cfg: TrainConfig, batch_fn, G=None, D=None) -> tuple[t
     if cfg.foot_weight:
         if st.foot is None:
             raise ValueError("cfg.foot_weight is set but the state has no foot-skating penalty (State.foot)")
-        st.last_foot = st.foot(clips.float())
-        total = total + cfg.foot_weight * st.last_foot
-        st.last_foot = st.last_foot.detach()
+        foot = st.foot(clips.float())
+        total = total + cfg.foot_weight * foot
+        st.last_foot = foot.detach()
     st.opt_g.zero_grad(set_to_none=True)
     total.backward()
     st.opt_g.step()

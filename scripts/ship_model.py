@@ -35,15 +35,13 @@ ROOT = Path(__file__).resolve().parents[1]
 IDLE_GAP_S = 600  # log lines further apart than this are two sittings (a resumed run): the gap is not training
 
 
-def wall_hours(log: Path) -> float:
-    """Hours of training in a train.log: the time between its lines, without the gaps between sittings."""
-    times = [json.loads(x)["time"] for x in log.read_text().splitlines() if x.strip()]
-    return sum(d for d in (b - a for a, b in zip(times, times[1:])) if d < IDLE_GAP_S) / 3600
-
-
-def last_step(log: Path) -> int:
-    lines = [x for x in log.read_text().splitlines() if x.strip()]
-    return int(json.loads(lines[-1])["step"]) if lines else 0
+def log_summary(log: Path) -> tuple[float, int]:
+    """(hours of training, last step) of a train.log: the time between its lines, without the gaps
+    between sittings."""
+    lines = [json.loads(x) for x in log.read_text().splitlines() if x.strip()]
+    times = [x["time"] for x in lines]
+    hours = sum(d for d in (b - a for a, b in zip(times, times[1:])) if d < IDLE_GAP_S) / 3600
+    return hours, int(lines[-1]["step"]) if lines else 0
 
 
 def main() -> None:
@@ -77,10 +75,11 @@ def main() -> None:
     print(format_rows(rows), f"\n({time.time() - t:.0f} s)")
 
     info = dict(m.info)
-    logs = [Path(x) for x in a.prior] + [run / "train.log"]
-    info |= {"wall_hours": round(sum(wall_hours(x) for x in logs), 2), "hardware": a.hardware or cpu_name(),
+    prior = [log_summary(Path(x)) for x in a.prior]
+    hours = log_summary(run / "train.log")[0] + sum(h for h, _ in prior)
+    info |= {"wall_hours": round(hours, 2), "hardware": a.hardware or cpu_name(),
              "output_smooth": float(m.net.cfg.smooth),
-             "steps_total": int(m.info["steps"]) + sum(last_step(Path(x)) for x in a.prior),
+             "steps_total": int(m.info["steps"]) + sum(step for _, step in prior),
              "quality": rows, "licence": "CC BY-NC 4.0",
              "data": "Bandai-Namco-Research-Motiondataset-2 (Kobayashi et al. 2023, arXiv:2306.08861)"}
     save_model(DEFAULT_MODEL, "dcmm", m.net, m.spec, info)
@@ -115,7 +114,7 @@ project's own code (`dcmm train`) on the train split of the shared dataset. EMA 
 | split | by file, {s['files_test']} of {s['files']} files held out for test (list inside the model file, `info.data_summary.test_files`) |
 | windows | dense (every 30 fps phase, source stride 1): {s['windows_train']} train / {s['windows_test']} test |
 | features | {ds.spec.dim} channels (66 minus 4 never-moving twist channels), re-ordered Euler angles, paper root |
-| generator steps | {info.get('steps_total', info['steps'])} in all ({info['steps']} in the last run) (paper: 1,000,000) |
+| generator steps | {info['steps_total']} in all ({info['steps']} in the last run) (paper: 1,000,000) |
 | wall time | {info['wall_hours']} h |
 | hardware | {info['hardware']} |
 | settings | loss {tc['loss']}, batch {tc['batch']}, Adam lr {tc['lr']}, betas {tc['betas']}, D steps {tc['d_steps']}, fp32 (bf16 is 25x slower on this AVX2 CPU), G widths {tc['g_widths']} kernel {tc['g_kernel']}, D widths {tc['d_widths']}, minibatch std {tc['minibatch_std']}, foot-skating weight {tc.get('foot_weight', 0.0)}, output smoothing sigma {info.get('output_smooth', 0.0)} |

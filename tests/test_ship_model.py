@@ -30,8 +30,9 @@ def _log(path: Path, times: list[float], first_step: int = 100) -> Path:
 
 def test_wall_hours_leave_out_the_gaps_between_sittings(ship, tmp_path):
     log = _log(tmp_path / "train.log", [0, 30, 60, 90, 90 + 86400, 90 + 86400 + 60])  # a day between two sittings
-    assert ship.wall_hours(log) == pytest.approx(150 / 3600)
-    assert ship.last_step(log) == 600
+    hours, step = ship.log_summary(log)
+    assert hours == pytest.approx(150 / 3600)
+    assert step == 600
 
 
 def test_a_snapshot_ships_with_the_replaced_models_row_and_the_steps_of_every_run(ship, tmp_path, monkeypatch):
