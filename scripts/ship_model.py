@@ -21,7 +21,7 @@ from pathlib import Path
 
 import torch
 
-from dcmm.checkpoint import load_checkpoint
+from dcmm.checkpoint import checkpoint_step, load_checkpoint
 from dcmm.data import MotionDataset
 from dcmm.evaluate import format_rows, quality_report
 from dcmm.generate import generate, sample_latents
@@ -35,13 +35,22 @@ ROOT = Path(__file__).resolve().parents[1]
 IDLE_GAP_S = 600  # log lines further apart than this are two sittings (a resumed run): the gap is not training
 
 
-def log_summary(log: Path) -> tuple[float, int]:
+def log_summary(log: Path, until: int | None = None) -> tuple[float, int]:
     """(hours of training, last step) of a train.log: the time between its lines, without the gaps
-    between sittings."""
+    between sittings; with ``until``, only up to that step (a snapshot shipped from a run that went on)."""
     lines = [json.loads(x) for x in log.read_text().splitlines() if x.strip()]
+    lines = [x for x in lines if until is None or x["step"] <= until]
     times = [x["time"] for x in lines]
     hours = sum(d for d in (b - a for a, b in zip(times, times[1:])) if d < IDLE_GAP_S) / 3600
     return hours, int(lines[-1]["step"]) if lines else 0
+
+
+def prior_summary(log: Path) -> tuple[float, int]:
+    """``log_summary`` of an earlier run's train.log, with the exact step of the checkpoint beside it
+    when there is one (the log's lines come every ``log_every`` steps; the run stopped in between)."""
+    hours, step = log_summary(log)
+    ck = log.parent / "checkpoint.safetensors"
+    return hours, checkpoint_step(ck) if ck.exists() else step
 
 
 def main() -> None:
@@ -75,8 +84,8 @@ def main() -> None:
     print(format_rows(rows), f"\n({time.time() - t:.0f} s)")
 
     info = dict(m.info)
-    prior = [log_summary(Path(x)) for x in a.prior]
-    hours = log_summary(run / "train.log")[0] + sum(h for h, _ in prior)
+    prior = [prior_summary(Path(x)) for x in a.prior]
+    hours = log_summary(run / "train.log", until=int(m.info["steps"]))[0] + sum(h for h, _ in prior)
     info |= {"wall_hours": round(hours, 2), "hardware": a.hardware or cpu_name(),
              "output_smooth": float(m.net.cfg.smooth),
              "steps_total": int(m.info["steps"]) + sum(step for _, step in prior),

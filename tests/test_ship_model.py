@@ -33,6 +33,9 @@ def test_wall_hours_leave_out_the_gaps_between_sittings(ship, tmp_path):
     hours, step = ship.log_summary(log)
     assert hours == pytest.approx(150 / 3600)
     assert step == 600
+    hours, step = ship.log_summary(log, until=300)  # a snapshot of step 300: the run's later lines do not count
+    assert hours == pytest.approx(60 / 3600)
+    assert step == 300
 
 
 def test_a_snapshot_ships_with_the_replaced_models_row_and_the_steps_of_every_run(ship, tmp_path, monkeypatch):
@@ -51,7 +54,9 @@ def test_a_snapshot_ships_with_the_replaced_models_row_and_the_steps_of_every_ru
     previous = tmp_path / "pretrained" / "default.safetensors"
     previous.parent.mkdir()
     previous.write_bytes((run / "model.safetensors").read_bytes())  # the model being replaced
-    prior = _log(tmp_path / "prior.log", [0, 3600], first_step=1000)  # the run this one started from
+    (tmp_path / "prior").mkdir()  # the run this one started from: its log ends at step 1100, its checkpoint at 4
+    prior = _log(tmp_path / "prior" / "train.log", [0, 3600], first_step=1000)
+    (tmp_path / "prior" / "checkpoint.safetensors").write_bytes((run / "checkpoint.safetensors").read_bytes())
     history = tmp_path / "history.md"
     history.write_text("## Training history\n\nmade in a test\n")
     monkeypatch.setattr(ship, "DEFAULT_MODEL", previous)
@@ -60,9 +65,9 @@ def test_a_snapshot_ships_with_the_replaced_models_row_and_the_steps_of_every_ru
                                       "--model", str(snapshot), "--prior", str(prior), "--history", str(history)])
     ship.main()
     shipped = load_model(previous)
-    assert shipped.info["steps"] == 2 and shipped.info["steps_total"] == 2 + 1100
+    assert shipped.info["steps"] == 2 and shipped.info["steps_total"] == 2 + 4  # the prior's exact step
     sets = [row["set"] for row in shipped.info["quality"]]
     assert "previous default (4 steps)" in sets and "generated (raw, no EMA)" not in sets  # the raw G is 4's
     card = (previous.parent / "MODEL_CARD.md").read_text()
-    assert "1102 in all (2 in the last run)" in card and "made in a test" in card
+    assert "6 in all (2 in the last run)" in card and "made in a test" in card
     assert (tmp_path / "checkpoints" / "run" / "checkpoint.safetensors").exists()
