@@ -1,7 +1,9 @@
 """Why a generator's coverage is low: too few samples, or samples that no real window is near?
 Coverage with more samples than the evaluation's, and where the distance from each real reference
 window to its nearest sample sits (per body part, per-clip static offset, high frequencies, the
-channels that carry the static offset), next to real test windows measured the same way.
+channels that carry the static offset), next to real test windows measured the same way, and to
+real training windows: other takes than the reference's, what a generator that reproduced its
+training data exactly would score.
 
     python benchmarks/coverage_diagnosis.py --data data/bandai.safetensors --models A.safetensors B.safetensors
 
@@ -87,6 +89,13 @@ def main(argv: list[str] | None = None) -> int:
     rows = [{"set": "real test windows", "coverage": coverage(real.test, real.ref),
              "nn_train": float(nearest_distances(real.test, real.train).mean()),
              **decompose(real.ref, real.test, ds.spec.names)}]
+    # what a generator that reproduced its training data exactly would score: training windows are
+    # real motion of other takes than the reference's (the split is by file)
+    ids = np.random.default_rng(a.seed + 1).permutation(ds.window_indices("train"))[:a.more]
+    more = ds.windows(np.sort(ids))[np.random.default_rng(a.seed + 2).permutation(len(ids))]  # [:n] a random subset
+    rows.append({"set": "real training windows (other takes)", "coverage": coverage(more[:a.n], real.ref),
+                 f"coverage_{a.more}": coverage(more, real.ref),
+                 "nn_train": None, **decompose(real.ref, more[:a.n], ds.spec.names)})
     for path in a.models:
         m = load_model(path)
         more = generate(m.net, sample_latents(a.more, m.latent_dim, a.seed))
@@ -101,7 +110,8 @@ def main(argv: list[str] | None = None) -> int:
     for r in rows:
         sh = r["share_by_part"]
         more = r.get(f"coverage_{a.more}")
-        print(f"| {r['set']} | {r['coverage']:.3f} | {'-' if more is None else f'{more:.3f}'} | {r['nn_train']:.2f} | "
+        nn = "-" if r["nn_train"] is None else f"{r['nn_train']:.2f}"
+        print(f"| {r['set']} | {r['coverage']:.3f} | {'-' if more is None else f'{more:.3f}'} | {nn} | "
               f"{r['mean_sq_distance']:.2f} | {r['share_static_offset']:.2f} | {r['share_above_1_frame_lowpass']:.2f} | "
               + " | ".join(f"{sh.get(k, 0):.2f}" for k in ("legs", "arms", "spine and head", "root")) + " |")
     for r in rows:

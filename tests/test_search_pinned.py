@@ -9,7 +9,8 @@ purpose: the searched transition's edge frames, low-pass and pinned feet (the de
 the compose cases that use it; the paper's transition and timelines are unchanged); the interpolate
 cases, once interpolated clips were finished by default as transitions are (dcmm.interpolation); and
 the continuous compose cases, once their key segments' keys were met exactly (the exact-key warp, as
-in keypose). Torch runs on one thread, so that the constants do not depend on the machine's core
+in keypose); and every shipped and server case once the default model became the wide generator
+(tiny cases unchanged). Torch runs on one thread, so that the constants do not depend on the machine's core
 count (the searches set one thread anyway).
 
 To recapture after a deliberate change of results: ``DCMM_PIN_CAPTURE=FILE pytest tests/test_search_pinned.py``
@@ -75,17 +76,17 @@ CASES: dict[str, tuple[str, list[str]]] = {
 
 # SHA-256 (first 24 hex digits) of each case's outputs, captured at commit 61a57a8.
 EXPECTED: dict[str, str] = {
-    "server keypose cma": "cf7e59cf39d010cd50061745",
-    "server keypose default": "29901573a2f450c8b66cb7d4",
-    "server keypose fields": "67c6757fedae447c64a80f4f",
-    "shipped compose continuous": "767bf44da340e5a03e2ce939",
-    "shipped compose transitions paper": "63db0a71d8c579f6b5bbefd1",
-    "shipped interpolate": "4ad97b3e134a91ca55a31a7a",
-    "shipped keypose default": "216a8b870d2285ed4319060d",
-    "shipped keypose fast": "8453681b7436e77437b3cf8e",
-    "shipped keypose paper": "0296ec6e4f568259344fb105",
-    "shipped transition default": "f90068af08634ec05d39b71f",
-    "shipped transition paper": "00fba0f12bd79c6a5a0003d9",
+    "server keypose cma": "6898a55dfca502d1678e7c84",
+    "server keypose default": "ba68e29c4e8dd47ad8edfbe5",
+    "server keypose fields": "022e6cb4a59bf6a68dce74c5",
+    "shipped compose continuous": "f8712abbc8b1cf273f6c7a2b",
+    "shipped compose transitions paper": "d84622044accceb721258215",
+    "shipped interpolate": "aad62df90c99582279d1b2b4",
+    "shipped keypose default": "46b0e20959cb3bacca2ffdec",
+    "shipped keypose fast": "914ad37e363edbcd1723ab38",
+    "shipped keypose paper": "bf33a0bfb4bca9f8d854bdd7",
+    "shipped transition default": "84cb258769563fdb70e39cf8",
+    "shipped transition paper": "569163b0d586b8ac266e884d",
     "tiny compose continuous": "22b828052438e78f79896d40",
     "tiny compose transitions paper": "d7a64b5b318f9b7325238669",
     "tiny compose transitions search": "53565538eb86f988e06d65e9",

@@ -520,7 +520,7 @@ def test_keypose_job(client, samples, uploaded, model):
     assert s["iteration"] == 40 and s["best_error"] > 0 and s["stop_reason"] == "max_iter"
     res = client.get(f"/api/results/{s['result_id']}").json()
     assert res["kind"] == "keypose" and res["frames"] == 30 and len(res["latent"]) == 50
-    assert np.shape(res["detail"]) == (96, 30)
+    assert np.shape(res["detail"]) == model.net.detail_shape == (128, 30)  # the shipped G's stage-4 width
     raw_finish = {"edge": 0, "smooth": 0.0, "free_feet": True}  # the clip as generated
     start = client.post("/api/interpolate", json={"a": s["result_id"], "b": samples[0], "t": 0.0, **raw_finish}).json()
     from dcmm.paths import decode_latents
