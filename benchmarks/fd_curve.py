@@ -25,7 +25,8 @@ import torch  # noqa: E402
 torch.set_num_threads(1)
 
 from dcmm.data import MotionDataset  # noqa: E402
-from dcmm.evaluate import quality_report  # noqa: E402
+from dcmm.evaluate import quality_report, real_sets  # noqa: E402
+from dcmm.evaluate.quality import coverage  # noqa: E402
 from dcmm.io.files import atomic_write_text  # noqa: E402
 from dcmm.modelfile import DEFAULT_ENCODER, DEFAULT_MODEL, load_model, read_metadata  # noqa: E402
 from dcmm.models import DiscriminatorConfig  # noqa: E402
@@ -63,6 +64,15 @@ def run_position(m) -> tuple[int, str]:
     return steps, label
 
 
+def training_coverage(ds: MotionDataset, n: int, seed: int) -> float:
+    """Coverage that ``n`` random real training windows reach of the seed's reference windows: other
+    takes than the reference's (the split is by file), what a generator that reproduced its training
+    data exactly would score; the real test windows' figure shares the reference's takes."""
+    ref = real_sets(ds, n, seed, train_subsample=len(ds.window_indices("train"))).ref
+    ids = np.random.default_rng(seed + 1000).permutation(ds.window_indices("train"))[:n]
+    return coverage(ds.windows(np.sort(ids)), ref)
+
+
 def plot(results: list[dict], real: dict, path: Path) -> None:
     import matplotlib
 
@@ -78,6 +88,9 @@ def plot(results: list[dict], real: dict, path: Path) -> None:
             s, m, e = (np.array(c) for c in zip(*pts))
             ax.errorbar(s / 1000, m, yerr=e / 2, marker="o", capsize=3, label=arch)
         ax.axhline(real[f]["mean"], color="gray", ls="--", label="real test windows")
+        if f == "coverage" and "train_coverage" in real:
+            ax.axhline(real["train_coverage"]["mean"], color="gray", ls=":",
+                       label="real training windows (coverage: other takes, the ceiling)")
         if f == "fd":
             ax.set_yscale("log")
         ax.set_xlabel("generator steps (thousands)")
@@ -136,6 +149,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{Path(path).name} ({res['steps']} steps): FD {s['fd']['mean']:.1f} +/- {s['fd']['spread'] / 2:.1f}, "
               f"coverage {s['coverage']['mean']:.3f}", flush=True)
     real = summarise(real_rows)
+    ceiling = [training_coverage(ds, a.n, seed) for seed in a.seeds]
+    real["train_coverage"] = {"mean": float(np.mean(ceiling)), "spread": float(np.ptp(ceiling))}
+    print(f"coverage of real training windows (other takes): {real['train_coverage']['mean']:.3f}", flush=True)
     results = earlier + results
     print("\n| model | steps | " + " | ".join(FIGURES) + " |\n|" + "---|" * (len(FIGURES) + 2))
     for r in sorted(results, key=lambda r: (r["arch"], r["steps"])) + [{"model": "real test windows", "steps": "-",

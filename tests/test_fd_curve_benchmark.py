@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 
 from benchmarks.fd_curve import merged_results
@@ -28,3 +29,28 @@ def test_files_of_other_seeds_or_sizes_are_refused(tmp_path, seeds, n):
     a = _write(tmp_path / "a.json", ["m1"], seeds=seeds, n=n)
     with pytest.raises(SystemExit, match="do not compare"):
         merged_results([a], [0, 1, 2], 1000, skip=set())
+
+
+class _Split:
+    """A dataset stand-in: 40 test windows, and 40 training windows that are the test windows
+    shifted by ``offset`` (0: copies of them)."""
+
+    def __init__(self, offset: float):
+        rng = np.random.default_rng(0)
+        self.test = rng.standard_normal((40, 4, 3)).astype(np.float32)
+        self.offset = offset
+
+    def window_indices(self, split: str) -> np.ndarray:
+        return np.arange(40) if split == "test" else np.arange(40, 80)
+
+    def windows(self, ids) -> np.ndarray:
+        ids = np.asarray(ids)
+        return np.where((ids >= 40)[:, None, None], self.test[ids % 40] + self.offset, self.test[ids % 40])
+
+
+@pytest.mark.parametrize("offset,expected", [(0.0, 1.0), (100.0, 0.0)])
+def test_the_coverage_ceiling_is_that_of_training_windows(offset, expected):
+    from benchmarks.fd_curve import training_coverage
+
+    # copies of the reference windows cover all of them; windows far from every one cover none
+    assert training_coverage(_Split(offset), n=40, seed=0) == expected
