@@ -59,6 +59,8 @@ def run_position(m) -> tuple[int, str]:
     label = f"G {'/'.join(map(str, m.net.cfg.widths))}, D {'/'.join(map(str, d))}"
     if cfg.get("foot_weight"):
         label += f", foot {cfg['foot_weight']:g}"
+    if cfg.get("diversity_weight"):
+        label += f", mode-seeking {cfg['diversity_weight']:g}"
     if getattr(m.net.cfg, "smooth", 0):
         label += f", sigma {m.net.cfg.smooth:g}"
     return steps, label

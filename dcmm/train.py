@@ -59,6 +59,7 @@ class TrainConfig:
     gp_weight: float = 10.0  # WGAN-GP gradient penalty lambda
     r1_weight: float = 0.0  # optional R1 penalty on real data (Mescheder et al. 2018); 0 = off
     foot_weight: float = 0.0  # weight of the foot-skating penalty on G's clips (dcmm.footskate); 0 = off (paper)
+    diversity_weight: float = 0.0  # weight of the mode-seeking term (mode_seeking_loss); 0 = off (paper)
     ema: float = 0.999  # EMA decay of the generator weights; 0 = off
     bf16: bool = False  # bf16 autocast, only when asked for: 22x slower than fp32 on AVX2 without AMX (measured)
     seed: int = 0  # seeds weights, minibatches and latents
@@ -129,6 +130,7 @@ class State:
     history: list = field(default_factory=list)  # (step, loss_d, loss_g)
     foot: torch.nn.Module | None = None  # the foot-skating penalty when cfg.foot_weight > 0
     last_foot: torch.Tensor | None = None  # its value at the last G update (logged)
+    last_diversity: torch.Tensor | None = None  # the mode-seeking term at the last G update (logged)
 
 
 def build_state(cfg: TrainConfig, pose_dim: int, frames: int, rank: int = 0,
@@ -219,6 +221,17 @@ def _gradient_penalty(D, real, fake, gen):
     return ((grad.flatten(1).norm(dim=1) - 1) ** 2).mean()
 
 
+def mode_seeking_loss(z: torch.Tensor, clips: torch.Tensor, eps: float = 1e-5) -> torch.Tensor:
+    """The mode-seeking term of Mao et al. 2019 (MSGAN), pair by pair: the batch's first half against
+    its second, mean over pairs of |z1 - z2| / |G(z1) - G(z2)| (mean absolute differences). It is
+    large where two latents far apart give nearly the same clip, so minimising it pulls
+    near-duplicates apart (the birthday test's support) more than it spreads the clips already apart."""
+    h = z.shape[0] // 2
+    d_clip = (clips[:h] - clips[h:2 * h]).abs().flatten(1).mean(1)
+    d_z = (z[:h] - z[h:2 * h]).abs().mean(1)
+    return (d_z / (d_clip + eps)).mean()
+
+
 def _r1_penalty(D, real):
     real = real.detach().requires_grad_(True)
     (grad,) = torch.autograd.grad(D(real).sum(), real, create_graph=True)
@@ -262,6 +275,10 @@ def train_step(st: State, cfg: TrainConfig, batch_fn, G=None, D=None) -> tuple[t
         foot = st.foot(clips.float())
         total = total + cfg.foot_weight * foot
         st.last_foot = foot.detach()
+    if cfg.diversity_weight:
+        div = mode_seeking_loss(z, clips.float())
+        total = total + cfg.diversity_weight * div
+        st.last_diversity = div.detach()
     st.opt_g.zero_grad(set_to_none=True)
     total.backward()
     st.opt_g.step()
@@ -356,6 +373,8 @@ class _RunFolder:
     def log_line(self, ld: float, lg: float, rate: float, dev: torch.device) -> None:
         if self.log:
             foot = {} if self.st.last_foot is None else {"loss_foot": float(self.st.last_foot)}
+            if self.st.last_diversity is not None:
+                foot["loss_diversity"] = float(self.st.last_diversity)
             self.log.write(json.dumps({"step": self.st.step, "loss_d": ld, "loss_g": lg, **foot, "steps_per_s": rate,
                                        "time": time.time(), "device": str(dev)}) + "\n")
             self.log.flush()

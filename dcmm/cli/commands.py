@@ -122,13 +122,16 @@ def _dcmm_config(a: argparse.Namespace, ds: MotionDataset, ckpt: Path) -> TrainC
         cfg = replace(cfg, steps=a.steps or cfg.steps, lr=a.lr or cfg.lr)
         if a.foot_weight is not None:  # switched on (or off) from here on; the checkpoints record it
             cfg = replace(cfg, foot_weight=a.foot_weight)
+        if a.diversity_weight is not None:  # the same for the mode-seeking term
+            cfg = replace(cfg, diversity_weight=a.diversity_weight)
     else:
         if a.init_from:
             check_init_config(a.init_from, ds, arch)
         steps, lr = _train_defaults(a)
         cfg = TrainConfig(loss=a.loss, steps=steps, batch=a.batch or TrainConfig.batch, lr=lr, seed=a.seed,
                           bf16=a.bf16, ema=a.ema, ckpt_every=a.ckpt_every, preview_every=a.preview_every,
-                          r1_weight=a.r1, foot_weight=a.foot_weight or 0.0, init_from=a.init_from)
+                          r1_weight=a.r1, foot_weight=a.foot_weight or 0.0, diversity_weight=a.diversity_weight or 0.0,
+                          init_from=a.init_from)
         cfg = cfg.updated({k: v for k, v in arch.items() if v is not None})
     if a.dry_run:  # the model file named at the end is written even when resuming past 4 steps
         cfg = dry_run(ModelKind.DCMM, cfg, checkpoint_step(ckpt) if a.resume and ckpt.exists() else 0)

@@ -109,6 +109,9 @@ def _add_train(sub) -> None:
     s.add_argument("--foot-weight", type=_non_negative, default=None,
                    help=f"weight of the foot-skating penalty on generated clips (default {d.foot_weight:g}: off, as "
                         "in the paper; with --resume: from here on)")
+    s.add_argument("--diversity-weight", type=_non_negative, default=None,
+                   help=f"weight of the mode-seeking term (Mao et al. 2019) that pulls near-duplicate clips apart "
+                        f"(default {d.diversity_weight:g}: off, as in the paper; with --resume: from here on)")
     s.add_argument("--ckpt-every", type=int, default=d.ckpt_every, help="steps between checkpoints")
     s.add_argument("--preview-every", type=int, default=d.preview_every, help="steps between previews (0 = off)")
     _add_threads_flag(s, "leave a core free for other work")
