@@ -26,20 +26,24 @@ torch.set_num_threads(1)
 
 from dcmm.data import MotionDataset  # noqa: E402
 from dcmm.evaluate import quality_report, real_sets  # noqa: E402
-from dcmm.evaluate.quality import coverage  # noqa: E402
+from dcmm.evaluate.quality import coverage, nearest_distances  # noqa: E402
+from dcmm.evaluate.support import shift_threshold  # noqa: E402
+from dcmm.generate import generate, sample_latents  # noqa: E402
 from dcmm.io.files import atomic_write_text  # noqa: E402
 from dcmm.modelfile import DEFAULT_ENCODER, DEFAULT_MODEL, load_model, read_metadata  # noqa: E402
 from dcmm.models import DiscriminatorConfig  # noqa: E402
 from dcmm.provenance import provenance  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-FIGURES = ("fd", "coverage", "joint_jerk", "foot_sliding", "nn_train", "std_ratio")
+FIGURES = ("fd", "coverage", "joint_jerk", "foot_sliding", "nn_train", "std_ratio", "near_duplicates")
 
 
 def summarise(rows: list[dict]) -> dict:
     """Mean and spread (max - min) over seeds of each figure."""
     out = {}
     for f in FIGURES:
+        if not all(f in r for r in rows):  # a figure added after an earlier run measured these rows
+            continue
         v = np.array([r[f] for r in rows], dtype=float)
         out[f] = {"mean": float(v.mean()), "spread": float(v.max() - v.min())}
     return out
@@ -73,6 +77,12 @@ def training_coverage(ds: MotionDataset, n: int, seed: int) -> float:
     ref = real_sets(ds, n, seed, train_subsample=len(ds.window_indices("train"))).ref
     ids = np.random.default_rng(seed + 1000).permutation(ds.window_indices("train"))[:n]
     return coverage(ds.windows(np.sort(ids)), ref)
+
+
+def near_duplicate_share(clips: np.ndarray, threshold: float) -> float:
+    """Share of ``clips`` with another one nearer than ``threshold`` (the birthday test's near-duplicate:
+    the median distance of a real window to the same motion one source frame later)."""
+    return float((nearest_distances(clips, clips, exclude_self=True) < threshold).mean())
 
 
 def plot(results: list[dict], real: dict, path: Path) -> None:
@@ -136,20 +146,25 @@ def main(argv: list[str] | None = None) -> int:
     ds = MotionDataset.load(a.data)
     enc = load_model(DEFAULT_ENCODER)
     results, real_rows = [], []
+    threshold = shift_threshold(ds)
     for path in a.models:
         m = load_model(path)
         rows = []
         for seed in a.seeds:
             report = quality_report(m.net, ds, n=a.n, seed=seed, encoder=enc)
-            rows.append(next(r for r in report if r["set"] == "generated"))
+            clips = generate(m.net, sample_latents(a.n, m.latent_dim, seed))
+            rows.append(next(r for r in report if r["set"] == "generated")
+                        | {"near_duplicates": near_duplicate_share(clips, threshold)})
             if len(real_rows) < len(a.seeds):
-                real_rows.append(next(r for r in report if r["set"] == "real test windows"))
+                test = real_sets(ds, a.n, seed, train_subsample=len(ds.window_indices("train"))).test
+                real_rows.append(next(r for r in report if r["set"] == "real test windows")
+                                 | {"near_duplicates": near_duplicate_share(test, threshold)})
         steps, arch = run_position(m)
         res = {"model": str(path), "steps": steps, "arch": arch, "rows": rows, "summary": summarise(rows)}
         results.append(res)
         s = res["summary"]
         print(f"{Path(path).name} ({res['steps']} steps): FD {s['fd']['mean']:.1f} +/- {s['fd']['spread'] / 2:.1f}, "
-              f"coverage {s['coverage']['mean']:.3f}", flush=True)
+              f"coverage {s['coverage']['mean']:.3f}, near-duplicates {s['near_duplicates']['mean']:.3f}", flush=True)
     real = summarise(real_rows)
     ceiling = [training_coverage(ds, a.n, seed) for seed in a.seeds]
     real["train_coverage"] = {"mean": float(np.mean(ceiling)), "spread": float(np.ptp(ceiling))}
@@ -158,7 +173,8 @@ def main(argv: list[str] | None = None) -> int:
     print("\n| model | steps | " + " | ".join(FIGURES) + " |\n|" + "---|" * (len(FIGURES) + 2))
     for r in sorted(results, key=lambda r: (r["arch"], r["steps"])) + [{"model": "real test windows", "steps": "-",
                                                                        "summary": real}]:
-        cells = [f"{r['summary'][f]['mean']:.4g} (+/-{r['summary'][f]['spread'] / 2:.2g})" for f in FIGURES]
+        cells = [f"{r['summary'][f]['mean']:.4g} (+/-{r['summary'][f]['spread'] / 2:.2g})" if f in r["summary"] else "-"
+                 for f in FIGURES]
         print(f"| {Path(r['model']).name} | {r['steps']} | " + " | ".join(cells) + " |")
     if a.plot:
         plot(results, real, Path(a.plot))
