@@ -91,7 +91,7 @@ def plot(results: list[dict], real: dict, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 2, figsize=(9, 4.8))
+    fig, axes = plt.subplots(1, 2, figsize=(10.5, 4.8))
     for ax, f, label in ((axes[0], "fd", "Frechet distance (lower is better)"),
                          (axes[1], "coverage", "coverage of real test windows")):
         for arch in sorted({r["arch"] for r in results}):
@@ -107,7 +107,11 @@ def plot(results: list[dict], real: dict, path: Path) -> None:
             ax.set_yscale("log")
         ax.set_xlabel("generator steps (thousands)")
         ax.set_title(label, fontsize=9)
-    handles, labels = axes[0].get_legend_handles_labels()  # one legend under both plots: many runs fit
+    legend = {}  # one legend under both plots (many runs fit), with the coverage plot's own lines
+    for ax in axes:
+        for h, lab in zip(*ax.get_legend_handles_labels()):
+            legend.setdefault(lab, h)
+    handles, labels = list(legend.values()), list(legend)
     fig.legend(handles, labels, loc="lower center", ncol=2, fontsize=7, frameon=False)
     fig.tight_layout(rect=(0, 0.08 + 0.035 * ((len(labels) + 1) // 2), 1, 1))
     tmp = path.with_suffix(".tmp.png")
