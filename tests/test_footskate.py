@@ -1,8 +1,7 @@
 """The training's foot-skating penalty: zero for planted feet, grows with the glide, agrees with the
-evaluation's sliding frames, and its gradient slows a gliding foot; ``dcmm train --foot-weight``."""
+evaluation's sliding frames, and its gradient slows a gliding foot (``dcmm train --foot-weight``: its
+logging and resume switch are in tests/test_mode_seeking.py, with the mode-seeking term's)."""
 from __future__ import annotations
-
-import json
 
 import pytest
 import torch
@@ -57,25 +56,6 @@ def test_its_gradient_slows_the_glide_with_the_legs_not_by_slowing_the_root(ds):
     with torch.no_grad():
         after = fs(x - 0.05 * x.grad / x.grad.abs().max())
     assert float(after) < float(before.detach())
-
-
-def test_train_with_foot_weight_logs_the_penalty_and_a_resume_can_switch_it_on_and_off(ds, tmp_path):
-    from dcmm.cli import main
-
-    data = tmp_path / "ds.safetensors"
-    ds.save(data)
-    run = tmp_path / "run"
-    base = ["train", "--data", str(data), "--out", str(run), "--preview-every", "0"]
-    assert main(base + ["--steps", "4", "--g-widths", "16", "16", "8", "8", "8", "--d-widths", "8", "8"]) == 0
-    assert checkpoint_config(run / "checkpoint.safetensors").foot_weight == 0.0  # off unless asked for
-    assert main(base + ["--resume", "--steps", "200", "--foot-weight", "2"]) == 0
-    assert checkpoint_config(run / "checkpoint.safetensors").foot_weight == 2.0
-    lines = [json.loads(line) for line in (run / "train.log").read_text().splitlines()]
-    assert lines and all(line["loss_foot"] >= 0 for line in lines)  # the lines of the resumed steps carry it
-    assert main(base + ["--resume", "--steps", "201"]) == 0  # a later resume keeps it
-    assert checkpoint_config(run / "checkpoint.safetensors").foot_weight == 2.0
-    assert main(base + ["--resume", "--steps", "202", "--foot-weight", "0"]) == 0  # and one can switch it off
-    assert checkpoint_config(run / "checkpoint.safetensors").foot_weight == 0.0
 
 
 def test_a_step_with_foot_weight_needs_the_penalty(ds, tmp_path):

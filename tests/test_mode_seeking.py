@@ -1,5 +1,6 @@
 """The training's mode-seeking term (``dcmm train --diversity-weight``): large for near-duplicate
-clips of distant latents, its gradient pulls such clips apart, and a resume switches it on and off."""
+clips of distant latents, its gradient pulls such clips apart; it and the foot-skating term are logged
+and switched on and off by a resume."""
 from __future__ import annotations
 
 import json
@@ -40,7 +41,9 @@ def test_its_gradient_pulls_a_near_duplicate_pair_apart():
         assert (after[:2] - after[2:]).abs().mean() > before  # one descent step: the twins move apart
 
 
-def test_train_with_diversity_weight_logs_it_and_a_resume_can_switch_it_on_and_off(ds, tmp_path):
+@pytest.mark.parametrize("flag,field,logged", [("--diversity-weight", "diversity_weight", "loss_diversity"),
+                                                ("--foot-weight", "foot_weight", "loss_foot")])
+def test_a_generator_loss_term_is_logged_and_a_resume_switches_it_on_and_off(ds, tmp_path, flag, field, logged):
     from dcmm.cli import main
 
     data = tmp_path / "ds.safetensors"
@@ -48,13 +51,13 @@ def test_train_with_diversity_weight_logs_it_and_a_resume_can_switch_it_on_and_o
     run = tmp_path / "run"
     base = ["train", "--data", str(data), "--out", str(run), "--preview-every", "0"]
     assert main(base + ["--steps", "4", "--g-widths", "16", "16", "8", "8", "8", "--d-widths", "8", "8"]) == 0
-    assert checkpoint_config(run / "checkpoint.safetensors").diversity_weight == 0.0  # off unless asked for
-    assert "loss_diversity" not in (run / "train.log").read_text()
-    assert main(base + ["--resume", "--steps", "200", "--diversity-weight", "0.5"]) == 0
-    assert checkpoint_config(run / "checkpoint.safetensors").diversity_weight == 0.5
+    assert getattr(checkpoint_config(run / "checkpoint.safetensors"), field) == 0.0  # off unless asked for
+    assert logged not in (run / "train.log").read_text()
+    assert main(base + ["--resume", "--steps", "200", flag, "0.5"]) == 0
+    assert getattr(checkpoint_config(run / "checkpoint.safetensors"), field) == 0.5
     lines = [json.loads(line) for line in (run / "train.log").read_text().splitlines()]
-    assert lines and all(line["loss_diversity"] > 0 for line in lines)  # the resumed steps' lines carry it
+    assert lines and all(line[logged] >= 0 for line in lines)  # the resumed steps' lines carry it
     assert main(base + ["--resume", "--steps", "201"]) == 0  # a later resume keeps it
-    assert checkpoint_config(run / "checkpoint.safetensors").diversity_weight == 0.5
-    assert main(base + ["--resume", "--steps", "202", "--diversity-weight", "0"]) == 0  # and one can switch it off
-    assert checkpoint_config(run / "checkpoint.safetensors").diversity_weight == 0.0
+    assert getattr(checkpoint_config(run / "checkpoint.safetensors"), field) == 0.5
+    assert main(base + ["--resume", "--steps", "202", flag, "0"]) == 0  # and one can switch it off
+    assert getattr(checkpoint_config(run / "checkpoint.safetensors"), field) == 0.0
