@@ -32,6 +32,7 @@ from dcmm.data import MotionDataset
 from dcmm.devices import rank_and_world, rank_device
 from dcmm.errors import DCMMError, InputError
 from dcmm.footskate import FootSkating
+from dcmm.losses import gradient_penalty, mode_seeking_loss, r1_penalty
 from dcmm.modelfile import save_model
 from dcmm.models import Discriminator, DiscriminatorConfig, Generator, GeneratorConfig, ModelKind
 from dcmm.runsummary import data_summary, write_preview
@@ -59,7 +60,7 @@ class TrainConfig:
     gp_weight: float = 10.0  # WGAN-GP gradient penalty lambda
     r1_weight: float = 0.0  # optional R1 penalty on real data (Mescheder et al. 2018); 0 = off
     foot_weight: float = 0.0  # weight of the foot-skating penalty on G's clips (dcmm.footskate); 0 = off (paper)
-    diversity_weight: float = 0.0  # weight of the mode-seeking term (mode_seeking_loss); 0 = off (paper)
+    diversity_weight: float = 0.0  # weight of the mode-seeking term (dcmm.losses.mode_seeking_loss); 0 = off (paper)
     ema: float = 0.999  # EMA decay of the generator weights; 0 = off
     bf16: bool = False  # bf16 autocast, only when asked for: 22x slower than fp32 on AVX2 without AMX (measured)
     seed: int = 0  # seeds weights, minibatches and latents
@@ -211,31 +212,7 @@ def check_init_config(path: str | os.PathLike, ds: MotionDataset, asked: dict) -
                          f"{name}={have!r}, not {want!r}; {hint}")
 
 
-# ---- losses (Algorithm 1) ----------------------------------------------------------------------
-
-
-def _gradient_penalty(D, real, fake, gen):
-    eps = torch.rand(real.shape[0], 1, 1, generator=gen).to(real.device)
-    mix = (eps * real + (1 - eps) * fake).requires_grad_(True)
-    (grad,) = torch.autograd.grad(D(mix).sum(), mix, create_graph=True)
-    return ((grad.flatten(1).norm(dim=1) - 1) ** 2).mean()
-
-
-def mode_seeking_loss(z: torch.Tensor, clips: torch.Tensor, eps: float = 1e-5) -> torch.Tensor:
-    """The mode-seeking term of Mao et al. 2019 (MSGAN), pair by pair: the batch's first half against
-    its second, mean over pairs of |z1 - z2| / |G(z1) - G(z2)| (mean absolute differences). It is
-    large where two latents far apart give nearly the same clip, so minimising it pulls
-    near-duplicates apart (the birthday test's support) more than it spreads the clips already apart."""
-    h = z.shape[0] // 2
-    d_clip = (clips[:h] - clips[h:2 * h]).abs().flatten(1).mean(1)
-    d_z = (z[:h] - z[h:2 * h]).abs().mean(1)
-    return (d_z / (d_clip + eps)).mean()
-
-
-def _r1_penalty(D, real):
-    real = real.detach().requires_grad_(True)
-    (grad,) = torch.autograd.grad(D(real).sum(), real, create_graph=True)
-    return grad.pow(2).flatten(1).sum(1).mean()
+# ---- the step (Algorithm 1) ------------------------------------------------------------------
 
 
 def train_step(st: State, cfg: TrainConfig, batch_fn, G=None, D=None) -> tuple[torch.Tensor, torch.Tensor]:
@@ -256,9 +233,9 @@ def train_step(st: State, cfg: TrainConfig, batch_fn, G=None, D=None) -> tuple[t
         if cfg.loss == "sn":
             loss_d = F.softplus(-d_real).mean() + F.softplus(d_fake).mean()  # -log D(x) - log(1 - D(G(z)))
         else:
-            loss_d = d_fake.mean() - d_real.mean() + cfg.gp_weight * _gradient_penalty(D, real, fake.float(), st.gen)
+            loss_d = d_fake.mean() - d_real.mean() + cfg.gp_weight * gradient_penalty(D, real, fake.float(), st.gen)
         if cfg.r1_weight:
-            loss_d = loss_d + 0.5 * cfg.r1_weight * _r1_penalty(D, real)
+            loss_d = loss_d + 0.5 * cfg.r1_weight * r1_penalty(D, real)
         st.opt_d.zero_grad(set_to_none=True)
         loss_d.backward()
         st.opt_d.step()

@@ -8,7 +8,8 @@ import json
 import pytest
 import torch
 
-from dcmm.train import checkpoint_config, mode_seeking_loss
+from dcmm.losses import mode_seeking_loss
+from dcmm.train import checkpoint_config
 from tests.tinydata import tiny_dataset
 
 

@@ -1,0 +1,32 @@
+"""The terms of the training losses beyond the paper's adversarial one (``dcmm.train.train_step``):
+the WGAN-GP gradient penalty (Gulrajani et al. 2017), the R1 penalty (Mescheder et al. 2018) and the
+mode-seeking term (Mao et al. 2019). The foot-skating penalty has its own module (``dcmm.footskate``)."""
+from __future__ import annotations
+
+import torch
+
+
+def gradient_penalty(D, real, fake, gen):
+    """WGAN-GP: (|grad D| - 1)^2 at random mixes of real and generated windows."""
+    eps = torch.rand(real.shape[0], 1, 1, generator=gen).to(real.device)
+    mix = (eps * real + (1 - eps) * fake).requires_grad_(True)
+    (grad,) = torch.autograd.grad(D(mix).sum(), mix, create_graph=True)
+    return ((grad.flatten(1).norm(dim=1) - 1) ** 2).mean()
+
+
+def mode_seeking_loss(z: torch.Tensor, clips: torch.Tensor, eps: float = 1e-5) -> torch.Tensor:
+    """The mode-seeking term of Mao et al. 2019 (MSGAN), pair by pair: the batch's first half against
+    its second, mean over pairs of |z1 - z2| / |G(z1) - G(z2)| (mean absolute differences). It is
+    large where two latents far apart give nearly the same clip, so minimising it pulls
+    near-duplicates apart (the birthday test's support) more than it spreads the clips already apart."""
+    h = z.shape[0] // 2
+    d_clip = (clips[:h] - clips[h:2 * h]).abs().flatten(1).mean(1)
+    d_z = (z[:h] - z[h:2 * h]).abs().mean(1)
+    return (d_z / (d_clip + eps)).mean()
+
+
+def r1_penalty(D, real):
+    """R1: |grad D|^2 at real windows (the caller halves and weights it)."""
+    real = real.detach().requires_grad_(True)
+    (grad,) = torch.autograd.grad(D(real).sum(), real, create_graph=True)
+    return grad.pow(2).flatten(1).sum(1).mean()
