@@ -379,6 +379,9 @@ def train(ds: MotionDataset, out: str | os.PathLike, cfg: TrainConfig, resume: b
     rank, world = rank_and_world()
     if cfg.batch % world:
         raise InputError(f"batch {cfg.batch} does not split evenly over {world} ranks")
+    if cfg.diversity_weight and cfg.batch // world < 2:
+        raise InputError(f"the mode-seeking term compares pairs of clips: it needs at least 2 per rank, not "
+                         f"batch {cfg.batch} over {world} ranks")
     dev = rank_device(device)
     if dev.type == "cuda":
         torch.backends.cudnn.benchmark = True  # fixed shapes: let cuDNN pick its fastest kernels

@@ -62,3 +62,13 @@ def test_a_generator_loss_term_is_logged_and_a_resume_switches_it_on_and_off(ds,
     assert getattr(checkpoint_config(run / "checkpoint.safetensors"), field) == 0.5
     assert main(base + ["--resume", "--steps", "202", flag, "0"]) == 0  # and one can switch it off
     assert getattr(checkpoint_config(run / "checkpoint.safetensors"), field) == 0.0
+
+
+def test_a_batch_without_pairs_is_refused_before_training(ds, tmp_path):
+    from dcmm.errors import InputError
+    from dcmm.train import TrainConfig, train
+    from tests.test_train import SMALL
+
+    with pytest.raises(InputError, match="pairs"):
+        train(ds, tmp_path / "run", TrainConfig(steps=1, batch=1, diversity_weight=0.1, **SMALL), progress=False)
+    assert not (tmp_path / "run" / "checkpoint.safetensors").exists()
