@@ -25,7 +25,7 @@ import torch  # noqa: E402
 torch.set_num_threads(1)
 
 from dcmm.data import MotionDataset  # noqa: E402
-from dcmm.evaluate import quality_report, real_sets  # noqa: E402
+from dcmm.evaluate import quality_rows, real_sets  # noqa: E402
 from dcmm.evaluate.quality import coverage, nearest_distances  # noqa: E402
 from dcmm.evaluate.support import shift_threshold  # noqa: E402
 from dcmm.generate import generate, sample_latents  # noqa: E402
@@ -42,8 +42,6 @@ def summarise(rows: list[dict]) -> dict:
     """Mean and spread (max - min) over seeds of each figure."""
     out = {}
     for f in FIGURES:
-        if not all(f in r for r in rows):  # a figure added after an earlier run measured these rows
-            continue
         v = np.array([r[f] for r in rows], dtype=float)
         out[f] = {"mean": float(v.mean()), "spread": float(v.max() - v.min())}
     return out
@@ -155,14 +153,15 @@ def main(argv: list[str] | None = None) -> int:
         m = load_model(path)
         rows = []
         for seed in a.seeds:
-            report = quality_report(m.net, ds, n=a.n, seed=seed, encoder=enc)
+            # quality_report's steps, kept apart so that the near-duplicate share uses the same clips and sets
+            real = real_sets(ds, a.n, seed, train_subsample=10)
             clips = generate(m.net, sample_latents(a.n, m.latent_dim, seed))
+            report = quality_rows(clips, real, ds.spec, encoder=enc)
             rows.append(next(r for r in report if r["set"] == "generated")
                         | {"near_duplicates": near_duplicate_share(clips, threshold)})
             if len(real_rows) < len(a.seeds):
-                test = real_sets(ds, a.n, seed, train_subsample=len(ds.window_indices("train"))).test
                 real_rows.append(next(r for r in report if r["set"] == "real test windows")
-                                 | {"near_duplicates": near_duplicate_share(test, threshold)})
+                                 | {"near_duplicates": near_duplicate_share(real.test, threshold)})
         steps, arch = run_position(m)
         res = {"model": str(path), "steps": steps, "arch": arch, "rows": rows, "summary": summarise(rows)}
         results.append(res)

@@ -349,10 +349,9 @@ class _RunFolder:
 
     def log_line(self, ld: float, lg: float, rate: float, dev: torch.device) -> None:
         if self.log:
-            foot = {} if self.st.last_foot is None else {"loss_foot": float(self.st.last_foot)}
-            if self.st.last_diversity is not None:
-                foot["loss_diversity"] = float(self.st.last_diversity)
-            self.log.write(json.dumps({"step": self.st.step, "loss_d": ld, "loss_g": lg, **foot, "steps_per_s": rate,
+            terms = {name: float(v) for name, v in (("loss_foot", self.st.last_foot),
+                                                     ("loss_diversity", self.st.last_diversity)) if v is not None}
+            self.log.write(json.dumps({"step": self.st.step, "loss_d": ld, "loss_g": lg, **terms, "steps_per_s": rate,
                                        "time": time.time(), "device": str(dev)}) + "\n")
             self.log.flush()
 
