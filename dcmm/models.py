@@ -96,6 +96,7 @@ class DiscriminatorConfig:
     widths: tuple[int, ...] = (64, 128, 128)  # one strided conv per width (stride 2 along time)
     slope: float = 0.2
     minibatch_std: bool = True  # Karras et al. 2018: a batch-statistics feature against mode collapse
+    mbstd_group: int = 0  # clips per minibatch-std group (Karras et al. 2020 use 4); 0 = the whole batch
 
 
 def stage_lengths(frames: int) -> list[int]:
@@ -201,11 +202,23 @@ class Generator(ConfigSizes, nn.Module):
 
 
 class MinibatchStd(nn.Module):
-    """Append the mean over features of the per-feature batch std as one extra channel."""
+    """Append, as one extra channel, the mean over features of the per-feature std within a group of clips.
+
+    ``group``: clips per group (0 or at least the batch: the whole batch, one statistic for all; else the
+    largest size from 2 up to it that divides the batch, or the whole batch if none does). Clip b is in the
+    group of the clips b mod M, M = B / size: small groups give the discriminator a statistic per few
+    clips, so that near-duplicates show."""
+
+    def __init__(self, group: int = 0):
+        super().__init__()
+        self.group = group
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:  # (B, C, T)
-        std = x.float().std(dim=0, unbiased=False).mean().to(x.dtype)
-        return torch.cat([x, std.expand(x.shape[0], 1, x.shape[2])], dim=1)  # (B, C + 1, T)
+        B = x.shape[0]
+        g = next((n for n in range(min(self.group, B), 1, -1) if B % n == 0), B)  # none: the whole batch
+        std = x.float().reshape(g, B // g, *x.shape[1:]).std(dim=0, unbiased=False).mean(dim=(1, 2))  # (B / g,)
+        std = std.repeat(g).to(x.dtype)  # clip b: its group's statistic
+        return torch.cat([x, std[:, None, None].expand(B, 1, x.shape[2])], dim=1)  # (B, C + 1, T)
 
 
 class Discriminator(nn.Module):
@@ -224,7 +237,7 @@ class Discriminator(nn.Module):
             layers.append(spectral_norm(nn.Conv1d(c, w, kernel_size=4, stride=2, padding=1)))
             c, t = w, (t + 2 - 4) // 2 + 1
         self.convs = nn.ModuleList(layers)
-        self.mbstd = MinibatchStd() if cfg.minibatch_std else None
+        self.mbstd = MinibatchStd(cfg.mbstd_group) if cfg.minibatch_std else None
         self.dense = spectral_norm(nn.Linear((c + int(cfg.minibatch_std)) * t, 1))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:

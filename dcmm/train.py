@@ -42,9 +42,10 @@ from dcmm.windows import WindowSampler  # lives in the data layer; still importa
 # checkpoint's, a model file's ``train_config``) use: name -> (part of TrainConfig, field of its config).
 ARCHITECTURE = {"latent_dim": ("generator", "latent_dim"), "g_widths": ("generator", "widths"),
                 "g_kernel": ("generator", "kernel"), "d_widths": ("discriminator", "widths"),
-                "minibatch_std": ("discriminator", "minibatch_std")}
+                "minibatch_std": ("discriminator", "minibatch_std"), "mbstd_group": ("discriminator", "mbstd_group")}
+SWITCHABLE = ("mbstd_group",)  # stored with the shapes but changes no weight: a resumed run may switch it
 G_FIELDS = tuple(k for k, (part, _) in ARCHITECTURE.items() if part == "generator")  # the generator's shape
-D_FIELDS = tuple(k for k, (part, _) in ARCHITECTURE.items() if part == "discriminator")  # the discriminator's
+D_FIELDS = tuple(k for k, (part, _) in ARCHITECTURE.items() if part == "discriminator" and k not in SWITCHABLE)
 ARCHITECTURE_FIELDS = (*G_FIELDS, *D_FIELDS)  # fixed for a run
 _PARTS = ("generator", "discriminator")
 
@@ -81,6 +82,8 @@ class TrainConfig:
             raise InputError(f"loss must be 'sn' or 'wgan-gp', not {self.loss!r}")
         c.betas = tuple(self.betas) if self.betas else ((0.0, 0.9) if wgan else (0.5, 0.999))
         c.d_steps = self.d_steps or (5 if wgan else 1)
+        if c.discriminator.mbstd_group == 1 or c.discriminator.mbstd_group < 0:
+            raise InputError(f"mbstd_group must be 0 (the whole batch) or at least 2, not {c.discriminator.mbstd_group}")
         for name in ("steps", "batch", "log_every", "ckpt_every"):
             if getattr(c, name) < 1:
                 raise InputError(f"{name} must be at least 1, not {getattr(c, name)}")

@@ -109,7 +109,7 @@ def _train_defaults(a: argparse.Namespace) -> tuple[int, float]:
 
 def _architecture(a: argparse.Namespace) -> dict:
     """The network shapes the user gave (None for those left out), by their flat names."""
-    return {"g_widths": a.g_widths, "g_kernel": a.g_kernel, "d_widths": a.d_widths}
+    return {"g_widths": a.g_widths, "g_kernel": a.g_kernel, "d_widths": a.d_widths, "mbstd_group": a.mbstd_group}
 
 
 def _dcmm_config(a: argparse.Namespace, ds: MotionDataset, ckpt: Path) -> TrainConfig:
@@ -124,6 +124,8 @@ def _dcmm_config(a: argparse.Namespace, ds: MotionDataset, ckpt: Path) -> TrainC
             cfg = replace(cfg, foot_weight=a.foot_weight)
         if a.diversity_weight is not None:  # the same for the mode-seeking term
             cfg = replace(cfg, diversity_weight=a.diversity_weight)
+        if a.mbstd_group is not None:  # and for the discriminator's minibatch-std groups
+            cfg = cfg.updated({"mbstd_group": a.mbstd_group})
     else:
         if a.init_from:
             check_init_config(a.init_from, ds, arch)

@@ -104,6 +104,9 @@ def _add_train(sub) -> None:
     s.add_argument("--g-kernel", type=int, default=None, help=f"generator temporal kernel (default {g.kernel}; wide: 5)")
     s.add_argument("--d-widths", type=int, nargs="+", default=None, metavar="W",
                    help=f"discriminator stage widths (default {_words(dc.widths)})")
+    s.add_argument("--mbstd-group", type=_count(0), default=None, metavar="N",
+                   help="clips per minibatch-std group of the discriminator (default 0: the whole batch; "
+                        "Karras et al. 2020: 4); it changes no weight, so with --resume: from here on")
     s.add_argument("--ema", type=float, default=d.ema, help="EMA decay of generator weights (0 = off)")
     s.add_argument("--r1", type=float, default=d.r1_weight, help="R1 penalty weight (0 = off)")
     s.add_argument("--foot-weight", type=_non_negative, default=None,
