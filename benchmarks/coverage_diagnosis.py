@@ -3,7 +3,9 @@ Coverage with more samples than the evaluation's, and where the distance from ea
 window to its nearest sample sits (per body part, per-clip static offset, high frequencies, the
 channels that carry the static offset), next to real test windows measured the same way, and to
 real training windows: other takes than the reference's, what a generator that reproduced its
-training data exactly would score.
+training data exactly would score. Then the same coverage per content label of the reference windows
+(which motions the generator misses), with each label's share of the training windows, and whether the
+sets turn and run as often as the reference does.
 
     python benchmarks/coverage_diagnosis.py --data data/bandai.safetensors --models A.safetensors B.safetensors
 
@@ -26,7 +28,7 @@ from scipy.ndimage import gaussian_filter1d  # noqa: E402
 
 torch.set_num_threads(1)
 
-from dcmm.data import MotionDataset  # noqa: E402
+from dcmm.data import MotionDataset, parse_name  # noqa: E402
 from dcmm.evaluate import real_sets  # noqa: E402
 from dcmm.evaluate.quality import coverage, nearest_distances  # noqa: E402
 from dcmm.generate import generate, sample_latents  # noqa: E402
@@ -75,6 +77,53 @@ def decompose(ref: np.ndarray, clips: np.ndarray, names: list[str]) -> dict:
             "static_offset_channels": {names[k]: float(per_channel[k]) for k in worst}}
 
 
+def content_of(ds: MotionDataset, ids: np.ndarray) -> np.ndarray:
+    """(len(ids),) the content label (``dcmm.data.parse_name``: "walk", "dance", ...) of each window's take."""
+    return np.array([parse_name(ds.window_source(int(w))[0])[0] for w in ids])
+
+
+def by_content(ds: MotionDataset, real, sets: dict[str, np.ndarray]) -> list[dict]:
+    """Per content label of the reference windows: its share of them and of the training windows (what
+    the generator is trained on), and the coverage of each set restricted to that label's references."""
+    threshold = np.median(nearest_distances(real.ref, real.ref, exclude_self=True))  # coverage's own
+    covered = {name: nearest_distances(real.ref, clips) < threshold for name, clips in sets.items()}
+    ref_content = content_of(ds, real.ref_ids)
+    train_ids = ds.window_indices("train")
+    train_content = content_of(ds, train_ids[::max(1, len(train_ids) // 20000)])  # a share needs no more
+    rows = []
+    for c in sorted(set(ref_content), key=lambda c: -(ref_content == c).sum()):
+        m = ref_content == c
+        rows.append({"content": c, "ref_share": float(m.mean()), "train_share": float((train_content == c).mean()),
+                     "coverage": {name: float(cov[m].mean()) for name, cov in covered.items()}})
+    return rows
+
+
+def root_modes(ds: MotionDataset, real, sets: dict[str, np.ndarray]) -> list[dict]:
+    """Whether each set has the root motions whose references go uncovered: the share of clips that turn
+    more than the lower quartile of the reference's turning takes ("walk-turn-*": total yaw over the clip)
+    or move faster than the lower quartile of its running takes, and the turning's median and 90th centile."""
+    names, lo, hi = ds.spec.names, np.asarray(ds.spec.lo), np.asarray(ds.spec.hi)
+    iy, ix, iz = (names.index(f"root.{c}") for c in ("yaw_rate", "vel_x", "vel_z"))
+
+    def turn_speed(x):
+        x = (x + 1) / 2 * (hi - lo) + lo  # the features' [-1, 1] scaling undone
+        return np.degrees(np.abs(x[:, :, iy].sum(1))), np.hypot(x[:, :, ix], x[:, :, iz]).mean(1)
+
+    content = content_of(ds, real.ref_ids)
+    turn, speed = turn_speed(real.ref)
+    turning, running = np.char.startswith(content, "walk-turn"), content == "run"
+    if not turning.any() or not running.any():
+        return []
+    turn_at, speed_at = np.percentile(turn[turning], 25), np.percentile(speed[running], 25)
+    rows = []
+    for name, clips in {"reference (real test windows)": real.ref, **sets}.items():
+        t, v = turn_speed(clips)
+        rows.append({"set": name, "turn_threshold_deg": float(turn_at), "speed_threshold": float(speed_at),
+                     "share_turning": float((t > turn_at).mean()), "share_fast": float((v > speed_at).mean()),
+                     "turn_median_deg": float(np.median(t)), "turn_p90_deg": float(np.percentile(t, 90))})
+    return rows
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--data", required=True)
@@ -96,10 +145,12 @@ def main(argv: list[str] | None = None) -> int:
     rows.append({"set": "real training windows (other takes)", "coverage": coverage(more[:a.n], real.ref),
                  f"coverage_{a.more}": coverage(more, real.ref),
                  "nn_train": None, **decompose(real.ref, more[:a.n], ds.spec.names)})
+    sets = {"real training windows": more[:a.n]}
     for path in a.models:
         m = load_model(path)
         more = generate(m.net, sample_latents(a.more, m.latent_dim, a.seed))
         clips = more[:a.n]
+        sets[Path(path).name if path else "shipped"] = clips
         rows.append({"set": f"{Path(path).name if path else 'shipped'} ({m.info.get('steps')} steps)",
                      "coverage": coverage(clips, real.ref), f"coverage_{a.more}": coverage(more, real.ref),
                      "nn_train": float(nearest_distances(clips, real.train).mean()),
@@ -117,7 +168,25 @@ def main(argv: list[str] | None = None) -> int:
     for r in rows:
         print(f"{r['set']}: largest static offsets (energy per channel) "
               + ", ".join(f"{k} {v:.2f}" for k, v in r["static_offset_channels"].items()))
-    atomic_write_text(a.out, json.dumps({"rows": rows, "provenance": provenance(
+    contents = by_content(ds, real, sets)
+    print("\nCoverage by the reference window's content (the take's label), with its share of the reference "
+          "and of the training windows:\n")
+    print("| content | share of reference | share of training windows | " + " | ".join(sets) + " |")
+    print("|" + "---|" * (3 + len(sets)))
+    for r in contents:
+        print(f"| {r['content']} | {r['ref_share']:.3f} | {r['train_share']:.3f} | "
+              + " | ".join(f"{v:.3f}" for v in r["coverage"].values()) + " |")
+    modes = root_modes(ds, real, sets)
+    if modes:
+        print(f"\nRoot motion: clips turning more than {modes[0]['turn_threshold_deg']:.0f} deg over the window, "
+              f"or faster than {modes[0]['speed_threshold']:.1f} cm per frame (lower quartiles of the reference's "
+              "turning and running takes):\n")
+        print("| set | share turning | share fast | turn median (deg) | turn 90th centile (deg) |")
+        print("|---|---|---|---|---|")
+        for r in modes:
+            print(f"| {r['set']} | {r['share_turning']:.3f} | {r['share_fast']:.3f} | {r['turn_median_deg']:.1f} | "
+                  f"{r['turn_p90_deg']:.1f} |")
+    atomic_write_text(a.out, json.dumps({"rows": rows, "by_content": contents, "root_modes": modes, "provenance": provenance(
         seeds={"seed": a.seed}, data=[a.data, *[m for m in a.models if m]])}, indent=1))
     return 0
 

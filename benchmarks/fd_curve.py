@@ -50,8 +50,8 @@ def summarise(rows: list[dict]) -> dict:
 def run_position(m) -> tuple[int, str]:
     """(generator steps, architecture label) of a model file: a run started ``--init-from`` another
     model counts that model's steps too (when its file is still there), and the label names the
-    discriminator's widths (and the foot-skating weight and output smoothing where set), so that one
-    plot line is one training run."""
+    discriminator's widths (and the foot-skating weight, minibatch-std groups and output smoothing where
+    set), so that one plot line is one training run."""
     cfg = m.info.get("train_config") or {}
     steps = int(m.info.get("steps") or 0)
     start = cfg.get("init_from")
@@ -63,6 +63,8 @@ def run_position(m) -> tuple[int, str]:
         label += f", foot {cfg['foot_weight']:g}"
     if cfg.get("diversity_weight"):
         label += f", mode-seeking {cfg['diversity_weight']:g}"
+    if cfg.get("mbstd_group"):
+        label += f", minibatch-std groups of {cfg['mbstd_group']}"
     if getattr(m.net.cfg, "smooth", 0):
         label += f", sigma {m.net.cfg.smooth:g}"
     return steps, label

@@ -93,6 +93,7 @@ class RealSets(NamedTuple):
     test: np.ndarray  # the "real test windows" row: the floor
     ref: np.ndarray  # disjoint real test windows: reference for std, coverage, FD
     noise: np.ndarray  # per-channel Gaussian noise with the training mean/std, clipped to [-1, 1]
+    ref_ids: np.ndarray | None = None  # the dataset's window index of each ``ref`` window
 
 
 def real_sets(ds: MotionDataset, n: int, seed: int, train_subsample: int) -> RealSets:
@@ -104,10 +105,11 @@ def real_sets(ds: MotionDataset, n: int, seed: int, train_subsample: int) -> Rea
     if k < 2:
         raise InputError(f"the dataset's test split has {len(test_ids)} windows; evaluation needs at least 4")
     test = ds.windows(np.sort(test_ids[:k]))
-    ref = ds.windows(np.sort(test_ids[k:2 * k]))
+    ref_ids = np.sort(test_ids[k:2 * k])
+    ref = ds.windows(ref_ids)
     flat = train.reshape(-1, train.shape[-1])
     noise = (rng.standard_normal((n,) + train.shape[1:]) * flat.std(0) + flat.mean(0)).astype(np.float32)
-    return RealSets(train, test, ref, np.clip(noise, -1, 1))
+    return RealSets(train, test, ref, np.clip(noise, -1, 1), ref_ids)
 
 
 def set_stats(name: str, clips: np.ndarray, train: np.ndarray, real: np.ndarray, spec: FeatureSpec, world: int,

@@ -1,0 +1,35 @@
+"""benchmarks/coverage_diagnosis.py: coverage per content label of the reference windows."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from benchmarks.coverage_diagnosis import by_content, content_of, root_modes
+from dcmm.evaluate import real_sets
+from tests.tinydata import tiny_dataset
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    ds = tiny_dataset(tmp_path_factory.mktemp("tiny"), n=30)
+    return ds, real_sets(ds, 40, 0, 1)
+
+
+def test_the_reference_windows_ids_are_its_windows(tiny):
+    ds, real = tiny
+    assert np.array_equal(ds.windows(real.ref_ids), real.ref)
+    assert set(content_of(ds, real.ref_ids)) <= {"walk", "run", "wave"}  # the tiny takes' labels
+
+
+def test_copies_cover_every_label_and_distant_clips_none(tiny):
+    ds, real = tiny
+    rows = by_content(ds, real, {"copies": real.ref, "far": real.ref + 100.0})
+    assert sum(r["ref_share"] for r in rows) == pytest.approx(1.0)
+    assert 0 < sum(r["train_share"] for r in rows) <= 1.0 + 1e-9  # labels with no reference window are left out
+    assert [r["ref_share"] for r in rows] == sorted((r["ref_share"] for r in rows), reverse=True)
+    assert all(r["coverage"] == {"copies": 1.0, "far": 0.0} for r in rows)
+
+
+def test_root_modes_need_turning_and_running_takes(tiny):
+    ds, real = tiny
+    assert root_modes(ds, real, {"copies": real.ref}) == []  # the tiny set has no "walk-turn-*" takes
