@@ -23,7 +23,7 @@ def _stat(group: int, x: torch.Tensor) -> torch.Tensor:
 def test_the_whole_batch_gives_every_clip_one_statistic():
     x = torch.rand(8, 5, 3, generator=torch.Generator().manual_seed(0))
     stat = _stat(0, x)
-    assert torch.allclose(stat, x.std(dim=0, unbiased=False).mean().expand(8))
+    assert torch.equal(stat, x.std(dim=0, unbiased=False).mean().expand(8))  # the earlier statistic, bit for bit
     assert torch.equal(_stat(8, x), stat) and torch.equal(_stat(64, x), stat)  # a group of at least the batch
 
 
