@@ -30,7 +30,7 @@ torch.set_num_threads(1)
 
 from dcmm.data import MotionDataset, parse_name  # noqa: E402
 from dcmm.evaluate import real_sets  # noqa: E402
-from dcmm.evaluate.quality import coverage, nearest_distances  # noqa: E402
+from dcmm.evaluate.quality import coverage, covered, nearest_distances  # noqa: E402
 from dcmm.generate import generate, sample_latents  # noqa: E402
 from dcmm.io.files import atomic_write_text  # noqa: E402
 from dcmm.modelfile import load_model  # noqa: E402
@@ -85,8 +85,7 @@ def content_of(ds: MotionDataset, ids: np.ndarray) -> np.ndarray:
 def by_content(ds: MotionDataset, real, sets: dict[str, np.ndarray]) -> list[dict]:
     """Per content label of the reference windows: its share of them and of the training windows (what
     the generator is trained on), and the coverage of each set restricted to that label's references."""
-    threshold = np.median(nearest_distances(real.ref, real.ref, exclude_self=True))  # coverage's own
-    covered = {name: nearest_distances(real.ref, clips) < threshold for name, clips in sets.items()}
+    hit = {name: covered(clips, real.ref) for name, clips in sets.items()}
     ref_content = content_of(ds, real.ref_ids)
     train_ids = ds.window_indices("train")
     train_content = content_of(ds, train_ids[::max(1, len(train_ids) // 20000)])  # a share needs no more
@@ -94,7 +93,7 @@ def by_content(ds: MotionDataset, real, sets: dict[str, np.ndarray]) -> list[dic
     for c in sorted(set(ref_content), key=lambda c: -(ref_content == c).sum()):
         m = ref_content == c
         rows.append({"content": c, "ref_share": float(m.mean()), "train_share": float((train_content == c).mean()),
-                     "coverage": {name: float(cov[m].mean()) for name, cov in covered.items()}})
+                     "coverage": {name: float(h[m].mean()) for name, h in hit.items()}})
     return rows
 
 
@@ -186,8 +185,10 @@ def main(argv: list[str] | None = None) -> int:
         for r in modes:
             print(f"| {r['set']} | {r['share_turning']:.3f} | {r['share_fast']:.3f} | {r['turn_median_deg']:.1f} | "
                   f"{r['turn_p90_deg']:.1f} |")
-    atomic_write_text(a.out, json.dumps({"rows": rows, "by_content": contents, "root_modes": modes, "provenance": provenance(
-        seeds={"seed": a.seed}, data=[a.data, *[m for m in a.models if m]])}, indent=1))
+    atomic_write_text(a.out, json.dumps({"rows": rows, "by_content": contents, "root_modes": modes,
+                                         "provenance": provenance(seeds={"seed": a.seed},
+                                                                  data=[a.data, *[m for m in a.models if m]])},
+                                        indent=1))
     return 0
 
 

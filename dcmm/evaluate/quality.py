@@ -77,11 +77,17 @@ def std_ratio(clips: np.ndarray, real: np.ndarray) -> float:
     return float((a[moving] / b[moving]).mean())
 
 
-def coverage(clips: np.ndarray, real: np.ndarray) -> float:
-    """Fraction of reference windows ``real`` with a clip nearer than the reference set's own median
-    nearest-neighbour distance (another sample of real windows scores about 0.5)."""
+def covered(clips: np.ndarray, real: np.ndarray) -> np.ndarray:
+    """(len(real),) bool: the reference windows ``real`` with a clip nearer than the reference set's own
+    median nearest-neighbour distance."""
     threshold = np.median(nearest_distances(real, real, exclude_self=True))
-    return float((nearest_distances(real, clips) < threshold).mean())
+    return nearest_distances(real, clips) < threshold
+
+
+def coverage(clips: np.ndarray, real: np.ndarray) -> float:
+    """Fraction of reference windows ``real`` that ``clips`` cover (:func:`covered`; another sample of
+    real windows scores about 0.5)."""
+    return float(covered(clips, real).mean())
 
 
 # ---- the rows ----------------------------------------------------------------------------------
