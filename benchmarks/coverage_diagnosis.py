@@ -82,11 +82,11 @@ def content_of(ds: MotionDataset, ids: np.ndarray) -> np.ndarray:
     return np.array([parse_name(ds.window_source(int(w))[0])[0] for w in ids])
 
 
-def by_content(ds: MotionDataset, real, sets: dict[str, np.ndarray]) -> list[dict]:
-    """Per content label of the reference windows: its share of them and of the training windows (what
-    the generator is trained on), and the coverage of each set restricted to that label's references."""
+def by_content(ds: MotionDataset, real, ref_content: np.ndarray, sets: dict[str, np.ndarray]) -> list[dict]:
+    """Per content label of the reference windows (``ref_content``): its share of them and of the training
+    windows (what the generator is trained on), and the coverage of each set restricted to that label's
+    references."""
     hit = {name: covered(clips, real.ref) for name, clips in sets.items()}
-    ref_content = content_of(ds, real.ref_ids)
     train_ids = ds.window_indices("train")
     train_content = content_of(ds, train_ids[::max(1, len(train_ids) // 20000)])  # a share needs no more
     rows = []
@@ -97,10 +97,11 @@ def by_content(ds: MotionDataset, real, sets: dict[str, np.ndarray]) -> list[dic
     return rows
 
 
-def root_modes(ds: MotionDataset, real, sets: dict[str, np.ndarray]) -> list[dict]:
+def root_modes(ds: MotionDataset, real, content: np.ndarray, sets: dict[str, np.ndarray]) -> list[dict]:
     """Whether each set has the root motions whose references go uncovered: the share of clips that turn
     more than the lower quartile of the reference's turning takes ("walk-turn-*": total yaw over the clip)
-    or move faster than the lower quartile of its running takes, and the turning's median and 90th centile."""
+    or move faster than the lower quartile of its running takes, and the turning's median and 90th centile
+    (``content``: the reference windows' labels)."""
     names, lo, hi = ds.spec.names, np.asarray(ds.spec.lo), np.asarray(ds.spec.hi)
     iy, ix, iz = (names.index(f"root.{c}") for c in ("yaw_rate", "vel_x", "vel_z"))
 
@@ -108,7 +109,6 @@ def root_modes(ds: MotionDataset, real, sets: dict[str, np.ndarray]) -> list[dic
         x = (x + 1) / 2 * (hi - lo) + lo  # the features' [-1, 1] scaling undone
         return np.degrees(np.abs(x[:, :, iy].sum(1))), np.hypot(x[:, :, ix], x[:, :, iz]).mean(1)
 
-    content = content_of(ds, real.ref_ids)
     turn, speed = turn_speed(real.ref)
     turning, running = np.char.startswith(content, "walk-turn"), content == "run"
     if not turning.any() or not running.any():
@@ -167,7 +167,8 @@ def main(argv: list[str] | None = None) -> int:
     for r in rows:
         print(f"{r['set']}: largest static offsets (energy per channel) "
               + ", ".join(f"{k} {v:.2f}" for k, v in r["static_offset_channels"].items()))
-    contents = by_content(ds, real, sets)
+    ref_content = content_of(ds, real.ref_ids)
+    contents = by_content(ds, real, ref_content, sets)
     print("\nCoverage by the reference window's content (the take's label), with its share of the reference "
           "and of the training windows:\n")
     print("| content | share of reference | share of training windows | " + " | ".join(sets) + " |")
@@ -175,7 +176,7 @@ def main(argv: list[str] | None = None) -> int:
     for r in contents:
         print(f"| {r['content']} | {r['ref_share']:.3f} | {r['train_share']:.3f} | "
               + " | ".join(f"{v:.3f}" for v in r["coverage"].values()) + " |")
-    modes = root_modes(ds, real, sets)
+    modes = root_modes(ds, real, ref_content, sets)
     if modes:
         print(f"\nRoot motion: clips turning more than {modes[0]['turn_threshold_deg']:.0f} deg over the window, "
               f"or faster than {modes[0]['speed_threshold']:.1f} cm per frame (lower quartiles of the reference's "

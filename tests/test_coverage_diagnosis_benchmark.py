@@ -23,7 +23,7 @@ def test_the_reference_windows_ids_are_its_windows(tiny):
 
 def test_copies_cover_every_label_and_distant_clips_none(tiny):
     ds, real = tiny
-    rows = by_content(ds, real, {"copies": real.ref, "far": real.ref + 100.0})
+    rows = by_content(ds, real, content_of(ds, real.ref_ids), {"copies": real.ref, "far": real.ref + 100.0})
     assert sum(r["ref_share"] for r in rows) == pytest.approx(1.0)
     assert 0 < sum(r["train_share"] for r in rows) <= 1.0 + 1e-9  # labels with no reference window are left out
     assert [r["ref_share"] for r in rows] == sorted((r["ref_share"] for r in rows), reverse=True)
@@ -32,4 +32,5 @@ def test_copies_cover_every_label_and_distant_clips_none(tiny):
 
 def test_root_modes_need_turning_and_running_takes(tiny):
     ds, real = tiny
-    assert root_modes(ds, real, {"copies": real.ref}) == []  # the tiny set has no "walk-turn-*" takes
+    # the tiny set has no "walk-turn-*" takes
+    assert root_modes(ds, real, content_of(ds, real.ref_ids), {"copies": real.ref}) == []

@@ -120,12 +120,9 @@ def _dcmm_config(a: argparse.Namespace, ds: MotionDataset, ckpt: Path) -> TrainC
         check_resume_config(ckpt, cfg, arch | {"bf16": True if a.bf16 else None})
         # --lr on a resume is a step decay: the run continues at that rate, and its checkpoints say so
         cfg = replace(cfg, steps=a.steps or cfg.steps, lr=a.lr or cfg.lr)
-        if a.foot_weight is not None:  # switched on (or off) from here on; the checkpoints record it
-            cfg = replace(cfg, foot_weight=a.foot_weight)
-        if a.diversity_weight is not None:  # the same for the mode-seeking term
-            cfg = replace(cfg, diversity_weight=a.diversity_weight)
-        if a.mbstd_group is not None:  # and for the discriminator's minibatch-std groups
-            cfg = cfg.updated({"mbstd_group": a.mbstd_group})
+        # the loss terms and the minibatch-std groups given: switched from here on; the checkpoints record them
+        switched = {"foot_weight": a.foot_weight, "diversity_weight": a.diversity_weight, "mbstd_group": a.mbstd_group}
+        cfg = cfg.updated({k: v for k, v in switched.items() if v is not None})
     else:
         if a.init_from:
             check_init_config(a.init_from, ds, arch)
