@@ -8,6 +8,7 @@ training data exactly would score. Then the same coverage per content label of t
 sets turn and run as often as the reference does.
 
     python benchmarks/coverage_diagnosis.py --data data/bandai.safetensors --models A.safetensors B.safetensors
+    python benchmarks/coverage_diagnosis.py --data data/bandai.safetensors --mirrored-data data/bandai-mirror.safetensors
 
 Coverage (``dcmm.evaluate.coverage``): the fraction of real reference windows with a sample nearer
 than real windows' own median nearest-neighbour distance, Euclidean over whole normalised windows.
@@ -33,6 +34,7 @@ from dcmm.evaluate import real_sets  # noqa: E402
 from dcmm.evaluate.quality import coverage, covered, nearest_distances  # noqa: E402
 from dcmm.generate import generate, sample_latents  # noqa: E402
 from dcmm.io.files import atomic_write_text  # noqa: E402
+from dcmm.mirror import MIRRORED  # noqa: E402
 from dcmm.modelfile import load_model  # noqa: E402
 from dcmm.provenance import provenance  # noqa: E402
 
@@ -123,6 +125,20 @@ def root_modes(ds: MotionDataset, real, content: np.ndarray, sets: dict[str, np.
     return rows
 
 
+def mirror_images(mirrored: MotionDataset, ds: MotionDataset, n: int, seed: int) -> np.ndarray:
+    """Up to ``n`` random training windows of ``mirrored``'s mirror-image takes; refused unless its test
+    split is ``ds``'s (the same takes and feature spec, so the reference windows are the same)."""
+    a, b = ds.window_indices("test"), mirrored.window_indices("test")
+    if mirrored.spec.names != ds.spec.names or len(a) != len(b) or not np.array_equal(ds.windows(a), mirrored.windows(b)):
+        raise SystemExit(f"--mirrored-data: its test windows are not those of --data; prepare the same takes with "
+                         "`dcmm prepare --mirror --spec-from` the model")
+    ids = mirrored.window_indices("train")
+    ids = ids[[mirrored.window_source(int(w))[0].endswith(MIRRORED) for w in ids]]
+    rng = np.random.default_rng(seed)
+    w = mirrored.windows(np.sort(rng.permutation(ids)[:n]))
+    return w[rng.permutation(len(w))]  # [:k] a random subset, as the training windows' set
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--data", required=True)
@@ -130,6 +146,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--n", type=int, default=1000, help="reference windows, and samples for the evaluation's coverage")
     p.add_argument("--more", type=int, default=5000, help="samples for the coverage with more samples")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--mirrored-data", default=None,
+                   help="the same takes prepared with `dcmm prepare --mirror` (and --spec-from the model): adds "
+                        "the mirror images of the training takes as a set, what mirrored training data offers")
     p.add_argument("--out", default=str(ROOT / "benchmarks/results/coverage_diagnosis.json"))
     a = p.parse_args(argv)
     ds = MotionDataset.load(a.data)
@@ -145,6 +164,12 @@ def main(argv: list[str] | None = None) -> int:
                  f"coverage_{a.more}": coverage(more, real.ref),
                  "nn_train": None, **decompose(real.ref, more[:a.n], ds.spec.names)})
     sets = {"real training windows": more[:a.n]}
+    if a.mirrored_data:
+        mirrored = mirror_images(MotionDataset.load(a.mirrored_data), ds, a.more, a.seed + 3)
+        sets["mirror images of training takes"] = mirrored[:a.n]
+        rows.append({"set": "mirror images of training takes", "coverage": coverage(mirrored[:a.n], real.ref),
+                     f"coverage_{a.more}": coverage(mirrored, real.ref), "nn_train": None,
+                     **decompose(real.ref, mirrored[:a.n], ds.spec.names)})
     for path in a.models:
         m = load_model(path)
         more = generate(m.net, sample_latents(a.more, m.latent_dim, a.seed))

@@ -45,6 +45,7 @@ from dcmm.features import FeatureSpec, encode, fit_spec
 from dcmm.io.bvh import BVHError, Motion, parse_bvh
 from dcmm.io.files import atomic_path, iter_bvh_sources
 from dcmm.kinematics import integer_ratio, motion_to_local, resample_local
+from dcmm.mirror import MIRRORED, add_mirrored_takes
 
 
 SPLIT_FILES_FROM = 20  # "auto" split: by file from this many files up (2 test files at 10 %), else by time
@@ -64,6 +65,7 @@ class PrepareConfig:
     split: str = "auto"  # "files", "time", "none" or "auto" (files from SPLIT_FILES_FROM files up, else time)
     test_fraction: float = 0.1  # time split: the last 10 % of each take is test (as the by-file split's ~10 %)
     dense_below: int = DENSE_BELOW  # no source_stride given and fewer sparse windows than this: dense windows
+    mirror: bool = False  # add each training take's left-right mirror image (dcmm.mirror); test stays real
 
 
 class SkeletonLayoutError(DCMMError, ValueError):
@@ -130,8 +132,12 @@ class MotionDataset:
 
 def parse_name(name: str) -> tuple[str, str]:
     """(content, style) from ``prefix_{content}_{style}_{id}.bvh``; ("other", "other") otherwise."""
-    parts = Path(name.split("::")[-1]).stem.split("_")
-    return (parts[1], parts[2]) if len(parts) >= 4 else ("other", "other")
+    mirrored = name.endswith(MIRRORED)
+    parts = Path(name.removesuffix(MIRRORED).split("::")[-1]).stem.split("_")
+    if len(parts) < 4:
+        return "other", "other"
+    swap = {"left": "right", "right": "left"}
+    return "-".join(swap.get(w, w) for w in parts[1].split("-")) if mirrored else parts[1], parts[2]
 
 
 def performer_signature(motion: Motion) -> str:
@@ -288,6 +294,38 @@ def _out_of_range(spec: FeatureSpec, encoded: list[np.ndarray]) -> dict:
             "channels": {spec.names[c]: int(per_channel[c]) for c in worst if per_channel[c]}}
 
 
+def _layout(seqs, encoded, fps: list[float], cuts: list, test_file: np.ndarray, mirrored: set[int],
+            cfg: PrepareConfig, dim: int) -> dict[str, np.ndarray]:
+    """The dataset's arrays (module docstring): the encoded sequences end to end, and their windows."""
+    frames, starts, lens, files, phases = [], [], [], [], []
+    win_seq, win_off, win_src, win_test = [], [], [], []
+    n = 0
+    for s, ((i, p, _, _), x) in enumerate(zip(seqs, encoded)):
+        frames.append(x)
+        starts.append(n)
+        lens.append(len(x))
+        files.append(i)
+        phases.append(p)
+        n += len(x)
+        offs, src, t = _window_starts(len(x), p, fps[i], cfg)
+        keep, test = _split_windows(t, cuts[i], cfg.window)
+        if i in mirrored:  # a mirror image trains only: its take's held-out end is dropped
+            keep, test = keep & ~test, np.zeros_like(test)
+        win_seq += [s] * int(keep.sum())
+        win_off += list(offs[keep])
+        win_src += list(src[keep])
+        win_test += list(test[keep] | test_file[i])
+
+    return {
+        "frames": np.concatenate(frames) if frames else np.zeros((0, dim), np.float32),
+        "seq_start": np.array(starts, np.int64), "seq_len": np.array(lens, np.int64),
+        "seq_file": np.array(files, np.int64), "seq_phase": np.array(phases, np.int64),
+        "win_seq": np.array(win_seq, np.int64), "win_offset": np.array(win_off, np.int64),
+        "win_source_frame": np.array(win_src, np.int64), "file_test": test_file,
+        "win_test": np.array(win_test, bool),
+    }
+
+
 def prepare(sources: list[str | os.PathLike], cfg: PrepareConfig | None = None, progress: bool = True,
             spec: FeatureSpec | None = None, workers: int | None = None) -> MotionDataset:
     """Build a dataset from BVH sources. ``spec``: encode with a fitted representation (e.g. a
@@ -317,6 +355,9 @@ def prepare(sources: list[str | os.PathLike], cfg: PrepareConfig | None = None, 
     # Time split: each file's cut in target frames of phase 0 (= source time, shared by all phases).
     cuts = [time_cut(len(ph[0][1]), cfg) if split == "time" else None for _, _, ph in loaded]
     seqs = [(i, p, lr, lp) for i, (_, _, ph) in enumerate(loaded) for p, lr, lp in ph]  # (file, phase, lrot, lpos)
+    mirrored: set[int] = set()
+    if cfg.mirror:
+        names, test_file, cuts, motions, seqs, mirrored = add_mirrored_takes(names, test_file, cuts, motions, seqs)
     if spec is None:
         ref = next((m for (n, m), t in zip(motions, test_file) if not t), None)
         if ref is None:
@@ -328,34 +369,11 @@ def prepare(sources: list[str | os.PathLike], cfg: PrepareConfig | None = None, 
         spec.check_skeleton(motions[0][1].skeleton, names[0])
     encoded = _pool_map(_encode_one, [(spec, lr, lp) for _, _, lr, lp in seqs], workers, "encoding", progress)
 
-    frames, starts, lens, files, phases = [], [], [], [], []
-    win_seq, win_off, win_src, win_test = [], [], [], []
-    n = 0
-    for s, ((i, p, _, _), x) in enumerate(zip(seqs, encoded)):
-        frames.append(x)
-        starts.append(n)
-        lens.append(len(x))
-        files.append(i)
-        phases.append(p)
-        n += len(x)
-        offs, src, t = _window_starts(len(x), p, motions[i][1].fps, cfg)
-        keep, test = _split_windows(t, cuts[i], cfg.window)
-        win_seq += [s] * int(keep.sum())
-        win_off += list(offs[keep])
-        win_src += list(src[keep])
-        win_test += list(test[keep] | test_file[i])
-
-    arrays = {
-        "frames": np.concatenate(frames) if frames else np.zeros((0, spec.dim), np.float32),
-        "seq_start": np.array(starts, np.int64), "seq_len": np.array(lens, np.int64),
-        "seq_file": np.array(files, np.int64), "seq_phase": np.array(phases, np.int64),
-        "win_seq": np.array(win_seq, np.int64), "win_offset": np.array(win_off, np.int64),
-        "win_source_frame": np.array(win_src, np.int64), "file_test": test_file,
-        "win_test": np.array(win_test, bool),
-    }
+    arrays = _layout(seqs, encoded, [m.fps for _, m in motions], cuts, test_file, mirrored, cfg, spec.dim)
     ds = MotionDataset(spec=spec, config=replace(cfg, split=split), files=names, arrays=arrays)
     ds.summary = {
-        "files": len(names), "files_test": int(test_file.sum()), "windows": len(win_seq),
+        "files": len(names), "files_test": int(test_file.sum()), "files_mirrored": len(mirrored),
+        "windows": len(arrays["win_seq"]),
         "windows_train": int(len(ds.window_indices("train"))), "windows_test": int(len(ds.window_indices("test"))),
         "split": split, "split_auto": cfg.split == "auto", "dense_auto": dense_auto,
         "takes_with_test_part": sum(c is not None for c in cuts),
@@ -395,7 +413,9 @@ def _split_lines(ds: MotionDataset) -> list[str]:
 def format_summary(ds: MotionDataset) -> str:
     s = ds.summary
     lines = [
-        f"files: {s['files']} ({s['files_test']} test), skipped: {len(s['skipped'])}, "
+        f"files: {s['files']} ({s['files_test']} test"
+        + (f", {s['files_mirrored']} of them mirror images of training takes" if s.get("files_mirrored") else "")
+        + f"), skipped: {len(s['skipped'])}, "
         f"shorter than one window: {s['shorter_than_window']}",
         f"windows: {s['windows']} (train {s['windows_train']}, test {s['windows_test']}), "
         f"{ds.config.window} frames at {ds.config.fps:g} fps",

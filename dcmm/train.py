@@ -56,6 +56,7 @@ class TrainConfig:
     steps: int = 100_000  # generator updates (paper: 1M)
     batch: int = 64  # minibatch M (paper), split across DDP ranks
     lr: float = 1e-4  # Adam learning rate (paper)
+    lr_d: float | None = None  # the discriminator's rate; None: ``lr`` (paper). Heusel et al. 2017 (TTUR): higher
     betas: tuple[float, float] | None = None  # None: (0.5, 0.999) for sn, (0.0, 0.9) for wgan-gp
     d_steps: int | None = None  # D updates per G update; None: 1 for sn, 5 for wgan-gp
     gp_weight: float = 10.0  # WGAN-GP gradient penalty lambda
@@ -149,7 +150,7 @@ def build_state(cfg: TrainConfig, pose_dim: int, frames: int, rank: int = 0,
     G, D, G_ema = G.to(device), D.to(device), G_ema.to(device)
     gen = torch.Generator().manual_seed(cfg.seed * 1000 + rank)
     return State(G, D, G_ema, torch.optim.Adam(G.parameters(), cfg.lr, betas=cfg.betas),
-                 torch.optim.Adam(D.parameters(), cfg.lr, betas=cfg.betas), gen)
+                 torch.optim.Adam(D.parameters(), cfg.lr_d or cfg.lr, betas=cfg.betas), gen)
 
 
 def checkpoint_config(path: str | os.PathLike) -> TrainConfig:
@@ -312,9 +313,9 @@ def _start_state(ds: MotionDataset, cfg: TrainConfig, ckpt: Path, resume: bool, 
                              f"({len(ds.spec.names)} channels of {ds.spec.skeleton.names[:3]}...); resume with the "
                              "dataset the run was started on")
         load_checkpoint(ckpt, st)
-        for opt in (st.opt_g, st.opt_d):  # the optimisers' saved rate gives way to the config's (--lr on resume)
+        for opt, lr in ((st.opt_g, cfg.lr), (st.opt_d, cfg.lr_d or cfg.lr)):  # the config's rates (--lr on resume)
             for group in opt.param_groups:
-                group["lr"] = cfg.lr
+                group["lr"] = lr
     elif resume:
         raise FileNotFoundError(f"--resume: no checkpoint at {ckpt}")
     return st

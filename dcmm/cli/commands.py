@@ -25,8 +25,9 @@ from dcmm.errors import InputError
 from dcmm.evaluate import EvalConfig, format_report, run_evaluation, write_report
 from dcmm.export import OnnxGenerator, export_onnx
 from dcmm.generate import generate, sample_latents, save_latent, write_clips, write_motion
-from dcmm.io.bvh import format_bvh
+from dcmm.io.bvh import format_bvh, read_bvh, write_bvh
 from dcmm.io.files import atomic_write_text
+from dcmm.mirror import mirror_motion
 from dcmm.modelfile import DEFAULT_MODEL, load_companion, load_model
 from dcmm.provenance import provenance
 from dcmm.models import ModelKind
@@ -59,7 +60,8 @@ def cmd_prepare(a: argparse.Namespace) -> None:
     d = PrepareConfig()
     cfg = PrepareConfig(fps=a.fps or d.fps, window=a.window or d.window, stride=a.stride or d.stride,
                         source_stride=a.source_stride, rotation=a.rotation or d.rotation, split=a.split,
-                        dense_below=0 if a.stride else d.dense_below)  # a stride given: as asked
+                        dense_below=0 if a.stride else d.dense_below,  # a stride given: as asked
+                        mirror=a.mirror)
     spec = None
     if a.spec_from:
         spec, cfg = _spec_from(a, cfg)
@@ -84,6 +86,12 @@ def _spec_from(a: argparse.Namespace, cfg):
 def cmd_view(a: argparse.Namespace) -> None:
     write_viewer_page_from_files(a.bvh, a.out)
     print(f"wrote {a.out}")
+
+
+def cmd_mirror(a: argparse.Namespace) -> None:
+    motion = read_bvh(a.bvh)
+    write_bvh(a.out, mirror_motion(motion))
+    print(f"wrote {a.out}: {motion.num_frames} frames mirrored left to right")
 
 # ---- training ----------------------------------------------------------------------------------
 
@@ -121,13 +129,14 @@ def _dcmm_config(a: argparse.Namespace, ds: MotionDataset, ckpt: Path) -> TrainC
         # --lr on a resume is a step decay: the run continues at that rate, and its checkpoints say so
         cfg = replace(cfg, steps=a.steps or cfg.steps, lr=a.lr or cfg.lr)
         # the loss terms and the minibatch-std groups given: switched from here on; the checkpoints record them
-        switched = {"foot_weight": a.foot_weight, "diversity_weight": a.diversity_weight, "mbstd_group": a.mbstd_group}
+        switched = {"foot_weight": a.foot_weight, "diversity_weight": a.diversity_weight, "mbstd_group": a.mbstd_group,
+                    "lr_d": a.lr_d}
         cfg = cfg.updated({k: v for k, v in switched.items() if v is not None})
     else:
         if a.init_from:
             check_init_config(a.init_from, ds, arch)
         steps, lr = _train_defaults(a)
-        cfg = TrainConfig(loss=a.loss, steps=steps, batch=a.batch or TrainConfig.batch, lr=lr, seed=a.seed,
+        cfg = TrainConfig(loss=a.loss, steps=steps, batch=a.batch or TrainConfig.batch, lr=lr, lr_d=a.lr_d, seed=a.seed,
                           bf16=a.bf16, ema=a.ema, ckpt_every=a.ckpt_every, preview_every=a.preview_every,
                           r1_weight=a.r1, foot_weight=a.foot_weight or 0.0, diversity_weight=a.diversity_weight or 0.0,
                           init_from=a.init_from)

@@ -24,7 +24,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="dcmm", description="Generate and edit motion through a compact GAN latent space.")
     p.set_defaults(threads=None)  # commands without --threads leave torch's thread count as it is
     sub = p.add_subparsers(dest="command", required=True)
-    for add in (_add_prepare, _add_view, _add_train, _add_sample, _add_keypose, _add_latent_pair, _add_compose,
+    for add in (_add_prepare, _add_view, _add_mirror, _add_train, _add_sample, _add_keypose, _add_latent_pair, _add_compose,
                 _add_evaluate, _add_export_onnx, _add_demo, _add_serve, _add_blender_addon):  # `dcmm --help` order
         add(sub)
     return p
@@ -62,6 +62,9 @@ def _add_prepare(sub) -> None:
     s.add_argument("--spec-from", default=None,
                    help="encode with this model's feature spec (Euler orders, channels, scaling, fps, window): "
                         "data for `dcmm train --init-from` the same model")
+    s.add_argument("--mirror", action="store_true",
+                   help="also train on each training take's left-right mirror image (twice the training "
+                        "motion; the test split stays real, unmirrored motion)")
     s.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
     s.add_argument("--quiet", action="store_true", help="no progress bars")
     s.set_defaults(fn=commands.cmd_prepare)
@@ -72,6 +75,13 @@ def _add_view(sub) -> None:
     s.add_argument("bvh", nargs="+", help="BVH files")
     s.add_argument("--out", required=True, help="HTML page to write")
     s.set_defaults(fn=commands.cmd_view)
+
+
+def _add_mirror(sub) -> None:
+    s = sub.add_parser("mirror", help="a BVH take performed by its left-right mirror image (same skeleton and channels)")
+    s.add_argument("bvh", help="BVH file (its joints paired by name: Hand_L/Hand_R, LeftArm/RightArm, l_hip/r_hip)")
+    s.add_argument("--out", required=True, help="BVH file to write")
+    s.set_defaults(fn=commands.cmd_mirror)
 
 
 def _add_train(sub) -> None:
@@ -90,6 +100,9 @@ def _add_train(sub) -> None:
     s.add_argument("--lr", type=float, default=None,
                    help=f"Adam learning rate (paper and default: {_rate(d.lr)}; {_rate(FINETUNE_LR)} with --init-from; "
                         "with --resume: the run continues at this rate, a step decay)")
+    s.add_argument("--lr-d", type=_positive, default=None,
+                   help="the discriminator's learning rate (default: --lr's, as in the paper; two time-scale "
+                        "updates, Heusel et al. 2017: a higher one; with --resume: from here on)")
     s.add_argument("--init-from", default=None,
                    help="start from a model file (G and EMA, fresh D) or a checkpoint (G, D, EMA); data prepared "
                         f"with `dcmm prepare --spec-from` it. Defaults then: {FINETUNE_STEPS} steps, "
