@@ -54,6 +54,7 @@ def local_to_values(skeleton: Skeleton, lrot: np.ndarray, lpos: np.ndarray) -> n
     values = np.zeros((F, skeleton.num_channels))
     for j, chans in enumerate(skeleton.channels):
         order = skeleton.rotation_order(j)
+        angles = np.zeros((F, 3))  # no frames: nothing to convert
         if order and F:
             angles = Rotation.from_quat(lrot[:, j]).as_euler(order, degrees=True)
             angles = np.degrees(np.unwrap(np.radians(angles), axis=0))  # no +-180 jumps in files

@@ -81,20 +81,20 @@ def partners(skeleton: Skeleton) -> np.ndarray:
     return out
 
 
-def _children_offsets(skeleton: Skeleton, j: int, moving: np.ndarray) -> list[tuple[int, np.ndarray]]:
-    """(child joint or -1 for the End Site, offset) of joint ``j``; children that translate in the motion
-    (``moving``: a root under a static joint) are left out, their offsets say nothing of ``j``'s frame."""
-    out = [(c, skeleton.offsets[c]) for c in np.flatnonzero(skeleton.parents == j) if not moving[c]]
+def _children_offsets(skeleton: Skeleton, j: int, placed: bool) -> list[tuple[int, np.ndarray]]:
+    """(child joint or -1 for the End Site, offset) of joint ``j``; ``placed``: leave out the children
+    with position channels (their translation is the motion's, mirrored as it is: a root's OFFSET under a
+    static joint says nothing of that joint's frame)."""
+    out = [(c, skeleton.offsets[c]) for c in np.flatnonzero(skeleton.parents == j)
+           if not (placed and any(ch.endswith("position") for ch in skeleton.channels[c]))]
     if skeleton.end_sites[j] is not None:
         out.append((-1, np.asarray(skeleton.end_sites[j], float)))
     return out
 
 
-def _candidate_signs(skeleton: Skeleton, partner: np.ndarray, moving: np.ndarray, j: int
-                     ) -> list[tuple[int, int, int]]:
-    """The sign matrices that map joint ``j``'s offsets onto the mirrored offsets of its partner."""
+def _fitting_signs(skeleton: Skeleton, partner: np.ndarray, j: int, placed: bool) -> list[tuple[int, int, int]]:
     m = partner[j]
-    mine, theirs = _children_offsets(skeleton, j, moving), dict(_children_offsets(skeleton, m, moving))
+    mine, theirs = _children_offsets(skeleton, j, placed), dict(_children_offsets(skeleton, m, placed))
     fits = []
     for signs in _TURNS:
         worst = 0.0
@@ -103,9 +103,17 @@ def _candidate_signs(skeleton: Skeleton, partner: np.ndarray, moving: np.ndarray
             worst = max(worst, np.linalg.norm(np.asarray(signs) * o - target) / max(np.linalg.norm(o), 1e-9))
         if worst <= _TOLERANCE:
             fits.append(signs)
+    return fits
+
+
+def _candidate_signs(skeleton: Skeleton, partner: np.ndarray, j: int) -> list[tuple[int, int, int]]:
+    """The sign matrices that map joint ``j``'s offsets onto the mirrored offsets of its partner (those of
+    children placed by position channels too, unless no sign matrix fits them)."""
+    fits = _fitting_signs(skeleton, partner, j, False) or _fitting_signs(skeleton, partner, j, True)
     if not fits:
         raise MirrorError(f"joint {skeleton.names[j]!r}: its bone offsets are not the mirror image of "
-                          f"{skeleton.names[m]!r}'s under any axis flip; the skeleton is not left-right symmetric")
+                          f"{skeleton.names[partner[j]]!r}'s under any axis flip; the skeleton is not left-right "
+                          "symmetric")
     return fits
 
 
@@ -120,18 +128,16 @@ def _mean_rotation(q: np.ndarray) -> np.ndarray:
     return v[:, -1]
 
 
-def fit_mirror(skeleton: Skeleton, lrot: np.ndarray, lpos: np.ndarray) -> Mirror:
-    """The mirror of ``skeleton``, its bone twists chosen on sample local poses ``lrot (F, J, 4)``,
-    ``lpos (F, J, 3)`` (frames of one or many takes)."""
+def fit_mirror(skeleton: Skeleton, lrot: np.ndarray) -> Mirror:
+    """The mirror of ``skeleton``, its bone twists chosen on sample local rotations ``lrot (F, J, 4)``
+    (frames of one or many takes; with none, the first fitting turn)."""
     partner = partners(skeleton)
     J = skeleton.num_joints
     signs = np.ones((J, 3), int)
     sample = lrot.reshape(-1, J, 4)
-    step = max(1, len(sample) // 2000)
-    sample = sample[::step]  # (<= ~4000, J, 4): the means need no more
-    moving = np.ptp(lpos.reshape(-1, J, 3)[::step], axis=0).max(-1) > 1e-6 * (1 + np.abs(skeleton.offsets).max())
+    sample = sample[:: max(1, len(sample) // 2000)]  # (<= ~4000, J, 4): the means need no more
     for j in range(J):  # parents first (file order), so B_p is fixed when joint j's twist is chosen
-        fits = _candidate_signs(skeleton, partner, moving, j)
+        fits = _candidate_signs(skeleton, partner, j)
         if len(fits) > 1 and len(sample):
             p = skeleton.parents[j]
             bp = np.array(_TURNS[tuple(signs[p])] if p >= 0 else _TURNS[(1, 1, 1)])
@@ -159,7 +165,7 @@ def mirror_local(mirror: Mirror, parents: np.ndarray, lrot: np.ndarray, lpos: np
 def mirror_motion(motion: Motion, mirror: Mirror | None = None) -> Motion:
     """``motion`` performed by its mirror image (same skeleton, same channels, same frame rate)."""
     lrot, lpos = motion_to_local(motion)
-    mirror = mirror or fit_mirror(motion.skeleton, lrot, lpos)
+    mirror = mirror or fit_mirror(motion.skeleton, lrot)
     rot, pos = mirror_local(mirror, motion.skeleton.parents, lrot, lpos)
     values = local_to_values(motion.skeleton, rot, pos)
     return Motion(motion.skeleton, motion.frame_time, values, source=motion.source + MIRRORED)
@@ -175,7 +181,7 @@ def add_mirrored_takes(names: list[str], test_file: np.ndarray, cuts: list, moti
         return names, test_file, cuts, motions, seqs, set()
     skeleton = motions[train[0][0]][1].skeleton
     sample = train[:: max(1, len(train) // 100)]  # ~100 sequences choose the bone twists (dcmm.mirror)
-    mirror = fit_mirror(skeleton, np.concatenate([s[2] for s in sample]), np.concatenate([s[3] for s in sample]))
+    mirror = fit_mirror(skeleton, np.concatenate([s[2] for s in sample]))
     index: dict[int, int] = {}  # real file -> its mirror image
     names, cuts, motions, seqs = list(names), list(cuts), list(motions), list(seqs)
     for i, p, lr, lp in train:

@@ -40,7 +40,7 @@ def random_pose(rng: np.random.Generator, sk: Skeleton, frames: int, spread: flo
 def test_world_positions_are_the_reflection_of_the_other_side(rig, seed):
     sk = rig()
     lrot, lpos = random_pose(np.random.default_rng(seed), sk, 5)
-    m = fit_mirror(sk, lrot, lpos)
+    m = fit_mirror(sk, lrot)
     rot, pos = mirror_local(m, sk.parents, lrot, lpos)
     _, gpos = forward_kinematics(sk.parents, lrot, lpos)
     _, mirrored = forward_kinematics(sk.parents, rot, pos)
@@ -53,7 +53,7 @@ def test_the_twists_follow_the_rigs_convention():
     # world-aligned frames (CMU, Mixamo): no turn anywhere
     sk = tiny_skeleton()
     lrot, lpos = motion_to_local(walking_motion(0))
-    assert (fit_mirror(sk, lrot, lpos).signs == 1).all()
+    assert (fit_mirror(sk, lrot).signs == 1).all()
     # mirrored bone axes: the offsets fix the hips' turn; the spine's and the legs' (one child on X: a twist)
     # are left to the motion. Motion that is symmetric under either convention gets that convention back.
     sk = behaviour_rig()
@@ -62,7 +62,7 @@ def test_the_twists_follow_the_rigs_convention():
     for truth in ([i, z, y, x, x, x, x], [i, z, z, i, i, i, i]):
         m = Mirror(partners(sk), np.array(truth))
         symmetric = [np.concatenate([a, b]) for a, b in zip((lrot, lpos), mirror_local(m, sk.parents, lrot, lpos))]
-        assert [tuple(s) for s in fit_mirror(sk, *symmetric).signs] == truth
+        assert [tuple(s) for s in fit_mirror(sk, symmetric[0]).signs] == truth
 
 
 def test_sides_are_paired_by_name():
@@ -85,7 +85,7 @@ def test_a_lopsided_skeleton_is_refused_by_name():
     sk.offsets[7] = [0, -48, 0]  # the right shin 20 % longer than the left
     lrot, lpos = motion_to_local(walking_motion(0))
     with pytest.raises(MirrorError, match="'UpperLeg_L'.*not the mirror image of 'UpperLeg_R'"):
-        fit_mirror(sk, lrot, lpos)
+        fit_mirror(sk, lrot)
 
 
 def test_the_command_mirrors_a_file_and_back(tmp_path, capsys):
@@ -148,3 +148,16 @@ def test_mirror_motion_keeps_the_skeleton_and_frame_rate():
     out = mirror_motion(m)
     assert isinstance(out, Motion) and out.skeleton is m.skeleton and out.frame_time == m.frame_time
     assert out.values.shape == m.values.shape and out.source.endswith(MIRRORED)
+
+
+def test_real_takes_mirror_exactly_down_to_one_frame(real_motions):
+    for motion in real_motions(3):
+        for m in (motion, Motion(motion.skeleton, motion.frame_time, motion.values[:1], motion.source),
+                  Motion(motion.skeleton, motion.frame_time, motion.values[:0], motion.source)):
+            out = mirror_motion(m)  # one frame: no motion to tell the root's OFFSET from its position channels
+            _, g = forward_kinematics(m.skeleton.parents, *motion_to_local(m))
+            _, gm = forward_kinematics(m.skeleton.parents, *motion_to_local(out))
+            assert out.values.shape == m.values.shape
+            assert np.allclose(gm, REFLECT * g[:, partners(m.skeleton)], atol=1e-6)
+            turn = (mirror_motion(out).values - m.values + 180) % 360 - 180  # angles: the same modulo 360
+            assert np.abs(turn).max(initial=0) < 1e-6
