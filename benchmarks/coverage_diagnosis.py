@@ -129,7 +129,8 @@ def mirror_images(mirrored: MotionDataset, ds: MotionDataset, n: int, seed: int)
     """Up to ``n`` random training windows of ``mirrored``'s mirror-image takes; refused unless its test
     split is ``ds``'s (the same takes and feature spec, so the reference windows are the same)."""
     a, b = ds.window_indices("test"), mirrored.window_indices("test")
-    if mirrored.spec.names != ds.spec.names or len(a) != len(b) or not np.array_equal(ds.windows(a), mirrored.windows(b)):
+    same = mirrored.spec.names == ds.spec.names and len(a) == len(b)
+    if not same or not np.array_equal(ds.windows(a), mirrored.windows(b)):
         raise SystemExit(f"--mirrored-data: its test windows are not those of --data; prepare the same takes with "
                          "`dcmm prepare --mirror --spec-from` the model")
     ids = mirrored.window_indices("train")

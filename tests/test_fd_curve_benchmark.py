@@ -54,3 +54,19 @@ def test_the_coverage_ceiling_is_that_of_training_windows(offset, expected):
 
     # copies of the reference windows cover all of them; windows far from every one cover none
     assert training_coverage(_Split(offset), n=40, seed=0) == expected
+
+
+def test_each_training_setting_gets_its_own_line():
+    from types import SimpleNamespace
+
+    from benchmarks.fd_curve import run_position
+
+    def model(**cfg):
+        return SimpleNamespace(info={"steps": 7, "train_config": {"d_widths": [8, 8], "lr": 2e-5, **cfg}},
+                               net=SimpleNamespace(cfg=SimpleNamespace(widths=(16, 8), smooth=0.45)))
+    steps, plain = run_position(model())
+    assert steps == 7 and plain == "G 16/8, D 8/8, sigma 0.45"
+    assert run_position(model(lr_d=8e-5))[1] == "G 16/8, D 8/8, D lr 8e-05 (G 2e-05), sigma 0.45"
+    assert run_position(model(lr_d=1.6e-4))[1] != run_position(model(lr_d=8e-5))[1]
+    assert run_position(model(foot_weight=0.5, mbstd_group=4))[1] == (
+        "G 16/8, D 8/8, foot 0.5, minibatch-std groups of 4, sigma 0.45")

@@ -29,7 +29,8 @@ def test_a_resume_switches_the_rate_and_keeps_it(tmp_path):
     ds.save(data)
     run = tmp_path / "run"
     base = ["train", "--data", str(data), "--out", str(run), "--preview-every", "0"]
-    assert main(base + ["--steps", "2", "--lr", "2e-4", "--g-widths", "16", "16", "8", "8", "8", "--d-widths", "8", "8"]) == 0
+    small = ["--g-widths", "16", "16", "8", "8", "8", "--d-widths", "8", "8"]
+    assert main(base + ["--steps", "2", "--lr", "2e-4", *small]) == 0
     ckpt = run / "checkpoint.safetensors"
     assert checkpoint_config(ckpt).lr_d is None
     assert main(base + ["--resume", "--steps", "4", "--lr-d", "8e-4"]) == 0

@@ -24,8 +24,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="dcmm", description="Generate and edit motion through a compact GAN latent space.")
     p.set_defaults(threads=None)  # commands without --threads leave torch's thread count as it is
     sub = p.add_subparsers(dest="command", required=True)
-    for add in (_add_prepare, _add_view, _add_mirror, _add_train, _add_sample, _add_keypose, _add_latent_pair, _add_compose,
-                _add_evaluate, _add_export_onnx, _add_demo, _add_serve, _add_blender_addon):  # `dcmm --help` order
+    for add in (_add_prepare, _add_view, _add_mirror, _add_train, _add_sample, _add_keypose, _add_latent_pair,
+                _add_compose, _add_evaluate, _add_export_onnx, _add_demo, _add_serve, _add_blender_addon):  # --help order
         add(sub)
     return p
 
