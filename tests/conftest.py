@@ -7,13 +7,25 @@ a folder holding it) and then in ``../shared/data/`` next to the repository.
 from __future__ import annotations
 
 import os
-import zipfile
-from pathlib import Path
+import platform
 
-import pytest
-from hypothesis import settings
+# The pinned outputs (tests/test_search_pinned.py) were captured with AVX2 kernels. An AVX-512 machine
+# rounds differently in torch, MKL, oneDNN and numpy, and a search amplifies the last bit into another
+# result (measured: 13 of the 18 tiny cases). On x86 the suite runs on the AVX2 kernels everywhere, so
+# the constants hold on both kinds of machine; set here, before numpy and torch are imported (nothing
+# imports them earlier), and a value the user exported wins.
+if platform.machine().lower() in ("x86_64", "amd64"):
+    for _name, _value in {"ATEN_CPU_CAPABILITY": "avx2", "MKL_ENABLE_INSTRUCTIONS": "AVX2",
+                          "ONEDNN_MAX_CPU_ISA": "AVX2", "NPY_DISABLE_CPU_FEATURES": "X86_V4 AVX512_ICL AVX512_SPR"}.items():
+        os.environ.setdefault(_name, _value)
 
-from tests.synthetic import make_bvh_text
+import zipfile  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import pytest  # noqa: E402
+from hypothesis import settings  # noqa: E402
+
+from tests.synthetic import make_bvh_text  # noqa: E402
 
 # Property and fuzz tests are derandomized by default (a fixed seed, no example database), so a
 # failure reproduces on every run and never blocks a submission at random; the failing example and

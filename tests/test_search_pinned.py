@@ -10,8 +10,9 @@ the compose cases that use it; the paper's transition and timelines are unchange
 cases, once interpolated clips were finished by default as transitions are (dcmm.interpolation); and
 the continuous compose cases, once their key segments' keys were met exactly (the exact-key warp, as
 in keypose); and every shipped and server case once the default model became the wide generator
-(tiny cases unchanged). Torch runs on one thread, so that the constants do not depend on the machine's core
-count (the searches set one thread anyway).
+(tiny cases unchanged), and again for the 179,731-step default. Torch runs on one thread, so that the constants
+do not depend on the machine's core count (the searches set one thread anyway), and on AVX2 kernels
+(tests/conftest.py pins x86 machines to them: AVX-512 kernels round differently and changed 13 tiny cases).
 
 To recapture after a deliberate change of results: ``DCMM_PIN_CAPTURE=FILE pytest tests/test_search_pinned.py``
 writes the new hashes to FILE as JSON; say in the commit why the numbers changed.
@@ -74,19 +75,20 @@ CASES: dict[str, tuple[str, list[str]]] = {
     "shipped compose transitions paper": ("shipped", ["compose", "{timeline_paper}", "--method", "fast"]),
 }
 
-# SHA-256 (first 24 hex digits) of each case's outputs, captured at commit 61a57a8.
+# SHA-256 (first 24 hex digits) of each case's outputs, captured at commit 61a57a8 (the shipped and
+# server cases recaptured when the 179,731-step model became the default; the tiny cases unchanged).
 EXPECTED: dict[str, str] = {
-    "server keypose cma": "6898a55dfca502d1678e7c84",
-    "server keypose default": "ba68e29c4e8dd47ad8edfbe5",
-    "server keypose fields": "022e6cb4a59bf6a68dce74c5",
-    "shipped compose continuous": "f8712abbc8b1cf273f6c7a2b",
-    "shipped compose transitions paper": "d84622044accceb721258215",
-    "shipped interpolate": "aad62df90c99582279d1b2b4",
-    "shipped keypose default": "46b0e20959cb3bacca2ffdec",
-    "shipped keypose fast": "914ad37e363edbcd1723ab38",
-    "shipped keypose paper": "bf33a0bfb4bca9f8d854bdd7",
-    "shipped transition default": "84cb258769563fdb70e39cf8",
-    "shipped transition paper": "569163b0d586b8ac266e884d",
+    "server keypose cma": "cde15317fa307f07209f0044",
+    "server keypose default": "e0941a302e17ece0a93e6ef6",
+    "server keypose fields": "8082b7317d3bc624015414a0",
+    "shipped compose continuous": "d3d4f705a3bdafe759e764ed",
+    "shipped compose transitions paper": "2ac796b64de56969fb73f5b2",
+    "shipped interpolate": "65b4f3a93a4aa9eaf9f56167",
+    "shipped keypose default": "8451a91317ccb7cd8e6c805f",
+    "shipped keypose fast": "74b26ff32609312ab48b0ca3",
+    "shipped keypose paper": "9376c2b1c4ca4cdcefbcbecf",
+    "shipped transition default": "ffed77f4107f7a71992f3068",
+    "shipped transition paper": "7d83d66e0dd3f3826ca19b39",
     "tiny compose continuous": "22b828052438e78f79896d40",
     "tiny compose transitions paper": "d7a64b5b318f9b7325238669",
     "tiny compose transitions search": "53565538eb86f988e06d65e9",
