@@ -235,3 +235,15 @@ def test_server_search_is_pinned(case, workspaces):
     if res["detail"] is not None:
         h.update(np.asarray(res["detail"], np.float64).tobytes())
     _check(case, h.hexdigest()[:24])
+
+
+def test_the_suite_runs_on_avx2_kernels_on_x86():
+    """What the constants need (tests/conftest.py): torch dispatching to AVX2 kernels, not AVX-512."""
+    import platform
+
+    if platform.machine().lower() not in ("x86_64", "amd64"):
+        pytest.skip("the pinning is for x86 machines")
+    if os.environ.get("ATEN_CPU_CAPABILITY") != "avx2":
+        pytest.skip(f"ATEN_CPU_CAPABILITY was exported as {os.environ.get('ATEN_CPU_CAPABILITY')!r}")
+    assert torch.backends.cpu.get_cpu_capability() in ("AVX2", "DEFAULT")  # DEFAULT: a CPU without AVX2
+    assert os.environ["NPY_DISABLE_CPU_FEATURES"] and os.environ["MKL_ENABLE_INSTRUCTIONS"] == "AVX2"
