@@ -134,7 +134,8 @@ def mirror_images(mirrored: MotionDataset, ds: MotionDataset, n: int, seed: int)
         raise SystemExit(f"--mirrored-data: its test windows are not those of --data; prepare the same takes with "
                          "`dcmm prepare --mirror --spec-from` the model")
     ids = mirrored.window_indices("train")
-    ids = ids[[mirrored.window_source(int(w))[0].endswith(MIRRORED) for w in ids]]
+    image = np.char.endswith(np.array(mirrored.files), MIRRORED)  # (F,) the files that are mirror images
+    ids = ids[image[mirrored.arrays["seq_file"][mirrored.arrays["win_seq"][ids]]]]
     rng = np.random.default_rng(seed)
     w = mirrored.windows(np.sort(rng.permutation(ids)[:n]))
     return w[rng.permutation(len(w))]  # [:k] a random subset, as the training windows' set

@@ -153,10 +153,10 @@ def fit_mirror(skeleton: Skeleton, lrot: np.ndarray) -> Mirror:
 def mirror_local(mirror: Mirror, parents: np.ndarray, lrot: np.ndarray, lpos: np.ndarray
                  ) -> tuple[np.ndarray, np.ndarray]:
     """Mirrored local rotations and translations ``[..., J, 4]``, ``[..., J, 3]`` (module docstring)."""
-    root = parents < 0
+    root, turns = parents < 0, mirror.turns
     bp_signs = np.where(root[:, None], 1, mirror.signs[np.maximum(parents, 0)])  # (J, 3) diag(B_p)
-    bp = np.where(root[:, None], [0.0, 0.0, 0.0, 1.0], mirror.turns[np.maximum(parents, 0)])  # (J, 4)
-    rot = quat_mul(quat_mul(bp, _reflect(lrot[..., mirror.partner, :])), mirror.turns)
+    bp = np.where(root[:, None], [0.0, 0.0, 0.0, 1.0], turns[np.maximum(parents, 0)])  # (J, 4)
+    rot = quat_mul(quat_mul(bp, _reflect(lrot[..., mirror.partner, :])), turns)
     rot = rot * np.where(rot[..., 3:] < 0, -1.0, 1.0)  # the w >= 0 hemisphere
     pos = bp_signs * (_M * lpos[..., mirror.partner, :])
     return rot, pos

@@ -93,6 +93,7 @@ def cmd_mirror(a: argparse.Namespace) -> None:
     write_bvh(a.out, mirror_motion(motion))
     print(f"wrote {a.out}: {motion.num_frames} frames mirrored left to right")
 
+
 # ---- training ----------------------------------------------------------------------------------
 
 # --dry-run: each trainer's smoke test, DRY_RUN_STEPS steps (after a resumed checkpoint's) with every
