@@ -49,6 +49,7 @@ def fit_latents(G: torch.nn.Module, targets: np.ndarray, z0: np.ndarray, steps: 
         best = (G(z) - x).pow(2).sum(dim=(1, 2)).sqrt()
     best_z, seen = z.detach().clone(), {}
     for step in range(1, steps + 1):
+        measured = z.detach().clone()
         dist = (G(z) - x).pow(2).sum(dim=(1, 2)).sqrt()
         opt.zero_grad(set_to_none=True)
         dist.pow(2).sum().backward()
@@ -56,7 +57,7 @@ def fit_latents(G: torch.nn.Module, targets: np.ndarray, z0: np.ndarray, steps: 
         with torch.no_grad():
             better = dist.detach() < best
             best = torch.where(better, dist.detach(), best)
-            best_z[better] = z.detach()[better]  # the latent before this step's update: the one measured
+            best_z[better] = measured[better]  # the latent before this step's update: the one measured
         if step in report:
             seen[step] = best.numpy().copy()
     return best.numpy(), best_z.numpy(), seen
