@@ -26,6 +26,7 @@ torch.set_num_threads(1)
 
 from dcmm.checkpoint import checkpoint_step, load_checkpoint  # noqa: E402
 from dcmm.data import MotionDataset  # noqa: E402
+from dcmm.generate import generate, sample_latents  # noqa: E402
 from dcmm.io.files import atomic_write_text  # noqa: E402
 from dcmm.provenance import provenance  # noqa: E402
 from dcmm.train import build_state, checkpoint_config  # noqa: E402
@@ -39,12 +40,6 @@ def logit_stats(D: torch.nn.Module, clips: np.ndarray, chunk: int = 500) -> dict
     d = torch.cat([D(torch.as_tensor(clips[i:i + chunk])).float().flatten()
                    for i in range(0, len(clips), chunk)]).numpy()
     return {"mean": float(d.mean()), "std": float(d.std()), "r": float(np.sign(d).mean())}
-
-
-@torch.no_grad()
-def generated(G: torch.nn.Module, n: int, latent_dim: int, seed: int, chunk: int = 500) -> np.ndarray:
-    z = torch.randn(n, latent_dim, generator=torch.Generator().manual_seed(seed))
-    return torch.cat([G(z[i:i + chunk]) for i in range(0, n, chunk)]).numpy()
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -62,8 +57,8 @@ def main(argv: list[str] | None = None) -> int:
     rng = np.random.default_rng(a.seed)
     sets = {split: ds.windows(np.sort(rng.choice(ds.window_indices(split), a.n, replace=False)))
             for split in ("train", "test")}
-    sets |= {f"generated ({name})": generated(G, a.n, cfg.generator.latent_dim, a.seed + 1)
-             for name, G in (("raw", st.G), ("EMA", st.G_ema))}
+    z = sample_latents(a.n, cfg.generator.latent_dim, a.seed + 1)
+    sets |= {f"generated ({name})": generate(G, z) for name, G in (("raw", st.G), ("EMA", st.G_ema))}
     rows = {name: logit_stats(st.D, x) for name, x in sets.items()}
     step = checkpoint_step(a.checkpoint)
     print(f"\nD's logits at {step} steps, {a.n} clips per set\n\n| set | mean | std | r = E[sign] |\n|---|---|---|---|")

@@ -69,7 +69,8 @@ def main(argv: list[str] | None = None) -> int:
     feats = lambda x: embed(enc.net, x)  # noqa: E731
     sets = [real_sets(ds, a.n, s, train_subsample=10) for s in a.seeds]
     refs = [feats(s.ref) for s in sets]
-    real_fd = np.array([[metrics.frechet_distance(feats(s.test), r) for r in refs] for s in sets])
+    tests = [feats(s.test) for s in sets]
+    real_fd = np.array([[metrics.frechet_distance(t, r) for r in refs] for t in tests])
     ref_fd = [metrics.frechet_distance(refs[i], refs[j]) for i in range(len(refs)) for j in range(i + 1, len(refs))]
     big = [real_sets(ds, a.big_n, s, train_subsample=10) for s in a.seeds]
     big_refs = [feats(b.ref) for b in big]

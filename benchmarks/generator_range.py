@@ -9,7 +9,8 @@ Coverage is that of ``dcmm evaluate`` (a reference window is covered when a clip
 reference set's median nearest-neighbour distance). If fitted latents cover far more than random
 samples, the generator can make the motion and the prior rarely asks for it (a sampling problem); if
 they cover little more, the motion is outside what the generator can make (capacity or precision).
-The fitted latents' norms say whether they stay in the prior's typical set (|z| near sqrt(dim)).
+The generator projects every latent onto its sphere (``dcmm.models.project_latent``), where the prior
+is uniform, so a fitted latent is always one the prior can draw.
 """
 from __future__ import annotations
 
@@ -45,9 +46,7 @@ def fit_latents(G: torch.nn.Module, targets: np.ndarray, z0: np.ndarray, steps: 
     x = torch.as_tensor(targets, dtype=torch.float32)
     z = torch.as_tensor(z0, dtype=torch.float32).clone().requires_grad_(True)
     opt = torch.optim.Adam([z], lr=lr)
-    with torch.no_grad():
-        best = (G(z) - x).pow(2).sum(dim=(1, 2)).sqrt()
-    best_z, seen = z.detach().clone(), {}
+    best, best_z, seen = torch.full((len(x),), float("inf")), z.detach().clone(), {}
     for step in range(1, steps + 1):
         measured = z.detach().clone()
         dist = (G(z) - x).pow(2).sum(dim=(1, 2)).sqrt()
@@ -71,14 +70,11 @@ def model_row(path: str, targets: np.ndarray, threshold: float, a) -> dict:
     dist = torch.cdist(torch.as_tensor(targets.reshape(len(targets), -1)), torch.as_tensor(clips.reshape(len(zs), -1)))
     d, nearest = dist.min(dim=1).values.numpy(), dist.argmin(dim=1).numpy()
     report = tuple(s for s in (a.steps // 4, a.steps // 2, a.steps) if s > 0)
-    best, z, seen = fit_latents(G, targets, zs[nearest], a.steps, a.lr, report)
-    norms = np.linalg.norm(z, axis=1)
+    best, _, seen = fit_latents(G, targets, zs[nearest], a.steps, a.lr, report)
     return {"model": str(path), "random_covered": float((d < threshold).mean()),
             "fitted_covered": float((best < threshold).mean()),
             "fitted_covered_by_step": {str(s): float((v < threshold).mean()) for s, v in seen.items()},
-            "random_median_distance": float(np.median(d)), "fitted_median_distance": float(np.median(best)),
-            "fitted_z_norm": {"median": float(np.median(norms)), "p95": float(np.percentile(norms, 95)),
-                              "typical": float(np.sqrt(m.latent_dim))}}
+            "random_median_distance": float(np.median(d)), "fitted_median_distance": float(np.median(best))}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -103,14 +99,13 @@ def main(argv: list[str] | None = None) -> int:
     print(f"\n{len(targets)} reference windows, threshold {threshold:.2f} (coverage of dcmm evaluate); "
           f"{a.samples} random samples, then {a.steps} Adam steps on each window's latent\n")
     print("| set | covered: random samples | covered: fitted latents (1/4, 1/2, all steps) | median distance: random / fitted "
-          "| fitted |z|: median / 95th centile (typical) |\n|---|---|---|---|---|")
+          "|\n|---|---|---|---|")
     for r in rows:
         steps = " / ".join(f"{v:.3f}" for v in r["fitted_covered_by_step"].values())
-        zn = r["fitted_z_norm"]
         print(f"| {Path(r['model']).name} | {r['random_covered']:.3f} | {steps} | {r['random_median_distance']:.2f} / "
-              f"{r['fitted_median_distance']:.2f} | {zn['median']:.2f} / {zn['p95']:.2f} ({zn['typical']:.2f}) |")
+              f"{r['fitted_median_distance']:.2f} |")
     print(f"| real training windows (all {len(ds.window_indices('train'))}, other takes) | {(train < threshold).mean():.3f} "
-          f"| - | {np.median(train):.2f} | - |")
+          f"| - | {np.median(train):.2f} |")
     atomic_write_text(a.out, json.dumps({"results": rows, "threshold": threshold,
                                          "training_windows": {"covered": float((train < threshold).mean()),
                                                               "median_distance": float(np.median(train))},
