@@ -27,6 +27,8 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 torch.set_num_threads(1)
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))  # the sibling benchmarks this one reuses
 
 from benchmarks.fd_curve import FIGURES, near_duplicate_share, summarise  # noqa: E402
 from benchmarks.generator_range import fit_latents  # noqa: E402
@@ -38,8 +40,6 @@ from dcmm.io.files import atomic_write_text  # noqa: E402
 from dcmm.modelfile import DEFAULT_ENCODER, DEFAULT_MODEL, load_model  # noqa: E402
 from dcmm.models import project_latent  # noqa: E402
 from dcmm.provenance import provenance  # noqa: E402
-
-ROOT = Path(__file__).resolve().parents[1]
 
 
 def fitted_anchors(G: torch.nn.Module, windows: np.ndarray, samples: int, steps: int, lr: float,
