@@ -1,5 +1,5 @@
 """Would a better latent distribution lift coverage? Latents fitted to real training windows
-(the nearest of many random samples, then Adam on z: ``generator_range.fit_latents``) used as the
+(the nearest of many random samples, then Adam on z: ``generator_range.nearest_then_fitted``) used as the
 prior: a sample is a random fitted latent plus Gaussian noise of ``tau`` per dimension, projected
 onto the sphere; ``tau`` -1 is the model's own uniform prior. The figures of ``fd_curve.py``
 (three seeds x 1,000 clips) for each.
@@ -31,7 +31,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))  # the sibling benchmarks this one reuses
 
 from benchmarks.fd_curve import FIGURES, near_duplicate_share, summarise  # noqa: E402
-from benchmarks.generator_range import fit_latents  # noqa: E402
+from benchmarks.generator_range import nearest_then_fitted  # noqa: E402
 from dcmm.data import MotionDataset  # noqa: E402
 from dcmm.evaluate import quality_rows, real_sets  # noqa: E402
 from dcmm.evaluate.support import shift_threshold  # noqa: E402
@@ -45,11 +45,8 @@ from dcmm.provenance import provenance  # noqa: E402
 def fitted_anchors(G: torch.nn.Module, windows: np.ndarray, samples: int, steps: int, lr: float,
                    seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(latent per window, its distance at the nearest random sample, after fitting)."""
-    zs = sample_latents(samples, G.cfg.latent_dim, seed)
-    clips = generate(G, zs)
-    d = torch.cdist(torch.as_tensor(windows.reshape(len(windows), -1)), torch.as_tensor(clips.reshape(samples, -1)))
-    best, z, _ = fit_latents(G, windows, zs[d.argmin(dim=1)].numpy(), steps, lr)
-    return z, d.min(dim=1).values.numpy(), best
+    start, fitted, z, _ = nearest_then_fitted(G, windows, samples, seed, steps, lr)
+    return z, start, fitted
 
 
 def prior_latents(anchors: torch.Tensor, n: int, tau: float, seed: int, latent_dim: int) -> torch.Tensor:

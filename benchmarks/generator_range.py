@@ -62,15 +62,21 @@ def fit_latents(G: torch.nn.Module, targets: np.ndarray, z0: np.ndarray, steps: 
     return best.numpy(), best_z.numpy(), seen
 
 
-def model_row(path: str, targets: np.ndarray, threshold: float, a) -> dict:
-    m = load_model(path)
-    G = m.net.eval().requires_grad_(False)
-    zs = sample_latents(a.samples, m.latent_dim, a.seed)
+def nearest_then_fitted(G: torch.nn.Module, targets: np.ndarray, samples: int, seed: int, steps: int, lr: float,
+                        report: tuple[int, ...] = ()) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[int, np.ndarray]]:
+    """Each target's nearest of ``samples`` random clips, then :func:`fit_latents` from its latent. Returns
+    (distance to the nearest sample, best fitted distance, its latent, {step: best distances} at ``report``)."""
+    zs = sample_latents(samples, G.cfg.latent_dim, seed)
     clips = generate(G, zs)
-    dist = torch.cdist(torch.as_tensor(targets.reshape(len(targets), -1)), torch.as_tensor(clips.reshape(len(zs), -1)))
-    d, nearest = dist.min(dim=1).values.numpy(), dist.argmin(dim=1).numpy()
+    dist = torch.cdist(torch.as_tensor(targets.reshape(len(targets), -1)), torch.as_tensor(clips.reshape(samples, -1)))
+    best, z, seen = fit_latents(G, targets, zs[dist.argmin(dim=1)].numpy(), steps, lr, report)
+    return dist.min(dim=1).values.numpy(), best, z, seen
+
+
+def model_row(path: str, targets: np.ndarray, threshold: float, a) -> dict:
+    G = load_model(path).net.eval().requires_grad_(False)
     report = tuple(s for s in (a.steps // 4, a.steps // 2, a.steps) if s > 0)
-    best, _, seen = fit_latents(G, targets, zs[nearest], a.steps, a.lr, report)
+    d, best, _, seen = nearest_then_fitted(G, targets, a.samples, a.seed, a.steps, a.lr, report)
     return {"model": str(path), "random_covered": float((d < threshold).mean()),
             "fitted_covered": float((best < threshold).mean()),
             "fitted_covered_by_step": {str(s): float((v < threshold).mean()) for s, v in seen.items()},
