@@ -9,11 +9,14 @@ into a freshly built state continues the run bit-exactly.
 
 ``--init-from`` takes a checkpoint (G, D and EMA) or a model file (:mod:`dcmm.modelfile`: G and EMA);
 :func:`check_init_layout` refuses weights made for another skeleton, channels, scaling or window.
+:class:`DeferredInterrupt` lets Ctrl-C save a consistent checkpoint at the next step boundary.
 """
 from __future__ import annotations
 
 import json
 import os
+import signal
+import threading
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -147,3 +150,29 @@ def load_init(st: State, path: str | os.PathLike) -> None:
         st.G_ema.load_state_dict(t)
         return
     _load_nets(st, t)
+
+
+class DeferredInterrupt:
+    """Ctrl-C during a step takes effect after it: the first SIGINT only sets ``requested`` (the loop
+    then saves a consistent checkpoint at the step boundary); a second one interrupts at once, and
+    the loop then keeps the last checkpoint instead of saving a half-updated state. Outside the main
+    thread (where Python delivers no signals) it does nothing."""
+
+    def __init__(self):
+        self.requested = False
+        self._old = None
+
+    def _handle(self, signum, frame):
+        if self.requested:
+            raise KeyboardInterrupt
+        self.requested = True
+
+    def __enter__(self):
+        if threading.current_thread() is threading.main_thread():
+            self._old = signal.signal(signal.SIGINT, self._handle)
+        return self
+
+    def __exit__(self, *exc):
+        if self._old is not None:
+            signal.signal(signal.SIGINT, self._old)
+        return False

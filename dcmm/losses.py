@@ -1,6 +1,7 @@
 """The terms of the training losses beyond the paper's adversarial one (``dcmm.train.train_step``):
 the WGAN-GP gradient penalty (Gulrajani et al. 2017), the R1 penalty (Mescheder et al. 2018) and the
-mode-seeking term (Mao et al. 2019). The foot-skating penalty has its own module (``dcmm.footskate``)."""
+mode-seeking term (Mao et al. 2019) and the nearest-sample pull of IMLE (Li & Malik 2018). The
+foot-skating penalty has its own module (``dcmm.footskate``)."""
 from __future__ import annotations
 
 import torch
@@ -30,3 +31,18 @@ def r1_penalty(D, real):
     real = real.detach().requires_grad_(True)
     (grad,) = torch.autograd.grad(D(real).sum(), real, create_graph=True)
     return grad.pow(2).flatten(1).sum(1).mean()
+
+
+@torch.no_grad()
+def nearest_latents(G, real: torch.Tensor, z_pool: torch.Tensor) -> torch.Tensor:
+    """IMLE (Li & Malik 2018), its search: for each real window, the latent of ``z_pool`` whose clip
+    is nearest to it (Euclidean over the whole window, the distance that coverage counts in)."""
+    pool = G(z_pool).float()
+    return z_pool[torch.cdist(real.flatten(1), pool.flatten(1)).argmin(1)]
+
+
+def nearest_sample_loss(near: torch.Tensor, real: torch.Tensor) -> torch.Tensor:
+    """IMLE, its pull: mean squared difference between each real window and the clip of its nearest
+    latent (:func:`nearest_latents`). Every real window gets a clip drawn toward it, so the generator
+    is pushed to cover the windows the adversarial loss lets it drop (mode dropping)."""
+    return (near - real).pow(2).mean()

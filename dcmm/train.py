@@ -16,8 +16,6 @@ import contextlib
 import json
 import math
 import os
-import signal
-import threading
 import time
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
@@ -27,12 +25,13 @@ import torch
 import torch.nn.functional as F
 from tqdm import tqdm
 
-from dcmm.checkpoint import check_init_layout, checkpoint_meta, load_checkpoint, load_init, read_init, save_checkpoint
+from dcmm.checkpoint import (DeferredInterrupt, check_init_layout, checkpoint_meta, load_checkpoint, load_init, read_init,
+                             save_checkpoint)
 from dcmm.data import MotionDataset
 from dcmm.devices import rank_and_world, rank_device
 from dcmm.errors import DCMMError, InputError
 from dcmm.footskate import FootSkating
-from dcmm.losses import gradient_penalty, mode_seeking_loss, r1_penalty
+from dcmm.losses import gradient_penalty, mode_seeking_loss, nearest_latents, nearest_sample_loss, r1_penalty
 from dcmm.modelfile import save_model
 from dcmm.models import Discriminator, DiscriminatorConfig, Generator, GeneratorConfig, ModelKind
 from dcmm.runsummary import data_summary, write_preview
@@ -63,6 +62,8 @@ class TrainConfig:
     r1_weight: float = 0.0  # optional R1 penalty on real data (Mescheder et al. 2018); 0 = off
     foot_weight: float = 0.0  # weight of the foot-skating penalty on G's clips (dcmm.footskate); 0 = off (paper)
     diversity_weight: float = 0.0  # weight of the mode-seeking term (dcmm.losses.mode_seeking_loss); 0 = off (paper)
+    imle_weight: float = 0.0  # weight of the nearest-sample pull (dcmm.losses.nearest_sample_loss); 0 = off (paper)
+    imle_pool: int = 256  # latents searched per G update for each real window's nearest clip (with imle_weight)
     ema: float = 0.999  # EMA decay of the generator weights; 0 = off
     bf16: bool = False  # bf16 autocast, only when asked for: 22x slower than fp32 on AVX2 without AMX (measured)
     seed: int = 0  # seeds weights, minibatches and latents
@@ -85,7 +86,7 @@ class TrainConfig:
         c.d_steps = self.d_steps or (5 if wgan else 1)
         if c.discriminator.mbstd_group == 1 or c.discriminator.mbstd_group < 0:
             raise InputError(f"mbstd_group must be 0 (the whole batch) or at least 2, not {c.discriminator.mbstd_group}")
-        for name in ("steps", "batch", "log_every", "ckpt_every"):
+        for name in ("steps", "batch", "log_every", "ckpt_every", "imle_pool"):
             if getattr(c, name) < 1:
                 raise InputError(f"{name} must be at least 1, not {getattr(c, name)}")
         return c
@@ -136,6 +137,7 @@ class State:
     foot: torch.nn.Module | None = None  # the foot-skating penalty when cfg.foot_weight > 0
     last_foot: torch.Tensor | None = None  # its value at the last G update (logged)
     last_diversity: torch.Tensor | None = None  # the mode-seeking term at the last G update (logged)
+    last_imle: torch.Tensor | None = None  # the nearest-sample pull at the last G update (logged)
 
 
 def build_state(cfg: TrainConfig, pose_dim: int, frames: int, rank: int = 0,
@@ -245,8 +247,15 @@ def train_step(st: State, cfg: TrainConfig, batch_fn, G=None, D=None) -> tuple[t
         st.opt_d.step()
     # (2) Update G: minimise -log D(G(z))   [wgan-gp: minimise -D(G(z))]
     z = torch.randn(B, cfg.generator.latent_dim, generator=st.gen).to(device)
+    z_all = z
+    if cfg.imle_weight:  # and pull each of a fresh batch of real windows' nearest clips toward it (IMLE)
+        real = batch_fn(st.gen)
+        z_pool = torch.randn(cfg.imle_pool, cfg.generator.latent_dim, generator=st.gen).to(device)
+        with amp:
+            z_all = torch.cat([z, nearest_latents(st.G, real, z_pool)])  # one forward below, as DDP wants
     with amp:
-        clips = G(z)
+        out = G(z_all)
+        clips = out[:B]
         d_gen = D(clips).float()
     loss_g = F.softplus(-d_gen).mean() if cfg.loss == "sn" else -d_gen.mean()
     total = loss_g
@@ -260,6 +269,10 @@ def train_step(st: State, cfg: TrainConfig, batch_fn, G=None, D=None) -> tuple[t
         div = mode_seeking_loss(z, clips.float())
         total = total + cfg.diversity_weight * div
         st.last_diversity = div.detach()
+    if cfg.imle_weight:
+        pull = nearest_sample_loss(out[B:].float(), real)
+        total = total + cfg.imle_weight * pull
+        st.last_imle = pull.detach()
     st.opt_g.zero_grad(set_to_none=True)
     total.backward()
     st.opt_g.step()
@@ -272,33 +285,6 @@ def train_step(st: State, cfg: TrainConfig, batch_fn, G=None, D=None) -> tuple[t
 
 
 # ---- the loop ----------------------------------------------------------------------------------
-
-
-class _DeferredInterrupt:
-    """Ctrl-C during a step takes effect after it: the first SIGINT only sets ``requested`` (the loop
-    then saves a consistent checkpoint at the step boundary); a second one interrupts at once, and
-    the loop then keeps the last checkpoint instead of saving a half-updated state. Outside the main
-    thread (where Python delivers no signals) it does nothing."""
-
-    def __init__(self):
-        self.requested = False
-        self._old = None
-
-    def _handle(self, signum, frame):
-        if self.requested:
-            raise KeyboardInterrupt
-        self.requested = True
-
-    def __enter__(self):
-        if threading.current_thread() is threading.main_thread():
-            self._old = signal.signal(signal.SIGINT, self._handle)
-        return self
-
-    def __exit__(self, *exc):
-        if self._old is not None:
-            signal.signal(signal.SIGINT, self._old)
-        return False
-
 
 
 def _start_state(ds: MotionDataset, cfg: TrainConfig, ckpt: Path, resume: bool, starting: bool, rank: int,
@@ -354,7 +340,8 @@ class _RunFolder:
     def log_line(self, ld: float, lg: float, rate: float, dev: torch.device) -> None:
         if self.log:
             terms = {name: float(v) for name, v in (("loss_foot", self.st.last_foot),
-                                                     ("loss_diversity", self.st.last_diversity)) if v is not None}
+                                                     ("loss_diversity", self.st.last_diversity),
+                                                     ("loss_imle", self.st.last_imle)) if v is not None}
             self.log.write(json.dumps({"step": self.st.step, "loss_d": ld, "loss_g": lg, **terms, "steps_per_s": rate,
                                        "time": time.time(), "device": str(dev)}) + "\n")
             self.log.flush()
@@ -409,9 +396,9 @@ def train(ds: MotionDataset, out: str | os.PathLike, cfg: TrainConfig, resume: b
 
 def _loop(st: State, cfg: TrainConfig, step, folder: _RunFolder, bar, on_step, dev: torch.device) -> None:
     """Steps until ``cfg.steps``, logging, saving and previewing on their schedules; Ctrl-C saves at a
-    step boundary (:class:`_DeferredInterrupt`)."""
+    step boundary (:class:`DeferredInterrupt`)."""
     t0, s0 = time.time(), st.step
-    interrupt = _DeferredInterrupt()
+    interrupt = DeferredInterrupt()
     in_step = False  # True while a step may have updated part of the state
     try:
         with interrupt:

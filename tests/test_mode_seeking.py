@@ -1,6 +1,6 @@
 """The training's mode-seeking term (``dcmm train --diversity-weight``): large for near-duplicate
-clips of distant latents, its gradient pulls such clips apart; it and the foot-skating term are logged
-and switched on and off by a resume."""
+clips of distant latents, its gradient pulls such clips apart; it, the foot-skating term and the
+nearest-sample pull (``--imle-weight``, tests/test_imle.py) are logged and switched on and off by a resume."""
 from __future__ import annotations
 
 import json
@@ -43,7 +43,8 @@ def test_its_gradient_pulls_a_near_duplicate_pair_apart():
 
 
 @pytest.mark.parametrize("flag,field,logged", [("--diversity-weight", "diversity_weight", "loss_diversity"),
-                                                ("--foot-weight", "foot_weight", "loss_foot")])
+                                                ("--foot-weight", "foot_weight", "loss_foot"),
+                                                ("--imle-weight", "imle_weight", "loss_imle")])
 def test_a_generator_loss_term_is_logged_and_a_resume_switches_it_on_and_off(ds, tmp_path, flag, field, logged):
     from dcmm.cli import main
 

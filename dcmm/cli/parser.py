@@ -128,6 +128,13 @@ def _add_train(sub) -> None:
     s.add_argument("--diversity-weight", type=_non_negative, default=None,
                    help=f"weight of the mode-seeking term (Mao et al. 2019) that pulls near-duplicate clips apart "
                         f"(default {d.diversity_weight:g}: off, as in the paper; with --resume: from here on)")
+    s.add_argument("--imle-weight", type=_non_negative, default=None,
+                   help=f"weight of the nearest-sample pull (IMLE, Li & Malik 2018): each real window draws its nearest "
+                        f"generated clip toward it, against mode dropping (default {d.imle_weight:g}: off, as in the "
+                        "paper; with --resume: from here on)")
+    s.add_argument("--imle-pool", type=_count(1), default=None, metavar="N",
+                   help=f"latents searched per update for those nearest clips (default {d.imle_pool}; with --resume: "
+                        "from here on)")
     s.add_argument("--ckpt-every", type=int, default=d.ckpt_every, help="steps between checkpoints")
     s.add_argument("--preview-every", type=int, default=d.preview_every, help="steps between previews (0 = off)")
     _add_threads_flag(s, "leave a core free for other work")
