@@ -10,7 +10,7 @@ the compose cases that use it; the paper's transition and timelines are unchange
 cases, once interpolated clips were finished by default as transitions are (dcmm.interpolation); and
 the continuous compose cases, once their key segments' keys were met exactly (the exact-key warp, as
 in keypose); and every shipped and server case once the default model became the wide generator
-(tiny cases unchanged), and again for the 179,731-step default. Torch runs on one thread, so that the constants
+(tiny cases unchanged), and again for the 179,731-step and the 280,000-step defaults. Torch runs on one thread, so that the constants
 do not depend on the machine's core count (the searches set one thread anyway), and on AVX2 kernels
 (tests/conftest.py pins x86 machines to them: AVX-512 kernels round differently and changed 13 tiny cases).
 
@@ -76,19 +76,20 @@ CASES: dict[str, tuple[str, list[str]]] = {
 }
 
 # SHA-256 (first 24 hex digits) of each case's outputs, captured at commit 61a57a8 (the shipped and
-# server cases recaptured when the 179,731-step model became the default; the tiny cases unchanged).
+# server cases recaptured when the 179,731-step model became the default, and again for the 280,000-step
+# one; the tiny cases unchanged).
 EXPECTED: dict[str, str] = {
-    "server keypose cma": "cde15317fa307f07209f0044",
-    "server keypose default": "e0941a302e17ece0a93e6ef6",
-    "server keypose fields": "8082b7317d3bc624015414a0",
-    "shipped compose continuous": "d3d4f705a3bdafe759e764ed",
-    "shipped compose transitions paper": "2ac796b64de56969fb73f5b2",
-    "shipped interpolate": "65b4f3a93a4aa9eaf9f56167",
-    "shipped keypose default": "8451a91317ccb7cd8e6c805f",
-    "shipped keypose fast": "74b26ff32609312ab48b0ca3",
-    "shipped keypose paper": "9376c2b1c4ca4cdcefbcbecf",
-    "shipped transition default": "ffed77f4107f7a71992f3068",
-    "shipped transition paper": "7d83d66e0dd3f3826ca19b39",
+    "server keypose cma": "e1e6401905e59bc59cde3519",
+    "server keypose default": "138796d94390c941190f1474",
+    "server keypose fields": "94616f89a0859c24c202609b",
+    "shipped compose continuous": "d613bac57e59a354410dd0cc",
+    "shipped compose transitions paper": "b5598968c2bd2f4e8735edbe",
+    "shipped interpolate": "af2727e70ef50127cb8926e2",
+    "shipped keypose default": "9294e15dc19f48a186e53269",
+    "shipped keypose fast": "d704eff8d65f767ad5423328",
+    "shipped keypose paper": "2e5312a0a1235838457784f4",
+    "shipped transition default": "4426e562827c8c76a1e82efc",
+    "shipped transition paper": "e79614b86be8c4c7745e3a04",
     "tiny compose continuous": "22b828052438e78f79896d40",
     "tiny compose transitions paper": "d7a64b5b318f9b7325238669",
     "tiny compose transitions search": "53565538eb86f988e06d65e9",
