@@ -42,6 +42,7 @@ from dcmm.windows import WindowSampler  # lives in the data layer; still importa
 ARCHITECTURE = {"latent_dim": ("generator", "latent_dim"), "g_widths": ("generator", "widths"),
                 "g_kernel": ("generator", "kernel"), "d_widths": ("discriminator", "widths"),
                 "minibatch_std": ("discriminator", "minibatch_std"), "mbstd_group": ("discriminator", "mbstd_group")}
+MAX_IMLE_POOL = 8192  # latents per IMLE search: the pool is rendered in one forward, its memory grows with it
 SWITCHABLE = ("mbstd_group",)  # stored with the shapes but changes no weight: a resumed run may switch it
 G_FIELDS = tuple(k for k, (part, _) in ARCHITECTURE.items() if part == "generator")  # the generator's shape
 D_FIELDS = tuple(k for k, (part, _) in ARCHITECTURE.items() if part == "discriminator" and k not in SWITCHABLE)
@@ -89,6 +90,8 @@ class TrainConfig:
         for name in ("steps", "batch", "log_every", "ckpt_every", "imle_pool"):
             if getattr(c, name) < 1:
                 raise InputError(f"{name} must be at least 1, not {getattr(c, name)}")
+        if c.imle_pool > MAX_IMLE_POOL:  # the pool is rendered in one forward: memory grows with it
+            raise InputError(f"imle_pool must be at most {MAX_IMLE_POOL}, not {c.imle_pool}")
         return c
 
     def flat(self) -> dict:

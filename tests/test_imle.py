@@ -10,7 +10,7 @@ import torch
 
 from dcmm.errors import InputError
 from dcmm.losses import nearest_latents, nearest_sample_loss
-from dcmm.train import TrainConfig, build_state, train_step
+from dcmm.train import MAX_IMLE_POOL, TrainConfig, build_state, train_step
 from dcmm.windows import WindowSampler
 from tests.test_train import SMALL
 from tests.tinydata import tiny_dataset
@@ -65,6 +65,7 @@ def test_a_run_with_the_pull_covers_the_real_windows_better(ds):
     assert distances[50.0] < 0.92 * distances[0.0]  # measured 0.83-0.86 over seeds 0-2
 
 
-def test_an_empty_pool_is_refused():
+@pytest.mark.parametrize("pool", [0, MAX_IMLE_POOL + 1])
+def test_an_empty_or_oversized_pool_is_refused(pool):
     with pytest.raises(InputError, match="imle_pool"):
-        TrainConfig(imle_weight=1.0, imle_pool=0).resolved()
+        TrainConfig(imle_weight=1.0, imle_pool=pool).resolved()
