@@ -1,11 +1,12 @@
 """What a training step costs with the nearest-sample pull (``--imle-weight``, IMLE) at several
-pool sizes, next to the same step without it, in one run (the ratio survives a noisy machine).
+pool sizes, fresh each update or kept across updates (``--imle-refresh``), next to the same step
+without it, in one run (the ratio survives a noisy machine).
 
     python benchmarks/imle_step.py --data data/bandai.safetensors --checkpoint checkpoints/wide-d2x/checkpoint.safetensors
 
 Each variant loads the same checkpoint (the run's architecture, rates and terms; the pull's weight and
 pool set per row) and times ``--steps`` generator updates after one warm-up step, the variants
-interleaved over ``--rounds`` rounds; the table gives the median ms per step and its ratio to the step
+interleaved over ``--rounds`` rounds (a kept pool is filled by the warm-up step); the table gives the median ms per step and its ratio to the step
 without the pull.
 """
 from __future__ import annotations
@@ -57,6 +58,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--checkpoint", default=str(ROOT / "checkpoints/wide-d2x/checkpoint.safetensors"),
                    help="the run whose step is timed (its config and weights); '' for a fresh default config")
     p.add_argument("--pools", type=int, nargs="+", default=[256, 1024])
+    p.add_argument("--kept", nargs="*", default=["4096:256"], metavar="POOL:REFRESH",
+                   help="pools kept across updates, with the latents redrawn per update")
     p.add_argument("--steps", type=int, default=10)
     p.add_argument("--rounds", type=int, default=3)
     p.add_argument("--out", default=str(ROOT / "benchmarks/results/imle_step.json"))
@@ -66,6 +69,10 @@ def main(argv: list[str] | None = None) -> int:
     variants = {"without the pull": replace(base, imle_weight=0.0)}
     variants |= {f"IMLE, pool {n}": replace(base, imle_weight=base.imle_weight or 10.0, imle_pool=n).resolved()
                  for n in a.pools}
+    for kept in a.kept:
+        n, r = (int(v) for v in kept.split(":"))
+        variants[f"IMLE, pool {n} kept, {r} redrawn per step"] = replace(
+            base, imle_weight=base.imle_weight or 10.0, imle_pool=n, imle_refresh=r).resolved()
     times: dict[str, list[float]] = {name: [] for name in variants}
     for _ in range(a.rounds):
         for name, cfg in variants.items():

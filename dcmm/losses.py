@@ -46,3 +46,39 @@ def nearest_sample_loss(near: torch.Tensor, real: torch.Tensor) -> torch.Tensor:
     latent (:func:`nearest_latents`). Every real window gets a clip drawn toward it, so the generator
     is pushed to cover the windows the adversarial loss lets it drop (mode dropping)."""
     return (near - real).pow(2).mean()
+
+
+class LatentPool:
+    """IMLE's search pool kept across generator updates: ``size`` latents and their clips, of which
+    ``refresh`` (the oldest) are drawn afresh and rendered by the current generator at each update
+    (:meth:`update`). A large pool finds nearer clips (real windows' nearest clip of 256 lies 4.5 window
+    units away, of 4,096 3.5; coverage counts within 3.1) for the cost of rendering ``refresh``; the
+    clips it picks by were rendered up to ``size / refresh`` updates ago, and the pull re-renders the
+    picked latents with the current weights. ``refresh == size``: a fresh pool every update, the
+    draws of :func:`nearest_latents` over ``torch.randn(size, ...)``. The pool is not checkpointed: a
+    resumed run fills it anew with the weights it resumes with."""
+
+    def __init__(self, size: int, refresh: int, latent_dim: int):
+        if not 1 <= refresh <= size:
+            raise ValueError(f"refresh must be between 1 and the pool's size {size}, not {refresh}")
+        self.size, self.refresh, self.latent_dim = size, refresh, latent_dim
+        self.z: torch.Tensor | None = None  # (size, latent_dim)
+        self.clips: torch.Tensor | None = None  # (size, T * D), the rendered clips, flattened
+        self.next = 0  # the oldest entry: where the next refresh starts
+
+    @torch.no_grad()
+    def update(self, G, gen: torch.Generator, device: torch.device | str) -> None:
+        """Draw and render the ``refresh`` oldest entries anew (the whole pool, in chunks, when empty)."""
+        if self.z is None or self.refresh == self.size:
+            self.z = torch.randn(self.size, self.latent_dim, generator=gen).to(device)
+            self.clips = torch.cat([G(c).float().flatten(1) for c in self.z.split(self.refresh)])
+            return
+        idx = (self.next + torch.arange(self.refresh)) % self.size
+        self.z[idx] = torch.randn(self.refresh, self.latent_dim, generator=gen).to(device)
+        self.clips[idx] = G(self.z[idx]).float().flatten(1)
+        self.next = int(idx[-1] + 1) % self.size
+
+    @torch.no_grad()
+    def nearest(self, real: torch.Tensor) -> torch.Tensor:
+        """For each real window, the pool's latent whose clip is nearest to it (as :func:`nearest_latents`)."""
+        return self.z[torch.cdist(real.flatten(1).float(), self.clips).argmin(1)]

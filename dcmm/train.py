@@ -31,7 +31,7 @@ from dcmm.data import MotionDataset
 from dcmm.devices import rank_and_world, rank_device
 from dcmm.errors import DCMMError, InputError
 from dcmm.footskate import FootSkating
-from dcmm.losses import gradient_penalty, mode_seeking_loss, nearest_latents, nearest_sample_loss, r1_penalty
+from dcmm.losses import LatentPool, gradient_penalty, mode_seeking_loss, nearest_sample_loss, r1_penalty
 from dcmm.modelfile import save_model
 from dcmm.models import Discriminator, DiscriminatorConfig, Generator, GeneratorConfig, ModelKind
 from dcmm.runsummary import data_summary, write_preview
@@ -65,6 +65,7 @@ class TrainConfig:
     diversity_weight: float = 0.0  # weight of the mode-seeking term (dcmm.losses.mode_seeking_loss); 0 = off (paper)
     imle_weight: float = 0.0  # weight of the nearest-sample pull (dcmm.losses.nearest_sample_loss); 0 = off (paper)
     imle_pool: int = 256  # latents searched per G update for each real window's nearest clip (with imle_weight)
+    imle_refresh: int = 0  # of those, drawn afresh per update (dcmm.losses.LatentPool); 0: all (a fresh pool)
     ema: float = 0.999  # EMA decay of the generator weights; 0 = off
     bf16: bool = False  # bf16 autocast, only when asked for: 22x slower than fp32 on AVX2 without AMX (measured)
     seed: int = 0  # seeds weights, minibatches and latents
@@ -92,6 +93,8 @@ class TrainConfig:
                 raise InputError(f"{name} must be at least 1, not {getattr(c, name)}")
         if c.imle_pool > MAX_IMLE_POOL:  # the pool is rendered in one forward: memory grows with it
             raise InputError(f"imle_pool must be at most {MAX_IMLE_POOL}, not {c.imle_pool}")
+        if not 0 <= c.imle_refresh <= c.imle_pool:
+            raise InputError(f"imle_refresh must be between 0 (all) and imle_pool ({c.imle_pool}), not {c.imle_refresh}")
         return c
 
     def flat(self) -> dict:
@@ -141,6 +144,7 @@ class State:
     last_foot: torch.Tensor | None = None  # its value at the last G update (logged)
     last_diversity: torch.Tensor | None = None  # the mode-seeking term at the last G update (logged)
     last_imle: torch.Tensor | None = None  # the nearest-sample pull at the last G update (logged)
+    imle: LatentPool | None = None  # the pull's search pool (kept across updates with cfg.imle_refresh)
 
 
 def build_state(cfg: TrainConfig, pose_dim: int, frames: int, rank: int = 0,
@@ -253,9 +257,12 @@ def train_step(st: State, cfg: TrainConfig, batch_fn, G=None, D=None) -> tuple[t
     z_all = z
     if cfg.imle_weight:  # and pull each of a fresh batch of real windows' nearest clips toward it (IMLE)
         real = batch_fn(st.gen)
-        z_pool = torch.randn(cfg.imle_pool, cfg.generator.latent_dim, generator=st.gen).to(device)
+        refresh = cfg.imle_refresh or cfg.imle_pool
+        if st.imle is None or (st.imle.size, st.imle.refresh) != (cfg.imle_pool, refresh):
+            st.imle = LatentPool(cfg.imle_pool, refresh, cfg.generator.latent_dim)
         with amp:
-            z_all = torch.cat([z, nearest_latents(st.G, real, z_pool)])  # one forward below, as DDP wants
+            st.imle.update(st.G, st.gen, device)
+        z_all = torch.cat([z, st.imle.nearest(real)])  # one forward below, as DDP wants
     with amp:
         out = G(z_all)
         clips = out[:B]

@@ -131,7 +131,8 @@ def _dcmm_config(a: argparse.Namespace, ds: MotionDataset, ckpt: Path) -> TrainC
         cfg = replace(cfg, steps=a.steps or cfg.steps, lr=a.lr or cfg.lr)
         # the loss terms and the minibatch-std groups given: switched from here on; the checkpoints record them
         switched = {"foot_weight": a.foot_weight, "diversity_weight": a.diversity_weight, "mbstd_group": a.mbstd_group,
-                    "lr_d": a.lr_d, "imle_weight": a.imle_weight, "imle_pool": a.imle_pool}
+                    "lr_d": a.lr_d, "imle_weight": a.imle_weight, "imle_pool": a.imle_pool,
+                    "imle_refresh": a.imle_refresh}
         cfg = cfg.updated({k: v for k, v in switched.items() if v is not None})
     else:
         if a.init_from:
@@ -141,6 +142,7 @@ def _dcmm_config(a: argparse.Namespace, ds: MotionDataset, ckpt: Path) -> TrainC
                           bf16=a.bf16, ema=a.ema, ckpt_every=a.ckpt_every, preview_every=a.preview_every,
                           r1_weight=a.r1, foot_weight=a.foot_weight or 0.0, diversity_weight=a.diversity_weight or 0.0,
                           imle_weight=a.imle_weight or 0.0, imle_pool=a.imle_pool or TrainConfig.imle_pool,
+                          imle_refresh=a.imle_refresh or 0,
                           init_from=a.init_from)
         cfg = cfg.updated({k: v for k, v in arch.items() if v is not None})
     if a.dry_run:  # the model file named at the end is written even when resuming past 4 steps

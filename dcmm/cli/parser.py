@@ -135,6 +135,10 @@ def _add_train(sub) -> None:
     s.add_argument("--imle-pool", type=_count(1), default=None, metavar="N",
                    help=f"latents searched per update for those nearest clips (default {d.imle_pool}; with --resume: "
                         "from here on)")
+    s.add_argument("--imle-refresh", type=_count(0), default=None, metavar="N",
+                   help="of the pool, latents drawn afresh and rendered per update; the rest are kept from earlier "
+                        "updates, so a large pool costs what N cost (default 0: all, a fresh pool each update; with "
+                        "--resume: from here on)")
     s.add_argument("--ckpt-every", type=int, default=d.ckpt_every, help="steps between checkpoints")
     s.add_argument("--preview-every", type=int, default=d.preview_every, help="steps between previews (0 = off)")
     _add_threads_flag(s, "leave a core free for other work")
