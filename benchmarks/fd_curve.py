@@ -1,5 +1,7 @@
 """Quality over training steps: FD, coverage, jerk and foot sliding of saved generator snapshots,
-each over several evaluation seeds, next to real test windows; a plot of FD and coverage over steps.
+each over several evaluation seeds, next to real test windows (the reference's own takes: the floor) and
+real training windows (other takes: what a generator that reproduced its training data would score, the
+ceiling); a plot of FD and coverage over steps.
 
     python benchmarks/fd_curve.py --data data/bandai.safetensors \
         --models runs/wide-snapshots/*.safetensors dcmm/pretrained/dcmm-bandai-10fps.safetensors
@@ -24,8 +26,10 @@ import torch  # noqa: E402
 
 torch.set_num_threads(1)
 
+from dcmm import metrics  # noqa: E402
 from dcmm.data import MotionDataset  # noqa: E402
-from dcmm.evaluate import quality_rows, real_sets  # noqa: E402
+from dcmm.encoder import embed  # noqa: E402
+from dcmm.evaluate import quality_rows, real_sets, training_sample  # noqa: E402
 from dcmm.evaluate.quality import coverage, nearest_distances  # noqa: E402
 from dcmm.evaluate.support import shift_threshold  # noqa: E402
 from dcmm.generate import generate, sample_latents  # noqa: E402
@@ -79,8 +83,14 @@ def training_coverage(ds: MotionDataset, n: int, seed: int) -> float:
     takes than the reference's (the split is by file), what a generator that reproduced its training
     data exactly would score; the real test windows' figure shares the reference's takes."""
     ref = real_sets(ds, n, seed, train_subsample=len(ds.window_indices("train"))).ref
-    ids = np.random.default_rng(seed + 1000).permutation(ds.window_indices("train"))[:n]
-    return coverage(ds.windows(np.sort(ids)), ref)
+    return coverage(training_sample(ds, n, seed), ref)
+
+
+def training_fd(ds: MotionDataset, n: int, seed: int, features) -> float:
+    """FD of the same ``n`` training windows (:func:`training_coverage`'s) to the seed's reference, in
+    the encoder's ``features``: the FD a generator that reproduced its training data exactly would score."""
+    ref = real_sets(ds, n, seed, train_subsample=len(ds.window_indices("train"))).ref
+    return metrics.frechet_distance(features(training_sample(ds, n, seed)), features(ref))
 
 
 def near_duplicate_share(clips: np.ndarray, threshold: float) -> float:
@@ -104,9 +114,9 @@ def plot(results: list[dict], real: dict, path: Path) -> None:
             s, m, e = (np.array(c) for c in zip(*pts))
             ax.errorbar(s / 1000, m, yerr=e / 2, marker="o", capsize=3, label=arch)
         ax.axhline(real[f]["mean"], color="gray", ls="--", label="real test windows")
-        if f == "coverage" and "train_coverage" in real:
-            ax.axhline(real["train_coverage"]["mean"], color="gray", ls=":",
-                       label="real training windows (coverage: other takes, the ceiling)")
+        if f"train_{f}" in real:
+            ax.axhline(real[f"train_{f}"]["mean"], color="gray", ls=":",
+                       label="real training windows (other takes: the ceiling)")
         if f == "fd":
             ax.set_yscale("log")
         ax.set_xlabel("generator steps (thousands)")
@@ -177,11 +187,18 @@ def main(argv: list[str] | None = None) -> int:
     real = summarise(real_rows)
     ceiling = [training_coverage(ds, a.n, seed) for seed in a.seeds]
     real["train_coverage"] = {"mean": float(np.mean(ceiling)), "spread": float(np.ptp(ceiling))}
-    print(f"coverage of real training windows (other takes): {real['train_coverage']['mean']:.3f}", flush=True)
+    feats = lambda x: embed(enc.net, x)  # noqa: E731
+    fds = [training_fd(ds, a.n, seed, feats) for seed in a.seeds]
+    real["train_fd"] = {"mean": float(np.mean(fds)), "spread": float(np.ptp(fds)), "seeds": fds}
+    real["train_coverage"]["seeds"] = ceiling
+    print(f"real training windows (other takes), the ceiling: coverage {real['train_coverage']['mean']:.3f}, "
+          f"FD {real['train_fd']['mean']:.1f} ({' / '.join(f'{v:.1f}' for v in fds)})", flush=True)
     results = earlier + results
     print("\n| model | steps | " + " | ".join(FIGURES) + " |\n|" + "---|" * (len(FIGURES) + 2))
+    ceiling_row = {"model": "real training windows (other takes)", "steps": "-",
+                   "summary": {"fd": real["train_fd"], "coverage": real["train_coverage"]}}
     for r in sorted(results, key=lambda r: (r["arch"], r["steps"])) + [{"model": "real test windows", "steps": "-",
-                                                                       "summary": real}]:
+                                                                       "summary": real}, ceiling_row]:
         cells = [f"{r['summary'][f]['mean']:.4g} (+/-{r['summary'][f]['spread'] / 2:.2g})" if f in r["summary"] else "-"
                  for f in FIGURES]
         print(f"| {Path(r['model']).name} | {r['steps']} | " + " | ".join(cells) + " |")

@@ -1,6 +1,9 @@
 """Where the Frechet distance's seed-to-seed spread comes from: the generated clips or the real
 reference windows? Each model's FD for every pair (generated seed, reference seed), the reference
-sets' FD to each other, and FD with more clips per set (same seeds), next to real test windows.
+sets' FD to each other, and FD with more clips per set (same seeds), next to real test windows (the
+reference's own takes) and real training windows (other takes, drawn as ``benchmarks/fd_curve.py``
+draws them: what a generator that reproduced its training data would score), and those draws'
+FD to each other.
 
     python benchmarks/fd_noise.py --data data/bandai.safetensors --models A.safetensors B.safetensors
 
@@ -28,7 +31,7 @@ torch.set_num_threads(1)
 from dcmm import metrics  # noqa: E402
 from dcmm.data import MotionDataset  # noqa: E402
 from dcmm.encoder import embed  # noqa: E402
-from dcmm.evaluate import real_sets  # noqa: E402
+from dcmm.evaluate import real_sets, training_sample  # noqa: E402
 from dcmm.generate import generate, sample_latents  # noqa: E402
 from dcmm.io.files import atomic_write_text  # noqa: E402
 from dcmm.modelfile import DEFAULT_ENCODER, DEFAULT_MODEL, load_model  # noqa: E402
@@ -79,15 +82,26 @@ def main(argv: list[str] | None = None) -> int:
             "fd_big": [metrics.frechet_distance(feats(b.test), r) for b, r in zip(big, big_refs)],
             "big_n": len(big_refs[0]),
             "reference_vs_reference": ref_fd}
+    # the ceiling: real training windows (other takes), the draws of fd_curve's, crossed the same way
+    trains = [feats(training_sample(ds, a.n, s)) for s in a.seeds]
+    train_fd = np.array([[metrics.frechet_distance(t, r) for r in refs] for t in trains])
+    training = {"fd": train_fd.tolist(), "diagonal": np.diag(train_fd).tolist(),
+                "spread_generated": spreads(train_fd)[0], "spread_reference": spreads(train_fd)[1],
+                "fd_big": [metrics.frechet_distance(feats(training_sample(ds, a.big_n, s)), r)
+                           for s, r in zip(a.seeds, big_refs)],
+                "training_vs_training": [metrics.frechet_distance(trains[i], trains[j])
+                                         for i in range(len(trains)) for j in range(i + 1, len(trains))]}
     rows = [model_row(m, feats, refs, a.seeds, a.n, big_refs) for m in a.models]
     print(f"\nFD per (clips seed, reference seed), {a.n} clips per set; references against each other: "
           + ", ".join(f"{v:.1f}" for v in ref_fd))
     print(f"\n| set | FD, seed = seed (dcmm evaluate) | spread over clips seeds | spread over reference seeds "
           f"| FD, {len(big_refs[0])} clips per set (mean +/- half spread) |\n|---|---|---|---|---|")
-    for name, r in [(Path(r["model"]).name, r) for r in rows] + [("real test windows", real)]:
+    for name, r in ([(Path(r["model"]).name, r) for r in rows]
+                    + [("real test windows", real), ("real training windows (other takes)", training)]):
         print(f"| {name} | {' / '.join(f'{v:.1f}' for v in r['diagonal'])} | {r['spread_generated']:.1f} "
               f"| {r['spread_reference']:.1f} | {np.mean(r['fd_big']):.1f} +/- {np.ptp(r['fd_big']) / 2:.1f} |")
-    atomic_write_text(a.out, json.dumps({"results": rows, "real": real, "provenance": provenance(
+    print("training windows against each other: " + ", ".join(f"{v:.1f}" for v in training["training_vs_training"]))
+    atomic_write_text(a.out, json.dumps({"results": rows, "real": real, "training": training, "provenance": provenance(
         seeds={"seeds": a.seeds, "n": a.n, "big_n": a.big_n}, data=[a.data, *a.models])}, indent=1))
     return 0
 

@@ -56,6 +56,15 @@ def test_the_coverage_ceiling_is_that_of_training_windows(offset, expected):
     assert training_coverage(_Split(offset), n=40, seed=0) == expected
 
 
+def test_the_fd_ceiling_is_that_of_the_same_training_windows():
+    from benchmarks.fd_curve import training_fd
+
+    flat = lambda x: x.reshape(len(x), -1).astype(np.float64)  # noqa: E731 - features: the windows themselves
+    near, far = (training_fd(_Split(offset), n=40, seed=0, features=flat) for offset in (0.0, 3.0))
+    # a shift of 3 in each of 12 channels moves the mean by 108 squared units and no covariance
+    assert 100 < far - near < 116
+
+
 def test_each_training_setting_gets_its_own_line():
     from types import SimpleNamespace
 

@@ -40,7 +40,8 @@ from dcmm.evaluate.inbetween import inbetween_keyframes, inbetween_section, posi
 from dcmm.evaluate.keypose import (key_errors_deg, keypose_methods, keypose_queries, keypose_section, search_config_for,
                                    summarise_search)
 from dcmm.evaluate.quality import (RealSets, coverage, foot_sliding_fraction, joint_motion_stats, nearest_distances,
-                                   quality_report, quality_rows, real_sets, set_stats, std_ratio)
+                                   quality_report, quality_rows, real_sets, set_stats, std_ratio,
+                                   training_sample)
 from dcmm.evaluate.report import (format_birthday, format_inbetween, format_keypose, format_report, format_rows,
                                   format_transition, write_report)
 from dcmm.evaluate.samplers import manifold_sampler, model_sampler
@@ -54,4 +55,4 @@ __all__ = ["EvalConfig", "FootConfig", "RealSets", "birthday_test", "coverage", 
            "keypose_queries", "keypose_section", "manifold_sampler", "model_sampler", "nearest_distances",
            "position_stats", "quality_report", "quality_rows", "real_sets", "real_support_pool", "run_evaluation",
            "search_config_for", "set_stats", "shift_threshold", "std_ratio", "summarise_search", "support_section",
-           "transition_section", "write_report"]
+           "training_sample", "transition_section", "write_report"]

@@ -118,6 +118,14 @@ def real_sets(ds: MotionDataset, n: int, seed: int, train_subsample: int) -> Rea
     return RealSets(train, test, ref, np.clip(noise, -1, 1), ref_ids)
 
 
+def training_sample(ds: MotionDataset, n: int, seed: int) -> np.ndarray:
+    """``n`` random real training windows (N, T, D), drawn with ``seed + 1000``: other takes than the
+    test split's (the split is by file), what a generator that reproduced its training data exactly
+    would sample; its figures against the reference are the ceiling a generator is measured by."""
+    ids = np.random.default_rng(seed + 1000).permutation(ds.window_indices("train"))[:n]
+    return ds.windows(np.sort(ids))
+
+
 def set_stats(name: str, clips: np.ndarray, train: np.ndarray, real: np.ndarray, spec: FeatureSpec, world: int,
               features=None, real_features=None) -> dict:
     """One row of figures for ``clips``; foot sliding and world-space figures over its first
