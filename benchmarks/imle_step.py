@@ -6,8 +6,10 @@ without it, in one run (the ratio survives a noisy machine).
 
 Each variant loads the same checkpoint (the run's architecture, rates and terms; the pull's weight and
 pool set per row) and times ``--steps`` generator updates after one warm-up step, the variants
-interleaved over ``--rounds`` rounds (a kept pool is filled by the warm-up step); the table gives the median ms per step and its ratio to the step
-without the pull.
+interleaved over ``--rounds`` rounds (a kept pool is filled by the warm-up step); the table gives the
+median ms per step, its ratio to the step without the pull, and how near the pull's picks are: the
+median distance from a batch of real windows to its nearest clip in the pool after the timed steps
+(a kept pool's clips as it holds them, rendered up to pool / refresh updates before).
 """
 from __future__ import annotations
 
@@ -37,8 +39,9 @@ from dcmm.windows import WindowSampler  # noqa: E402
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def step_ms(ds: MotionDataset, cfg: TrainConfig, checkpoint: str | None, steps: int) -> float:
-    """Mean wall-clock ms of ``steps`` training steps of ``cfg`` (after one warm-up step)."""
+def step_ms(ds: MotionDataset, cfg: TrainConfig, checkpoint: str | None, steps: int) -> tuple[float, float | None]:
+    """(mean wall-clock ms of ``steps`` training steps of ``cfg`` after one warm-up step, median distance
+    from a fresh batch of real windows to the nearest clip of the pull's pool then; None without the pull)."""
     st = build_state(cfg, ds.spec.dim, ds.config.window)
     if checkpoint:
         load_checkpoint(checkpoint, st)
@@ -49,7 +52,11 @@ def step_ms(ds: MotionDataset, cfg: TrainConfig, checkpoint: str | None, steps: 
     t = time.perf_counter()
     for _ in range(steps):
         train_step(st, cfg, sampler)
-    return (time.perf_counter() - t) / steps * 1000
+    ms = (time.perf_counter() - t) / steps * 1000
+    if st.imle is None:
+        return ms, None
+    real = sampler(torch.Generator().manual_seed(0))  # the clips as the pool holds them (a kept pool's: aged)
+    return ms, float(torch.cdist(real.flatten(1), st.imle.clips).min(1).values.median())
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -74,17 +81,24 @@ def main(argv: list[str] | None = None) -> int:
         variants[f"IMLE, pool {n} kept, {r} redrawn per step"] = replace(
             base, imle_weight=base.imle_weight or 10.0, imle_pool=n, imle_refresh=r).resolved()
     times: dict[str, list[float]] = {name: [] for name in variants}
+    reach: dict[str, list[float]] = {name: [] for name in variants}
     for _ in range(a.rounds):
         for name, cfg in variants.items():
-            times[name].append(step_ms(ds, cfg, a.checkpoint or None, a.steps))
+            ms, dist = step_ms(ds, cfg, a.checkpoint or None, a.steps)
+            times[name].append(ms)
+            if dist is not None:
+                reach[name].append(dist)
     ref = float(np.median(times["without the pull"]))
-    rows = [{"variant": name, "ms_per_step": float(np.median(t)), "ratio": float(np.median(t)) / ref, "runs": t}
+    rows = [{"variant": name, "ms_per_step": float(np.median(t)), "ratio": float(np.median(t)) / ref, "runs": t,
+             "nearest_distance": float(np.median(reach[name])) if reach[name] else None}
             for name, t in times.items()]
     print(f"CPU capability {torch.backends.cpu.get_cpu_capability()}, 1 thread, batch {base.batch}, "
           f"G widths {list(base.generator.widths)}\n")
-    print("| variant | ms per step (median) | ratio |\n|---|---|---|")
+    print("| variant | ms per step (median) | ratio | a real window's nearest clip in the pool (median distance) |\n"
+          "|---|---|---|---|")
     for r in rows:
-        print(f"| {r['variant']} | {r['ms_per_step']:.0f} | {r['ratio']:.2f}x |")
+        reach_cell = "-" if r["nearest_distance"] is None else f"{r['nearest_distance']:.2f}"
+        print(f"| {r['variant']} | {r['ms_per_step']:.0f} | {r['ratio']:.2f}x | {reach_cell} |")
     atomic_write_text(a.out, json.dumps({"results": rows, "cpu": torch.backends.cpu.get_cpu_capability(),
                                          "provenance": provenance(seeds={"steps": a.steps, "rounds": a.rounds}, data=[a.data])},
                                         indent=1))

@@ -18,3 +18,6 @@ def test_it_times_each_pool_fresh_and_kept_against_the_step_without_the_pull(tmp
     assert [r["variant"] for r in rows] == ["without the pull", "IMLE, pool 16", "IMLE, pool 64",
                                            "IMLE, pool 64 kept, 16 redrawn per step"]
     assert rows[0]["ratio"] == 1.0 and all(r["ms_per_step"] > 0 and len(r["runs"]) == 1 for r in rows)
+    reach = [r["nearest_distance"] for r in rows]
+    assert reach[0] is None and all(d > 0 for d in reach[1:])
+    assert reach[2] <= reach[1]  # the same start, four times the pool: a nearer pick (deterministic draws)
