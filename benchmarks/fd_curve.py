@@ -170,7 +170,7 @@ def main(argv: list[str] | None = None) -> int:
         rows = []
         for seed in a.seeds:
             # quality_report's steps, kept apart so that the near-duplicate share uses the same clips and sets
-            real = real_sets(ds, a.n, seed, train_subsample=10)
+            real = real_sets(ds, a.n, seed, train_subsample=10)._replace(ceiling=None)  # the ceiling: once, below
             clips = generate(m.net, sample_latents(a.n, m.latent_dim, seed))
             report = quality_rows(clips, real, ds.spec, encoder=enc)
             rows.append(next(r for r in report if r["set"] == "generated")

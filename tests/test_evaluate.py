@@ -68,12 +68,14 @@ def test_cli_evaluate(tmp_path):
                        capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     res = json.loads((tmp_path / "ev" / "metrics.json").read_text())
-    assert [row["set"] for row in res["rows"]] == ["generated", "real test windows", "gaussian noise"]
+    assert [row["set"] for row in res["rows"]] == ["generated", "real test windows", "real training windows (other takes)",
+                                                  "gaussian noise"]
     assert set(res["provenance"]["data"]) == {str(tmp_path / "ds.safetensors"), str(tmp_path / "m.safetensors")}
     assert all(np.isfinite(row["fd"]) for row in res["rows"])  # an encoder was trained for this layout
     assert (tmp_path / "ev" / "encoder" / "model.safetensors").exists()
     real = res["rows"][1]
-    assert real["fd"] < res["rows"][2]["fd"]  # real windows are nearer real windows than noise is
+    assert real["fd"] < res["rows"][3]["fd"] and res["rows"][2]["fd"] < res["rows"][3]["fd"]  # nearer than noise
+    assert np.isnan(res["rows"][2]["nn_train"]) and np.isfinite(res["rows"][2]["coverage"])  # its own windows
     methods = {s["method"] for s in res["keypose"]["summary"]}
     assert methods == {"dcmm (precise, default)", "dcmm (fast, no detail code)", "dcmm (paper CMA-ES)", "retrieval"}
     assert all(np.isfinite(g["scores"][m]["npss"]) for g in res["inbetween"]["gaps"].values() for m in g["scores"])

@@ -90,6 +90,9 @@ def coverage(clips: np.ndarray, real: np.ndarray) -> float:
     return float(covered(clips, real).mean())
 
 
+CEILING_SET = "real training windows (other takes)"  # the row of RealSets.ceiling
+
+
 # ---- the rows ----------------------------------------------------------------------------------
 
 
@@ -100,10 +103,12 @@ class RealSets(NamedTuple):
     ref: np.ndarray  # disjoint real test windows: reference for std, coverage, FD
     noise: np.ndarray  # per-channel Gaussian noise with the training mean/std, clipped to [-1, 1]
     ref_ids: np.ndarray | None = None  # the dataset's window index of each ``ref`` window
+    ceiling: np.ndarray | None = None  # real training windows of other takes (training_sample): the ceiling row
 
 
 def real_sets(ds: MotionDataset, n: int, seed: int, train_subsample: int) -> RealSets:
-    """The real sets of up to ``n`` windows each (test and ref disjoint), and ``n`` noise windows."""
+    """The real sets of up to ``n`` windows each (test and ref disjoint; the ceiling's training windows
+    drawn apart, :func:`training_sample`), and ``n`` noise windows."""
     rng = np.random.default_rng(seed)
     train = ds.windows(ds.window_indices("train")[::train_subsample])
     test_ids = rng.permutation(ds.window_indices("test"))
@@ -115,7 +120,7 @@ def real_sets(ds: MotionDataset, n: int, seed: int, train_subsample: int) -> Rea
     ref = ds.windows(ref_ids)
     flat = train.reshape(-1, train.shape[-1])
     noise = (rng.standard_normal((n,) + train.shape[1:]) * flat.std(0) + flat.mean(0)).astype(np.float32)
-    return RealSets(train, test, ref, np.clip(noise, -1, 1), ref_ids)
+    return RealSets(train, test, ref, np.clip(noise, -1, 1), ref_ids, training_sample(ds, n, seed))
 
 
 def training_sample(ds: MotionDataset, n: int, seed: int) -> np.ndarray:
@@ -132,8 +137,8 @@ def set_stats(name: str, clips: np.ndarray, train: np.ndarray, real: np.ndarray,
     ``world`` clips (none for noise, which has no feet to speak of); FD with ``features``."""
     feet = name != "gaussian noise"
     row = {
-        "set": name,
-        "nn_train": float(nearest_distances(clips, train).mean()),
+        "set": name,  # the ceiling's windows are training windows: their nearest one is themselves
+        "nn_train": float(nearest_distances(clips, train).mean()) if name != CEILING_SET else float("nan"),
         "nn_other": float(nearest_distances(clips, clips, exclude_self=True).mean()),
         "diversity": metrics.mean_pairwise_distance(clips),
         "std_ratio": std_ratio(clips, real),
@@ -151,9 +156,13 @@ def set_stats(name: str, clips: np.ndarray, train: np.ndarray, real: np.ndarray,
 
 def quality_rows(generated: np.ndarray, real: RealSets, spec: FeatureSpec, extra: dict[str, np.ndarray] | None = None,
                  world_clips: int = 200, encoder=None, progress: bool = False) -> list[dict]:
-    """Rows for the generated clips, real test windows, Gaussian noise and the ``extra`` sets, in that
-    order; the Frechet distance only with a loaded motion-``encoder`` model."""
-    sets = {"generated": generated, "real test windows": real.test, "gaussian noise": real.noise} | (extra or {})
+    """Rows for the generated clips, real test windows (the floor: the reference's own takes), real
+    training windows of other takes (the ceiling: what a generator that reproduced its training data
+    would score; without ``real.ceiling``, none), Gaussian noise and the ``extra`` sets, in that order;
+    the Frechet distance only with a loaded motion-``encoder`` model."""
+    ceiling = {CEILING_SET: real.ceiling} if real.ceiling is not None else {}
+    sets = {"generated": generated, "real test windows": real.test} | ceiling | {"gaussian noise": real.noise}
+    sets |= extra or {}
     features = real_features = None
     if encoder is not None:
         features = lambda x: embed(encoder.net, x)  # noqa: E731

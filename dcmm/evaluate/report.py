@@ -22,7 +22,7 @@ def _fmt(v, spec: str) -> str:
 def format_rows(rows: list[dict]) -> str:
     head = ("| set | FD | nn_train | nn_other | diversity | coverage | std_ratio | accel | joint speed cm/s | "
             "jerk cm/s^3 | foot sliding | after clean-up |\n|---|---|---|---|---|---|---|---|---|---|---|---|")
-    body = [f"| {r['set']} | {_fmt(r.get('fd'), '.2f')} | {r['nn_train']:.3f} | {r['nn_other']:.3f} | "
+    body = [f"| {r['set']} | {_fmt(r.get('fd'), '.2f')} | {_fmt(r['nn_train'], '.3f')} | {r['nn_other']:.3f} | "
             f"{r.get('diversity', float('nan')):.2f} | {r['coverage']:.3f} | {r['std_ratio']:.3f} | "
             f"{r['acceleration']:.4f} | {_fmt(r.get('joint_speed'), '.1f')} | {_fmt(r.get('joint_jerk'), '.0f')} | "
             f"{_fmt(r['foot_sliding'], '.3f')} | {_fmt(r['foot_sliding_clean'], '.3f')} |" for r in rows]
