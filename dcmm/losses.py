@@ -73,7 +73,7 @@ class LatentPool:
             self.z = torch.randn(self.size, self.latent_dim, generator=gen).to(device)
             self.clips = torch.cat([G(c).float().flatten(1) for c in self.z.split(self.refresh)])
             return
-        idx = (self.next + torch.arange(self.refresh)) % self.size
+        idx = (self.next + torch.arange(self.refresh, device=self.z.device)) % self.size
         self.z[idx] = torch.randn(self.refresh, self.latent_dim, generator=gen).to(device)
         self.clips[idx] = G(self.z[idx]).float().flatten(1)
         self.next = int(idx[-1] + 1) % self.size
