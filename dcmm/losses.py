@@ -76,7 +76,7 @@ class LatentPool:
         idx = (self.next + torch.arange(self.refresh, device=self.z.device)) % self.size
         self.z[idx] = torch.randn(self.refresh, self.latent_dim, generator=gen).to(device)
         self.clips[idx] = G(self.z[idx]).float().flatten(1)
-        self.next = int(idx[-1] + 1) % self.size
+        self.next = (self.next + self.refresh) % self.size
 
     @torch.no_grad()
     def nearest(self, real: torch.Tensor) -> torch.Tensor:

@@ -173,6 +173,10 @@ def test_device_reaches_every_tensor_of_a_step(ds):
     for loss in ("sn", "wgan-gp"):
         ld, lg = train_step(st, TrainConfig(loss=loss, batch=4, r1_weight=1.0, **SMALL).resolved(), sampler)
         assert ld.device.type == lg.device.type == "meta"
+    kept = TrainConfig(batch=4, imle_weight=1.0, imle_pool=16, imle_refresh=4, **SMALL).resolved()
+    for _ in range(2):  # the pull's pool: filled, then refreshed in part
+        train_step(st, kept, sampler)
+    assert st.imle.z.device.type == st.imle.clips.device.type == st.last_imle.device.type == "meta"
     nets = (st.G, st.D, st.G_ema)
     assert {t.device.type for n in nets for t in [*n.parameters(), *n.buffers()]} == {"meta"}
     moments = [v for o in (st.opt_g, st.opt_d) for s in o.state.values() for k, v in s.items() if k != "step"]
