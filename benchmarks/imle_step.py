@@ -73,13 +73,12 @@ def main(argv: list[str] | None = None) -> int:
     a = p.parse_args(argv)
     ds = MotionDataset.load(a.data)
     base = (checkpoint_config(a.checkpoint) if a.checkpoint else TrainConfig()).resolved()
+    pull = lambda **pool: replace(base, imle_weight=base.imle_weight or 10.0, **pool).resolved()  # noqa: E731
     variants = {"without the pull": replace(base, imle_weight=0.0)}
-    variants |= {f"IMLE, pool {n}": replace(base, imle_weight=base.imle_weight or 10.0, imle_pool=n).resolved()
-                 for n in a.pools}
+    variants |= {f"IMLE, pool {n}": pull(imle_pool=n) for n in a.pools}
     for kept in a.kept:
         n, r = (int(v) for v in kept.split(":"))
-        variants[f"IMLE, pool {n} kept, {r} redrawn per step"] = replace(
-            base, imle_weight=base.imle_weight or 10.0, imle_pool=n, imle_refresh=r).resolved()
+        variants[f"IMLE, pool {n} kept, {r} redrawn per step"] = pull(imle_pool=n, imle_refresh=r)
     times: dict[str, list[float]] = {name: [] for name in variants}
     reach: dict[str, list[float]] = {name: [] for name in variants}
     for _ in range(a.rounds):

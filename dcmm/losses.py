@@ -37,8 +37,12 @@ def r1_penalty(D, real):
 def nearest_latents(G, real: torch.Tensor, z_pool: torch.Tensor) -> torch.Tensor:
     """IMLE (Li & Malik 2018), its search: for each real window, the latent of ``z_pool`` whose clip
     is nearest to it (Euclidean over the whole window, the distance that coverage counts in)."""
-    pool = G(z_pool).float()
-    return z_pool[torch.cdist(real.flatten(1), pool.flatten(1)).argmin(1)]
+    return z_pool[_nearest_index(real, G(z_pool).float().flatten(1))]
+
+
+def _nearest_index(real: torch.Tensor, clips: torch.Tensor) -> torch.Tensor:
+    """(len(real),) index of the row of ``clips`` (M, T * D) nearest to each real window."""
+    return torch.cdist(real.flatten(1).float(), clips).argmin(1)
 
 
 def nearest_sample_loss(near: torch.Tensor, real: torch.Tensor) -> torch.Tensor:
@@ -51,8 +55,9 @@ def nearest_sample_loss(near: torch.Tensor, real: torch.Tensor) -> torch.Tensor:
 class LatentPool:
     """IMLE's search pool kept across generator updates: ``size`` latents and their clips, of which
     ``refresh`` (the oldest) are drawn afresh and rendered by the current generator at each update
-    (:meth:`update`). A large pool finds nearer clips (real windows' nearest clip of 256 lies 4.5 window
-    units away, of 4,096 3.5; coverage counts within 3.1) for the cost of rendering ``refresh``; the
+    (:meth:`update`). A large pool finds nearer clips (a real window's nearest of 256 fresh clips lies 4.52
+    window units away, of 4,096 kept 3.79; coverage counts within 3.1; ``benchmarks/imle_step.py``) for
+    the cost of rendering ``refresh``; the
     clips it picks by were rendered up to ``size / refresh`` updates ago, and the pull re-renders the
     picked latents with the current weights. ``refresh == size``: a fresh pool every update, the
     draws of :func:`nearest_latents` over ``torch.randn(size, ...)``. The pool is not checkpointed: a
@@ -81,4 +86,4 @@ class LatentPool:
     @torch.no_grad()
     def nearest(self, real: torch.Tensor) -> torch.Tensor:
         """For each real window, the pool's latent whose clip is nearest to it (as :func:`nearest_latents`)."""
-        return self.z[torch.cdist(real.flatten(1).float(), self.clips).argmin(1)]
+        return self.z[_nearest_index(real, self.clips)]
