@@ -3,8 +3,8 @@ Coverage with more samples than the evaluation's, and where the distance from ea
 window to its nearest sample sits (per body part, per-clip static offset, high frequencies, the
 channels that carry the static offset), next to real test windows measured the same way, and to
 real training windows: other takes than the reference's, what a generator that reproduced its
-training data exactly would score. Then the same coverage per content label of the reference windows
-(which motions the generator misses), with each label's share of the training windows, and whether the
+training data exactly would score. Then the same coverage per content label and per style label of
+the reference windows (which motions the generator misses), with each label's share of the training windows, and whether the
 sets turn and run as often as the reference does.
 
     python benchmarks/coverage_diagnosis.py --data data/bandai.safetensors --models A.safetensors B.safetensors
@@ -79,22 +79,27 @@ def decompose(ref: np.ndarray, clips: np.ndarray, names: list[str]) -> dict:
             "static_offset_channels": {names[k]: float(per_channel[k]) for k in worst}}
 
 
-def content_of(ds: MotionDataset, ids: np.ndarray) -> np.ndarray:
-    """(len(ids),) the content label (``dcmm.data.parse_name``: "walk", "dance", ...) of each window's take."""
-    return np.array([parse_name(ds.window_source(int(w))[0])[0] for w in ids])
+LABELS = {"content": 0, "style": 1}  # which half of ``dcmm.data.parse_name``'s (content, style)
 
 
-def by_content(ds: MotionDataset, real, ref_content: np.ndarray, sets: dict[str, np.ndarray]) -> list[dict]:
-    """Per content label of the reference windows (``ref_content``): its share of them and of the training
-    windows (what the generator is trained on), and the coverage of each set restricted to that label's
-    references."""
+def labels_of(ds: MotionDataset, ids: np.ndarray, part: str = "content") -> np.ndarray:
+    """(len(ids),) the content ("walk", "wave-left-hand", ...) or style ("elderly", "active", ...) label
+    (``dcmm.data.parse_name``) of each window's take."""
+    return np.array([parse_name(ds.window_source(int(w))[0])[LABELS[part]] for w in ids])
+
+
+def by_label(ds: MotionDataset, real, ref_labels: np.ndarray, sets: dict[str, np.ndarray],
+             part: str = "content") -> list[dict]:
+    """Per label (``part``: content or style) of the reference windows (``ref_labels``): its share of them
+    and of the training windows (what the generator is trained on), and the coverage of each set restricted
+    to that label's references."""
     hit = {name: covered(clips, real.ref) for name, clips in sets.items()}
     train_ids = ds.window_indices("train")
-    train_content = content_of(ds, train_ids[::max(1, len(train_ids) // 20000)])  # a share needs no more
+    train_labels = labels_of(ds, train_ids[::max(1, len(train_ids) // 20000)], part)  # a share needs no more
     rows = []
-    for c in sorted(set(ref_content), key=lambda c: -(ref_content == c).sum()):
-        m = ref_content == c
-        rows.append({"content": c, "ref_share": float(m.mean()), "train_share": float((train_content == c).mean()),
+    for c in sorted(set(ref_labels), key=lambda c: -(ref_labels == c).sum()):
+        m = ref_labels == c
+        rows.append({part: c, "ref_share": float(m.mean()), "train_share": float((train_labels == c).mean()),
                      "coverage": {name: float(h[m].mean()) for name, h in hit.items()}})
     return rows
 
@@ -194,15 +199,16 @@ def main(argv: list[str] | None = None) -> int:
     for r in rows:
         print(f"{r['set']}: largest static offsets (energy per channel) "
               + ", ".join(f"{k} {v:.2f}" for k, v in r["static_offset_channels"].items()))
-    ref_content = content_of(ds, real.ref_ids)
-    contents = by_content(ds, real, ref_content, sets)
-    print("\nCoverage by the reference window's content (the take's label), with its share of the reference "
-          "and of the training windows:\n")
-    print("| content | share of reference | share of training windows | " + " | ".join(sets) + " |")
-    print("|" + "---|" * (3 + len(sets)))
-    for r in contents:
-        print(f"| {r['content']} | {r['ref_share']:.3f} | {r['train_share']:.3f} | "
-              + " | ".join(f"{v:.3f}" for v in r["coverage"].values()) + " |")
+    ref_content = labels_of(ds, real.ref_ids)
+    tables = {part: by_label(ds, real, labels_of(ds, real.ref_ids, part), sets, part) for part in LABELS}
+    for part, rows_ in tables.items():
+        print(f"\nCoverage by the reference window's {part} (the take's label), with its share of the reference "
+              "and of the training windows:\n")
+        print(f"| {part} | share of reference | share of training windows | " + " | ".join(sets) + " |")
+        print("|" + "---|" * (3 + len(sets)))
+        for r in rows_:
+            print(f"| {r[part]} | {r['ref_share']:.3f} | {r['train_share']:.3f} | "
+                  + " | ".join(f"{v:.3f}" for v in r["coverage"].values()) + " |")
     modes = root_modes(ds, real, ref_content, sets)
     if modes:
         print(f"\nRoot motion: clips turning more than {modes[0]['turn_threshold_deg']:.0f} deg over the window, "
@@ -213,7 +219,7 @@ def main(argv: list[str] | None = None) -> int:
         for r in modes:
             print(f"| {r['set']} | {r['share_turning']:.3f} | {r['share_fast']:.3f} | {r['turn_median_deg']:.1f} | "
                   f"{r['turn_p90_deg']:.1f} |")
-    atomic_write_text(a.out, json.dumps({"rows": rows, "by_content": contents, "root_modes": modes,
+    atomic_write_text(a.out, json.dumps({"rows": rows, "by_content": tables["content"], "by_style": tables["style"], "root_modes": modes,
                                          "provenance": provenance(seeds={"seed": a.seed},
                                                                   data=[a.data, *[m for m in a.models if m]])},
                                         indent=1))
