@@ -54,8 +54,8 @@ def summarise(rows: list[dict]) -> dict:
 def run_position(m) -> tuple[int, str]:
     """(generator steps, architecture label) of a model file: a run started ``--init-from`` another
     model counts that model's steps too (when its file is still there), and the label names the
-    discriminator's widths (and the foot-skating weight, minibatch-std groups, the IMLE pull, D's own rate and output smoothing where
-    set), so that one plot line is one training run."""
+    discriminator's widths (and the foot-skating weight, minibatch-std groups, the IMLE pull and its
+    kept pool, D's own rate and output smoothing where set), so that one plot line is one training run."""
     cfg = m.info.get("train_config") or {}
     steps = int(m.info.get("steps") or 0)
     start = cfg.get("init_from")
@@ -71,6 +71,8 @@ def run_position(m) -> tuple[int, str]:
         label += f", minibatch-std groups of {cfg['mbstd_group']}"
     if cfg.get("imle_weight"):
         label += f", IMLE {cfg['imle_weight']:g}"
+        if cfg.get("imle_refresh"):  # a kept pool (dcmm.losses.LatentPool): a run of its own
+            label += f" (pool {cfg.get('imle_pool', 256)} kept, {cfg['imle_refresh']} redrawn)"
     if cfg.get("lr_d"):
         label += f", D lr {cfg['lr_d']:g} (G {cfg['lr']:g})"
     if getattr(m.net.cfg, "smooth", 0):

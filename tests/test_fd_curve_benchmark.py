@@ -80,3 +80,6 @@ def test_each_training_setting_gets_its_own_line():
     assert run_position(model(foot_weight=0.5, mbstd_group=4))[1] == (
         "G 16/8, D 8/8, foot 0.5, minibatch-std groups of 4, sigma 0.45")
     assert run_position(model(imle_weight=10.0, lr_d=8e-5))[1] == "G 16/8, D 8/8, IMLE 10, D lr 8e-05 (G 2e-05), sigma 0.45"
+    assert run_position(model(imle_weight=30.0, imle_pool=4096, imle_refresh=256))[1] == (
+        "G 16/8, D 8/8, IMLE 30 (pool 4096 kept, 256 redrawn), sigma 0.45")
+    assert run_position(model(imle_weight=30.0, imle_pool=256, imle_refresh=0))[1] == "G 16/8, D 8/8, IMLE 30, sigma 0.45"
