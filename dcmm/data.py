@@ -161,6 +161,8 @@ def _read_one(item: tuple[str, str], fps: float, cfg: PrepareConfig):
         m = parse_bvh(text, name)
     except BVHError as e:
         return name, str(e)
+    if len(m.values) == 0:  # a valid BVH of no frames: nothing to learn from, nor to fit the features on
+        return name, "the file has no frames"
     return name, m, _phases(m, fps, cfg)
 
 

@@ -69,6 +69,13 @@ def load_code(path: str | os.PathLike, latent_dim: int | None = None,
             "frames finds this model's nearest latent)")
     if z.ndim != 1 or not np.all(np.isfinite(z)):
         raise InputError(f"{path}: the latent must be a list of finite numbers")
+    with np.errstate(over="ignore"):  # the generator projects z onto its sphere: only the direction counts
+        norm = float(np.linalg.norm(z))
+    if not np.isfinite(norm) or norm == 0:
+        raise InputError(f"{path}: the latent's length is {norm:g}; a latent needs a direction (a finite, "
+                         "non-zero length)")
+    if detail is not None and not np.all(np.isfinite(detail)):
+        raise InputError(f"{path}: the detail code must hold finite numbers")
     if latent_dim is not None and z.shape != (latent_dim,):
         raise InputError(f"{path}: latent has {z.size} values but the model's latent space has {latent_dim}")
     if detail is not None and detail_shape is not None and detail.shape != tuple(detail_shape):

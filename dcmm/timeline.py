@@ -68,6 +68,9 @@ def compose(G: Decoder, latents: list[np.ndarray], hold: list[bool] | None = Non
     clips = [decode_latents(G, z, d)[0] for z, d in zip(latents, details)]
     if len(latents) == 1:
         return clips[0]
+    if not 0 <= overlap < len(clips[0]):  # more would blend a whole transition away
+        raise InputError(f"overlap must be between 0 and {len(clips[0]) - 1} frames (a clip is {len(clips[0])}), "
+                         f"not {overlap}")
     parts = []
     for i in range(len(latents) - 1):
         if hold[i]:

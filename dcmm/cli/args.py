@@ -5,6 +5,8 @@ import argparse
 import math
 
 EXPORT_FPS = (1.0, 240.0)  # export frame rates (the server's range too)
+MAX_SAMPLES = 10_000  # clips of one `dcmm sample` (all are generated in memory at once)
+MAX_FILTER_FRAMES = 1000.0  # std of a low-pass, in frames (its kernel is allocated: 8 per frame)
 
 def _finite(text: str) -> float:
     v = float(text)  # argparse reports a ValueError as "invalid _finite value"
@@ -27,8 +29,8 @@ def _non_negative(text: str) -> float:
     return v
 
 
-def _count(low: int):
-    """An integer argument of at least ``low``."""
+def _count(low: int, most: int | None = None):
+    """An integer argument of at least ``low`` (and at most ``most``: a count that sizes memory)."""
     def parse(text: str) -> int:
         try:
             v = int(text)
@@ -36,8 +38,21 @@ def _count(low: int):
             raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
         if v < low:
             raise argparse.ArgumentTypeError(f"{text!r} must be >= {low}")
+        if most is not None and v > most:
+            raise argparse.ArgumentTypeError(f"{text!r} must be <= {most}")
         return v
-    parse.__name__ = f"integer >= {low}"
+    parse.__name__ = f"integer >= {low}" if most is None else f"integer {low}-{most}"
+    return parse
+
+
+def _bounded(low: float, most: float):
+    """A finite number from ``low`` to ``most`` (a size in frames that sizes a filter in memory)."""
+    def parse(text: str) -> float:
+        v = _finite(text)
+        if not low <= v <= most:
+            raise argparse.ArgumentTypeError(f"{text!r} must be between {low:g} and {most:g}")
+        return v
+    parse.__name__ = f"number {low:g}-{most:g}"
     return parse
 
 

@@ -8,7 +8,8 @@ import argparse
 
 from dcmm.baselines import MMTrainConfig
 from dcmm.cli import commands
-from dcmm.cli.args import _at_least, _count, _export_fps, _finite, _non_negative, _positive
+from dcmm.cli.args import (MAX_FILTER_FRAMES, MAX_SAMPLES, _at_least, _bounded, _count, _export_fps, _finite,
+                           _non_negative, _positive)
 from dcmm.data import PrepareConfig
 from dcmm.evaluate import EvalConfig
 from dcmm.interpolation import FinishConfig
@@ -151,7 +152,7 @@ def _add_train(sub) -> None:
 def _add_sample(sub) -> None:
     s = sub.add_parser("sample", help="write N generated clips (BVH + latents) and a viewer page")
     s.add_argument("--model", default=None, help="model file (default: the shipped model)")
-    s.add_argument("--n", type=_count(1), default=8, help="number of clips")
+    s.add_argument("--n", type=_count(1, MAX_SAMPLES), default=8, help=f"number of clips (at most {MAX_SAMPLES:,})")
     s.add_argument("--out", required=True, help="output folder")
     s.add_argument("--seed", type=int, default=0, help="random seed (same seed, same clips)")
     s.add_argument("--fps", type=_export_fps, default=None, help="export frame rate, 1-240 (e.g. 30 or 60; slerp)")
@@ -292,10 +293,11 @@ def _add_option_flag(s, spec) -> None:
 
 
 def _option_type(spec):
-    """The argument type of a numeric search option: its smallest value checked, like every CLI number."""
+    """The argument type of a numeric search option: its smallest value checked, like every CLI number, and
+    its CLI bound where it sizes a batch in memory."""
     o = spec.option
     if spec.type is int:
-        return int if o.low is None else _count(int(o.low))
+        return int if o.low is None else _count(int(o.low), None if o.cli_most is None else int(o.cli_most))
     if o.low is None:
         return _finite
     if o.low == 0:
@@ -315,7 +317,7 @@ def _add_finish_flags(s: argparse.ArgumentParser) -> None:
     d = FinishConfig()
     s.add_argument("--edge", type=_count(0), default=d.edge, help="frames at each end of the generated clip replaced "
                                                               "by extrapolation (its jerkiest; 0 = play them)")
-    s.add_argument("--smooth", type=_non_negative, default=d.smooth, help="std in frames of the low-pass on the clip "
+    s.add_argument("--smooth", type=_bounded(0, MAX_FILTER_FRAMES), default=d.smooth, help="std in frames of the low-pass on the clip "
                                                                    "(0 = none)")
     s.add_argument("--free-feet", action="store_true", help="do not pin planted feet (they slide as generated)")
 
@@ -339,7 +341,7 @@ def _add_transition_flags(s: argparse.ArgumentParser) -> None:
                                                                "clip (search; 0 = none)")
     s.add_argument("--edge", type=_count(0), default=d.edge, help="frames at each end of a generated clip not played "
                                                               "as generated (search; its jerkiest; 0 = play them)")
-    s.add_argument("--smooth", type=_non_negative, default=d.smooth, help="std in frames of the low-pass on the "
+    s.add_argument("--smooth", type=_bounded(0, MAX_FILTER_FRAMES), default=d.smooth, help="std in frames of the low-pass on the "
                                                                    "searched clip (search; 0 = none)")
     s.add_argument("--free-feet", action="store_true", help="do not pin planted feet through the transition (search)")
     s.add_argument("--seed", type=int, default=0, help="seed of the search")

@@ -34,6 +34,7 @@ class Option:
     low: float | None = None  # smallest valid value (None: any number)
     above: bool = False  # the value must be greater than ``low`` (a step size or a rate), not equal to it
     most: float | None = None  # the largest value one editor request may ask for: bounds its work (the CLI has none)
+    cli_most: float | None = None  # the CLI's bound, only where the value sizes one batch in memory (not its time)
     http_low: float | None = None  # the editor's own minimum, where it is stricter than ``low``
     http_default: Any = None  # the default the editor API states (None: the method's own value)
     choices: tuple[str, ...] = ()  # the values a text setting may take
@@ -54,19 +55,19 @@ class SearchConfig:
     see the module docstring."""
 
     # -- CMA-ES (Hansen & Ostermeier 1996): the paper's optimiser
-    popsize: int = setting(10, "CMA-ES population (paper: 10)", low=2, http_low=4, most=64)
+    popsize: int = setting(10, "CMA-ES population (paper: 10)", low=2, http_low=4, most=64, cli_most=512)
     sigma: float = setting(1.0, "CMA-ES initial step size (paper: 1.0)", low=0, above=True, most=10)
     generations: int = setting(1000, "CMA-ES generations at most (paper: 1000)", low=1, most=2000)
     cma_runs: int = setting(1, "CMA-ES runs evaluated as one generator batch per generation; the best wins",
-                            low=1, most=8)
+                            low=1, most=8, cli_most=32)
     diagonal: bool = setting(False, "CMA-ES with a diagonal covariance (scales to the 3840-dim baseline code)")
     # -- Adam on z through the differentiable generator, instead of or after CMA-ES
     gradient_steps: int = setting(0, "> 0: Adam steps on z instead of CMA-ES (0: CMA-ES)", low=0, most=2000,
                                   aliases=("--grad-steps",))
     gradient_starts: int = setting(1, "latents the Adam search on z starts from, optimised as one batch",
-                                   low=1, most=8)
+                                   low=1, most=8, cli_most=256)
     screen: int = setting(0, "random latents screened in one batch; the best are the starts (0 = off)",
-                          low=0, most=4096)
+                          low=0, most=4096, cli_most=16384)
     refine_steps: int = setting(0, "Adam steps on z after CMA-ES (0 = off)", low=0, most=500, aliases=("--refine",))
     refine_lr: float = setting(0.02, "Adam learning rate on z (gradient search and refinement)", low=0, above=True,
                                most=10)
@@ -123,7 +124,7 @@ BUDGETS: dict[str, Option] = {
     "max_iter": Option("the most iterations of each stage: CMA-ES generations, Adam steps on z, detail steps",
                        low=1, most=2000, http_default=300),
     "restarts": Option("starts of the method's search: batched CMA-ES runs or Adam starts; the best wins",
-                       low=1, most=8),
+                       low=1, most=8, cli_most=32),
 }
 
 # Named search methods (benchmarks/keypose.py measures each; README has the table). "precise" is the

@@ -110,18 +110,23 @@ class Timeline:
     overlap: int = 4  # frames shared at each seam
 
 
+TIMELINE_FIELDS = ("mode", "via", "overlap", "segments")  # a misspelt field is refused, not ignored
+SEGMENT_FIELDS = ("latent", "keys", "joints", "hold")
+
+
 def read_timeline(path: str | Path) -> dict:
     """A timeline JSON, its shape checked (module docstring): no model needed."""
     t = read_json(path, "timeline")
     if not isinstance(t, dict):
         raise InputError(f"{path}: a timeline is a JSON object with a 'segments' list (see README), not a "
                          f"{type(t).__name__}")
+    _check_fields(str(path), t, TIMELINE_FIELDS)
     mode = t.get("mode", "continuous")
     if mode not in MODES:
         raise InputError(f"{path}: mode must be 'continuous' or 'transitions', not {t.get('mode')!r}")
     overlap = t.get("overlap", 4)
-    if not isinstance(overlap, int) or isinstance(overlap, bool):
-        raise InputError(f"{path}: 'overlap' must be an integer number of frames, not {overlap!r}")
+    if not isinstance(overlap, int) or isinstance(overlap, bool) or overlap < 0:
+        raise InputError(f"{path}: 'overlap' must be a whole number of frames >= 0, not {overlap!r}")
     if mode == "transitions" and t.get("via", "search") not in VIAS:
         raise InputError(f"{path}: via must be 'search' or 'paper', not {t.get('via')!r}")
     segs = t.get("segments")
@@ -134,9 +139,17 @@ def read_timeline(path: str | Path) -> dict:
     return t
 
 
+def _check_fields(where: str, obj: dict, allowed: tuple[str, ...]) -> None:
+    unknown = sorted(set(obj) - set(allowed))
+    if unknown:
+        raise InputError(f"{where}: unknown field(s) {', '.join(map(repr, unknown))}; the fields are "
+                         f"{', '.join(allowed)} (see README, Timeline format)")
+
+
 def _check_segment(where: str, seg) -> None:
     if not isinstance(seg, dict):
         raise InputError(f"{where} must be an object with 'latent' (a file) or 'keys' (a list), not {seg!r}")
+    _check_fields(where, seg, SEGMENT_FIELDS)
     if "latent" not in seg and "keys" not in seg:
         raise InputError(f"{where} needs 'latent' or 'keys'")
     if "latent" in seg and not isinstance(seg["latent"], str):

@@ -1,0 +1,89 @@
+"""Inputs that used to crash or exhaust memory: CLI counts that size one batch in memory, latents with
+no direction, timelines with unknown fields or seams wider than a clip, and takes of no frames."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from dcmm.cli import main
+from dcmm.data import PrepareConfig, prepare
+from dcmm.errors import InputError
+from dcmm.generate import load_code
+from dcmm.search.parse import read_timeline
+from dcmm.timeline import compose
+from tests.test_edit import G, N, latent, spec  # noqa: F401  (the tiny seeded generator and its fixtures)
+from tests.tinydata import write_tiny_bvh_folder
+
+
+@pytest.mark.parametrize("argv, flag", [
+    (["sample", "--n", "10001", "--out", "o"], "--n"),
+    (["keypose", "--key", "a.bvh:1", "--screen", "16385", "--out", "o.bvh"], "--screen"),
+    (["keypose", "--key", "a.bvh:1", "--gradient-starts", "257", "--out", "o.bvh"], "--gradient-starts"),
+    (["keypose", "--key", "a.bvh:1", "--restarts", "33", "--out", "o.bvh"], "--restarts"),
+    (["keypose", "--key", "a.bvh:1", "--popsize", "513", "--out", "o.bvh"], "--popsize"),
+    (["interpolate", "a", "b", "--smooth", "1e9", "--out", "o.bvh"], "--smooth"),
+    (["transition", "a", "b", "--smooth", "1001", "--out", "o.bvh"], "--smooth"),
+])
+def test_counts_that_size_memory_are_bounded_before_anything_runs(argv, flag, capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(SystemExit) as e:
+        main(argv)
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert f"argument {flag}" in err and "must be" in err
+    assert list(tmp_path.iterdir()) == []  # refused before any output
+
+
+def test_the_bounds_themselves_are_accepted():
+    from dcmm.cli.parser import build_parser
+
+    a = build_parser().parse_args(["keypose", "--key", "a.bvh:1", "--screen", "16384", "--gradient-starts", "256",
+                                   "--out", "o.bvh"])
+    assert (a.screen, a.gradient_starts) == (16384, 256)
+    assert build_parser().parse_args(["sample", "--n", "10000", "--out", "o"]).n == 10000
+
+
+@pytest.mark.parametrize("z", [[0.0] * N, [1e308] * N])
+def test_a_latent_without_a_direction_is_refused(z, tmp_path):
+    path = tmp_path / "z.latent.json"
+    path.write_text(json.dumps({"z": z}))
+    with pytest.raises(InputError, match="length"):
+        load_code(path, N)
+    ok = tmp_path / "ok.latent.json"
+    ok.write_text(json.dumps({"z": [1e-3] * N}))  # tiny but with a direction: the generator projects it
+    assert load_code(ok, N)[0].shape == (N,)
+
+
+@pytest.mark.parametrize("timeline, what", [
+    ({"mdoe": "transitions", "segments": [{"latent": "a.json"}]}, "'mdoe'"),
+    ({"segments": [{"latent": "a.json", "hodl": True}]}, "'hodl'"),
+    ({"segments": [{"keys": ["c.bvh:3"], "seed": 1}]}, "'seed'"),
+    ({"mode": "transitions", "overlap": -5, "segments": [{"latent": "a.json"}]}, "overlap"),
+])
+def test_timelines_with_unknown_fields_or_a_negative_overlap_are_refused(timeline, what, tmp_path):
+    path = tmp_path / "t.json"
+    path.write_text(json.dumps(timeline))
+    with pytest.raises(InputError, match=what) as e:
+        read_timeline(path)
+    assert str(path) in str(e.value)
+
+
+def test_a_paper_timeline_refuses_seams_wider_than_a_clip(G):
+    zs = [latent(1), latent(2), latent(3)]
+    T = G.cfg.frames
+    assert len(compose(G, zs, overlap=T - 1)) > 0
+    with pytest.raises(InputError, match="overlap"):
+        compose(G, zs, overlap=T)
+
+
+def test_prepare_skips_a_take_of_no_frames(tmp_path):
+    folder = tmp_path / "bvh"
+    first = write_tiny_bvh_folder(folder, 6)[0]
+    hierarchy = first.read_text().split("MOTION")[0]  # the same skeleton, no frames
+    (folder / "dataset-2_walk_normal_999.bvh").write_text(hierarchy + "MOTION\nFrames: 0\nFrame Time: 0.0333333\n")
+    ds = prepare([folder], PrepareConfig(split="files", dense_below=0), progress=False, workers=1)
+    skipped = {s["file"]: s["reason"] for s in ds.summary["skipped"]}
+    assert any(name.endswith("_999.bvh") and "no frames" in why for name, why in skipped.items())
+    assert len(ds.files) == 6
