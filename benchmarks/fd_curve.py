@@ -107,7 +107,7 @@ def plot(results: list[dict], real: dict, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 2, figsize=(10.5, 4.8))
+    fig, axes = plt.subplots(1, 2, figsize=(14, 5.2))  # wide enough for two columns of long run labels
     for ax, f, label in ((axes[0], "fd", "Frechet distance (lower is better)"),
                          (axes[1], "coverage", "coverage of real test windows")):
         for arch in sorted({r["arch"] for r in results}):

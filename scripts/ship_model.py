@@ -126,7 +126,7 @@ project's own code (`dcmm train`) on the train split of the shared dataset. EMA 
 | generator steps | {info['steps_total']} in all ({info['steps']} in the last run) (paper: 1,000,000) |
 | wall time | {info['wall_hours']} h |
 | hardware | {info['hardware']} |
-| settings | loss {tc['loss']}, batch {tc['batch']}, Adam lr {tc['lr']}{', D lr ' + str(tc['lr_d']) if tc.get('lr_d') else ''}, betas {tc['betas']}, D steps {tc['d_steps']}, fp32 (bf16 is 25x slower on this AVX2 CPU), G widths {tc['g_widths']} kernel {tc['g_kernel']}, D widths {tc['d_widths']}, minibatch std {tc['minibatch_std']}, foot-skating weight {tc.get('foot_weight', 0.0)}, IMLE weight {tc.get('imle_weight', 0.0)} (pool {tc.get('imle_pool', 256)}), output smoothing sigma {info.get('output_smooth', 0.0)} |
+| settings | loss {tc['loss']}, batch {tc['batch']}, Adam lr {tc['lr']}{', D lr ' + str(tc['lr_d']) if tc.get('lr_d') else ''}, betas {tc['betas']}, D steps {tc['d_steps']}, fp32 (bf16 is 25x slower on this AVX2 CPU), G widths {tc['g_widths']} kernel {tc['g_kernel']}, D widths {tc['d_widths']}, minibatch std {tc['minibatch_std']}, foot-skating weight {tc.get('foot_weight', 0.0)}, IMLE weight {tc.get('imle_weight', 0.0)} (pool {tc.get('imle_pool', 256)}{', kept, ' + str(tc['imle_refresh']) + ' redrawn per update' if tc.get('imle_refresh') else ''}), output smoothing sigma {info.get('output_smooth', 0.0)} |
 | licence | CC BY-NC 4.0 (inherited from the data): non-commercial use, attribution required |
 
 Attribution: Kobayashi et al., "Motion Capture Dataset for Practical Use of AI-based Motion Editing and

@@ -10,7 +10,8 @@ the compose cases that use it; the paper's transition and timelines are unchange
 cases, once interpolated clips were finished by default as transitions are (dcmm.interpolation); and
 the continuous compose cases, once their key segments' keys were met exactly (the exact-key warp, as
 in keypose); and every shipped and server case once the default model became the wide generator
-(tiny cases unchanged), and again for the 179,731-step and the 280,000-step defaults. Torch runs on one thread, so that the constants
+(tiny cases unchanged), and again for the 179,731-step, the 280,000-step and the 306,000-step
+defaults. Torch runs on one thread, so that the constants
 do not depend on the machine's core count (the searches set one thread anyway), and on AVX2 kernels
 (tests/conftest.py pins x86 machines to them: AVX-512 kernels round differently and changed 13 tiny cases).
 
@@ -79,17 +80,17 @@ CASES: dict[str, tuple[str, list[str]]] = {
 # server cases recaptured when the 179,731-step model became the default, and again for the 280,000-step
 # one; the tiny cases unchanged).
 EXPECTED: dict[str, str] = {
-    "server keypose cma": "e1e6401905e59bc59cde3519",
-    "server keypose default": "138796d94390c941190f1474",
-    "server keypose fields": "94616f89a0859c24c202609b",
-    "shipped compose continuous": "d613bac57e59a354410dd0cc",
-    "shipped compose transitions paper": "b5598968c2bd2f4e8735edbe",
-    "shipped interpolate": "af2727e70ef50127cb8926e2",
-    "shipped keypose default": "9294e15dc19f48a186e53269",
-    "shipped keypose fast": "d704eff8d65f767ad5423328",
-    "shipped keypose paper": "2e5312a0a1235838457784f4",
-    "shipped transition default": "4426e562827c8c76a1e82efc",
-    "shipped transition paper": "e79614b86be8c4c7745e3a04",
+    "server keypose cma": "9ba47c03e1941cd399bfee5d",
+    "server keypose default": "464965e9e78aaadbf3e69bff",
+    "server keypose fields": "18edfdd1ebfb2b2b00b393ba",
+    "shipped compose continuous": "cadf1cb19601e4026dbf4d01",
+    "shipped compose transitions paper": "cf805ad9d7fa91ea6fe4b9a5",
+    "shipped interpolate": "634a9311970038fa153ce939",
+    "shipped keypose default": "5287447ecb3cf210aa936fa7",
+    "shipped keypose fast": "ca317f978150565ac14d1792",
+    "shipped keypose paper": "e0e050e0b89a9d4c63083fb8",
+    "shipped transition default": "48c6dba2be5faa97a6a6c590",
+    "shipped transition paper": "81fcb4737a24a1c9cbcd47b1",
     "tiny compose continuous": "22b828052438e78f79896d40",
     "tiny compose transitions paper": "d7a64b5b318f9b7325238669",
     "tiny compose transitions search": "53565538eb86f988e06d65e9",
