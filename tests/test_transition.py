@@ -317,6 +317,10 @@ def test_cli_transition_via(G, spec, tmp_path):
                                                                      "--free-feet"], (T - 2) + T + (T - 2))):
         assert main(["transition", str(a), str(b), *common, *extra, "--out", str(out)]) == 0
         assert read_bvh(out).num_frames == frames, extra
+    r = subprocess.run([sys.executable, "-m", "dcmm.cli", "transition", str(a), str(b), *common, "--fps", "30",
+                        "--out", str(out)], capture_output=True, text=True)
+    written = read_bvh(out).num_frames  # resampled: what the message counts is the file's, not the model's
+    assert r.returncode == 0 and written > T and f"{written} frames" in r.stdout and f"{T} at the model's" in r.stdout
     assert main(["transition", str(a), str(b), *common, "--via", "paper", "--leave", "3",
                  "--out", str(tmp_path / "bad.bvh")]) == 2
     timeline = tmp_path / "timeline.json"

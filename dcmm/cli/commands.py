@@ -9,6 +9,7 @@ import argparse
 import json
 import math
 import os
+import re
 import sys
 import time
 from dataclasses import replace
@@ -243,7 +244,7 @@ def cmd_keypose(a: argparse.Namespace) -> None:
     if a.no_exact:
         write_motion(a.out, m.spec, r.clip, a.fps, a.cleanup)
     else:  # the keys win: warped after clean-up and resampling, at the output rate
-        warp = _write_exact(a, m, r.clip, keys, r.key_frames)
+        warp, _ = _write_exact(a, m, r.clip, keys, r.key_frames)
     latent = Path(a.out).with_suffix(".latent.json")
     save_latent(latent, r.z, r.detail, model=m, error=r.error, keys=[k.label for k in keys])
     if a.json:
@@ -289,18 +290,27 @@ def cmd_transition(a: argparse.Namespace) -> None:
                            feet=a.feet, edge=a.edge, smooth=a.smooth, pin_feet=not a.free_feet, seed=a.seed)
     tr = make_transition(m.net, m.spec, z0, z1, d0, d1, cfg)
     x = tr.motion(decode_latents(m.net, z0, d0)[0], decode_latents(m.net, z1, d1)[0]) if a.whole else tr.clip
-    write_motion(a.out, m.spec, x, a.fps, a.cleanup)
+    text = write_motion(a.out, m.spec, x, a.fps, a.cleanup)
     err = f", key error {tr.key_error_deg:.2f} deg before inertialization" if a.via == "search" else ""
-    print(f"wrote {a.out}: {len(x)} frames (--via {a.via}: leaves A at frame {tr.leave}, enters B at frame "
-          f"{tr.enter}{err})")
+    print(f"wrote {a.out}: {_written(text, len(x), m.spec.fps)} (--via {a.via}: leaves A at frame {tr.leave}, "
+          f"enters B at frame {tr.enter}, in the model's frames{err})")
+
+
+def _written(text: str, model_frames: int, model_fps: float) -> str:
+    """"N frames (S s) at F fps" of a written BVH text, with the model's frame count where the rate differs."""
+    frames = int(re.search(r"^Frames:\s*(\d+)", text, re.M).group(1))
+    fps = 1.0 / float(re.search(r"^Frame Time:\s*(\S+)", text, re.M).group(1))
+    own = f"; {model_frames} at the model's {model_fps:g} fps" if abs(fps - model_fps) > 1e-6 else ""
+    return f"{frames} frames ({frames / fps:.1f} s) at {fps:.4g} fps{own}"
 
 
 def _write_exact(a: argparse.Namespace, m, clip, keys: list, frames: list[int]):
     """Write ``clip`` to ``a.out`` warped so that every key holds at its frame (after clean-up and
     resampling, at the output rate: the keys win); returns the warp's report."""
     motion, warp = exact_motion(m.spec, clip, keys, frames, a.fps, a.cleanup, WarpConfig(fade=a.warp_fade))
-    atomic_write_text(a.out, format_bvh(motion))
-    return warp
+    text = format_bvh(motion)
+    atomic_write_text(a.out, text)
+    return warp, text
 
 
 def cmd_compose(a: argparse.Namespace) -> None:
@@ -313,13 +323,13 @@ def cmd_compose(a: argparse.Namespace) -> None:
     if timeline.mode == "continuous":
         print(f"seam continuity errors: {', '.join(f'{e:.3f}' for e in comp.seam_errors) or 'none'}")
     if comp.keys and not a.no_exact:  # the key segments' keys win, as in keypose
-        warp = _write_exact(a, m, x, comp.keys, comp.key_frames)
+        warp, text = _write_exact(a, m, x, comp.keys, comp.key_frames)
         print(f"keys of the key segments met within {max(k.max_error_after_deg for k in warp.keys):.4f} deg "
               f"(before the warp up to {max(k.error_before_deg for k in warp.keys):.2f} deg; largest offset "
               f"{warp.max_offset_deg:.1f} deg, jerk {warp.jerk_added_pct:+.1f} %)")
     else:
-        write_motion(a.out, m.spec, x, a.fps, a.cleanup)
-    print(f"wrote {a.out}: {len(x)} frames ({len(x) / m.spec.fps:.1f} s) from {len(timeline.segments)} segments "
+        text = write_motion(a.out, m.spec, x, a.fps, a.cleanup)
+    print(f"wrote {a.out}: {_written(text, len(x), m.spec.fps)} from {len(timeline.segments)} segments "
           f"({timeline.mode})")
 
 
