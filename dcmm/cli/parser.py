@@ -161,14 +161,15 @@ def _add_sample(sub) -> None:
 
 
 def _add_keypose(sub) -> None:
-    s = sub.add_parser("keypose", help="generate a clip that contains the given key poses (CMA-ES)")
+    s = sub.add_parser("keypose", help="generate a clip that contains the given key poses (a latent search: "
+                                       "Adam by default, or the paper's CMA-ES)")
     s.add_argument("--key", action="append", default=None,
                    help="CLIP.bvh:FRAME (any frame), CLIP.bvh:FRAME@TARGET (timed) or a pose .json; repeat")
     s.add_argument("--pos", action="append", default=None,
                    help="joint-position key JOINT:FRAME:X,Y,Z in cm (FRAME '*' = any), clip frame; repeat")
     s.add_argument("--joints", nargs="+", default=None, help="partial keys: only these joints count ('root' too)")
     s.add_argument("--backend", choices=["torch", "onnx"], default="torch",
-                   help="run the generator in PyTorch or onnxruntime during CMA-ES (see benchmarks/inference.py)")
+                   help="run the generator in PyTorch or onnxruntime during the search (see benchmarks/inference.py)")
     s.add_argument("--json", action="store_true", help="print the report as JSON")
     _add_exact_flags(s)
     _add_out_flags(s)
