@@ -516,3 +516,14 @@ def test_atomic_path_success_replaces_and_has_normal_permissions(tmp_path):
             raise RuntimeError("crash")
     assert sorted(p.name for p in target.parent.iterdir()) == ["out.bvh"]
     assert_same_motion(read_bvh(target), _motion())
+
+
+def test_atomic_path_names_a_folder_or_a_file_in_the_way(tmp_path):
+    (tmp_path / "folder").mkdir()
+    (tmp_path / "afile").write_text("kept")
+    with pytest.raises(IsADirectoryError, match="is a folder") as e:
+        write_bvh(tmp_path / "folder", _motion())
+    assert ".tmp" not in str(e.value)  # the message names the user's path, not the temporary file
+    with pytest.raises(NotADirectoryError, match="afile is a file, not a folder"):
+        write_bvh(tmp_path / "afile" / "x.bvh", _motion())
+    assert list((tmp_path / "folder").iterdir()) == [] and (tmp_path / "afile").read_text() == "kept"
