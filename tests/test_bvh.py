@@ -366,7 +366,9 @@ MALFORMED = {
     "hierarchy-ends-after-root-keyword": ("HIERARCHY\nROOT\nMOTION\nFrames: 0\nFrame Time: 0.1\n", 2,
                                           "unexpected end of hierarchy, expected joint name"),
     "hierarchy-empty": ("MOTION\nFrames: 0\nFrame Time: 0.1\n", 1, "expected 'HIERARCHY'"),
-    "empty-file": ("", 1, "no MOTION section"),
+    "empty-file": ("", 1, "the file is empty: no MOTION section"),
+    "another-format": ("ply\nformat ascii 1.0\n", 1, "not a BVH file: it begins with 'ply', not HIERARCHY"),
+    "utf-16-read-as-utf-8": ("HIERARCHY\nROOT A\n".encode("utf-16-le").decode("utf-8"), 1, "looks like UTF-16"),
     "ends-inside-a-nested-joint": ("HIERARCHY\nROOT A\n{\n OFFSET 0 0 0\n CHANNELS 0\n JOINT B\n {\n  OFFSET 0 0 0\n"
                                    "  CHANNELS 0\nMOTION\nFrames: 0\nFrame Time: 0.1\n", 9,
                                    "hierarchy ends inside joint 'B': missing '}'"),
