@@ -82,6 +82,8 @@ def test_budgets_stand_for_the_fields_of_the_method_in_use():
     assert (capped.gradient_steps, capped.detail_steps, capped.budget) == (20, 20, 40)  # ... and caps Adam steps
     assert method_config("paper", max_iter=50, generations=80).generations == 50  # a cap on a given count too
     assert method_config("paper", max_iter=50, generations=30).generations == 30
+    refine = method_config("refine", max_iter=20)  # the refinement's Adam steps on z are capped too
+    assert (refine.generations, refine.refine_steps, refine.budget) == (20, 20, 40)
     with pytest.raises(ValueError, match="unknown search settings"):
         method_config("paper", gradient_only=3)
 

@@ -11,7 +11,8 @@ cases, once interpolated clips were finished by default as transitions are (dcmm
 the continuous compose cases, once their key segments' keys were met exactly (the exact-key warp, as
 in keypose); and every shipped and server case once the default model became the wide generator
 (tiny cases unchanged), and again for the 179,731-step, the 280,000-step and the 306,000-step
-defaults. Torch runs on one thread, so that the constants
+defaults; the tiny refine case once --max-iter capped the refinement's steps too. Torch runs on one
+thread, so that the constants
 do not depend on the machine's core count (the searches set one thread anyway), and on AVX2 kernels
 (tests/conftest.py pins x86 machines to them: AVX-512 kernels round differently and changed 13 tiny cases).
 
@@ -104,7 +105,7 @@ EXPECTED: dict[str, str] = {
     "tiny keypose overrides": "4666cd89887d2679293d40b5",
     "tiny keypose paper": "a8c94c20d71072e5c684dab6",
     "tiny keypose precise": "e867382a894db1d98b3146f5",
-    "tiny keypose refine": "3795218d0441fa921a5c4ff3",
+    "tiny keypose refine": "b33202131f15905573ae8a0a",
     "tiny keypose restarts": "0fc96142670d4e47fe51c65b",
     "tiny transition default": "f39579a20c965b007be53af4",
     "tiny transition default whole": "b6c4b0a7e5c0f7e99037ff01",

@@ -121,7 +121,8 @@ class SearchConfig:
 
 # The budgets of the module docstring: options over several fields.
 BUDGETS: dict[str, Option] = {
-    "max_iter": Option("the most iterations of each stage: CMA-ES generations, Adam steps on z, detail steps",
+    "max_iter": Option("the most iterations of each stage: CMA-ES generations, Adam steps on z (a search or a "
+                       "refinement), detail steps",
                        low=1, most=2000, http_default=300),
     "restarts": Option("starts of the method's search: batched CMA-ES runs or Adam starts; the best wins",
                        low=1, most=8, cli_most=32),
@@ -164,7 +165,7 @@ def method_config(method: str = DEFAULT_METHOD, *, max_iter: int | None = None, 
     if max_iter is not None:
         generations = min(cfg.generations, max_iter) if "generations" in chosen else max_iter
         cfg = replace(cfg, generations=generations, gradient_steps=min(cfg.gradient_steps, max_iter),
-                      detail_steps=min(cfg.detail_steps, max_iter))
+                      refine_steps=min(cfg.refine_steps, max_iter), detail_steps=min(cfg.detail_steps, max_iter))
     return cfg
 
 
