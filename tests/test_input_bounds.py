@@ -1,5 +1,6 @@
-"""Inputs that used to crash or exhaust memory: CLI counts that size one batch in memory, latents with
-no direction, timelines with unknown fields or seams wider than a clip, and takes of no frames."""
+"""Inputs that used to crash, exhaust memory or give keys no warp could meet: CLI counts that size one batch
+in memory, latents with no direction, timelines with unknown fields or seams wider than a clip, takes of no
+frames, and a free key landing on a timed key's frame."""
 from __future__ import annotations
 
 import json
@@ -87,3 +88,27 @@ def test_prepare_skips_a_take_of_no_frames(tmp_path):
     skipped = {s["file"]: s["reason"] for s in ds.summary["skipped"]}
     assert any(name.endswith("_999.bvh") and "no frames" in why for name, why in skipped.items())
     assert len(ds.files) == 6
+
+
+def test_an_ordered_free_key_never_lands_on_a_timed_keys_frame(G, spec):
+    import torch
+
+    from dcmm.search import Key, KeyObjective, channel_weights
+
+    z = torch.tensor(latent(3), dtype=torch.float32)[None]
+    clip = G(z)[0].detach().numpy()
+    timed = Key(pose=clip[5], frame=5, label="timed")
+    w = channel_weights(spec, "normalised")
+    for ordered, lands in ((False, 5), (True, None)):  # the paper's objective: its nearest frame, the timed one's
+        free = Key(pose=clip[5], label="free")  # the same pose, wanted anywhere: its nearest frame is 5
+        obj = KeyObjective(G, [timed, free], w, 0.0, ordered=ordered)
+        frames = obj.landing(obj.distances(G(z)))[1][0].tolist()
+        assert frames[0] == 5
+        assert frames[1] == 5 if lands == 5 else frames[1] != 5
+    part = np.zeros(spec.dim)
+    part[0] = 1.0  # a free key on one channel the timed key does not count may share its frame
+    other = np.ones(spec.dim)
+    other[0] = 0.0
+    obj = KeyObjective(G, [Key(pose=clip[5], frame=5, mask=other), Key(pose=clip[5], mask=part)], w, 0.0,
+                       ordered=True)
+    assert obj.landing(obj.distances(G(z)))[1][0].tolist() == [5, 5]

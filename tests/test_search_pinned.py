@@ -11,7 +11,8 @@ cases, once interpolated clips were finished by default as transitions are (dcmm
 the continuous compose cases, once their key segments' keys were met exactly (the exact-key warp, as
 in keypose); and every shipped and server case once the default model became the wide generator
 (tiny cases unchanged), and again for the 179,731-step, the 280,000-step and the 306,000-step
-defaults; the tiny refine case once --max-iter capped the refinement's steps too. Torch runs on one
+defaults; the tiny refine case once --max-iter capped the refinement's steps too, and four tiny
+keypose cases once a free key could no longer land on the timed key's frame. Torch runs on one
 thread, so that the constants
 do not depend on the machine's core count (the searches set one thread anyway), and on AVX2 kernels
 (tests/conftest.py pins x86 machines to them: AVX-512 kernels round differently and changed 13 tiny cases).
@@ -101,12 +102,12 @@ EXPECTED: dict[str, str] = {
     "tiny keypose cma flags": "29d97175be1fbaf2f6651c1e",
     "tiny keypose default": "08ce1eb2962e985443cedd39",
     "tiny keypose fast": "3c6670ae58dc3623abafe088",
-    "tiny keypose gradient": "cff3b3d40e4edaef8c929d3b",
+    "tiny keypose gradient": "51e298cd4213a784eb56f94d",
     "tiny keypose overrides": "4666cd89887d2679293d40b5",
-    "tiny keypose paper": "a8c94c20d71072e5c684dab6",
+    "tiny keypose paper": "12c2bd82342d69ab6eeec463",
     "tiny keypose precise": "e867382a894db1d98b3146f5",
-    "tiny keypose refine": "b33202131f15905573ae8a0a",
-    "tiny keypose restarts": "0fc96142670d4e47fe51c65b",
+    "tiny keypose refine": "374c9269c3a49c28103e9f70",
+    "tiny keypose restarts": "669d5bdb9c337faf6dc07e46",
     "tiny transition default": "f39579a20c965b007be53af4",
     "tiny transition default whole": "b6c4b0a7e5c0f7e99037ff01",
     "tiny transition paper": "9ea5a27baceaa7c1ed296cb9",

@@ -6,8 +6,9 @@
 [-1, 1] feature space; ``"degrees"`` scales each channel by its degrees per normalised unit, so that
 the error is an RMS joint-angle error in degrees. ``m_k`` is key k's channel mask (partial keys). A
 joint-position key contributes ``position_weight`` times its distance in cm. With ``ordered`` the free
-keys land at non-decreasing frames in the order given (:func:`ordered_landing`, an exact dynamic
-programme) instead of each at its nearest frame (the paper's).
+keys land at increasing frames in the order given (:func:`ordered_landing`, an exact dynamic
+programme), and a free pose key never on a timed pose key's frame, instead of each at its nearest
+frame (the paper's).
 """
 from __future__ import annotations
 
@@ -83,13 +84,20 @@ class KeyObjective:
             if f is not None:
                 self.frame_mask[i] = float("inf")
                 self.frame_mask[i, f] = 0.0
-        # Ordered keys: the free keys land at non-decreasing frames in the order given (equal only for
+        # Ordered keys: the free keys land at increasing frames in the order given (equal only for
         # keys of one group, e.g. one source frame); timed keys keep their own frames, exempt.
         self.ordered = ordered
         self.free = [i for i, k in enumerate(keys) if k.frame is None]
         self.tie = free_key_ties(keys)
         if ordered:
             check_key_order(keys, T)
+            # Nor may a free pose key land where a timed one holds channels it also counts (a compose's
+            # continuity keys, a key given @FRAME): no pose meets two keys at one frame.
+            for i in self.free:
+                for k in keys:
+                    if k.frame is not None and _share_channels(keys[i], k, D) and (k.group is None
+                                                                                  or k.group != keys[i].group):
+                        self.frame_mask[i, k.frame] = float("inf")
 
     def landing(self, d: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(B, K) distance of each key at its landing frame and (B, K) those frames: the nearest frame
@@ -130,6 +138,15 @@ class KeyObjective:
         err = per_key.sum(-1)  # (B,)
         prior = self.prior * (z.norm(dim=-1) - math.sqrt(self.N)) ** 2
         return err, err + prior, clips, d
+
+
+def _share_channels(a: Key, b: Key, D: int) -> bool:
+    """Whether two pose keys count a channel in common (position keys share none with anything)."""
+    if a.pose is None or b.pose is None:
+        return False
+    ma = np.ones(D, bool) if a.mask is None else np.asarray(a.mask) > 0
+    mb = np.ones(D, bool) if b.mask is None else np.asarray(b.mask) > 0
+    return bool((ma & mb).any())
 
 
 def free_key_ties(keys: list[Key]) -> list[bool]:
