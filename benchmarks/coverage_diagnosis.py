@@ -4,8 +4,8 @@ window to its nearest sample sits (per body part, per-clip static offset, high f
 channels that carry the static offset), next to real test windows measured the same way, and to
 real training windows: other takes than the reference's, what a generator that reproduced its
 training data exactly would score. Then the same coverage per content label and per style label of
-the reference windows (which motions the generator misses), with each label's share of the training windows, and whether the
-sets turn and run as often as the reference does.
+the reference windows (which motions the generator misses), with each label's share of the training
+windows, and whether the sets turn and run as often as the reference does.
 
     python benchmarks/coverage_diagnosis.py --data data/bandai.safetensors --models A.safetensors B.safetensors
     python benchmarks/coverage_diagnosis.py --data data/bandai.safetensors --mirrored-data data/bandai-mirror.safetensors
@@ -219,7 +219,8 @@ def main(argv: list[str] | None = None) -> int:
         for r in modes:
             print(f"| {r['set']} | {r['share_turning']:.3f} | {r['share_fast']:.3f} | {r['turn_median_deg']:.1f} | "
                   f"{r['turn_p90_deg']:.1f} |")
-    atomic_write_text(a.out, json.dumps({"rows": rows, "by_content": tables["content"], "by_style": tables["style"], "root_modes": modes,
+    atomic_write_text(a.out, json.dumps({"rows": rows, "by_content": tables["content"], "by_style": tables["style"],
+                                         "root_modes": modes,
                                          "provenance": provenance(seeds={"seed": a.seed},
                                                                   data=[a.data, *[m for m in a.models if m]])},
                                         indent=1))

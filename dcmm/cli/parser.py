@@ -318,8 +318,8 @@ def _add_finish_flags(s: argparse.ArgumentParser) -> None:
     d = FinishConfig()
     s.add_argument("--edge", type=_count(0), default=d.edge, help="frames at each end of the generated clip replaced "
                                                               "by extrapolation (its jerkiest; 0 = play them)")
-    s.add_argument("--smooth", type=_bounded(0, MAX_FILTER_FRAMES), default=d.smooth, help="std in frames of the low-pass on the clip "
-                                                                   "(0 = none)")
+    s.add_argument("--smooth", type=_bounded(0, MAX_FILTER_FRAMES), default=d.smooth,
+                   help="std in frames of the low-pass on the clip (0 = none)")
     s.add_argument("--free-feet", action="store_true", help="do not pin planted feet (they slide as generated)")
 
 
@@ -342,8 +342,8 @@ def _add_transition_flags(s: argparse.ArgumentParser) -> None:
                                                                "clip (search; 0 = none)")
     s.add_argument("--edge", type=_count(0), default=d.edge, help="frames at each end of a generated clip not played "
                                                               "as generated (search; its jerkiest; 0 = play them)")
-    s.add_argument("--smooth", type=_bounded(0, MAX_FILTER_FRAMES), default=d.smooth, help="std in frames of the low-pass on the "
-                                                                   "searched clip (search; 0 = none)")
+    s.add_argument("--smooth", type=_bounded(0, MAX_FILTER_FRAMES), default=d.smooth,
+                   help="std in frames of the low-pass on the searched clip (search; 0 = none)")
     s.add_argument("--free-feet", action="store_true", help="do not pin planted feet through the transition (search)")
     s.add_argument("--seed", type=int, default=0, help="seed of the search")
     s.add_argument("--whole", action="store_true", help="write A up to the transition, the transition and B after it")

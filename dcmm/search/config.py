@@ -95,7 +95,8 @@ class SearchConfig:
                            http_default=1e-3)
     position_weight: float = setting(0.05, "objective units per cm of a joint-position key (20 cm ~ 1)",
                                      low=0, most=1000)
-    ordered: bool = setting(True, "free keys land at increasing frames in the order given, never on a timed key's frame (the default)",
+    ordered: bool = setting(True, "free keys land at increasing frames in the order given, never on a timed "
+                                  "key's frame (the default)",
                             negation="any_order", negation_help="keys may land at any frames, each at its nearest "
                                                                 "(the paper's objective); default: in the order given")
     seed: int = setting(0, "random seed (same seed, same result)", low=0, most=SEED_MAX, http_default=0)
