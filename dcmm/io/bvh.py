@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from dcmm.errors import DCMMError, UnknownNameError
-from dcmm.io.files import atomic_write_text, read_source_text
+from dcmm.io.files import atomic_write_text, missing_motion, read_source_text
 
 VALID_CHANNELS = ("Xposition", "Yposition", "Zposition", "Xrotation", "Yrotation", "Zrotation")
 MAX_JOINTS = 1024  # far above any real skeleton; a guard against absurd files
@@ -149,15 +149,7 @@ def _find_motion_line(lines: list[str], source: str) -> int:
     for i, line in enumerate(lines):
         if line.strip() == "MOTION":
             return i
-    first = next((line.split()[0] for line in lines if line.split()), None)
-    if first is None:
-        raise BVHError(source, 1, "the file is empty: no MOTION section")
-    if "\x00" in first:  # read as UTF-8, UTF-16 text is every other byte NUL
-        raise BVHError(source, 1, "not a BVH file as read: it looks like UTF-16 text; save it as UTF-8 or ASCII")
-    if first != "HIERARCHY":  # another format, or binary
-        shown = first[:20] if first[:20].isprintable() else first[:20].encode("unicode_escape").decode()
-        raise BVHError(source, 1, f"not a BVH file: it begins with '{shown}', not HIERARCHY (no MOTION section)")
-    raise BVHError(source, max(1, len(lines)), "no MOTION section (file truncated?)")
+    raise BVHError(source, *missing_motion(lines))
 
 
 class _Tokens:

@@ -83,3 +83,16 @@ def read_source_text(name: str) -> str:
         data = Path(name).read_bytes()
     # utf-8-sig: a UTF-8 byte-order mark (as some exporters write) is not part of the text
     return data.decode("utf-8-sig", errors="replace")
+
+
+def missing_motion(lines: list[str]) -> tuple[int, str]:
+    """(line, problem) for a text with no BVH MOTION section: empty, cut short, or not a BVH at all."""
+    first = next((line.split()[0] for line in lines if line.split()), "")
+    if first == "HIERARCHY":
+        return max(1, len(lines)), "no MOTION section (file truncated?)"
+    if not first:
+        return 1, "the file is empty: no MOTION section"
+    if "\x00" in first:  # read as UTF-8, UTF-16 text is every other byte NUL
+        return 1, "not a BVH file as read: it looks like UTF-16 text; save it as UTF-8 or ASCII"
+    shown = first[:20] if first[:20].isprintable() else first[:20].encode("unicode_escape").decode()
+    return 1, f"not a BVH file: it begins with '{shown}', not HIERARCHY (no MOTION section)"
