@@ -89,11 +89,11 @@ def labels_of(ds: MotionDataset, ids: np.ndarray, part: str = "content") -> np.n
 
 
 def by_label(ds: MotionDataset, real, ref_labels: np.ndarray, sets: dict[str, np.ndarray],
-             part: str = "content") -> list[dict]:
+             part: str = "content", hit: dict[str, np.ndarray] | None = None) -> list[dict]:
     """Per label (``part``: content or style) of the reference windows (``ref_labels``): its share of them
     and of the training windows (what the generator is trained on), and the coverage of each set restricted
-    to that label's references."""
-    hit = {name: covered(clips, real.ref) for name, clips in sets.items()}
+    to that label's references (``hit``: each set's :func:`covered`, when the caller has it already)."""
+    hit = hit or {name: covered(clips, real.ref) for name, clips in sets.items()}
     train_ids = ds.window_indices("train")
     train_labels = labels_of(ds, train_ids[::max(1, len(train_ids) // 20000)], part)  # a share needs no more
     rows = []
@@ -199,8 +199,9 @@ def main(argv: list[str] | None = None) -> int:
     for r in rows:
         print(f"{r['set']}: largest static offsets (energy per channel) "
               + ", ".join(f"{k} {v:.2f}" for k, v in r["static_offset_channels"].items()))
-    ref_content = labels_of(ds, real.ref_ids)
-    tables = {part: by_label(ds, real, labels_of(ds, real.ref_ids, part), sets, part) for part in LABELS}
+    labels = {part: labels_of(ds, real.ref_ids, part) for part in LABELS}
+    hit = {name: covered(clips, real.ref) for name, clips in sets.items()}  # once for both tables
+    tables = {part: by_label(ds, real, labels[part], sets, part, hit) for part in LABELS}
     for part, rows_ in tables.items():
         print(f"\nCoverage by the reference window's {part} (the take's label), with its share of the reference "
               "and of the training windows:\n")
@@ -209,7 +210,7 @@ def main(argv: list[str] | None = None) -> int:
         for r in rows_:
             print(f"| {r[part]} | {r['ref_share']:.3f} | {r['train_share']:.3f} | "
                   + " | ".join(f"{v:.3f}" for v in r["coverage"].values()) + " |")
-    modes = root_modes(ds, real, ref_content, sets)
+    modes = root_modes(ds, real, labels["content"], sets)
     if modes:
         print(f"\nRoot motion: clips turning more than {modes[0]['turn_threshold_deg']:.0f} deg over the window, "
               f"or faster than {modes[0]['speed_threshold']:.1f} cm per frame (lower quartiles of the reference's "

@@ -9,7 +9,6 @@ import argparse
 import json
 import math
 import os
-import re
 import sys
 import time
 from dataclasses import replace
@@ -25,9 +24,8 @@ from dcmm.encoder import EncoderTrainConfig, train_motion_encoder
 from dcmm.errors import InputError
 from dcmm.evaluate import EvalConfig, format_report, run_evaluation, write_report
 from dcmm.export import OnnxGenerator, export_onnx
-from dcmm.generate import generate, sample_latents, save_latent, write_clips, write_motion
-from dcmm.io.bvh import format_bvh, read_bvh, write_bvh
-from dcmm.io.files import atomic_write_text
+from dcmm.generate import clip_to_motion, generate, sample_latents, save_latent, write_clips, write_motion
+from dcmm.io.bvh import read_bvh, write_bvh
 from dcmm.mirror import mirror_motion
 from dcmm.modelfile import DEFAULT_MODEL, load_companion, load_model
 from dcmm.provenance import provenance
@@ -290,27 +288,25 @@ def cmd_transition(a: argparse.Namespace) -> None:
                            feet=a.feet, edge=a.edge, smooth=a.smooth, pin_feet=not a.free_feet, seed=a.seed)
     tr = make_transition(m.net, m.spec, z0, z1, d0, d1, cfg)
     x = tr.motion(decode_latents(m.net, z0, d0)[0], decode_latents(m.net, z1, d1)[0]) if a.whole else tr.clip
-    text = write_motion(a.out, m.spec, x, a.fps, a.cleanup)
+    motion = clip_to_motion(m.spec, x, a.fps, cleanup=a.cleanup)
+    write_bvh(a.out, motion)
     err = f", key error {tr.key_error_deg:.2f} deg before inertialization" if a.via == "search" else ""
-    print(f"wrote {a.out}: {_written(text, len(x), m.spec.fps)} (--via {a.via}: leaves A at frame {tr.leave}, "
+    print(f"wrote {a.out}: {_written(motion, len(x), m.spec.fps)} (--via {a.via}: leaves A at frame {tr.leave}, "
           f"enters B at frame {tr.enter}, in the model's frames{err})")
 
 
-def _written(text: str, model_frames: int, model_fps: float) -> str:
-    """"N frames (S s) at F fps" of a written BVH text, with the model's frame count where the rate differs."""
-    frames = int(re.search(r"^Frames:\s*(\d+)", text, re.M).group(1))
-    fps = 1.0 / float(re.search(r"^Frame Time:\s*(\S+)", text, re.M).group(1))
-    own = f"; {model_frames} at the model's {model_fps:g} fps" if abs(fps - model_fps) > 1e-6 else ""
-    return f"{frames} frames ({frames / fps:.1f} s) at {fps:.4g} fps{own}"
+def _written(motion, model_frames: int, model_fps: float) -> str:
+    """"N frames (S s) at F fps" of a written motion, with the model's frame count where the rate differs."""
+    own = f"; {model_frames} at the model's {model_fps:g} fps" if abs(motion.fps - model_fps) > 1e-6 else ""
+    return f"{motion.num_frames} frames ({motion.num_frames / motion.fps:.1f} s) at {motion.fps:.4g} fps{own}"
 
 
 def _write_exact(a: argparse.Namespace, m, clip, keys: list, frames: list[int]):
     """Write ``clip`` to ``a.out`` warped so that every key holds at its frame (after clean-up and
-    resampling, at the output rate: the keys win); returns the warp's report."""
+    resampling, at the output rate: the keys win); returns the warp's report and the written motion."""
     motion, warp = exact_motion(m.spec, clip, keys, frames, a.fps, a.cleanup, WarpConfig(fade=a.warp_fade))
-    text = format_bvh(motion)
-    atomic_write_text(a.out, text)
-    return warp, text
+    write_bvh(a.out, motion)
+    return warp, motion
 
 
 def cmd_compose(a: argparse.Namespace) -> None:
@@ -323,13 +319,14 @@ def cmd_compose(a: argparse.Namespace) -> None:
     if timeline.mode == "continuous":
         print(f"seam continuity errors: {', '.join(f'{e:.3f}' for e in comp.seam_errors) or 'none'}")
     if comp.keys and not a.no_exact:  # the key segments' keys win, as in keypose
-        warp, text = _write_exact(a, m, x, comp.keys, comp.key_frames)
+        warp, motion = _write_exact(a, m, x, comp.keys, comp.key_frames)
         print(f"keys of the key segments met within {max(k.max_error_after_deg for k in warp.keys):.4f} deg "
               f"(before the warp up to {max(k.error_before_deg for k in warp.keys):.2f} deg; largest offset "
               f"{warp.max_offset_deg:.1f} deg, jerk {warp.jerk_added_pct:+.1f} %)")
     else:
-        text = write_motion(a.out, m.spec, x, a.fps, a.cleanup)
-    print(f"wrote {a.out}: {_written(text, len(x), m.spec.fps)} from {len(timeline.segments)} segments "
+        motion = clip_to_motion(m.spec, x, a.fps, cleanup=a.cleanup)
+        write_bvh(a.out, motion)
+    print(f"wrote {a.out}: {_written(motion, len(x), m.spec.fps)} from {len(timeline.segments)} segments "
           f"({timeline.mode})")
 
 
