@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import os
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -48,7 +49,12 @@ def export_onnx(model: LoadedModel, out: str | os.PathLike, opset: int = 17) -> 
     G = model.net.eval()
     example = torch.zeros(2, G.cfg.latent_dim)
     example[:, 0] = 1.0
-    with atomic_path(out) as tmp:
+    with atomic_path(out) as tmp, warnings.catch_warnings():
+        # The tracer notes that the latent size (project_latent) and the stage lengths (G.forward) become
+        # constants: they are the model's, fixed in its file; only the batch is dynamic, and the tests
+        # check the graph against torch at other batch sizes. Constant folding skips strided slices.
+        warnings.filterwarnings("ignore", category=torch.jit.TracerWarning)
+        warnings.filterwarnings("ignore", message="Constant folding")
         torch.onnx.export(G, (example,), str(tmp), input_names=["z"], output_names=["motion"], opset_version=opset,
                           dynamic_axes={"z": {0: "batch"}, "motion": {0: "batch"}}, dynamo=False)
     meta = {"inputs": {"z": ["batch", G.cfg.latent_dim]},

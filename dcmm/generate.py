@@ -54,6 +54,8 @@ def load_code(path: str | os.PathLike, latent_dim: int | None = None,
     file names the model that made it and ``model`` is given, against that model's identity."""
     try:
         d = json.loads(Path(path).read_text())
+        if not isinstance(d, dict) or "z" not in d:
+            raise ValueError('it has no "z" field, the latent')
         z = np.asarray(d["z"], dtype=np.float64)
         detail = None if d.get("detail") is None else np.asarray(d["detail"], dtype=np.float64)
         made_by = d.get("model")

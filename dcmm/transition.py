@@ -204,10 +204,12 @@ def _velocity(c: np.ndarray, f: int) -> np.ndarray:
 
 def inertialize(x: np.ndarray, a: np.ndarray, leave: int, b: np.ndarray, enter: int, blend: float) -> np.ndarray:
     """``x`` (L, D) with both seams of eq. (1) inertialized: X[0] = A[leave] and X[L-1] = B[enter],
-    and the velocities there A's and B's, the offsets decaying over ``blend`` frames."""
+    and the velocities there A's and B's, the offsets decaying over ``blend`` frames (at most L - 1:
+    each seam's offset is gone by the other seam, which a longer decay would move off its clip)."""
     if blend <= 0:
         return x.copy()
     L = len(x)
+    blend = min(blend, L - 1)
     t = np.arange(L)
     v_b = b[enter + 1] - b[enter] if enter + 1 < len(b) else b[enter] - b[enter - 1]
     start = quintic_offset(a[leave] - x[0], _velocity(a, leave) - (x[1] - x[0]), blend, t)

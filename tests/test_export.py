@@ -57,6 +57,7 @@ def test_cli(model_file, tmp_path):
                         "--out", str(tmp_path / "g.onnx")], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     assert (tmp_path / "g.onnx").stat().st_size > 1000 and (tmp_path / "g.json").exists()
+    assert "Warning" not in r.stderr  # the tracer's notes on the model's fixed sizes are not the user's concern
 
 
 def test_onnx_backend_search_matches_torch(model_file):

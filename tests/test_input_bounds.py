@@ -1,6 +1,7 @@
-"""Inputs that used to crash, exhaust memory or give keys no warp could meet: CLI counts that size one batch
-in memory, latents with no direction, timelines with unknown fields or seams wider than a clip, takes of no
-frames, and a free key landing on a timed key's frame."""
+"""Inputs that used to crash, exhaust memory, read as something else or give keys no warp could meet: CLI
+counts that size one batch in memory, latents with no direction or no z, keys with an empty target frame,
+timelines with unknown fields, seams wider than a clip or no end of segments, takes of no frames, and a free
+key landing on a timed key's frame."""
 from __future__ import annotations
 
 import json
@@ -12,7 +13,7 @@ from dcmm.cli import main
 from dcmm.data import PrepareConfig, prepare
 from dcmm.errors import InputError
 from dcmm.generate import load_code
-from dcmm.search.parse import read_timeline
+from dcmm.search.parse import MAX_TIMELINE_SEGMENTS, parse_key, read_timeline
 from dcmm.timeline import compose
 from tests.test_edit import G, N, latent, spec  # noqa: F401  (the tiny seeded generator and its fixtures)
 from tests.tinydata import write_tiny_bvh_folder
@@ -57,11 +58,26 @@ def test_a_latent_without_a_direction_is_refused(z, tmp_path):
     assert load_code(ok, N)[0].shape == (N,)
 
 
+@pytest.mark.parametrize("text", ['{"detail": null}', '[1, 2]', '{"Z": [1, 2]}'])
+def test_a_latent_file_without_its_z_says_so(text, tmp_path):
+    path = tmp_path / "z.latent.json"
+    path.write_text(text)
+    with pytest.raises(InputError, match='no "z" field') as e:
+        load_code(path, N)
+    assert str(path) in str(e.value)
+
+
+def test_a_key_with_an_empty_target_frame_is_refused(spec):
+    with pytest.raises(InputError, match="target frame after '@'"):
+        parse_key(spec, "walk.bvh:5@")  # refused before the file is read
+
+
 @pytest.mark.parametrize("timeline, what", [
     ({"mdoe": "transitions", "segments": [{"latent": "a.json"}]}, "'mdoe'"),
     ({"segments": [{"latent": "a.json", "hodl": True}]}, "'hodl'"),
     ({"segments": [{"keys": ["c.bvh:3"], "seed": 1}]}, "'seed'"),
     ({"mode": "transitions", "overlap": -5, "segments": [{"latent": "a.json"}]}, "overlap"),
+    ({"segments": [{"latent": "a.json"}] * (MAX_TIMELINE_SEGMENTS + 1)}, "at most"),
 ])
 def test_timelines_with_unknown_fields_or_a_negative_overlap_are_refused(timeline, what, tmp_path):
     path = tmp_path / "t.json"

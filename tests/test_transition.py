@@ -54,6 +54,10 @@ def test_inertialize_meets_both_clips(G):
     np.testing.assert_allclose(y[-1], b[enter], atol=1e-9)
     np.testing.assert_allclose(y[7:T - 7], x[7:T - 7])  # frames further than blend from both seams are X's
     np.testing.assert_allclose(inertialize(x, a, leave, b, enter, 0.0), x)
+    for longer in (T - 1.0, 1000.0):  # a decay as long as X or longer still meets both seams
+        y = inertialize(x, a, leave, b, enter, longer)
+        np.testing.assert_allclose(y[0], a[leave], atol=1e-9)
+        np.testing.assert_allclose(y[-1], b[enter], atol=1e-9)
     # the first step into the transition is near A's own step (offset velocity matched), unlike X's
     step_a = a[leave] - a[leave - 1]
     assert np.linalg.norm((y[1] - y[0]) - step_a) < np.linalg.norm((x[1] - x[0]) - step_a)

@@ -337,7 +337,7 @@ def _add_transition_flags(s: argparse.ArgumentParser) -> None:
                                                             "match - 1 + edge; paper: T - 1)")
     s.add_argument("--match", type=_count(1), default=d.match, help="frames pinned to A and to B at each end (search)")
     s.add_argument("--blend", type=_non_negative, default=d.blend, help="frames over which each seam's offset decays "
-                                                                 "(search; 0 = no inertialization)")
+                                                                 "(search; 0 = no inertialization; at most the transition's length - 1)")
     s.add_argument("--feet", type=_non_negative, default=d.feet, help="weight of the foot-skating penalty on the searched "
                                                                "clip (search; 0 = none)")
     s.add_argument("--edge", type=_count(0), default=d.edge, help="frames at each end of a generated clip not played "

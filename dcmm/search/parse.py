@@ -49,7 +49,9 @@ def parse_key(spec: FeatureSpec, text: str, joints: list[str] | None = None) -> 
     path, _, rest = text.rpartition(":")
     if not path:
         raise InputError(f"key {text!r}: write CLIP.bvh:FRAME or CLIP.bvh:FRAME@TARGET_FRAME, or a pose .json")
-    frame, _, target = rest.partition("@")
+    frame, at, target = rest.partition("@")
+    if at and not target:
+        raise InputError(f"key {text!r}: a target frame after '@' (CLIP.bvh:FRAME@TARGET_FRAME), or no '@'")
     try:
         frame_i, target_i = int(frame), (int(target) if target else None)
     except ValueError:
@@ -110,6 +112,7 @@ class Timeline:
     overlap: int = 4  # frames shared at each seam
 
 
+MAX_TIMELINE_SEGMENTS = 1000  # about 50 minutes of 3-second clips; each is generated, and searched when keyed
 TIMELINE_FIELDS = ("mode", "via", "overlap", "segments")  # a misspelt field is refused, not ignored
 SEGMENT_FIELDS = ("latent", "keys", "joints", "hold")
 
@@ -132,6 +135,9 @@ def read_timeline(path: str | Path) -> dict:
     segs = t.get("segments")
     if not isinstance(segs, list) or not segs:
         raise InputError(f"{path}: 'segments' must be a non-empty list of segment objects")
+    if len(segs) > MAX_TIMELINE_SEGMENTS:
+        raise InputError(f"{path}: {len(segs)} segments; a timeline holds at most {MAX_TIMELINE_SEGMENTS} (join "
+                         "longer animations from several timelines' BVH files)")
     for i, seg in enumerate(segs):
         _check_segment(f"{path}: segment {i}", seg)
     if mode == "continuous" and any(seg.get("hold", False) for seg in segs):
