@@ -1,5 +1,6 @@
 """Where the Frechet distance's seed-to-seed spread comes from: the generated clips or the real
-reference windows? Each model's FD for every pair (generated seed, reference seed), the reference
+reference windows? Each model's FD for every pair (generated seed, reference seed) and, at equal seeds,
+the part of it that is the distance of the means (a reference drawn off the test split's mean), the reference
 sets' FD to each other, and FD with more clips per set (same seeds), next to real test windows (the
 reference's own takes) and real training windows (other takes, drawn as ``benchmarks/fd_curve.py``
 draws them: what a generator that reproduced its training data would score), and those draws'
@@ -54,8 +55,13 @@ def model_row(path: str, feats, refs: list[np.ndarray], seeds: list[int], n: int
     big = [metrics.frechet_distance(feats(generate(m.net, sample_latents(len(r), m.latent_dim, s))), r)
            for s, r in zip(seeds, big_refs)]
     by_gen, by_ref = spreads(fd)
-    return {"model": str(path), "fd": fd.tolist(), "diagonal": np.diag(fd).tolist(),
+    return {"model": str(path), "fd": fd.tolist(), "diagonal": np.diag(fd).tolist(), "mean_term": mean_terms(gens, refs),
             "spread_generated": by_gen, "spread_reference": by_ref, "fd_big": big}
+
+
+def mean_terms(sets: list[np.ndarray], refs: list[np.ndarray]) -> list[float]:
+    """The FD's mean term (squared distance of the means) of each set against its own seed's reference."""
+    return [metrics.frechet_terms(x, r)[0] for x, r in zip(sets, refs)]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -77,7 +83,7 @@ def main(argv: list[str] | None = None) -> int:
     ref_fd = [metrics.frechet_distance(refs[i], refs[j]) for i in range(len(refs)) for j in range(i + 1, len(refs))]
     big = [real_sets(ds, a.big_n, s, train_subsample=10) for s in a.seeds]
     big_refs = [feats(b.ref) for b in big]
-    real = {"fd": real_fd.tolist(), "diagonal": np.diag(real_fd).tolist(),
+    real = {"fd": real_fd.tolist(), "diagonal": np.diag(real_fd).tolist(), "mean_term": mean_terms(tests, refs),
             "spread_generated": spreads(real_fd)[0], "spread_reference": spreads(real_fd)[1],
             "fd_big": [metrics.frechet_distance(feats(b.test), r) for b, r in zip(big, big_refs)],
             "big_n": len(big_refs[0]),
@@ -85,7 +91,7 @@ def main(argv: list[str] | None = None) -> int:
     # the ceiling: real training windows (other takes), the draws of fd_curve's, crossed the same way
     trains = [feats(training_sample(ds, a.n, s)) for s in a.seeds]
     train_fd = np.array([[metrics.frechet_distance(t, r) for r in refs] for t in trains])
-    training = {"fd": train_fd.tolist(), "diagonal": np.diag(train_fd).tolist(),
+    training = {"fd": train_fd.tolist(), "diagonal": np.diag(train_fd).tolist(), "mean_term": mean_terms(trains, refs),
                 "spread_generated": spreads(train_fd)[0], "spread_reference": spreads(train_fd)[1],
                 "fd_big": [metrics.frechet_distance(feats(training_sample(ds, a.big_n, s)), r)
                            for s, r in zip(a.seeds, big_refs)],
@@ -94,11 +100,13 @@ def main(argv: list[str] | None = None) -> int:
     rows = [model_row(m, feats, refs, a.seeds, a.n, big_refs) for m in a.models]
     print(f"\nFD per (clips seed, reference seed), {a.n} clips per set; references against each other: "
           + ", ".join(f"{v:.1f}" for v in ref_fd))
-    print(f"\n| set | FD, seed = seed (dcmm evaluate) | spread over clips seeds | spread over reference seeds "
-          f"| FD, {len(big_refs[0])} clips per set (mean +/- half spread) |\n|---|---|---|---|---|")
+    print(f"\n| set | FD, seed = seed (dcmm evaluate) | of which the means' | spread over clips seeds "
+          f"| spread over reference seeds | FD, {len(big_refs[0])} clips per set (mean +/- half spread) |"
+          "\n|---|---|---|---|---|---|")
     for name, r in ([(Path(r["model"]).name, r) for r in rows]
                     + [("real test windows", real), ("real training windows (other takes)", training)]):
-        print(f"| {name} | {' / '.join(f'{v:.1f}' for v in r['diagonal'])} | {r['spread_generated']:.1f} "
+        print(f"| {name} | {' / '.join(f'{v:.1f}' for v in r['diagonal'])} "
+              f"| {' / '.join(f'{v:.1f}' for v in r['mean_term'])} | {r['spread_generated']:.1f} "
               f"| {r['spread_reference']:.1f} | {np.mean(r['fd_big']):.1f} +/- {np.ptp(r['fd_big']) / 2:.1f} |")
     print("training windows against each other: " + ", ".join(f"{v:.1f}" for v in training["training_vs_training"]))
     atomic_write_text(a.out, json.dumps({"results": rows, "real": real, "training": training, "provenance": provenance(

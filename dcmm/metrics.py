@@ -22,6 +22,11 @@ from scipy.spatial.transform import Rotation, Slerp
 
 def frechet_distance(a: np.ndarray, b: np.ndarray) -> float:
     """Frechet distance between Gaussians fitted to feature sets ``a`` (N, F) and ``b`` (M, F)."""
+    return sum(frechet_terms(a, b))
+
+
+def frechet_terms(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
+    """The Frechet distance's two terms: (squared distance of the means, covariance term)."""
     a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
     mu_a, mu_b = a.mean(0), b.mean(0)
     s_a, s_b = np.cov(a, rowvar=False), np.cov(b, rowvar=False)
@@ -29,8 +34,8 @@ def frechet_distance(a: np.ndarray, b: np.ndarray) -> float:
     if not np.isfinite(covmean).all():  # singular product: regularise as common FID code does
         eps = 1e-6 * np.eye(len(s_a))
         covmean = scipy.linalg.sqrtm((s_a + eps) @ (s_b + eps))
-    d = float(np.sum((mu_a - mu_b) ** 2) + np.trace(s_a + s_b - 2.0 * np.real(covmean)))
-    return max(d, 0.0)  # rounding can leave a tiny negative for identical sets
+    means = float(np.sum((mu_a - mu_b) ** 2))
+    return means, max(float(np.trace(s_a + s_b - 2.0 * np.real(covmean))), 0.0)  # rounding: a tiny negative
 
 
 def _pairwise(x: np.ndarray) -> np.ndarray:

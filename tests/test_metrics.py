@@ -21,6 +21,14 @@ def test_frechet_known_shift(feats):
     assert metrics.frechet_distance(feats, feats + shift) == pytest.approx(float(shift @ shift), rel=1e-6)
 
 
+def test_frechet_terms_separate_a_shift_from_a_scale(feats):
+    shift = np.linspace(-1, 1, feats.shape[1])
+    means, cov = metrics.frechet_terms(feats, 2 * feats + shift)
+    assert means == pytest.approx(float((feats.mean(0) + shift) @ (feats.mean(0) + shift)), rel=1e-6)
+    assert cov == pytest.approx(metrics.frechet_distance(feats, 2 * feats - feats.mean(0)), rel=1e-6)  # same means
+    assert metrics.frechet_terms(feats, feats + shift)[1] == pytest.approx(0.0, abs=1e-6)
+
+
 def test_frechet_known_scale(feats):
     # b = 2a: S_b = 4 S_a, (S_a S_b)^(1/2) = 2 S_a, so FD = |mu_a|^2 + tr(S_a)
     cov = np.cov(feats, rowvar=False)
