@@ -60,7 +60,7 @@ def load_code(path: str | os.PathLike, latent_dim: int | None = None,
         detail = None if d.get("detail") is None else np.asarray(d["detail"], dtype=np.float64)
         made_by = d.get("model")
         made_id = None if made_by is None else str(made_by["id"])
-    except (OSError, ValueError, KeyError, TypeError, AttributeError) as e:
+    except (OSError, ValueError, KeyError, TypeError, AttributeError, OverflowError, RecursionError) as e:
         raise InputError(f"{path}: not a DCMM latent file ({e}); write one with `dcmm sample` or `dcmm keypose`") from e
     if model is not None and made_id is not None and made_id != model.identity["id"]:
         steps = made_by.get("steps") if isinstance(made_by, dict) else None

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from dcmm.errors import InputError
 from dcmm.features import FeatureSpec
 from dcmm.models import Decoder
 from dcmm.transition import TransitionConfig, legs_onto, low_pass, repair_edges
@@ -57,6 +58,9 @@ def finish_clip(spec: FeatureSpec, x: np.ndarray, cfg: FinishConfig | None = Non
     cfg = FinishConfig() if cfg is None else cfg
     if cfg.edge < 0 or cfg.smooth < 0:
         raise ValueError(f"edge and smooth must be >= 0 frames, not {cfg.edge} and {cfg.smooth}")
+    if cfg.edge and len(x) - 2 * cfg.edge < 2:  # repair_edges needs two frames to extrapolate from
+        raise InputError(f"--edge {cfg.edge} leaves fewer than 2 of the clip's {len(x)} frames; at most "
+                         f"{(len(x) - 2) // 2}")
     x = np.asarray(x, np.float64)
     x = low_pass(repair_edges(x, 0, len(x), cfg.edge), cfg.smooth)  # steps 1 and 2
     return pin_clip_feet(spec, x) if cfg.pin_feet else x  # step 3

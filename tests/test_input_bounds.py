@@ -27,6 +27,16 @@ from tests.tinydata import write_tiny_bvh_folder
     (["keypose", "--key", "a.bvh:1", "--popsize", "513", "--out", "o.bvh"], "--popsize"),
     (["interpolate", "a", "b", "--smooth", "1e9", "--out", "o.bvh"], "--smooth"),
     (["transition", "a", "b", "--smooth", "1001", "--out", "o.bvh"], "--smooth"),
+    (["transition", "a", "b", "--threads", "99999999999", "--out", "o.bvh"], "--threads"),
+    (["transition", "a", "b", "--seed", "-1", "--out", "o.bvh"], "--seed"),
+    (["sample", "--seed", "99999999999999999999999", "--out", "o"], "--seed"),
+    (["keypose", "--key", "a.bvh:1", "--warp-fade", "1e308", "--out", "o.bvh"], "--warp-fade"),
+    (["serve", "--port", "70000"], "--port"),
+    (["prepare", "a.bvh", "--window", "-5", "--out", "o.safetensors"], "--window"),
+    (["prepare", "a.bvh", "--window", "0", "--out", "o.safetensors"], "--window"),
+    (["prepare", "a.bvh", "--stride", "-1", "--out", "o.safetensors"], "--stride"),
+    (["prepare", "a.bvh", "--workers", "0", "--out", "o.safetensors"], "--workers"),
+    (["evaluate", "--data", "d", "--n", "-3", "--out", "o"], "--n"),
 ])
 def test_counts_that_size_memory_are_bounded_before_anything_runs(argv, flag, capsys, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
@@ -45,6 +55,15 @@ def test_the_bounds_themselves_are_accepted():
                                    "--out", "o.bvh"])
     assert (a.screen, a.gradient_starts) == (16384, 256)
     assert build_parser().parse_args(["sample", "--n", "10000", "--out", "o"]).n == 10000
+
+
+def test_an_edge_that_would_leave_no_frames_to_extrapolate_from_is_refused(G, spec):
+    from dcmm.interpolation import FinishConfig, finish_clip
+
+    x = np.zeros((30, spec.dim))
+    assert finish_clip(spec, x, FinishConfig(edge=14, smooth=0.0, pin_feet=False)).shape == x.shape
+    with pytest.raises(InputError, match="at most 14"):
+        finish_clip(spec, x, FinishConfig(edge=15, smooth=0.0, pin_feet=False))  # it used to be ignored
 
 
 @pytest.mark.parametrize("z", [[0.0] * N, [1e308] * N])
@@ -67,6 +86,38 @@ def test_a_latent_file_without_its_z_says_so(text, tmp_path):
     assert str(path) in str(e.value)
 
 
+@pytest.mark.parametrize("text, what", [
+    ('{"z": [1, 2, 1' + "0" * 400 + "]}", "int too large"),
+    ('{"z": ' + "[" * 100000 + "]" * 100000 + "}", "recursion"),
+])
+def test_a_latent_file_of_huge_or_deeply_nested_numbers_is_refused(text, what, tmp_path):
+    path = tmp_path / "z.latent.json"
+    path.write_text(text)
+    with pytest.raises(InputError, match=what):
+        load_code(path, N)
+
+
+def test_pose_and_position_keys_too_large_to_measure_are_refused(spec, tmp_path):
+    from dcmm.search.parse import parse_position_key
+
+    pose = tmp_path / "p.json"
+    for big in ("1e30", "1" + "0" * 400):
+        pose.write_text('{"pose": [' + ", ".join([big] * spec.dim) + "]}")
+        with pytest.raises(InputError, match="normalised"):
+            parse_key(spec, str(pose))
+    with pytest.raises(InputError, match="within"):
+        parse_position_key("Hips:*:1e18,0,0")
+    assert parse_position_key("Hips:*:99999,0,0").position[0] == 99999
+
+
+def test_a_pose_files_joints_and_the_commands_must_agree(spec, tmp_path):
+    pose = tmp_path / "p.json"
+    pose.write_text(json.dumps({"pose": [0.0] * spec.dim, "joints": [spec.skeleton.names[0]]}))
+    assert parse_key(spec, str(pose), [spec.skeleton.names[0]]).joints == [spec.skeleton.names[0]]
+    with pytest.raises(InputError, match="give them once"):
+        parse_key(spec, str(pose), ["NoSuchJoint"])
+
+
 def test_a_key_with_an_empty_target_frame_is_refused(spec):
     with pytest.raises(InputError, match="target frame after '@'"):
         parse_key(spec, "walk.bvh:5@")  # refused before the file is read
@@ -78,6 +129,8 @@ def test_a_key_with_an_empty_target_frame_is_refused(spec):
     ({"segments": [{"keys": ["c.bvh:3"], "seed": 1}]}, "'seed'"),
     ({"mode": "transitions", "overlap": -5, "segments": [{"latent": "a.json"}]}, "overlap"),
     ({"segments": [{"latent": "a.json"}] * (MAX_TIMELINE_SEGMENTS + 1)}, "at most"),
+    ({"segments": [{"keys": ["p.json"] * 65}]}, "at most 64"),
+    ({"mode": "transitions", "overlap": 999999, "segments": [{"latent": "a.json"}]}, "without one"),
 ])
 def test_timelines_with_unknown_fields_or_a_negative_overlap_are_refused(timeline, what, tmp_path):
     path = tmp_path / "t.json"
@@ -128,3 +181,21 @@ def test_an_ordered_free_key_never_lands_on_a_timed_keys_frame(G, spec):
     obj = KeyObjective(G, [Key(pose=clip[5], frame=5, mask=other), Key(pose=clip[5], mask=part)], w, 0.0,
                        ordered=True)
     assert obj.landing(obj.distances(G(z)))[1][0].tolist() == [5, 5]
+
+
+def test_a_search_whose_every_error_overflows_says_so(G, spec):
+    from dcmm.search import Key, method_config, search_keys
+
+    key = Key(pose=None, joint=spec.skeleton.names[0], position=np.array([9e4, 0.0, 0.0]), label="far")
+    cfg = method_config("fast", max_iter=2, screen=4, position_weight=1e38, seed=0)
+    with pytest.raises(InputError, match="finite key error"):
+        search_keys(G, spec, [key], cfg)  # it used to fail on a None latent (TypeError)
+
+
+def test_too_many_keys_for_one_search_are_refused(G, spec):
+    from dcmm.search import Key, KeyObjective, channel_weights
+    from dcmm.search.objective import MAX_KEYS
+
+    keys = [Key(pose=np.zeros(spec.dim), label=str(i)) for i in range(max(MAX_KEYS, G.frames) + 1)]
+    with pytest.raises(InputError, match="at most"):
+        KeyObjective(G, keys, channel_weights(spec, "normalised"), 0.0)

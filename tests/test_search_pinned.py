@@ -126,13 +126,13 @@ def _timelines(folder: Path, clip: str) -> dict[str, str]:
     """Timeline files over latents a, b and keys of ``clip``, one per compose mode."""
     segments = [{"latent": "a.latent.json"}, {"keys": [f"{clip}:12", f"{clip}:25"]}, {"latent": "b.latent.json"}]
     files = {}
-    for name, extra in (("continuous", {}), ("paper", {"mode": "transitions", "via": "paper"}),
-                        ("search", {"mode": "transitions", "via": "search"})):
+    for name, extra in (("continuous", {"overlap": 4}), ("paper", {"mode": "transitions", "via": "paper", "overlap": 4}),
+                        ("search", {"mode": "transitions", "via": "search"})):  # searched seams have no overlap
         segs = [dict(s) for s in segments]
         if name != "continuous":
             segs[1]["hold"] = True
         path = folder / f"timeline_{name}.json"
-        path.write_text(json.dumps({"overlap": 4, **extra, "segments": segs}))
+        path.write_text(json.dumps({**extra, "segments": segs}))
         files[f"timeline_{name}"] = str(path)
     return files
 

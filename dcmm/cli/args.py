@@ -7,6 +7,9 @@ import math
 EXPORT_FPS = (1.0, 240.0)  # export frame rates (the server's range too)
 MAX_SAMPLES = 10_000  # clips of one `dcmm sample` (all are generated in memory at once)
 MAX_FILTER_FRAMES = 1000.0  # std of a low-pass, in frames (its kernel is allocated: 8 per frame)
+MAX_THREADS = 256  # torch threads or worker processes (far more than cores only slows a command down)
+MAX_WINDOW = 10_000  # frames per training window (the paper's: 30)
+MAX_FADE_SECONDS = 60.0  # the exact-key warp's fade beyond the first and last key
 
 def _finite(text: str) -> float:
     v = float(text)  # argparse reports a ValueError as "invalid _finite value"

@@ -8,17 +8,18 @@ import argparse
 
 from dcmm.baselines import MMTrainConfig
 from dcmm.cli import commands
-from dcmm.cli.args import (MAX_FILTER_FRAMES, MAX_SAMPLES, _at_least, _bounded, _count, _export_fps, _finite,
-                           _non_negative, _positive)
+from dcmm.cli.args import (MAX_FADE_SECONDS, MAX_FILTER_FRAMES, MAX_SAMPLES, MAX_THREADS, MAX_WINDOW, _at_least,
+                           _bounded, _count, _export_fps, _finite, _non_negative, _positive)
 from dcmm.data import PrepareConfig
 from dcmm.evaluate import EvalConfig
 from dcmm.interpolation import FinishConfig
 from dcmm.models import DiscriminatorConfig, GeneratorConfig, ModelKind
-from dcmm.search.config import DEFAULT_METHOD, METHOD_HELP, METHODS, search_options
+from dcmm.search.config import DEFAULT_METHOD, METHOD_HELP, METHODS, SEED_MAX, search_options
 from dcmm.train import FINETUNE_LR, FINETUNE_STEPS, TrainConfig
 from dcmm.transition import DEFAULT_VIA, VIAS, TransitionConfig
 
 SEARCH_THREADS = "every search runs at this count; 1 measured fastest"
+_SEED = _count(0, SEED_MAX)  # numpy's seeds are unsigned 32-bit integers
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -41,7 +42,7 @@ def _rate(lr: float) -> str:
 
 def _add_threads_flag(s, why: str = "") -> None:
     """--threads: torch's thread count for the whole command, set once (dcmm.cli.main)."""
-    s.add_argument("--threads", type=_count(1), default=1, help="torch threads" + (f" ({why})" if why else ""))
+    s.add_argument("--threads", type=_count(1, MAX_THREADS), default=1, help="torch threads" + (f" ({why})" if why else ""))
 
 
 def _add_prepare(sub) -> None:
@@ -50,11 +51,11 @@ def _add_prepare(sub) -> None:
     s.add_argument("sources", nargs="+", help="BVH files, folders (searched recursively) or .zip archives")
     s.add_argument("--out", required=True, help="dataset file to write (.safetensors)")
     s.add_argument("--fps", type=_positive, default=None, help=f"target frame rate (default and paper: {d.fps:g})")
-    s.add_argument("--window", type=int, default=None,
+    s.add_argument("--window", type=_count(2, MAX_WINDOW), default=None,
                    help=f"frames per window (default and paper: {d.window} = {d.window / d.fps:g} s)")
-    s.add_argument("--stride", type=int, default=None, help=f"window stride in target frames (paper: 10; default "
+    s.add_argument("--stride", type=_count(1), default=None, help=f"window stride in target frames (paper: 10; default "
                    f"{d.stride}, or dense windows below {d.dense_below:,} windows)")
-    s.add_argument("--source-stride", type=int, default=None,
+    s.add_argument("--source-stride", type=_count(1), default=None,
                    help="dense windows: stride in source frames, using every sampling phase (1 = all)")
     s.add_argument("--rotation", choices=["euler", "6d"], default=None,
                    help=f"joint rotation features (default {d.rotation})")
@@ -66,7 +67,7 @@ def _add_prepare(sub) -> None:
     s.add_argument("--mirror", action="store_true",
                    help="also train on each training take's left-right mirror image (twice the training "
                         "motion; the test split stays real, unmirrored motion)")
-    s.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
+    s.add_argument("--workers", type=_count(1, MAX_THREADS), default=None, help="processes (default: all cores)")
     s.add_argument("--quiet", action="store_true", help="no progress bars")
     s.set_defaults(fn=commands.cmd_prepare)
 
@@ -108,7 +109,7 @@ def _add_train(sub) -> None:
                    help="start from a model file (G and EMA, fresh D) or a checkpoint (G, D, EMA); data prepared "
                         f"with `dcmm prepare --spec-from` it. Defaults then: {FINETUNE_STEPS} steps, "
                         f"lr {_rate(FINETUNE_LR)}")
-    s.add_argument("--seed", type=int, default=d.seed, help="random seed")
+    s.add_argument("--seed", type=_SEED, default=d.seed, help="random seed")
     s.add_argument("--bf16", action="store_true", help="bf16 autocast (fast with AMX or CUDA, slow on AVX2); "
                    "never switched on by the machine, and a resumed run keeps its precision")
     s.add_argument("--device", default="cpu", help="cpu, cuda, cuda:N or auto (CUDA when available); "
@@ -154,7 +155,7 @@ def _add_sample(sub) -> None:
     s.add_argument("--model", default=None, help="model file (default: the shipped model)")
     s.add_argument("--n", type=_count(1, MAX_SAMPLES), default=8, help=f"number of clips (at most {MAX_SAMPLES:,})")
     s.add_argument("--out", required=True, help="output folder")
-    s.add_argument("--seed", type=int, default=0, help="random seed (same seed, same clips)")
+    s.add_argument("--seed", type=_SEED, default=0, help="random seed (same seed, same clips)")
     s.add_argument("--fps", type=_export_fps, default=None, help="export frame rate, 1-240 (e.g. 30 or 60; slerp)")
     s.add_argument("--cleanup", action="store_true", help="remove foot sliding (contacts + two-bone leg IK)")
     s.set_defaults(fn=commands.cmd_sample)
@@ -181,7 +182,7 @@ def _add_keypose(sub) -> None:
 def _add_exact_flags(s) -> None:
     s.add_argument("--no-exact", action="store_true",
                    help="write the generator's result as it is (default: warped so that every key holds exactly)")
-    s.add_argument("--warp-fade", type=_non_negative, default=1.0,
+    s.add_argument("--warp-fade", type=_bounded(0, MAX_FADE_SECONDS), default=1.0,
                    help="seconds over which the exact-key warp fades out beyond the first and last key")
 
 
@@ -217,12 +218,12 @@ def _add_evaluate(sub) -> None:
     s.add_argument("--model", default=None, help="model file (default: the shipped model)")
     s.add_argument("--data", required=True, help="dataset file from `dcmm prepare` (its test split is the floor)")
     s.add_argument("--out", required=True, help="folder for report.md, metrics.json and plots")
-    s.add_argument("--n", type=int, default=1000, help="clips per set")
-    s.add_argument("--seed", type=int, default=0, help="random seed")
-    s.add_argument("--train-subsample", type=int, default=10,
+    s.add_argument("--n", type=_count(4, MAX_SAMPLES), default=1000, help="clips per set")
+    s.add_argument("--seed", type=_SEED, default=0, help="random seed")
+    s.add_argument("--train-subsample", type=_count(1), default=10,
                    help="every k-th training window is the reference (dense windows overlap; 1 = all)")
-    s.add_argument("--queries", type=int, default=10, help="key-pose queries per number of keys (1 and 3)")
-    s.add_argument("--inbetween-windows", type=int, default=EvalConfig.inbetween_windows,
+    s.add_argument("--queries", type=_count(1, 1000), default=10, help="key-pose queries per number of keys (1 and 3)")
+    s.add_argument("--inbetween-windows", type=_count(1, MAX_SAMPLES), default=EvalConfig.inbetween_windows,
                    help="test windows per in-betweening gap")
     s.add_argument("--encoder", default=None,
                    help="motion-encoder model for the Frechet distance (default: the shipped one; trained on the "
@@ -245,7 +246,7 @@ def _add_demo(sub) -> None:
     s = sub.add_parser("demo", help="the main job end to end on the shipped model (no dataset needed)")
     s.add_argument("--model", default=None, help="model file (default: the shipped model)")
     s.add_argument("--out", default="out/demo", help="output folder")
-    s.add_argument("--seed", type=int, default=0, help="random seed")
+    s.add_argument("--seed", type=_SEED, default=0, help="random seed")
     _add_threads_flag(s, SEARCH_THREADS)
     s.set_defaults(fn=commands.cmd_demo)
 
@@ -254,7 +255,7 @@ def _add_serve(sub) -> None:
     s = sub.add_parser("serve", help="the interactive editor (browser page + JSON API) on a local web server")
     s.add_argument("--model", default=None, help="model file (default: the shipped model)")
     s.add_argument("--host", default="127.0.0.1", help="address to listen on (default: loopback only)")
-    s.add_argument("--port", type=int, default=8000, help="port (default 8000)")
+    s.add_argument("--port", type=_count(0, 65535), default=8000, help="port (default 8000)")
     s.add_argument("--data", default=None, help="folder or .zip of BVH clips the editor may open (read in place)")
     s.add_argument("--allow-host", action="append", default=None,
                    help="a host name clients use to reach a server on the network (checked against Host); repeat")
@@ -345,5 +346,5 @@ def _add_transition_flags(s: argparse.ArgumentParser) -> None:
     s.add_argument("--smooth", type=_bounded(0, MAX_FILTER_FRAMES), default=d.smooth,
                    help="std in frames of the low-pass on the searched clip (search; 0 = none)")
     s.add_argument("--free-feet", action="store_true", help="do not pin planted feet through the transition (search)")
-    s.add_argument("--seed", type=int, default=0, help="seed of the search")
+    s.add_argument("--seed", type=_SEED, default=0, help="seed of the search")
     s.add_argument("--whole", action="store_true", help="write A up to the transition, the transition and B after it")

@@ -22,6 +22,8 @@ from dcmm.features import FeatureSpec
 from dcmm.models import Decoder
 from dcmm.search.keys import Key
 
+MAX_KEYS = 64  # keys of one search (or the clip's frames, for transitions' matched frames): each sizes the screen
+
 
 def channel_weights(spec: FeatureSpec, weighting: str) -> np.ndarray:
     """(D,) weights W of the objective."""
@@ -43,6 +45,8 @@ class KeyObjective:
             raise InputError("give at least one key pose")
         D = len(weights)
         T = G.frames
+        if len(keys) > max(MAX_KEYS, T):
+            raise InputError(f"{len(keys)} keys; one search takes at most {max(MAX_KEYS, T)} (one clip of {T} frames)")
         for k in keys:
             if k.pose is None:
                 if k.joint is None or np.shape(k.position) != (3,):

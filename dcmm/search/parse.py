@@ -13,7 +13,6 @@ file (or the key) and what to write instead.
 from __future__ import annotations
 
 import json
-import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -22,6 +21,7 @@ import numpy as np
 from dcmm.errors import InputError
 from dcmm.features import FeatureSpec
 from dcmm.search.keys import Key, Segment, key_from_motion
+from dcmm.search.objective import MAX_KEYS
 
 MODES = ("continuous", "transitions")
 VIAS = ("search", "paper")
@@ -36,6 +36,8 @@ def read_json(path: str | Path, what: str):
         return json.loads(Path(path).read_text(), parse_constant=refuse)
     except json.JSONDecodeError as e:
         raise InputError(f"{path}: not a {what} JSON file ({e})") from None
+    except RecursionError:
+        raise InputError(f"{path}: nested too deeply to be a {what} JSON file") from None
     except UnicodeDecodeError as e:
         raise InputError(f"{path}: not a UTF-8 text file ({e.reason} at byte {e.start})") from None
 
@@ -63,9 +65,12 @@ def _pose_file_key(spec: FeatureSpec, path: str, joints: list[str] | None) -> Ke
     d = read_json(path, "pose")
     pose = d.get("pose") if isinstance(d, dict) else None
     if not (isinstance(pose, list) and all(isinstance(v, (int, float)) and not isinstance(v, bool)
-                                           and math.isfinite(v) for v in pose)):
-        raise InputError(f"{path}: a pose JSON is an object with a 'pose' list of {spec.dim} finite numbers")
+                                           and abs(v) <= MAX_POSE_VALUE for v in pose)):
+        raise InputError(f"{path}: a pose JSON is an object with a 'pose' list of {spec.dim} normalised numbers "
+                         f"(the model's poses lie in [-1, 1]; at most {MAX_POSE_VALUE:g} in size)")
     frame, wanted = d.get("frame"), d.get("joints") or joints
+    if joints and d.get("joints") and list(d["joints"]) != list(joints):
+        raise InputError(f"{path}: the file names joints {d['joints']} and the command {joints}: give them once")
     if frame is not None and (not isinstance(frame, int) or isinstance(frame, bool) or frame < 0):
         raise InputError(f"{path}: 'frame' must be a non-negative integer (the target frame), not {frame!r}")
     if not isinstance(wanted, (list, type(None))) or not all(isinstance(j, str) for j in wanted or []):
@@ -87,6 +92,8 @@ def parse_position_key(text: str) -> Key:
         raise InputError(f"--pos {text!r}: the position needs 3 values")
     if not np.all(np.isfinite(pos)) or (target is not None and target < 0):
         raise InputError(f"--pos {text!r}: X,Y,Z must be finite numbers and FRAME a non-negative integer or '*'")
+    if np.abs(pos).max() > MAX_POSITION_CM:
+        raise InputError(f"--pos {text!r}: X,Y,Z must be within +/-{MAX_POSITION_CM:g} cm of the clip's origin")
     return Key(pose=None, frame=target, joint=joint, position=pos, label=f"{joint}@{frame}")
 
 
@@ -112,6 +119,8 @@ class Timeline:
     overlap: int = 4  # frames shared at each seam
 
 
+MAX_POSITION_CM = 1e5  # a joint-position key's target: a kilometre from the clip's origin (float32 stays exact)
+MAX_POSE_VALUE = 1e3  # a pose JSON's normalised values (the model's lie in [-1, 1])
 MAX_TIMELINE_SEGMENTS = 1000  # about 50 minutes of 3-second clips; each is generated, and searched when keyed
 TIMELINE_FIELDS = ("mode", "via", "overlap", "segments")  # a misspelt field is refused, not ignored
 SEGMENT_FIELDS = ("latent", "keys", "joints", "hold")
@@ -132,6 +141,9 @@ def read_timeline(path: str | Path) -> dict:
         raise InputError(f"{path}: 'overlap' must be a whole number of frames >= 0, not {overlap!r}")
     if mode == "transitions" and t.get("via", "search") not in VIAS:
         raise InputError(f"{path}: via must be 'search' or 'paper', not {t.get('via')!r}")
+    if mode == "transitions" and t.get("via", "search") == "search" and "overlap" in t:
+        raise InputError(f"{path}: 'overlap' is the crossfade of continuous segments and of via 'paper'; searched "
+                         "transitions (via 'search') join clips without one")
     segs = t.get("segments")
     if not isinstance(segs, list) or not segs:
         raise InputError(f"{path}: 'segments' must be a non-empty list of segment objects")
@@ -163,6 +175,8 @@ def _check_segment(where: str, seg) -> None:
     if "keys" in seg and not (isinstance(seg["keys"], list) and seg["keys"]
                               and all(isinstance(k, str) for k in seg["keys"])):
         raise InputError(f"{where}: 'keys' must be a non-empty list of keys (CLIP.bvh:FRAME or pose .json)")
+    if len(seg.get("keys", [])) > MAX_KEYS:
+        raise InputError(f"{where}: {len(seg['keys'])} keys; a segment takes at most {MAX_KEYS}")
     if "joints" in seg and not (isinstance(seg["joints"], list) and all(isinstance(j, str) for j in seg["joints"])):
         raise InputError(f"{where}: 'joints' must be a list of joint names")
     if not isinstance(seg.get("hold", False), bool):

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
+from dcmm.errors import InputError
 from dcmm.features import FeatureSpec
 from dcmm.models import Decoder, project_latent
 from dcmm.search.config import SearchConfig, method_config
@@ -82,6 +83,9 @@ def search_keys(decoder: Decoder, spec: FeatureSpec, keys: list[Key], config: Se
                        cfg.ordered)
     stop = _Stop(callback, cfg.max_seconds)
     z, it, evals, history = _find_latent(obj, cfg, rng, stop)
+    if z is None:  # every objective value overflowed: no latent was ever better than +inf
+        raise InputError("no latent gave a finite key error: the keys' targets or weights are too large to "
+                         "measure in float32 (a position of about 1e18 cm, or --position-weight near 1e38)")
     detail = None
     if cfg.detail_steps and not stop.stopped:
         detail, _, steps = adam_on_detail(obj, z, cfg, stop, it)
