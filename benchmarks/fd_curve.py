@@ -110,11 +110,13 @@ def plot(results: list[dict], real: dict, path: Path) -> None:
     fig, axes = plt.subplots(1, 2, figsize=(14, 5.2))  # wide enough for two columns of long run labels
     for ax, f, label in ((axes[0], "fd", "Frechet distance (lower is better)"),
                          (axes[1], "coverage", "coverage of real test windows")):
-        for arch in sorted({r["arch"] for r in results}):
+        colours = plt.get_cmap("tab20").colors  # more runs than the default cycle's 10 colours
+        for i, arch in enumerate(sorted({r["arch"] for r in results})):
             pts = sorted((r["steps"], r["summary"][f]["mean"], r["summary"][f]["spread"])
                          for r in results if r["arch"] == arch)
             s, m, e = (np.array(c) for c in zip(*pts))
-            ax.errorbar(s / 1000, m, yerr=e / 2, marker="o", capsize=3, label=arch)
+            ax.errorbar(s / 1000, m, yerr=e / 2, marker="os^D"[i % 4], capsize=3, label=arch,
+                        color=colours[i % len(colours)])
         ax.axhline(real[f]["mean"], color="gray", ls="--", label="real test windows")
         if f"train_{f}" in real:
             ax.axhline(real[f"train_{f}"]["mean"], color="gray", ls=":",
