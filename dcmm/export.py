@@ -18,7 +18,7 @@ import numpy as np
 import torch
 
 from dcmm.errors import InputError
-from dcmm.io.files import atomic_path, atomic_write_text
+from dcmm.io.files import atomic_path, atomic_write_text, check_outputs
 from dcmm.modelfile import LoadedModel
 from dcmm.models import ConfigSizes, ModelKind
 
@@ -41,11 +41,17 @@ NOTATION = {
 }
 
 
+def spec_path(out: str | os.PathLike) -> Path:
+    """The decoding spec written next to the graph ``out``: its name with suffix .json."""
+    return Path(out).with_suffix(".json")
+
+
 def export_onnx(model: LoadedModel, out: str | os.PathLike, opset: int = 17) -> Path:
-    """Write ``out`` (.onnx, dynamic batch) and ``out`` with suffix .json (decoding spec)."""
+    """Write ``out`` (.onnx, dynamic batch) and :func:`spec_path` of it (decoding spec)."""
     if model.kind is not ModelKind.DCMM:
         raise InputError(f"only DCMM generators export to ONNX (got '{model.kind}')")
     out = Path(out)
+    check_outputs({"--out": out, "the decoding spec written next to it": spec_path(out)}, {})  # --out g.json: one file
     G = model.net.eval()
     example = torch.zeros(2, G.cfg.latent_dim)
     example[:, 0] = 1.0
@@ -61,7 +67,7 @@ def export_onnx(model: LoadedModel, out: str | os.PathLike, opset: int = 17) -> 
             "outputs": {"motion": ["batch", G.cfg.frames, G.cfg.pose_dim]},
             "fps": model.spec.fps, "channels": model.spec.names, "all_channels": model.spec.all_names,
             "notation": NOTATION, "spec": model.spec.to_dict()}
-    atomic_write_text(out.with_suffix(".json"), json.dumps(meta))
+    atomic_write_text(spec_path(out), json.dumps(meta))
     return out
 
 

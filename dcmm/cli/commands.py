@@ -1,14 +1,18 @@
 """What each ``dcmm`` command does: read the parsed flags, call the public API, print what was written.
 
 The flags themselves are declared in :mod:`dcmm.cli.parser`; torch's thread count is set once per
-process by :func:`dcmm.cli.main` (``--threads``), never by a command.
+process by :func:`dcmm.cli.main` (``--threads``), never by a command. Every command that writes files
+first checks that none of them is one of its inputs (:func:`dcmm.io.files.check_outputs`).
 """
 from __future__ import annotations
 
 import argparse
+import contextlib
+import errno
 import json
 import math
 import os
+import socket
 import sys
 import time
 from dataclasses import replace
@@ -23,9 +27,10 @@ from dcmm.devices import init_distributed
 from dcmm.encoder import EncoderTrainConfig, train_motion_encoder
 from dcmm.errors import InputError
 from dcmm.evaluate import EvalConfig, format_report, run_evaluation, write_report
-from dcmm.export import OnnxGenerator, export_onnx
+from dcmm.export import OnnxGenerator, export_onnx, spec_path
 from dcmm.generate import clip_to_motion, generate, sample_latents, save_latent, write_clips, write_motion
 from dcmm.io.bvh import read_bvh, write_bvh
+from dcmm.io.files import check_outputs
 from dcmm.mirror import mirror_motion
 from dcmm.modelfile import DEFAULT_MODEL, load_companion, load_model
 from dcmm.provenance import provenance
@@ -43,7 +48,6 @@ from dcmm.transition import TransitionConfig, make_transition
 from dcmm.viewer import write_viewer_page_from_files
 
 
-
 def _json_safe(value):
     """``value`` with every non-finite float replaced by None (JSON has no NaN or Infinity)."""
     if isinstance(value, float):
@@ -55,12 +59,64 @@ def _json_safe(value):
     return value
 
 
+# ---- what a command reads and writes, for check_outputs ---------------------------------------
+
+RUN_FILES = ("checkpoint.safetensors", "model.safetensors", "train.log")  # what a trainer writes in its --out
+REPORT_FILES = ("report.md", "metrics.json", "quality.png", "support.png", "inbetween.png")  # dcmm.evaluate.report
+
+
+def _latent_path(out: str | os.PathLike) -> Path:
+    """The latent file keypose and interpolate write next to their BVH ``out``."""
+    return Path(out).with_suffix(".latent.json")
+
+
+def _bvh_and_latent(out: str | os.PathLike) -> dict:
+    """--out and the latent file written next to it (keypose, interpolate), by what each is."""
+    return {"--out": out, "the latent file written next to --out": _latent_path(out)}
+
+
+def _in_folder(out: str | os.PathLike, names) -> dict:
+    """The files a command writes into its --out folder, by name."""
+    return {f"--out's {name}": Path(out) / name for name in names}
+
+
+def _model_file(a: argparse.Namespace) -> dict:
+    return {"--model": a.model or DEFAULT_MODEL}
+
+
+def _key_files(keys: list[str], what: str = "--key", base: Path | None = None) -> dict:
+    """The file of each key (pose .json, or CLIP.bvh:FRAME[@TARGET]), relative to ``base`` (a timeline's folder)."""
+    files = {}
+    for key in keys:
+        path = key if key.endswith(".json") else key.rpartition(":")[0]
+        if path:
+            files[f"the file of {what} {key}"] = path if base is None or Path(path).is_absolute() else base / path
+    return files
+
+
+def _timeline_files(path: str, timeline: dict) -> dict:
+    """A timeline file and the latent and key files its segments name (relative to its folder)."""
+    base, files = Path(path).parent, {"the timeline": path}
+    for i, seg in enumerate(timeline["segments"]):
+        if "latent" in seg:
+            files[f"segment {i}'s latent"] = base / seg["latent"]
+        else:
+            files |= _key_files(seg["keys"], f"segment {i}'s key", base)
+    return files
+
+
+def _prepare_config(a: argparse.Namespace) -> PrepareConfig:
+    """The defaults with the flags given over them: a flag left out is None, and 0 is a value, not "unset"."""
+    given = {k: v for k, v in (("fps", a.fps), ("window", a.window), ("stride", a.stride), ("rotation", a.rotation))
+             if v is not None}
+    return PrepareConfig(**given, source_stride=a.source_stride, split=a.split, mirror=a.mirror,
+                         dense_below=PrepareConfig.dense_below if a.stride is None else 0)  # a stride given: as asked
+
+
 def cmd_prepare(a: argparse.Namespace) -> None:
-    d = PrepareConfig()
-    cfg = PrepareConfig(fps=a.fps or d.fps, window=a.window or d.window, stride=a.stride or d.stride,
-                        source_stride=a.source_stride, rotation=a.rotation or d.rotation, split=a.split,
-                        dense_below=0 if a.stride else d.dense_below,  # a stride given: as asked
-                        mirror=a.mirror)
+    check_outputs({"--out": a.out}, {f"source {i + 1}": s for i, s in enumerate(a.sources)} |
+                  {"--spec-from": a.spec_from})
+    cfg = _prepare_config(a)
     spec = None
     if a.spec_from:
         spec, cfg = _spec_from(a, cfg)
@@ -83,11 +139,13 @@ def _spec_from(a: argparse.Namespace, cfg):
 
 
 def cmd_view(a: argparse.Namespace) -> None:
+    check_outputs({"--out": a.out}, {f"input clip {i + 1}": p for i, p in enumerate(a.bvh)})
     write_viewer_page_from_files(a.bvh, a.out)
     print(f"wrote {a.out}")
 
 
 def cmd_mirror(a: argparse.Namespace) -> None:
+    check_outputs({"--out": a.out}, {"the input BVH": a.bvh})
     motion = read_bvh(a.bvh)
     write_bvh(a.out, mirror_motion(motion))
     print(f"wrote {a.out}: {motion.num_frames} frames mirrored left to right")
@@ -150,6 +208,8 @@ def _dcmm_config(a: argparse.Namespace, ds: MotionDataset, ckpt: Path) -> TrainC
 
 
 def cmd_train(a: argparse.Namespace) -> None:
+    resumed = a.resume and (Path(a.out) / "checkpoint.safetensors").exists()  # continues its own files: no --init-from
+    check_outputs(_in_folder(a.out, RUN_FILES), {"--data": a.data, "--init-from": None if resumed else a.init_from})
     init_distributed(a.device)  # no-op unless launched with torchrun
     ds = MotionDataset.load(a.data)
     kind = ModelKind(a.model)
@@ -175,6 +235,8 @@ def cmd_train(a: argparse.Namespace) -> None:
 
 
 def cmd_evaluate(a: argparse.Namespace) -> None:
+    check_outputs(_in_folder(a.out, REPORT_FILES), _model_file(a) | {"--data": a.data, "--encoder": a.encoder,
+                                                                     "--baseline": a.baseline})
     m = load_model(a.model)
     if m.kind is ModelKind.MOTION_ENCODER:
         raise InputError(f"{a.model}: a motion encoder (evaluation features) does not generate motion")
@@ -196,12 +258,13 @@ def cmd_evaluate(a: argparse.Namespace) -> None:
     res["provenance"] = provenance(seeds={"seed": cfg.seed}, data=[a.data, a.model or DEFAULT_MODEL])
     write_report(res, a.out)
     print(format_report(res).split("## What the figures mean")[0])
-    print(f"wrote {a.out}/report.md, metrics.json, quality.png, support.png, inbetween.png")
+    print(f"wrote {a.out}/{', '.join(REPORT_FILES)}")
 
 
 def cmd_export_onnx(a: argparse.Namespace) -> None:
+    check_outputs({"--out": a.out, "the decoding spec written next to --out": spec_path(a.out)}, _model_file(a))
     out = export_onnx(load_model(a.model), a.out)
-    print(f"wrote {out} and {out.with_suffix('.json')} (decoding spec)")
+    print(f"wrote {out} and {spec_path(out)} (decoding spec)")
 
 
 def cmd_demo(a: argparse.Namespace) -> None:
@@ -209,6 +272,8 @@ def cmd_demo(a: argparse.Namespace) -> None:
 
 
 def cmd_sample(a: argparse.Namespace) -> None:
+    names = [f"sample_{i:03d}{ext}" for i in range(a.n) for ext in (".bvh", ".latent.json")] + ["index.html"]
+    check_outputs(_in_folder(a.out, names), _model_file(a))  # the names write_clips gives prefix "sample"
     m = load_model(a.model)
     if m.kind is not ModelKind.DCMM:
         raise InputError(f"{a.model}: sampling needs a DCMM generator; a {m.kind} model has no latent prior")
@@ -224,6 +289,7 @@ def _search_config(a: argparse.Namespace, G=None):
 
 
 def cmd_keypose(a: argparse.Namespace) -> None:
+    check_outputs(_bvh_and_latent(a.out), _model_file(a) | _key_files(a.key or []))
     pos_keys = [parse_position_key(p) for p in a.pos or []]  # checked before the model loads
     m = load_model(a.model)
     keys = [parse_key(m.spec, k, a.joints) for k in a.key or []] + pos_keys
@@ -243,7 +309,7 @@ def cmd_keypose(a: argparse.Namespace) -> None:
         write_motion(a.out, m.spec, r.clip, a.fps, a.cleanup)
     else:  # the keys win: warped after clean-up and resampling, at the output rate
         warp, _ = _write_exact(a, m, r.clip, keys, r.key_frames)
-    latent = Path(a.out).with_suffix(".latent.json")
+    latent = _latent_path(a.out)
     save_latent(latent, r.z, r.detail, model=m, error=r.error, keys=[k.label for k in keys])
     if a.json:
         report = _json_safe(r.to_json() | {"method": a.method, "bvh": str(a.out), "latent": str(latent),
@@ -265,8 +331,10 @@ def cmd_keypose(a: argparse.Namespace) -> None:
         print(f"  warp: jerk {warp.jerk_added_pct:+.1f} % over the clip, largest offset {warp.max_offset_deg:.1f} deg")
 
 
-def _load_pair(a):
-    """The model and the (z, detail code or None) of latent files A and B, checked against it."""
+def _load_pair(a, outputs: dict):
+    """The model and the (z, detail code or None) of latent files A and B, checked against it; first,
+    that none of the command's ``outputs`` is one of those three files."""
+    check_outputs(outputs, _model_file(a) | {"latent A": a.a, "latent B": a.b})
     m = load_model(a.model)
     return m, load_model_code(m, a.a), load_model_code(m, a.b)
 
@@ -274,16 +342,15 @@ def _load_pair(a):
 def cmd_interpolate(a: argparse.Namespace) -> None:
     if not 0.0 <= a.t <= 1.0:
         raise InputError(f"--t must be in [0, 1], not {a.t}")
-    m, (z0, d0), (z1, d1) = _load_pair(a)
+    m, (z0, d0), (z1, d1) = _load_pair(a, _bvh_and_latent(a.out))
     finish = FinishConfig(edge=a.edge, smooth=a.smooth, pin_feet=not a.free_feet)
     write_motion(a.out, m.spec, interpolate(m.generator, m.spec, z0, z1, a.t, d0, d1, finish), a.fps, a.cleanup)
-    save_latent(Path(a.out).with_suffix(".latent.json"), slerp(z0, z1, a.t), lerp_details(m.generator, d0, d1, a.t),
-                model=m)
+    save_latent(_latent_path(a.out), slerp(z0, z1, a.t), lerp_details(m.generator, d0, d1, a.t), model=m)
     print(f"wrote {a.out}")
 
 
 def cmd_transition(a: argparse.Namespace) -> None:
-    m, (z0, d0), (z1, d1) = _load_pair(a)
+    m, (z0, d0), (z1, d1) = _load_pair(a, {"--out": a.out})
     cfg = TransitionConfig(via=a.via, frames=a.frames, leave=a.leave, enter=a.enter, match=a.match, blend=a.blend,
                            feet=a.feet, edge=a.edge, smooth=a.smooth, pin_feet=not a.free_feet, seed=a.seed)
     tr = make_transition(m.net, m.spec, z0, z1, d0, d1, cfg)
@@ -311,6 +378,7 @@ def _write_exact(a: argparse.Namespace, m, clip, keys: list, frames: list[int]):
 
 def cmd_compose(a: argparse.Namespace) -> None:
     checked = read_timeline(a.timeline)  # before the model loads
+    check_outputs({"--out": a.out}, _model_file(a) | _timeline_files(a.timeline, checked))
     m = load_model(a.model)
     timeline = load_timeline(a.timeline, m, checked)
     cfg = _search_config(a, m.generator)
@@ -330,25 +398,47 @@ def cmd_compose(a: argparse.Namespace) -> None:
           f"({timeline.mode})")
 
 
+def _listen(host: str, port: int) -> socket.socket:
+    """The server's socket, bound and listening before the token file is written: a port in use is one
+    error line, and the token file of the server already on it is left alone."""
+    try:
+        return socket.create_server((host, port), family=socket.AF_INET6 if ":" in host else socket.AF_INET)
+    except OSError as e:
+        if e.errno == errno.EADDRINUSE:
+            raise InputError(f"port {port} on {host} is already in use (another dcmm serve?): stop that server "
+                             "or choose another --port") from None
+        raise InputError(f"cannot listen on {host} port {port}: {e.strerror or e}") from None
+
+
+def _remove_own_token_file(path: Path, token: str) -> None:
+    """Delete the token file at exit only while it is still this server's (another may have written it)."""
+    with contextlib.suppress(OSError, ValueError, AttributeError):  # gone, or not JSON: not this server's
+        if json.loads(path.read_text()).get("token") == token:
+            path.unlink()
+
+
 def cmd_serve(a: argparse.Namespace) -> None:
     import uvicorn
 
     from dcmm.server.app import create_app, serve_hosts, token_file, write_token_file
 
     hosts, loopback = serve_hosts(a.host, a.allow_host)
-    if not loopback:
-        print(f"dcmm serve: warning: listening on {a.host}, reachable from other machines; every request needs "
-              f"the token below, and Host must be one of {hosts}", file=sys.stderr)
-    app = create_app(a.model, a.data, allowed_hosts=hosts, open_session=loopback)
-    shown = f"[{a.host}]" if ":" in a.host else a.host
-    url = f"http://{shown}:{a.port}/"
-    path = write_token_file(token_file(a.port), url, app.state.token)
-    print(f"DCMM editor: {url}#token={app.state.token}  (API description: /openapi.json)")
-    print(f"token for scripts (header X-DCMM-Token): {app.state.token}  (also in {path}, owner-only)")
-    try:
-        uvicorn.run(app, host=a.host, port=a.port, log_level="warning")
-    finally:
-        path.unlink(missing_ok=True)
+    with _listen(a.host, a.port) as sock:  # before the model loads and anything is written
+        port = sock.getsockname()[1]  # --port 0: the free port the system chose
+        if not loopback:
+            print(f"dcmm serve: warning: listening on {a.host}, reachable from other machines; every request "
+                  f"needs the token below, and Host must be one of {hosts}", file=sys.stderr)
+        app = create_app(a.model, a.data, allowed_hosts=hosts, open_session=loopback)
+        shown = f"[{a.host}]" if ":" in a.host else a.host
+        url = f"http://{shown}:{port}/"
+        path = write_token_file(token_file(port), url, app.state.token)
+        print(f"DCMM editor: {url}#token={app.state.token}  (API description: /openapi.json)")
+        print(f"token for scripts (header X-DCMM-Token): {app.state.token}  (also in {path}, owner-only)")
+        try:
+            with contextlib.suppress(KeyboardInterrupt):  # Ctrl-C is how the server stops (as uvicorn.run takes it)
+                uvicorn.Server(uvicorn.Config(app, host=a.host, port=port, log_level="warning")).run(sockets=[sock])
+        finally:
+            _remove_own_token_file(path, app.state.token)
 
 
 def cmd_blender_addon(a: argparse.Namespace) -> None:

@@ -1,12 +1,15 @@
-"""Atomic file writes and motion-file discovery (folders, files, .zip members read in place)."""
+"""Atomic file writes, the check that a command's outputs spare its inputs, and motion-file discovery
+(folders, files, .zip members read in place)."""
 from __future__ import annotations
 
 import os
 import tempfile
 import zipfile
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
 from pathlib import Path
+
+from dcmm.errors import InputError
 
 
 @contextmanager
@@ -43,6 +46,38 @@ def atomic_write_text(path: str | os.PathLike, text: str) -> None:
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
     with atomic_path(path) as tmp:
         tmp.write_bytes(data)
+
+
+def _file_key(path: str | os.PathLike) -> tuple:
+    """What names one file: its device and inode where it exists (a symlink, a hard link or another letter
+    case on a case-insensitive disk give the same), else its resolved path (relative spellings, '..')."""
+    try:
+        st = os.stat(path)
+    except OSError:  # not there yet (an output): the spelling, resolved through any symlinked folders
+        return ("path", str(Path(path).resolve()))
+    return ("file", st.st_dev, st.st_ino)
+
+
+def check_outputs(outputs: Mapping[str, str | os.PathLike],
+                  inputs: Mapping[str, str | os.PathLike | None]) -> None:
+    """Refuse, before any work, a command whose outputs would replace one of its inputs or one another.
+
+    Writers replace their file without asking (:func:`atomic_path`), so an input named again as an
+    output (``interpolate A B --out A``, ``keypose --key take.bvh:10 --out take.bvh``, or latent A as
+    the ``X.latent.json`` written next to ``--out X.bvh``) would be lost without a word.
+    ``outputs`` and ``inputs`` map what each file is (``"--out"``, ``"latent A"``) to its path; an
+    input of None was not given.
+    """
+    written: dict[tuple, tuple[str, str | os.PathLike]] = {}
+    for what, path in outputs.items():
+        key = _file_key(path)
+        if key in written:
+            raise InputError(f"{written[key][0]} and {what} are the same file ({path}): choose another --out")
+        written[key] = (what, path)
+    for name, path in inputs.items():
+        hit = None if path is None else written.get(_file_key(path))
+        if hit is not None:
+            raise InputError(f"{hit[0]} ({hit[1]}) would overwrite {name} ({path}): choose another --out")
 
 
 def iter_bvh_sources(sources: list[str | os.PathLike]) -> Iterator[tuple[str, str]]:

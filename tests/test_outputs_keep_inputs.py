@@ -1,0 +1,228 @@
+"""A command never writes over its own inputs (dcmm.io.files.check_outputs), `dcmm serve` leaves the token
+file of a server already on its port alone, and `dcmm prepare` takes 0 as a value, not as "unset".
+
+Each refused command must leave every input byte for byte as it was and print one line naming it."""
+from __future__ import annotations
+
+import json
+import shutil
+import socket
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from dcmm.cli import build_parser, commands, main
+from dcmm.errors import InputError
+from dcmm.export import export_onnx
+from dcmm.generate import save_latent
+from dcmm.modelfile import load_model, save_model
+from dcmm.models import Generator, GeneratorConfig
+from tests.tinydata import tiny_dataset
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    """A tiny dataset, a DCMM model file, two of its latents and a BVH take of its skeleton (never written to)."""
+    tmp = tmp_path_factory.mktemp("keep-inputs")
+    ds = tiny_dataset(tmp, n=4)
+    ds.save(tmp / "d.safetensors")
+    torch.manual_seed(0)
+    G = Generator(GeneratorConfig(latent_dim=12, pose_dim=ds.spec.dim, widths=(32, 32, 16, 16, 16)))
+    save_model(tmp / "m.safetensors", "dcmm", G, ds.spec, {"steps": 0})
+    m = load_model(tmp / "m.safetensors")
+    for name, seed in (("a", 0), ("b", 1)):
+        save_latent(tmp / f"{name}.latent.json", np.random.default_rng(seed).normal(size=12), model=m)
+    return {"data": tmp / "d.safetensors", "model": tmp / "m.safetensors", "a": tmp / "a.latent.json", "b": tmp / "b.latent.json",
+            "bvh": sorted((tmp / "bvh").glob("*.bvh"))[0]}
+
+
+@pytest.fixture
+def work(tiny, tmp_path, monkeypatch):
+    """The inputs copied into a folder of the test's own, which is the working directory."""
+    for name in ("a", "b", "bvh"):
+        shutil.copy(tiny[name], tmp_path / tiny[name].name)
+    monkeypatch.chdir(tmp_path)
+    return {"data": str(tiny["data"]), "model": str(tiny["model"]), "a": tiny["a"].name, "b": tiny["b"].name, "bvh": tiny["bvh"].name}
+
+
+def refused(argv: list[str], capsys, *kept: str) -> str:
+    """Run ``dcmm argv``; it must exit 2 with one error line and leave the files ``kept`` as they were."""
+    before = {p: Path(p).read_bytes() for p in kept}
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and ("would overwrite" in err or "same file" in err), err
+    assert "choose another --out" in err, err
+    for p, data in before.items():
+        assert Path(p).read_bytes() == data, f"{p} was overwritten"
+    return err
+
+
+# ---- the shared check ---------------------------------------------------------------------------
+
+
+def test_check_outputs_sees_one_file_through_any_spelling(tmp_path, monkeypatch):
+    from dcmm.io.files import check_outputs
+
+    (tmp_path / "s").mkdir()
+    a = tmp_path / "s" / "a.bvh"
+    a.write_text("input")
+    (tmp_path / "alias").symlink_to(tmp_path / "s")
+    (tmp_path / "link.bvh").symlink_to(a)
+    monkeypatch.chdir(tmp_path)
+    for spelling in ("s/a.bvh", "./s/../s/a.bvh", "alias/a.bvh", "link.bvh", str(a)):
+        with pytest.raises(InputError, match=r"--out \(.*\) would overwrite latent A \(s/a\.bvh\)"):
+            check_outputs({"--out": spelling}, {"latent A": "s/a.bvh"})
+    check_outputs({"--out": "s/b.bvh", "its latent": "alias/b.latent.json"}, {"latent A": a, "not given": None})
+
+
+def test_check_outputs_refuses_two_outputs_on_one_file(tmp_path):
+    from dcmm.io.files import check_outputs
+
+    with pytest.raises(InputError, match=r"--out and its spec are the same file"):
+        check_outputs({"--out": tmp_path / "g.json", "its spec": tmp_path / "x" / ".." / "g.json"}, {})
+
+
+# ---- every command with --out ---------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("out", ["{a}", "./{a}"])
+def test_interpolate_out_on_latent_a(work, capsys, out):
+    err = refused(["interpolate", work["a"], work["b"], "--t", "0.5", "--model", work["model"],
+                   "--out", out.format(**work)], capsys, work["a"], work["b"])
+    assert "latent A" in err and work["a"] in err
+
+
+def test_interpolate_latent_next_to_out_on_latent_a(work, capsys, tmp_path):
+    (tmp_path / "alias").symlink_to(tmp_path)
+    for out in ("a.bvh", "alias/a.bvh"):  # writes a.latent.json next to the BVH: latent A itself
+        err = refused(["interpolate", work["a"], work["b"], "--t", "0.5", "--model", work["model"], "--out", out],
+                      capsys, work["a"])
+        assert "the latent file written next to --out" in err and "latent A" in err
+    assert not (tmp_path / "a.bvh").exists()
+
+
+def test_transition_out_on_latent_b(work, capsys):
+    err = refused(["transition", work["a"], work["b"], "--via", "paper", "--model", work["model"], "--out", work["b"]],
+                  capsys, work["b"])
+    assert "latent B" in err
+
+
+def test_keypose_out_on_its_key_clip(work, capsys):
+    err = refused(["keypose", "--key", f"{work['bvh']}:10", "--model", work["model"], "--method", "paper",
+                   "--max-iter", "2", "--out", work["bvh"]], capsys, work["bvh"])
+    assert f"--key {work['bvh']}:10" in err
+
+
+def test_view_and_mirror_out_on_their_bvh(work, capsys):
+    refused(["view", work["bvh"], "--out", work["bvh"]], capsys, work["bvh"])
+    refused(["mirror", work["bvh"], "--out", work["bvh"]], capsys, work["bvh"])
+
+
+def test_prepare_out_on_its_source(work, capsys):
+    refused(["prepare", work["bvh"], "--out", work["bvh"], "--quiet", "--workers", "1"], capsys, work["bvh"])
+
+
+def test_compose_out_on_its_timeline_or_a_segment_latent(work, capsys, tmp_path):
+    (tmp_path / "t").mkdir()
+    timeline = tmp_path / "t" / "timeline.json"
+    timeline.write_text(json.dumps({"mode": "transitions", "via": "paper",
+                                    "segments": [{"latent": "../a.latent.json"}, {"latent": "../b.latent.json"}]}))
+    for out, what in ((timeline, "the timeline"), (tmp_path / work["b"], "segment 1's latent")):
+        err = refused(["compose", str(timeline), "--model", work["model"], "--out", str(out)], capsys,
+                      str(timeline), work["b"])
+        assert what in err
+
+
+def test_export_onnx_out_named_json(work, capsys, tmp_path):
+    """The decoding spec goes to OUT with suffix .json: an OUT named .json would be one file for both."""
+    refused(["export-onnx", "--model", work["model"], "--out", "g.json"], capsys)
+    assert not (tmp_path / "g.json").exists()
+    with pytest.raises(InputError, match="same file"):
+        export_onnx(load_model(work["model"]), tmp_path / "g.json")
+
+
+def test_train_init_from_in_its_own_run_folder(work, capsys, tmp_path):
+    run = tmp_path / "run"
+    run.mkdir()
+    shutil.copy(work["model"], run / "model.safetensors")
+    err = refused(["train", "--data", work["data"], "--out", str(run), "--init-from",
+                   str(run / "model.safetensors"), "--dry-run"], capsys, str(run / "model.safetensors"))
+    assert "--init-from" in err
+
+
+def test_sample_into_the_folder_of_a_model_keeps_it(work, tmp_path):
+    """Sampling next to the model (its run folder) is no clash: only the names sample writes are."""
+    run = tmp_path / "run"
+    run.mkdir()
+    shutil.copy(work["model"], run / "model.safetensors")
+    assert main(["sample", "--model", str(run / "model.safetensors"), "--n", "1", "--out", str(run)]) == 0
+    assert (run / "model.safetensors").read_bytes() == Path(work["model"]).read_bytes()
+
+
+# ---- dcmm serve: the token file -------------------------------------------------------------------
+
+
+def test_serve_on_a_port_in_use_leaves_the_running_servers_token_file(work, capsys, tmp_path, monkeypatch):
+    monkeypatch.setenv("XDG_CONFIG_HOME", str(tmp_path / "cfg"))
+    with socket.create_server(("127.0.0.1", 0)) as running:  # the server already on the port
+        port = running.getsockname()[1]
+        token = tmp_path / "cfg" / "dcmm" / f"server-{port}.json"
+        token.parent.mkdir(parents=True)
+        token.write_text('{"url": "http://127.0.0.1/", "header": "X-DCMM-Token", "token": "theirs"}')
+        assert main(["serve", "--port", str(port), "--model", work["model"]]) == 2
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and f"port {port}" in err and "already in use" in err, err
+        assert json.loads(token.read_text())["token"] == "theirs"
+
+
+def test_serve_writes_its_token_file_once_listening_and_removes_only_its_own(work, tmp_path, monkeypatch):
+    import uvicorn
+
+    monkeypatch.setenv("XDG_CONFIG_HOME", str(tmp_path / "cfg"))
+    seen = {}
+
+    def run(server, sockets=None):  # instead of serving: what the server was given, then stop at once
+        port = sockets[0].getsockname()[1]
+        path = tmp_path / "cfg" / "dcmm" / f"server-{port}.json"
+        seen.update(port=port, path=path, token=json.loads(path.read_text())["token"])
+        with pytest.raises(OSError):  # the port is held: a second server could not have written the file
+            socket.create_server(("127.0.0.1", port))
+        if seen.get("replace"):  # another process took the file over meanwhile: it stays
+            path.write_text('{"token": "theirs"}')
+
+    monkeypatch.setattr(uvicorn.Server, "run", run)
+    assert main(["serve", "--port", "0", "--model", work["model"]]) == 0
+    assert seen["token"] and not seen["path"].exists()
+    seen["replace"] = True
+    assert main(["serve", "--port", "0", "--model", work["model"]]) == 0
+    assert json.loads(seen["path"].read_text())["token"] == "theirs"
+
+
+# ---- dcmm prepare: 0 is a value -------------------------------------------------------------------
+
+
+def test_prepare_takes_a_given_zero_as_given(monkeypatch):
+    """A window or stride of 0 that got past the parser reaches the data as 0 (to be refused there), never
+    replaced by the default; a flag left out is the default."""
+    seen = []
+
+    def prepare(sources, cfg, **kw):  # instead of reading the sources: the settings prepare was given
+        seen.append(cfg)
+        raise InputError("stop here")
+
+    monkeypatch.setattr(commands, "prepare", prepare)
+    for window, stride in ((None, None), (0, 0)):
+        a = build_parser().parse_args(["prepare", "x.bvh", "--out", "d.safetensors"])
+        a.window, a.stride = window, stride
+        with pytest.raises(InputError, match="stop here"):
+            commands.cmd_prepare(a)
+    assert [(c.window, c.stride, c.dense_below == 0) for c in seen] == [(30, 10, False), (0, 0, True)]
+
+
+@pytest.mark.parametrize("flag", ["--window", "--stride"])
+def test_prepare_zero_window_or_stride_writes_nothing(work, tmp_path, flag):
+    with pytest.raises(SystemExit) as e:
+        main(["prepare", work["bvh"], "--out", "d.safetensors", flag, "0", "--quiet", "--workers", "1"])
+    assert e.value.code == 2 and not (tmp_path / "d.safetensors").exists()
