@@ -17,7 +17,7 @@ import torch
 from dcmm.errors import InputError
 from dcmm.features import FeatureSpec
 from dcmm.io.bvh import format_bvh
-from dcmm.io.files import atomic_write_text
+from dcmm.io.files import atomic_write_text, read_small_text
 from dcmm.models import project_latent
 
 
@@ -53,7 +53,7 @@ def load_code(path: str | os.PathLike, latent_dim: int | None = None,
     """(z, detail code or None) from a latent file, checked against the model's sizes and, when the
     file names the model that made it and ``model`` is given, against that model's identity."""
     try:
-        d = json.loads(Path(path).read_text())
+        d = json.loads(read_small_text(path, "latent"))
         if not isinstance(d, dict) or "z" not in d:
             raise ValueError('it has no "z" field, the latent')
         z = np.asarray(d["z"], dtype=np.float64)

@@ -118,6 +118,21 @@ def test_a_pose_files_joints_and_the_commands_must_agree(spec, tmp_path):
         parse_key(spec, str(pose), ["NoSuchJoint"])
 
 
+def test_json_inputs_are_read_only_up_to_their_bound(tmp_path, monkeypatch):
+    import dcmm.io.files as files
+
+    monkeypatch.setattr(files, "MAX_JSON_BYTES", 64)
+    monkeypatch.setattr(files.read_small_text, "__defaults__", (64,))
+    big = tmp_path / "big.latent.json"
+    big.write_text(json.dumps({"z": [1.0] * 40}))
+    with pytest.raises(InputError, match="larger than"):
+        load_code(big, 40)
+    with pytest.raises(InputError, match="larger than"):
+        read_timeline(big)
+    with pytest.raises(InputError, match="larger than"):
+        load_code("/dev/zero", N)  # a device is read no further than the bound
+
+
 def test_a_key_with_an_empty_target_frame_is_refused(spec):
     with pytest.raises(InputError, match="target frame after '@'"):
         parse_key(spec, "walk.bvh:5@")  # refused before the file is read

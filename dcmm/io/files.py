@@ -48,6 +48,19 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
         tmp.write_bytes(data)
 
 
+MAX_JSON_BYTES = 64 << 20  # a latent, pose or timeline file: kilobytes; more is not one of ours (or /dev/zero)
+
+
+def read_small_text(path: str | os.PathLike, what: str, most: int = MAX_JSON_BYTES) -> str:
+    """The UTF-8 text of a small file, refused (InputError) past ``most`` bytes: read at most that many, so
+    a device or a huge file is not read into memory whole."""
+    with open(path, "rb") as f:
+        data = f.read(most + 1)
+    if len(data) > most:
+        raise InputError(f"{path}: larger than {most >> 20} MB; not a {what} file")
+    return data.decode("utf-8")
+
+
 def _file_key(path: str | os.PathLike) -> tuple:
     """What names one file: its device and inode where it exists (a symlink, a hard link or another letter
     case on a case-insensitive disk give the same), else its resolved path (relative spellings, '..')."""

@@ -20,6 +20,7 @@ import numpy as np
 
 from dcmm.errors import InputError
 from dcmm.features import FeatureSpec
+from dcmm.io.files import read_small_text
 from dcmm.search.keys import Key, Segment, key_from_motion
 from dcmm.search.objective import MAX_KEYS
 
@@ -33,7 +34,7 @@ def read_json(path: str | Path, what: str):
         raise InputError(f"{path}: {constant} is not valid JSON")
 
     try:
-        return json.loads(Path(path).read_text(), parse_constant=refuse)
+        return json.loads(read_small_text(path, what), parse_constant=refuse)
     except json.JSONDecodeError as e:
         raise InputError(f"{path}: not a {what} JSON file ({e})") from None
     except RecursionError:
