@@ -308,6 +308,7 @@ def test_token_file_is_owner_only(tmp_path):
     os.chmod(path, 0o644)
     write_token_file(path, "http://127.0.0.1:8000/", "tok")
     assert stat.S_IMODE(path.stat().st_mode) == 0o600
+    assert [p.name for p in path.parent.iterdir()] == ["server-8000.json"]  # renamed into place: no temporary left
     assert json.loads(path.read_text()) == {"url": "http://127.0.0.1:8000/", "header": "X-DCMM-Token", "token": "tok"}
 
 

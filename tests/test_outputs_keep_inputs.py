@@ -226,3 +226,45 @@ def test_prepare_zero_window_or_stride_writes_nothing(work, tmp_path, flag):
     with pytest.raises(SystemExit) as e:
         main(["prepare", work["bvh"], "--out", "d.safetensors", flag, "0", "--quiet", "--workers", "1"])
     assert e.value.code == 2 and not (tmp_path / "d.safetensors").exists()
+
+
+def test_servers_on_one_port_at_two_addresses_keep_a_token_file_each(work, tmp_path, monkeypatch):
+    """127.0.0.1 and ::1 can both listen on one port: each server writes (and at exit removes) its own file,
+    under the name the Blender add-on reads for that URL."""
+    import importlib.util
+
+    import uvicorn
+
+    from dcmm.server.sessions import token_file
+
+    client = Path(__file__).parents[1] / "dcmm" / "blender" / "dcmm_blender" / "client.py"
+    spec = importlib.util.spec_from_file_location("addon_client", client)  # without bpy: the add-on's client alone
+    addon = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(addon)
+    addon_token_file = addon.token_file
+
+    monkeypatch.setenv("XDG_CONFIG_HOME", str(tmp_path / "cfg"))
+    for host, url in (("127.0.0.1", "http://127.0.0.1:8000/"), ("localhost", "http://localhost:8000"),
+                      ("::1", "http://[::1]:8000/"), ("0.0.0.0", "http://0.0.0.0:8000/")):
+        assert addon_token_file(url) == token_file(host, 8000)
+    assert token_file("127.0.0.1", 8000).name == "server-8000.json"  # the name README and scripts use
+    if not socket.has_ipv6:
+        pytest.skip("no IPv6 on this machine: the second address cannot be bound")
+    with socket.create_server(("127.0.0.1", 0)) as first:
+        port = first.getsockname()[1]
+        try:
+            socket.create_server(("::1", port), family=socket.AF_INET6).close()
+        except OSError:
+            pytest.skip("::1 cannot be bound beside 127.0.0.1 on this machine")
+        theirs = token_file("127.0.0.1", port)
+        theirs.parent.mkdir(parents=True)
+        theirs.write_text('{"token": "theirs"}')  # the server on 127.0.0.1
+        seen = {}
+
+        def run(server, sockets=None):
+            seen["token"] = json.loads(token_file("::1", port).read_text())["token"]
+
+        monkeypatch.setattr(uvicorn.Server, "run", run)
+        assert main(["serve", "--host", "::1", "--port", str(port), "--model", work["model"]]) == 0
+    assert seen["token"] != "theirs" and json.loads(theirs.read_text())["token"] == "theirs"
+    assert not token_file("::1", port).exists()

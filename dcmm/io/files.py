@@ -13,10 +13,11 @@ from dcmm.errors import InputError
 
 
 @contextmanager
-def atomic_path(path: str | os.PathLike):
+def atomic_path(path: str | os.PathLike, mode: int | None = None):
     """Yield a temporary path next to ``path``; on success rename it onto ``path``.
 
-    A crash or exception leaves any previous file at ``path`` untouched.
+    A crash or exception leaves any previous file at ``path`` untouched. ``mode``: the file's permissions
+    (default: the ordinary ones, 0666 less the umask); a secret's 0600 holds from the file's creation on.
     """
     path = Path(path)
     if path.is_dir():
@@ -29,17 +30,19 @@ def atomic_path(path: str | os.PathLike):
     os.close(fd)
     try:
         yield Path(tmp)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; give the file ordinary permissions
+        if mode is None:  # mkstemp makes 0600; give the file ordinary permissions
+            umask = os.umask(0)
+            os.umask(umask)
+            mode = 0o666 & ~umask
+        os.chmod(tmp, mode)
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
 
 
-def atomic_write_text(path: str | os.PathLike, text: str) -> None:
-    with atomic_path(path) as tmp:
+def atomic_write_text(path: str | os.PathLike, text: str, mode: int | None = None) -> None:
+    with atomic_path(path, mode) as tmp:
         tmp.write_text(text, encoding="utf-8")
 
 

@@ -32,6 +32,7 @@ from fastapi.security import APIKeyHeader
 
 from dcmm.errors import InputError
 from dcmm.io.bvh import Motion
+from dcmm.io.files import atomic_write_text
 from dcmm.server.limits import send_json_error
 
 TOKEN_HEADER = "X-DCMM-Token"
@@ -272,18 +273,19 @@ def serve_hosts(host: str, allow: list[str] | None = None) -> tuple[list[str], b
     return names, False
 
 
-def token_file(port: int) -> Path:
-    """Where ``dcmm serve`` writes its URL and token for scripts: ``~/.config/dcmm/server-PORT.json``
-    (``$XDG_CONFIG_HOME`` if set), readable by the owner only."""
+def token_file(host: str, port: int) -> Path:
+    """Where ``dcmm serve`` writes its URL and token for scripts, one file per address it listens on:
+    ``~/.config/dcmm/server-PORT.json`` on 127.0.0.1 (the default, what the Blender add-on reads first),
+    ``server-HOST-PORT.json`` elsewhere (``$XDG_CONFIG_HOME`` if set), so that two servers on one port
+    (127.0.0.1 and ::1) do not share one. Readable by the owner only."""
     base = Path(os.environ.get("XDG_CONFIG_HOME") or Path.home() / ".config")
-    return base / "dcmm" / f"server-{port}.json"
+    name = f"server-{port}.json" if host in ("127.0.0.1", "localhost") else f"server-{host.replace(':', '_')}-{port}.json"
+    return base / "dcmm" / name
 
 
 def write_token_file(path: Path, url: str, token: str) -> Path:
-    """Write ``{"url", "header", "token"}`` to ``path`` with owner-only permissions (0600, folder 0700)."""
+    """Write ``{"url", "header", "token"}`` to ``path``, atomically and owner-only (0600 from creation on,
+    folder 0700): a script reading it meanwhile sees the old file or the new one, never a part."""
     path.parent.mkdir(parents=True, exist_ok=True, mode=0o700)
-    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
-    with os.fdopen(fd, "w") as f:
-        os.fchmod(f.fileno(), 0o600)  # an older file keeps its mode through O_CREAT
-        json.dump({"url": url, "header": TOKEN_HEADER, "token": token}, f)
+    atomic_write_text(path, json.dumps({"url": url, "header": TOKEN_HEADER, "token": token}), mode=0o600)
     return path

@@ -22,10 +22,13 @@ class ServerError(Exception):
 
 
 def token_file(url: str) -> Path:
-    """Where ``dcmm serve`` on this URL's port writes its token (``~/.config/dcmm/server-PORT.json``)."""
-    port = urllib.parse.urlparse(url).port or 80
+    """Where ``dcmm serve`` on this URL's address writes its token: ``~/.config/dcmm/server-PORT.json`` on
+    127.0.0.1 (and localhost), ``server-HOST-PORT.json`` on any other address (as dcmm.server.sessions)."""
+    parts = urllib.parse.urlparse(url)
+    host, port = parts.hostname or "127.0.0.1", parts.port or 80
     base = Path(os.environ.get("XDG_CONFIG_HOME") or Path.home() / ".config")
-    return base / "dcmm" / f"server-{port}.json"
+    name = f"server-{port}.json" if host in ("127.0.0.1", "localhost") else f"server-{host.replace(':', '_')}-{port}.json"
+    return base / "dcmm" / name
 
 
 def find_token(url: str, token: str = "") -> str:
