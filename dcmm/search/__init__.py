@@ -11,6 +11,11 @@ the benchmarks call.
 
 Latent paths (slerp, interpolation, the paper's transition) are :mod:`dcmm.paths`; timelines
 (compose) are :mod:`dcmm.timeline`.
+
+Threads: a search is a long series of small convolutions, fastest on one torch thread; the CLI sets one
+(``--threads``), a script should call ``torch.set_num_threads(1)`` itself. Measured on a 2-core AVX2 machine
+with a training process on the other core: ``make demo``'s searches took 12 s on one thread and 279 s on
+torch's default two (the second thread waits on a busy core at every operation).
 """
 from __future__ import annotations
 
