@@ -242,7 +242,7 @@ def test_read_errors_are_bvh_errors(tmp_path):
         with pytest.raises(BVHError) as e:
             read_bvh(name)
         assert e.value.source == name and str(e.value).startswith(name)
-        assert "cannot read file" in str(e.value)
+        assert "cannot read file" in str(e.value) and "Errno" not in str(e.value)
 
 
 # ------------------------------------------------------------------ malformed input

@@ -214,3 +214,13 @@ def test_too_many_keys_for_one_search_are_refused(G, spec):
     keys = [Key(pose=np.zeros(spec.dim), label=str(i)) for i in range(max(MAX_KEYS, G.frames) + 1)]
     with pytest.raises(InputError, match="at most"):
         KeyObjective(G, keys, channel_weights(spec, "normalised"), 0.0)
+
+
+def test_an_out_folder_that_is_a_file_is_named_without_errno(tmp_path, capsys):
+    (tmp_path / "f").write_text("a file")
+    for out, says in ((tmp_path / "f", "exists and is not a folder"), (tmp_path / "f" / "sub", "Not a directory")):
+        assert main(["sample", "--n", "1", "--out", str(out)]) == 2
+        err = capsys.readouterr().err.strip()
+        assert err.startswith(f"dcmm sample: error: {out}: {says}"), err
+        assert "Errno" not in err
+    assert (tmp_path / "f").read_text() == "a file"

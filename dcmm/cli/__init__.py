@@ -8,6 +8,8 @@ and given back when the command returns. Nothing below (the search included) cha
 from __future__ import annotations
 
 import contextlib
+import errno
+import os
 import sys
 
 import torch
@@ -41,6 +43,16 @@ def main(argv: list[str] | None = None) -> int:
         print(f"dcmm {args.command}: error: {e}", file=sys.stderr)
         return 2
     except OSError as e:  # a file that cannot be read or written; its message names it
-        print(f"dcmm {args.command}: error: {e}", file=sys.stderr)
+        print(f"dcmm {args.command}: error: {_os_message(e)}", file=sys.stderr)
         return 2
     return 0  # any other exception is a bug and shows its traceback
+
+
+def _os_message(e: OSError) -> str:
+    """``PATH: what is wrong`` for a file error, without Python's ``[Errno N]``."""
+    if not (e.filename and e.strerror):
+        return str(e)
+    if e.errno == errno.EEXIST and not os.path.isdir(e.filename):  # a folder wanted where a file is
+        return f"{e.filename}: exists and is not a folder (give a folder to write into)"
+    target = f" -> {e.filename2}" if e.filename2 else ""
+    return f"{e.filename}{target}: {e.strerror}"

@@ -132,7 +132,7 @@ def read_bvh(path: str | os.PathLike) -> Motion:
     try:
         text = read_source_text(name)
     except (OSError, KeyError, zipfile.BadZipFile) as e:
-        raise BVHError(name, None, f"cannot read file ({e})") from e
+        raise BVHError(name, None, f"cannot read file ({getattr(e, 'strerror', None) or e})") from e
     return parse_bvh(text, name)
 
 
