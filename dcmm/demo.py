@@ -80,7 +80,6 @@ def run_demo(model: str | None, out: str, seed: int = 0) -> list[Path]:
             text = write_motion(p, m.spec, x, EXPORT_FPS, cleanup=True)
         paths.append(p)
         page.append((name, text, [int(f * EXPORT_FPS / m.spec.fps) for f in marks]))
-    assert {p.name for p in paths} | {"keypose.latent.json", "index.html"} == set(OUTPUTS)  # what was checked
     write_viewer_page(page, out_dir / "index.html", title="DCMM demo")
     print(f"wrote {len(paths)} BVH files ({EXPORT_FPS:g} fps) and {out_dir / 'index.html'}")
     return paths

@@ -299,6 +299,9 @@ def test_host_lists():
     assert serve_hosts("0.0.0.0", ["studio.lan"]) == (["studio.lan"], False)
     with pytest.raises(ValueError, match="--allow-host"):
         serve_hosts("0.0.0.0")
+    for empty in ("", " "):
+        with pytest.raises(ValueError, match="--host is empty"):
+            serve_hosts(empty, ["studio.lan"])
 
 
 def test_token_file_is_owner_only(tmp_path):

@@ -241,13 +241,25 @@ def test_servers_on_one_port_at_two_addresses_keep_a_token_file_each(work, tmp_p
     spec = importlib.util.spec_from_file_location("addon_client", client)  # without bpy: the add-on's client alone
     addon = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(addon)
-    addon_token_file = addon.token_file
 
-    monkeypatch.setenv("XDG_CONFIG_HOME", str(tmp_path / "cfg"))
-    for host, url in (("127.0.0.1", "http://127.0.0.1:8000/"), ("localhost", "http://localhost:8000"),
-                      ("::1", "http://[::1]:8000/"), ("0.0.0.0", "http://0.0.0.0:8000/")):
-        assert addon_token_file(url) == token_file(host, 8000)
+    def first(url: str, written: list[Path]) -> Path:  # the file the add-on reads for url, given those written
+        return next(p for p in addon.token_files(url) if p in written)
+
+    for address, url in (("127.0.0.1", "http://127.0.0.1:8000/"), ("127.0.0.1", "http://localhost:8000"),
+                         ("0.0.0.0", "http://127.0.0.1:8000/"), ("0.0.0.0", "http://studio.lan:8000/"),
+                         ("::", "http://[::1]:8000/"), ("::1", "http://[::1]:8000/"), ("::1", "http://localhost:8000"),
+                         ("::1", "http://[0:0:0:0:0:0:0:1]:8000"), ("192.168.1.5", "http://192.168.1.5:8000/"),
+                         ("fe80::1%eth0", "http://[fe80::1%25eth0]:8000/")):
+        assert first(url, [token_file(address, 8000)]) == token_file(address, 8000), (address, url)
+    # two servers on one port: each URL finds its own server's file first
+    both = [token_file("127.0.0.1", 8000), token_file("::1", 8000)]
+    assert first("http://[::1]:8000", both) == both[1] and first("http://127.0.0.1:8000", both) == both[0]
     assert token_file("127.0.0.1", 8000).name == "server-8000.json"  # the name README and scripts use
+    assert token_file("::1", 8000).name == "server-__1-8000.json"
+    with pytest.raises(ValueError):  # a name, not a number, never reaches a file name
+        token_file("../../escaped", 8000)
+    with pytest.raises(addon.ServerError, match="not a server URL"):
+        addon.token_files("http://127.0.0.1:99999/")
     if not socket.has_ipv6:
         pytest.skip("no IPv6 on this machine: the second address cannot be bound")
     with socket.create_server(("127.0.0.1", 0)) as first:

@@ -431,7 +431,7 @@ def cmd_serve(a: argparse.Namespace) -> None:
         app = create_app(a.model, a.data, allowed_hosts=hosts, open_session=loopback)
         shown = f"[{a.host}]" if ":" in a.host else a.host
         url = f"http://{shown}:{port}/"
-        path = write_token_file(token_file(a.host, port), url, app.state.token)
+        path = write_token_file(token_file(sock.getsockname()[0], port), url, app.state.token)
         print(f"DCMM editor: {url}#token={app.state.token}  (API description: /openapi.json)")
         print(f"token for scripts (header X-DCMM-Token): {app.state.token}  (also in {path}, owner-only)")
         try:

@@ -234,7 +234,8 @@ class ClientMiddleware:
 
 _api_token = APIKeyHeader(name=TOKEN_HEADER, auto_error=False, scheme_name="token",
                           description="a session token: from GET /api/session (the editor page) or the master "
-                                      "token `dcmm serve` prints and writes to ~/.config/dcmm/server-PORT.json")
+                                      "token `dcmm serve` prints and writes to ~/.config/dcmm/server-PORT.json "
+                                      "(server-ADDRESS-PORT.json on an address other than 127.0.0.1)")
 
 
 def current_session(request: Request, _token: str | None = Security(_api_token)) -> Session:
@@ -258,6 +259,9 @@ def serve_hosts(host: str, allow: list[str] | None = None) -> tuple[list[str], b
     Loopback: its names (``::1`` too, so a browser at ``http://[::1]:8000/`` is accepted). Another
     address: that address plus the names in ``allow`` (what clients type in the address bar); a
     wildcard address (0.0.0.0, ::) has no name of its own, so ``allow`` must name one."""
+    if not host.strip():  # the socket would take it for every address, the Host check for a name
+        raise InputError("--host is empty: give the address to listen on (127.0.0.1, the default; 0.0.0.0 for every "
+                         "address, with --allow-host)")
     try:
         ip = ipaddress.ip_address(host.strip("[]"))
     except ValueError:
@@ -273,19 +277,23 @@ def serve_hosts(host: str, allow: list[str] | None = None) -> tuple[list[str], b
     return names, False
 
 
-def token_file(host: str, port: int) -> Path:
-    """Where ``dcmm serve`` writes its URL and token for scripts, one file per address it listens on:
-    ``~/.config/dcmm/server-PORT.json`` on 127.0.0.1 (the default, what the Blender add-on reads first),
-    ``server-HOST-PORT.json`` elsewhere (``$XDG_CONFIG_HOME`` if set), so that two servers on one port
-    (127.0.0.1 and ::1) do not share one. Readable by the owner only."""
-    base = Path(os.environ.get("XDG_CONFIG_HOME") or Path.home() / ".config")
-    name = f"server-{port}.json" if host in ("127.0.0.1", "localhost") else f"server-{host.replace(':', '_')}-{port}.json"
-    return base / "dcmm" / name
+def token_file(address: str, port: int) -> Path:
+    """Where ``dcmm serve`` writes its URL and token for scripts (``$XDG_CONFIG_HOME`` for ``~/.config``),
+    named by the numeric address the server is bound to (its socket's, so ``127.1`` is 127.0.0.1):
+    ``~/.config/dcmm/server-PORT.json`` on 127.0.0.1 or every address (``0.0.0.0``, ``::``: 127.0.0.1
+    reaches them too), ``server-ADDRESS-PORT.json`` on any other (``:`` written ``_``), so that two servers
+    on one port (127.0.0.1 and ::1) keep a file each. The Blender add-on looks them up the same way
+    (``dcmm_blender.client.token_files``). Only a number reaches the name: no path can be spelt with it."""
+    ip = ipaddress.ip_address(address.split("%")[0])  # an IPv6 zone (%eth0) names no other address
+    base = Path(os.environ.get("XDG_CONFIG_HOME") or Path.home() / ".config") / "dcmm"
+    if ip.is_unspecified or ip == ipaddress.ip_address("127.0.0.1"):
+        return base / f"server-{port}.json"
+    return base / f"server-{ip.compressed.replace(':', '_')}-{port}.json"
 
 
 def write_token_file(path: Path, url: str, token: str) -> Path:
-    """Write ``{"url", "header", "token"}`` to ``path``, atomically and owner-only (0600 from creation on,
-    folder 0700): a script reading it meanwhile sees the old file or the new one, never a part."""
+    """Write ``{"url", "header", "token"}`` to ``path``, atomically and owner-only (0600 from creation on;
+    a folder it creates is 0700): a script reading it meanwhile sees the old file or the new one, never a part."""
     path.parent.mkdir(parents=True, exist_ok=True, mode=0o700)
     atomic_write_text(path, json.dumps({"url": url, "header": TOKEN_HEADER, "token": token}), mode=0o600)
     return path

@@ -34,7 +34,7 @@ class DCMMPreferences(bpy.types.AddonPreferences):
                                          description="address of `dcmm serve` (loopback)")
     token: bpy.props.StringProperty(name="Token", default="", subtype="PASSWORD",
                                     description="the token `dcmm serve` printed; empty: read the server's token "
-                                                "file (~/.config/dcmm/server-PORT.json)")
+                                                "file (~/.config/dcmm/server-PORT.json, or server-ADDRESS-PORT.json)")
 
     def draw(self, context):
         self.layout.prop(self, "server_url")

@@ -5,6 +5,7 @@ Every request but ``GET /api/info`` carries the token header; every failure beco
 """
 from __future__ import annotations
 
+import ipaddress
 import json
 import os
 import time
@@ -21,26 +22,43 @@ class ServerError(Exception):
     """A problem talking to the server, said in one line (no server, bad token, the server's own error)."""
 
 
-def token_file(url: str) -> Path:
-    """Where ``dcmm serve`` on this URL's address writes its token: ``~/.config/dcmm/server-PORT.json`` on
-    127.0.0.1 (and localhost), ``server-HOST-PORT.json`` on any other address (as dcmm.server.sessions)."""
+def token_files(url: str) -> list[Path]:
+    """Where ``dcmm serve`` may have written the token of the server at ``url``, the likeliest first (as
+    ``dcmm.server.sessions.token_file`` names them): ``server-ADDRESS-PORT.json`` for an address other than
+    127.0.0.1, then ``server-PORT.json`` (a server on 127.0.0.1, or on every address), and for ``localhost``
+    the ::1 server's too. ServerError for a URL with no valid port."""
     parts = urllib.parse.urlparse(url)
-    host, port = parts.hostname or "127.0.0.1", parts.port or 80
-    base = Path(os.environ.get("XDG_CONFIG_HOME") or Path.home() / ".config")
-    name = f"server-{port}.json" if host in ("127.0.0.1", "localhost") else f"server-{host.replace(':', '_')}-{port}.json"
-    return base / "dcmm" / name
+    try:
+        port = parts.port or 80
+    except ValueError:
+        raise ServerError(f"{url!r} is not a server URL: write http://HOST:PORT, e.g. {DEFAULT_URL}") from None
+    host = urllib.parse.unquote(parts.hostname or "127.0.0.1")
+    base = Path(os.environ.get("XDG_CONFIG_HOME") or Path.home() / ".config") / "dcmm"
+    names = []
+    try:
+        ip = ipaddress.ip_address(host.split("%")[0])
+    except ValueError:  # a host name: its server listens on 127.0.0.1 or every address, or on ::1 for localhost
+        ip = None
+    if ip is not None and not (ip.is_unspecified or ip == ipaddress.ip_address("127.0.0.1")):
+        names.append(f"server-{ip.compressed.replace(':', '_')}-{port}.json")
+    names.append(f"server-{port}.json")
+    if host == "localhost":
+        names.append(f"server-__1-{port}.json")
+    return [base / name for name in names]
 
 
 def find_token(url: str, token: str = "") -> str:
-    """The token from the preferences, or else from the server's token file."""
+    """The token from the preferences, or else from the first token file of the server's there is."""
     if token.strip():
         return token.strip()
-    path = token_file(url)
-    try:
-        return str(json.loads(path.read_text())["token"])
-    except (OSError, ValueError, KeyError):
-        raise ServerError(f"no token: set it in the add-on preferences (DCMM > Token) or start `dcmm serve` on "
-                          f"this machine so that it writes {path}") from None
+    paths = token_files(url)
+    for path in paths:
+        try:
+            return str(json.loads(path.read_text())["token"])
+        except (OSError, ValueError, KeyError, TypeError):
+            continue
+    raise ServerError(f"no token: set it in the add-on preferences (DCMM > Token), or start `dcmm serve` on this "
+                      f"machine for {url} (it writes {paths[0]})")
 
 
 class Client:
