@@ -241,6 +241,7 @@ def test_servers_on_one_port_at_two_addresses_keep_a_token_file_each(work, tmp_p
     spec = importlib.util.spec_from_file_location("addon_client", client)  # without bpy: the add-on's client alone
     addon = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(addon)
+    monkeypatch.setenv("XDG_CONFIG_HOME", str(tmp_path / "cfg"))
 
     def first(url: str, written: list[Path]) -> Path:  # the file the add-on reads for url, given those written
         return next(p for p in addon.token_files(url) if p in written)
@@ -262,8 +263,8 @@ def test_servers_on_one_port_at_two_addresses_keep_a_token_file_each(work, tmp_p
         addon.token_files("http://127.0.0.1:99999/")
     if not socket.has_ipv6:
         pytest.skip("no IPv6 on this machine: the second address cannot be bound")
-    with socket.create_server(("127.0.0.1", 0)) as first:
-        port = first.getsockname()[1]
+    with socket.create_server(("127.0.0.1", 0)) as running:
+        port = running.getsockname()[1]
         try:
             socket.create_server(("::1", port), family=socket.AF_INET6).close()
         except OSError:
@@ -280,3 +281,35 @@ def test_servers_on_one_port_at_two_addresses_keep_a_token_file_each(work, tmp_p
         assert main(["serve", "--host", "::1", "--port", str(port), "--model", work["model"]]) == 0
     assert seen["token"] != "theirs" and json.loads(theirs.read_text())["token"] == "theirs"
     assert not token_file("::1", port).exists()
+
+
+def test_serve_stopped_by_sigterm_removes_its_token_file(work, tmp_path):
+    """kill (or a service manager) stops `dcmm serve` with SIGTERM, which uvicorn raises again once it has
+    shut down: the command still ends through its clean-up, as on Ctrl-C, and exits 0."""
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    from tests.test_blender_addon import wait_ready
+
+    env = dict(os.environ, XDG_CONFIG_HOME=str(tmp_path / "cfg"), OMP_NUM_THREADS="1")
+    proc = subprocess.Popen([sys.executable, "-u", "-m", "dcmm.cli", "serve", "--port", "0", "--model", work["model"]],
+                            env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            cwd=Path(__file__).parents[1])
+    try:
+        lines = []
+        for line in proc.stdout:  # blocks until the server prints its URL and token file (no sleeps)
+            lines.append(line)
+            if line.startswith("token for scripts"):
+                break
+        url = next(x for x in lines if x.startswith("DCMM editor: ")).split()[2].split("#")[0].rstrip("/")
+        path = Path(lines[-1].split("(also in ")[1].split(",")[0])
+        assert path.exists() and path.parent.parent == tmp_path / "cfg"
+        wait_ready(url, proc)  # serving: uvicorn's signal handlers are in place
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(60) == 0, proc.stdout.read()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert not path.exists()

@@ -7,12 +7,9 @@ first checks that none of them is one of its inputs (:func:`dcmm.io.files.check_
 from __future__ import annotations
 
 import argparse
-import contextlib
-import errno
 import json
 import math
 import os
-import socket
 import sys
 import time
 from dataclasses import replace
@@ -398,47 +395,10 @@ def cmd_compose(a: argparse.Namespace) -> None:
           f"({timeline.mode})")
 
 
-def _listen(host: str, port: int) -> socket.socket:
-    """The server's socket, bound and listening before the token file is written: a port in use is one
-    error line, and the token file of the server already on it is left alone."""
-    try:
-        return socket.create_server((host, port), family=socket.AF_INET6 if ":" in host else socket.AF_INET)
-    except OSError as e:
-        if e.errno == errno.EADDRINUSE:
-            raise InputError(f"port {port} on {host} is already in use (another dcmm serve?): stop that server "
-                             "or choose another --port") from None
-        raise InputError(f"cannot listen on {host} port {port}: {e.strerror or e}") from None
-
-
-def _remove_own_token_file(path: Path, token: str) -> None:
-    """Delete the token file at exit only while it is still this server's (another may have written it)."""
-    with contextlib.suppress(OSError, ValueError, AttributeError):  # gone, or not JSON: not this server's
-        if json.loads(path.read_text()).get("token") == token:
-            path.unlink()
-
-
 def cmd_serve(a: argparse.Namespace) -> None:
-    import uvicorn
+    from dcmm.server.serve import serve
 
-    from dcmm.server.app import create_app, serve_hosts, token_file, write_token_file
-
-    hosts, loopback = serve_hosts(a.host, a.allow_host)
-    with _listen(a.host, a.port) as sock:  # before the model loads and anything is written
-        port = sock.getsockname()[1]  # --port 0: the free port the system chose
-        if not loopback:
-            print(f"dcmm serve: warning: listening on {a.host}, reachable from other machines; every request "
-                  f"needs the token below, and Host must be one of {hosts}", file=sys.stderr)
-        app = create_app(a.model, a.data, allowed_hosts=hosts, open_session=loopback)
-        shown = f"[{a.host}]" if ":" in a.host else a.host
-        url = f"http://{shown}:{port}/"
-        path = write_token_file(token_file(sock.getsockname()[0], port), url, app.state.token)
-        print(f"DCMM editor: {url}#token={app.state.token}  (API description: /openapi.json)")
-        print(f"token for scripts (header X-DCMM-Token): {app.state.token}  (also in {path}, owner-only)")
-        try:
-            with contextlib.suppress(KeyboardInterrupt):  # Ctrl-C is how the server stops (as uvicorn.run takes it)
-                uvicorn.Server(uvicorn.Config(app, host=a.host, port=port, log_level="warning")).run(sockets=[sock])
-        finally:
-            _remove_own_token_file(path, app.state.token)
+    serve(a.model, a.data, a.host, a.port, a.allow_host)
 
 
 def cmd_blender_addon(a: argparse.Namespace) -> None:

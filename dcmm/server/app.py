@@ -10,7 +10,8 @@ The app is put together here from the server's parts:
 - :mod:`dcmm.server.jobs`: key-pose searches as jobs on a thread pool of their own;
 - :mod:`dcmm.server.state`: the one object each route is given (server state and caller's session);
 - :mod:`dcmm.server.routes`: thin route functions, one APIRouter per area;
-- :mod:`dcmm.server.items`: stored items to and from the public API (keys, results, BVH).
+- :mod:`dcmm.server.items`: stored items to and from the public API (keys, results, BVH);
+- :mod:`dcmm.server.serve`: ``dcmm serve`` as a process (port, token file, uvicorn, clean-up).
 
 Searches never run on the event loop; the other endpoints are plain ``def`` handlers, which FastAPI
 runs in its worker threads (cheap ones are ``async``), so one slow request never blocks the others.
