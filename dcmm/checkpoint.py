@@ -153,14 +153,16 @@ def load_init(st: State, path: str | os.PathLike) -> None:
 
 
 class DeferredInterrupt:
-    """Ctrl-C during a step takes effect after it: the first SIGINT only sets ``requested`` (the loop
-    then saves a consistent checkpoint at the step boundary); a second one interrupts at once, and
-    the loop then keeps the last checkpoint instead of saving a half-updated state. Outside the main
-    thread (where Python delivers no signals) it does nothing."""
+    """Ctrl-C or SIGTERM (kill, a service manager, a cluster's preemption) during a step takes effect after
+    it: the first signal only sets ``requested`` (the loop then saves a consistent checkpoint at the step
+    boundary); a second one interrupts at once, and the loop then keeps the last checkpoint instead of
+    saving a half-updated state. Outside the main thread (where Python delivers no signals) it does nothing."""
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
     def __init__(self):
         self.requested = False
-        self._old = None
+        self._old: dict = {}
 
     def _handle(self, signum, frame):
         if self.requested:
@@ -169,10 +171,10 @@ class DeferredInterrupt:
 
     def __enter__(self):
         if threading.current_thread() is threading.main_thread():
-            self._old = signal.signal(signal.SIGINT, self._handle)
+            self._old = {sig: signal.signal(sig, self._handle) for sig in self.SIGNALS}
         return self
 
     def __exit__(self, *exc):
-        if self._old is not None:
-            signal.signal(signal.SIGINT, self._old)
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
         return False

@@ -19,6 +19,12 @@ if platform.machine().lower() in ("x86_64", "amd64"):
                           "ONEDNN_MAX_CPU_ISA": "AVX2", "NPY_DISABLE_CPU_FEATURES": "X86_V4 AVX512_ICL AVX512_SPR"}.items():
         os.environ.setdefault(_name, _value)
 
+# One torch (OpenMP) thread, as the CLI runs by default (--threads 1): at torch's default of one thread per
+# core, a test beside any other busy process waits on that core at every operation. Measured on a 2-core
+# machine with a training run on the other core: a 12-step training test took 178 s on two threads and
+# 5 s on one. Subprocesses (DDP workers, `dcmm serve`) inherit it; a value the user exported wins.
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
 import zipfile  # noqa: E402
 from pathlib import Path  # noqa: E402
 

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import signal
 import subprocess
 import sys
 
@@ -233,11 +234,10 @@ def test_lr_on_resume_is_a_step_decay(ds, tmp_path, monkeypatch):
     assert seen == [{5e-5}]
 
 
-def _sigint_inside_steps(monkeypatch, calls_to_interrupt: set[int]):
-    """Send a real SIGINT from inside train_step: at these minibatch draws (wgan-gp draws 5 per step,
-    so draw 5k + 3 falls between two discriminator updates of step k + 1)."""
+def _sigint_inside_steps(monkeypatch, calls_to_interrupt: set[int], sig: int = signal.SIGINT):
+    """Send a real SIGINT (or ``sig``) from inside train_step: at these minibatch draws (wgan-gp draws 5 per
+    step, so draw 5k + 3 falls between two discriminator updates of step k + 1)."""
     import os
-    import signal
 
     from dcmm.train import WindowSampler
 
@@ -247,16 +247,17 @@ def _sigint_inside_steps(monkeypatch, calls_to_interrupt: set[int]):
     def interrupting(self, gen):
         count[0] += 1
         if count[0] in calls_to_interrupt:
-            os.kill(os.getpid(), signal.SIGINT)
+            os.kill(os.getpid(), sig)
         return draw(self, gen)
 
     monkeypatch.setattr(WindowSampler, "__call__", interrupting)
 
 
-def test_ctrl_c_inside_a_step_saves_at_the_step_boundary(ds, tmp_path, monkeypatch):
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["ctrl-c", "sigterm"])
+def test_ctrl_c_inside_a_step_saves_at_the_step_boundary(ds, tmp_path, monkeypatch, sig):
     cfg = TrainConfig(loss="wgan-gp", steps=12, ckpt_every=100, **SMALL)
     straight = train(ds, tmp_path / "a", cfg, progress=False)
-    _sigint_inside_steps(monkeypatch, {5 * 6 + 3})  # inside step 7
+    _sigint_inside_steps(monkeypatch, {5 * 6 + 3}, sig)  # inside step 7
     st = train(ds, tmp_path / "b", cfg, progress=False)
     assert st.step == 7  # the step was finished, then saved
     assert checkpoint_config(tmp_path / "b" / "checkpoint.safetensors") is not None
@@ -265,12 +266,13 @@ def test_ctrl_c_inside_a_step_saves_at_the_step_boundary(ds, tmp_path, monkeypat
     assert resumed.step == 12 and torch.equal(_weights(straight), _weights(resumed))
 
 
-def test_second_ctrl_c_inside_a_step_keeps_the_last_checkpoint(ds, tmp_path, monkeypatch):
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["ctrl-c", "sigterm"])
+def test_second_ctrl_c_inside_a_step_keeps_the_last_checkpoint(ds, tmp_path, monkeypatch, sig):
     from dcmm.train import load_checkpoint
 
     cfg = TrainConfig(loss="wgan-gp", steps=12, ckpt_every=5, **SMALL)
     straight = train(ds, tmp_path / "a", cfg, progress=False)
-    _sigint_inside_steps(monkeypatch, {5 * 7 + 2, 5 * 7 + 4})  # twice inside step 8: stop at once
+    _sigint_inside_steps(monkeypatch, {5 * 7 + 2, 5 * 7 + 4}, sig)  # twice inside step 8: stop at once
     st = train(ds, tmp_path / "b", cfg, progress=False)
     assert st.step == 7  # steps 1-7 done, step 8 half done and not saved
     meta = load_checkpoint(tmp_path / "b" / "checkpoint.safetensors", st)
