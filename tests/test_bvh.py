@@ -529,3 +529,22 @@ def test_atomic_path_names_a_folder_or_a_file_in_the_way(tmp_path):
     with pytest.raises(NotADirectoryError, match="afile is a file, not a folder"):
         write_bvh(tmp_path / "afile" / "x.bvh", _motion())
     assert list((tmp_path / "folder").iterdir()) == [] and (tmp_path / "afile").read_text() == "kept"
+
+
+def test_atomic_path_with_a_mode_holds_it_from_creation_whatever_the_umask(tmp_path):
+    """A secret (the server's token file) is 0600 while it is written and after the rename, even under umask 0,
+    where an ordinary file would be 0666."""
+    import stat
+
+    old = os.umask(0)
+    try:
+        with atomic_path(tmp_path / "secret.json", mode=0o600) as tmp:
+            while_written = stat.S_IMODE(tmp.stat().st_mode)
+            tmp.write_text("token")
+        with atomic_path(tmp_path / "plain.json") as tmp:
+            tmp.write_text("{}")
+    finally:
+        os.umask(old)
+    assert while_written == 0o600 and stat.S_IMODE((tmp_path / "secret.json").stat().st_mode) == 0o600
+    assert stat.S_IMODE((tmp_path / "plain.json").stat().st_mode) == 0o666
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["plain.json", "secret.json"]
