@@ -69,6 +69,14 @@ GROUPS = [
           ["dcmm.paths.x_slerp__*", "dcmm.paths.x__orthogonal__*", "dcmm.paths.x_lerp_details__*",
            "dcmm.paths.x_transition__*", "dcmm.paths.x_interpolate__*"],
           note="slerp, interpolate, the paper's transition", select="not cli_end_to_end"),
+    # atomic writes, the outputs-spare-inputs check and the bounded JSON read (the serve subprocess test left out)
+    Group("files", "dcmm/io/files.py",
+          ["tests/test_outputs_keep_inputs.py", "tests/test_bvh.py", "tests/test_input_bounds.py"],
+          [f"dcmm.io.files.x_{f}__*" for f in ("atomic_path", "atomic_write_text", "atomic_write_bytes",
+                                                "read_small_text", "_file_key", "check_outputs")],
+          note="atomic_path, read_small_text, check_outputs",
+          select="not sigterm and (keep or atomic or rename or midway or read_errors or read_only_up_to or small_text or outputs "
+                 "or overwrite or same_file or errno or write_what)"),
     Group("sandbox", "dcmm/server/dataroot.py",
           [f"tests/test_server.py::{t}" for t in (
               "test_data_list_folder", "test_data_open", "test_data_open_malformed_422",

@@ -548,3 +548,22 @@ def test_atomic_path_with_a_mode_holds_it_from_creation_whatever_the_umask(tmp_p
     assert while_written == 0o600 and stat.S_IMODE((tmp_path / "secret.json").stat().st_mode) == 0o600
     assert stat.S_IMODE((tmp_path / "plain.json").stat().st_mode) == 0o666
     assert sorted(p.name for p in tmp_path.iterdir()) == ["plain.json", "secret.json"]
+
+
+def test_atomic_write_text_and_bytes_write_what_they_are_given(tmp_path):
+    """The text as UTF-8 whatever the locale says, the bytes as they are, and a text file's mode when asked."""
+    import stat
+
+    from dcmm.io.files import atomic_write_bytes, atomic_write_text
+
+    atomic_write_text(tmp_path / "t.json", '{"name": "Hüfte ä 歩く"}')
+    assert (tmp_path / "t.json").read_bytes() == '{"name": "Hüfte ä 歩く"}'.encode("utf-8")
+    atomic_write_bytes(tmp_path / "b.bin", bytes(range(256)))
+    assert (tmp_path / "b.bin").read_bytes() == bytes(range(256))
+    old = os.umask(0)
+    try:
+        atomic_write_text(tmp_path / "secret.json", "token", mode=0o600)
+    finally:
+        os.umask(old)
+    assert stat.S_IMODE((tmp_path / "secret.json").stat().st_mode) == 0o600
+    assert (tmp_path / "secret.json").read_text() == "token"

@@ -122,7 +122,6 @@ def test_json_inputs_are_read_only_up_to_their_bound(tmp_path, monkeypatch):
     import dcmm.io.files as files
 
     monkeypatch.setattr(files, "MAX_JSON_BYTES", 64)
-    monkeypatch.setattr(files.read_small_text, "__defaults__", (64,))
     big = tmp_path / "big.latent.json"
     big.write_text(json.dumps({"z": [1.0] * 40}))
     with pytest.raises(InputError, match="larger than"):
@@ -224,3 +223,16 @@ def test_an_out_folder_that_is_a_file_is_named_without_errno(tmp_path, capsys):
         assert err.startswith(f"dcmm sample: error: {out}: {says}"), err
         assert "Errno" not in err
     assert (tmp_path / "f").read_text() == "a file"
+
+
+def test_read_small_text_takes_exactly_its_bound_and_refuses_one_byte_more(tmp_path):
+    from dcmm.io.files import read_small_text
+
+    (tmp_path / "at.json").write_bytes(b"x" * 10)
+    (tmp_path / "over.json").write_bytes(b"x" * 11)
+    assert read_small_text(tmp_path / "at.json", "pose", most=10) == "x" * 10
+    with pytest.raises(InputError, match="over.json: larger than"):
+        read_small_text(tmp_path / "over.json", "pose", most=10)
+    assert read_small_text(tmp_path / "over.json", "pose") == "x" * 11  # the default bound: 64 MB
+    with pytest.raises(InputError, match=r"^/dev/zero: larger than 64 MB; not a latent file$"):
+        read_small_text("/dev/zero", "latent")  # read no further than the bound, and the bound in MB

@@ -54,9 +54,10 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
 MAX_JSON_BYTES = 64 << 20  # a latent, pose or timeline file: kilobytes; more is not one of ours (or /dev/zero)
 
 
-def read_small_text(path: str | os.PathLike, what: str, most: int = MAX_JSON_BYTES) -> str:
-    """The UTF-8 text of a small file, refused (InputError) past ``most`` bytes: read at most that many, so
-    a device or a huge file is not read into memory whole."""
+def read_small_text(path: str | os.PathLike, what: str, most: int | None = None) -> str:
+    """The UTF-8 text of a small file, refused (InputError) past ``most`` bytes (default
+    :data:`MAX_JSON_BYTES`): read at most that many, so a device or a huge file is not read into memory whole."""
+    most = MAX_JSON_BYTES if most is None else most
     with open(path, "rb") as f:
         data = f.read(most + 1)
     if len(data) > most:
