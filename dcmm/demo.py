@@ -13,8 +13,8 @@ import numpy as np
 from dcmm.errors import InputError
 from dcmm.generate import generate, sample_latents, save_latent, write_motion
 from dcmm.io.bvh import format_bvh
-from dcmm.io.files import atomic_write_text, check_outputs
-from dcmm.modelfile import DEFAULT_MODEL, load_model
+from dcmm.io.files import atomic_write_text
+from dcmm.modelfile import load_model
 from dcmm.models import ModelKind
 from dcmm.interpolation import interpolate
 from dcmm.search import Key, Segment, method_config, search_keys
@@ -23,12 +23,12 @@ from dcmm.timeline import compose_continuous
 from dcmm.transition import TransitionConfig, make_transition
 
 EXPORT_FPS = 30.0  # what animation tools expect; generation runs at the model's 10 fps
+# what run_demo writes into its folder (`dcmm demo` checks them against its model first)
 OUTPUTS = ("sample_0.bvh", "sample_1.bvh", "sample_2.bvh", "keypose.bvh", "keypose.latent.json",
            "interpolate_0_1_t0.5.bvh", "transition_0_to_1.bvh", "compose_4_segments.bvh", "index.html")
 
 
 def run_demo(model: str | None, out: str, seed: int = 0) -> list[Path]:
-    check_outputs({f"--out's {name}": Path(out) / name for name in OUTPUTS}, {"--model": model or DEFAULT_MODEL})
     m = load_model(model)
     if m.kind is not ModelKind.DCMM:
         raise InputError(f"{model}: the demo samples a DCMM generator, not a {m.kind} model")

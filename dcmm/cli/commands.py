@@ -19,7 +19,7 @@ from dcmm.baselines import MMTrainConfig, train_motion_manifold
 from dcmm.blender import write_addon_zip
 from dcmm.checkpoint import checkpoint_step
 from dcmm.data import MotionDataset, PrepareConfig, format_summary, prepare
-from dcmm.demo import run_demo
+from dcmm.demo import OUTPUTS as DEMO_OUTPUTS, run_demo
 from dcmm.devices import init_distributed
 from dcmm.encoder import EncoderTrainConfig, train_motion_encoder
 from dcmm.errors import InputError
@@ -265,6 +265,7 @@ def cmd_export_onnx(a: argparse.Namespace) -> None:
 
 
 def cmd_demo(a: argparse.Namespace) -> None:
+    check_outputs(_in_folder(a.out, DEMO_OUTPUTS), _model_file(a))
     run_demo(a.model, a.out, a.seed)
 
 

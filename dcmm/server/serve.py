@@ -20,13 +20,13 @@ def serve(model: str | None, data: str | None, host: str, port: int, allow_host:
 
     hosts, loopback = serve_hosts(host, allow_host)
     with listen(host, port) as sock:  # before the model loads and anything is written
-        port = sock.getsockname()[1]  # --port 0: the free port the system chose
+        address, port = sock.getsockname()[:2]  # the numeric address bound; --port 0: the port the system chose
         if not loopback:
             print(f"dcmm serve: warning: listening on {host}, reachable from other machines; every request "
                   f"needs the token below, and Host must be one of {hosts}", file=sys.stderr)
         app = create_app(model, data, allowed_hosts=hosts, open_session=loopback)
         url = f"http://{f'[{host}]' if ':' in host else host}:{port}/"
-        path = write_token_file(token_file(sock.getsockname()[0], port), url, app.state.token)
+        path = write_token_file(token_file(address, port), url, app.state.token)
         print(f"DCMM editor: {url}#token={app.state.token}  (API description: /openapi.json)")
         print(f"token for scripts (header X-DCMM-Token): {app.state.token}  (also in {path}, owner-only)")
         # uvicorn stops on Ctrl-C or SIGTERM and then raises the signal again: SIGTERM (kill, a service
