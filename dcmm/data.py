@@ -154,6 +154,9 @@ def split_files(names: list[str], performers: list[str], test_every: int = 10) -
     return test
 
 
+MAX_CHANNEL_VALUE = 1e6  # 10 km of travel or a million degrees of unwrapped turn; far past it float32 overflows
+
+
 def _read_one(item: tuple[str, str], fps: float, cfg: PrepareConfig):
     """Worker: parse one file and resample it; returns (name, motion, phases) or (name, reason)."""
     name, text = item
@@ -163,6 +166,10 @@ def _read_one(item: tuple[str, str], fps: float, cfg: PrepareConfig):
         return name, str(e)
     if len(m.values) == 0:  # a valid BVH of no frames: nothing to learn from, nor to fit the features on
         return name, "the file has no frames"
+    if np.abs(m.values).max(initial=0) > MAX_CHANNEL_VALUE:  # finite in float64, not in the float32 dataset
+        f, c = np.unravel_index(np.abs(m.values).argmax(), m.values.shape)
+        return name, (f"frame {f + 1}, channel {c + 1}: {m.values[f, c]:g} is beyond +/-{MAX_CHANNEL_VALUE:g} "
+                      "(centimetres or degrees): not a capture")
     return name, m, _phases(m, fps, cfg)
 
 

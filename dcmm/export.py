@@ -63,12 +63,29 @@ def export_onnx(model: LoadedModel, out: str | os.PathLike, opset: int = 17) -> 
         warnings.filterwarnings("ignore", message="Constant folding")
         torch.onnx.export(G, (example,), str(tmp), input_names=["z"], output_names=["motion"], opset_version=opset,
                           dynamic_axes={"z": {0: "batch"}, "motion": {0: "batch"}}, dynamo=False)
+        _declare_output_shape(tmp, G.cfg.frames, G.cfg.pose_dim)
     meta = {"inputs": {"z": ["batch", G.cfg.latent_dim]},
             "outputs": {"motion": ["batch", G.cfg.frames, G.cfg.pose_dim]},
             "fps": model.spec.fps, "channels": model.spec.names, "all_channels": model.spec.all_names,
             "notation": NOTATION, "spec": model.spec.to_dict()}
     atomic_write_text(spec_path(out), json.dumps(meta))
     return out
+
+
+def _declare_output_shape(path: Path, frames: int, dim: int) -> None:
+    """Declare ``motion`` as (batch, frames, dim): the tracer names its frame axis "batch" too, which
+    tools that fix the batch (onnxruntime's make_dynamic_shape_fixed) then fix to the batch size."""
+    import onnx
+
+    graph = onnx.load(str(path))
+    axes = graph.graph.output[0].type.tensor_type.shape.dim
+    for axis, value in ((1, frames), (2, dim)):
+        axes[axis].Clear()
+        axes[axis].dim_value = value
+    axes[0].Clear()
+    axes[0].dim_param = "batch"
+    onnx.checker.check_model(graph)
+    onnx.save(graph, str(path))
 
 
 def onnx_session(path: str | os.PathLike, threads: int = 1):

@@ -321,7 +321,7 @@ def _channel_ranges(spec, clips, raw, lo_all, hi_all) -> dict:
     before = {}
     if spec.rotation == "euler":
         for j in spec.joints:
-            o = sk.rotation_order(j)
+            o = sk.euler_order(j)
             ang = np.concatenate([np.unwrap(Rotation.from_quat(lr[:, j]).as_euler(o), axis=0) for lr, _ in clips])
             for k, a in enumerate(o):
                 before[f"{sk.names[j]}.{a}"] = np.degrees(np.percentile(ang[:, k], [0.1, 99.9]))

@@ -42,8 +42,8 @@ def motion_to_local(motion: Motion) -> tuple[np.ndarray, np.ndarray]:
         if not F:
             continue
         js = [j for j, _ in items]
-        angles = motion.values[:, [c for _, cs in items for c in cs]].reshape(F, len(js), 3)
-        lrot[:, js] = Rotation.from_euler(order, angles.reshape(-1, 3), degrees=True).as_quat().reshape(F, len(js), 4)
+        angles = motion.values[:, [c for _, cs in items for c in cs]].reshape(F * len(js), len(order))
+        lrot[:, js] = Rotation.from_euler(order, angles, degrees=True).as_quat().reshape(F, len(js), 4)
     return lrot, lpos
 
 
@@ -55,8 +55,8 @@ def local_to_values(skeleton: Skeleton, lrot: np.ndarray, lpos: np.ndarray) -> n
     for j, chans in enumerate(skeleton.channels):
         order = skeleton.rotation_order(j)
         angles = np.zeros((F, 3))  # no frames: nothing to convert
-        if order and F:
-            angles = Rotation.from_quat(lrot[:, j]).as_euler(order, degrees=True)
+        if order and F:  # a hinge's order is completed with its missing axes, whose angles the file cannot hold
+            angles = Rotation.from_quat(lrot[:, j]).as_euler(skeleton.euler_order(j), degrees=True)
             angles = np.degrees(np.unwrap(np.radians(angles), axis=0))  # no +-180 jumps in files
         for k, c in enumerate(chans):
             if c.endswith("rotation"):

@@ -70,11 +70,13 @@ def rotations_from(spec: FeatureSpec, rotations: dict[str, list[float]], fmt: st
     for j, name in enumerate(sk.names):
         v = np.asarray(rotations[name], np.float64)
         if fmt == "quaternion":
+            if v.shape == (4,) and np.isfinite(v).all() and np.abs(v).max() > 0:
+                v = v / np.abs(v).max()  # first, so that the norm of [1e200, 0, 0, 1] does not overflow
             if v.shape != (4,) or not np.isfinite(v).all() or np.linalg.norm(v) < 1e-6:
                 raise InputError(f"{what}: rotation of {name!r} must be a non-zero quaternion [x, y, z, w]")
             q[j] = v / np.linalg.norm(v)
         else:
-            order = sk.rotation_order(j) or "ZXY"
+            order = sk.euler_order(j) or "ZXY"
             if v.shape != (3,) or not np.isfinite(v).all():
                 raise InputError(f"{what}: rotation of {name!r} must be 3 Euler angles in degrees, "
                                  f"order {' '.join(order)}")
@@ -116,13 +118,22 @@ def search_keys_of(spec: FeatureSpec, keys: list[PoseKey], frames: int | None = 
     return out
 
 
-def check_times(spec: FeatureSpec, keys: list[PoseKey], frames: int, max_segments: int = MAX_SEGMENTS) -> None:
-    """Keys in increasing time order from 0, spread over at most ``max_segments`` clips of ``frames``."""
+def check_times(spec: FeatureSpec, keys: list[PoseKey], frames: int, max_segments: int = MAX_SEGMENTS,
+                out_fps: float | None = None) -> None:
+    """Keys in increasing time order from 0, spread over at most ``max_segments`` clips of ``frames``,
+    and (given ``out_fps``) on output frames of their own: two keys on one frame cannot both be met."""
     times = [k.time for k in keys]
     if any(b <= a for a, b in zip(times, times[1:])):
         raise InputError(f"key times must increase: {times}")
     if times[0] < 0:
         raise InputError(f"key times start at 0 (the first key), not {times[0]:.3f} s")
+    at = [round(t * out_fps) for t in times] if out_fps else []
+    same = next((i for i in range(1, len(at)) if at[i] == at[i - 1]), None)
+    if same is not None:
+        a, b = keys[same - 1], keys[same]
+        raise InputError(f"{a.label} ({a.time:.3f} s) and {b.label} ({b.time:.3f} s) land on the same output frame "
+                         f"{at[same]} at out_fps {out_fps:g}: key them at least {1 / out_fps:.3f} s apart or "
+                         "raise out_fps")
     n = len(segment_starts(frames, model_frame(spec, times[-1])))
     if n > max_segments:
         longest = ((max_segments - 1) * (frames - OVERLAP) + frames - 1) / spec.fps

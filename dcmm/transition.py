@@ -242,10 +242,10 @@ def repair_edges(x: np.ndarray, first: int, T: int, edge: int) -> np.ndarray:
 
 
 def low_pass(x: np.ndarray, sigma: float) -> np.ndarray:
-    """``x`` (L, D) filtered in time by a Gaussian of std ``sigma`` frames (ends held; 0: a copy)."""
+    """``x`` (L, D) filtered in time by a Gaussian of std ``sigma`` frames (ends held; < 0.05, a copy: scipy's 1/0)."""
     from scipy.ndimage import gaussian_filter1d
 
-    return gaussian_filter1d(x, sigma, axis=0, mode="nearest") if sigma > 0 else x.copy()
+    return gaussian_filter1d(x, sigma, axis=0, mode="nearest") if sigma >= 0.05 else x.copy()
 
 
 def _leg_channels(spec: FeatureSpec) -> list[int]:

@@ -163,13 +163,13 @@ def _two_joint_motion(values, frame_time=1 / 30) -> Motion:
 
 
 def test_writer_text_is_exactly_the_usual_layout():
-    """Tabs per depth, offsets with at most 9 decimals and no trailing zeros, values as %.10g."""
+    """Tabs per depth, offsets and frame time with the fewest digits that read back exactly, values as %.10g."""
     m = _two_joint_motion([[1, 2, 3, 4, 5, 6, 7, 8, 9.5], [0.1234567891, -2, 0, 0, 0, 0, 0, 0, 1e-7]])
     want = ("HIERARCHY\nROOT Hips\n{\n\tOFFSET 0 0 0\n"
             "\tCHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation\n"
-            "\tJOINT Chest\n\t{\n\t\tOFFSET 1.23456789 10 -0.5\n\t\tCHANNELS 3 Zrotation Xrotation Yrotation\n"
+            "\tJOINT Chest\n\t{\n\t\tOFFSET 1.23456789012 10 -0.5\n\t\tCHANNELS 3 Zrotation Xrotation Yrotation\n"
             "\t\tEnd Site\n\t\t{\n\t\t\tOFFSET 0 2.5 0\n\t\t}\n\t}\n}\n"
-            "MOTION\nFrames: 2\nFrame Time: 0.0333333333\n"
+            "MOTION\nFrames: 2\nFrame Time: 0.03333333333333333\n"
             "1 2 3 4 5 6 7 8 9.5\n0.1234567891 -2 0 0 0 0 0 0 1e-07\n")
     assert format_bvh(m) == want
 
@@ -302,14 +302,15 @@ MALFORMED = {
     "truncated-before-frame-time": ("\n".join(BASE_LINES[: FIRST_FRAME - 2]) + "\n", FIRST_FRAME - 1,
                                     "missing 'Frame Time:'"),
     "offset-not-a-number": (edit(OFFSET_J1, "\t\tOFFSET 1.0 1.2.3 4.0"), OFFSET_J1, "'1.2.3' is not a number"),
-    "offset-nan": (edit(OFFSET_J1, "\tOFFSET 0 nan 0"), OFFSET_J1, "not a finite number"),
+    "offset-nan": (edit(OFFSET_J1, "\tOFFSET 0 nan 0"), OFFSET_J1, "'nan' is not a number"),
+    "offset-overflow": (edit(OFFSET_J1, "\tOFFSET 0 1e999 0"), OFFSET_J1, "not a finite number"),
+    "offset-underscore-digits": (edit(OFFSET_J1, "\tOFFSET 0 1_0 0"), OFFSET_J1, "'1_0' is not a number"),
     "offset-too-few": (edit(OFFSET_J1, "\tOFFSET 0 1"), OFFSET_J1, "OFFSET has 2 values"),
     "frame-not-a-number": (frame_edit(2, lambda t: set_value(t, 3, "1,5")), FIRST_FRAME + 2, "value 4 of frame 3"),
     "frame-first-line-not-a-number": (frame_edit(0, lambda t: set_value(t, 0, "abc")), FIRST_FRAME,
                                       "value 1 of frame 1"),
     "frame-missing-value-first-line": (frame_edit(0, lambda t: t[:-1]), FIRST_FRAME, "frame 1 has"),
     "frame-extra-value": (frame_edit(3, lambda t: t + ["1.0"]), FIRST_FRAME + 3, "frame 4 has"),
-    "frame-empty-line-inside": (frame_edit(1, lambda t: []), FIRST_FRAME + 1, "frame 2 has 0 values"),
     "frame-extra-line": (BASE + BASE_LINES[-1] + "\n", FIRST_FRAME + 5, "more frame lines"),
     "frame-nan": (frame_edit(4, lambda t: set_value(t, 7, "nan")), FIRST_FRAME + 4, "value 8 is not a finite"),
     "frame-inf": (frame_edit(1, lambda t: set_value(t, 2, "-inf")), FIRST_FRAME + 1, "value 3 is not a finite"),
@@ -326,7 +327,9 @@ MALFORMED = {
     "frames-missing": (edit(FIRST_FRAME - 2, "Frame: 5"), FIRST_FRAME - 2, "expected 'Frames:'"),
     "frame-time-zero": (edit(FIRST_FRAME - 1, "Frame Time: 0"), FIRST_FRAME - 1, "must be positive"),
     "frame-time-negative": (edit(FIRST_FRAME - 1, "Frame Time: -0.033"), FIRST_FRAME - 1, "must be positive"),
-    "frame-time-nan": (edit(FIRST_FRAME - 1, "Frame Time: nan"), FIRST_FRAME - 1, "must be positive"),
+    "frame-time-nan": (edit(FIRST_FRAME - 1, "Frame Time: nan"), FIRST_FRAME - 1, "'nan' is not a number"),
+    "frame-time-overflow": (edit(FIRST_FRAME - 1, "Frame Time: 1e999"), FIRST_FRAME - 1, "must be positive"),
+    "frame-time-fullwidth-digits": (edit(FIRST_FRAME - 1, "Frame Time: \uff10.1"), FIRST_FRAME - 1, "is not a number"),
     "frame-time-text": (edit(FIRST_FRAME - 1, "Frame Time: fast"), FIRST_FRAME - 1, "not a number"),
     "channel-unknown": (edit(CHANNELS_J1, "\tCHANNELS 3 Zrotation Wrotation Yrotation"), CHANNELS_J1,
                         "unknown channel 'Wrotation'"),
@@ -347,7 +350,7 @@ MALFORMED = {
     "no-root": (edit(2, "JOINT J0"), 2, "expected 'ROOT'"),
     "missing-open-brace": (edit(line_no("JOINT J1") + 1, "\t"), line_no("JOINT J1") + 2, "expected '{'"),
     # a token that starts its own line is reported on that line, not on the previous token's
-    "offset-nan-on-next-line": (edit(OFFSET_J1, "\tOFFSET\nnan 0 0"), OFFSET_J1 + 1, "not a finite number"),
+    "offset-nan-on-next-line": (edit(OFFSET_J1, "\tOFFSET\nnan 0 0"), OFFSET_J1, "OFFSET has 0 values, expected 3 (then 'nan')"),
     "offset-too-few-over-two-lines": (edit(OFFSET_J1, "\tOFFSET 0\n1"), OFFSET_J1, "OFFSET has 2 values"),
     "channel-count-on-next-line": (edit(CHANNELS_J1, "\tCHANNELS\n9 Zrotation Xrotation Yrotation"),
                                    CHANNELS_J1 + 1, "channel count must be 0-6, found '9'"),
@@ -357,8 +360,10 @@ MALFORMED = {
                                           "declares 3 channels for joint 'J1' but lists 2"),
     "joint-name-missing-before-open": (edit(J3_LINE, "\tJOINT"), J3_LINE + 1, "missing joint name"),
     "joint-name-missing-before-close": (edit(LAST_HIER, insert="\tJOINT"), LAST_HIER + 1, "missing joint name"),
-    "frames-at-the-limit-are-not-absurd": (edit(FIRST_FRAME - 2, f"Frames: {bvh_mod.MAX_FRAMES}"), FIRST_FRAME + 4,
-                                           f"ends after 5 of the {bvh_mod.MAX_FRAMES} frames"),
+    "frames-at-the-limit-are-not-absurd": (edit(FIRST_FRAME - 2, f"Frames: {bvh_mod.MAX_JOINT_FRAMES // 4}"),
+                                           FIRST_FRAME + 4, f"ends after 5 of the {bvh_mod.MAX_JOINT_FRAMES // 4} frames"),
+    "frames-past-the-joint-frames-bound": (edit(FIRST_FRAME - 2, f"Frames: {bvh_mod.MAX_JOINT_FRAMES // 4 + 1}"),
+                                           FIRST_FRAME - 2, "frames of 4 joints is more than"),
     "frame-hash-is-not-a-comment": (frame_edit(1, lambda t: set_value(t, 2, "#5")), FIRST_FRAME + 1,
                                     "value 3 of frame 2, '#5', is not a number"),
     "unexpected-token-on-its-own-line": (edit(line_no("End Site", 1), insert="\t\tFOO"), line_no("End Site", 1),
@@ -482,7 +487,8 @@ def test_write_failing_midway_removes_temp_file(tmp_path, monkeypatch):
     target.write_text("old contents\n")
     before = _dir_state(target)
     # text that cannot be encoded: the temporary file is created, then writing it fails
-    monkeypatch.setattr(bvh_mod, "format_bvh", lambda m: "HIERARCHY\n\udc80")
+    import dcmm.io.bvhwrite
+    monkeypatch.setattr(dcmm.io.bvhwrite, "format_bvh", lambda m: "HIERARCHY\n\udc80")
     with pytest.raises(UnicodeEncodeError):
         write_bvh(target, _motion())
     assert _dir_state(target) == before
@@ -567,3 +573,98 @@ def test_atomic_write_text_and_bytes_write_what_they_are_given(tmp_path):
         os.umask(old)
     assert stat.S_IMODE((tmp_path / "secret.json").stat().st_mode) == 0o600
     assert (tmp_path / "secret.json").read_text() == "token"
+
+
+def test_blank_lines_and_any_letter_case_read_as_blender_reads_them():
+    """Blank lines in the motion section and keywords or channel names in another case (which Blender's
+    importer and three.js read) give the same motion; the writer writes the usual form."""
+    text = BASE.replace("MOTION\n", "MOTION\n\n").replace("Frame Time:", "\nframe time:")
+    frames = text.split("frame time:")[1].split("\n")
+    text = text.split("frame time:")[0] + "frame time:" + "\n\n".join(frames)  # a blank line between frames
+    for word in ("HIERARCHY", "ROOT", "JOINT", "OFFSET", "CHANNELS", "End Site", "MOTION", "Frames:",
+                 "Zrotation", "Xposition"):
+        text = text.replace(word, word.lower())
+    assert text != BASE and "\n\n" in text.split("motion")[1]
+    got, want = parse_bvh(text, "odd.bvh"), parse_bvh(BASE, "base.bvh")
+    assert_same_motion(got, want)
+    assert format_bvh(got) == format_bvh(want)
+
+
+def test_control_characters_neither_end_a_line_nor_shift_line_numbers():
+    """A form feed or U+2028 inside a frame separates values (as whitespace does) without ending the line,
+    so an error further down names the line a text editor shows."""
+    lines = BASE.splitlines()
+    lines[FIRST_FRAME - 1] = lines[FIRST_FRAME - 1].replace(" ", "\f", 1)
+    lines[FIRST_FRAME] = lines[FIRST_FRAME].replace(" ", "\u2028", 1)
+    got = parse_bvh("\n".join(lines) + "\n")
+    assert_same_motion(got, parse_bvh(BASE))
+    lines[FIRST_FRAME + 2] = " ".join(set_value(lines[FIRST_FRAME + 2].split(), 1, "x"))
+    with pytest.raises(BVHError) as e:
+        parse_bvh("\n".join(lines) + "\n", "cc.bvh")
+    assert e.value.line == FIRST_FRAME + 3 and "value 2 of frame 4" in e.value.problem, str(e.value)
+
+
+def test_offsets_and_frame_time_read_back_exactly():
+    """Offsets are written with the fewest digits that read back as the same float, however small or long
+    (a captured file's 1.87007e-05 stays itself; 9 fixed decimals made it 1.8701e-05)."""
+    m = _two_joint_motion(np.zeros((2, 9)), frame_time=1 / 24)
+    m.skeleton.offsets = np.array([[0.0, 1.87007e-05, 1e-10], [123456.789012345, -0.1, 1 / 3]])
+    m.skeleton.end_sites[1] = np.array([0.0, 1 / 7, 5e-7])
+    back = parse_bvh(format_bvh(m))
+    assert np.array_equal(back.skeleton.offsets, m.skeleton.offsets)
+    assert np.array_equal(back.skeleton.end_sites[1], m.skeleton.end_sites[1])
+    assert back.frame_time == 1 / 24
+
+
+def test_a_byte_order_mark_is_read_past_by_every_reader(tmp_path):
+    """A UTF-8 BOM (as some exporters write) is no part of the text: read_bvh, a folder and a zip alike."""
+    from dcmm.io.files import iter_bvh_sources
+
+    folder = tmp_path / "takes"
+    folder.mkdir()
+    (folder / "b.bvh").write_bytes(b"\xef\xbb\xbf" + BASE.encode())
+    with zipfile.ZipFile(tmp_path / "z.zip", "w") as zf:
+        zf.writestr("in/b.bvh", b"\xef\xbb\xbf" + BASE.encode())
+    assert_same_motion(read_bvh(folder / "b.bvh"), parse_bvh(BASE))
+    texts = dict(iter_bvh_sources([folder, tmp_path / "z.zip"]))
+    assert sorted(texts.values()) == [BASE, BASE], list(texts)
+
+
+def test_no_reader_takes_more_than_the_bound(tmp_path, monkeypatch):
+    """A file or a zip member is refused past MAX_BVH_BYTES, naming it, without being read whole
+    (/dev/zero is infinite; a zip member is refused by the size its archive declares, before inflating)."""
+    from dcmm.errors import InputError
+    from dcmm.io import files
+    from dcmm.io.files import iter_bvh_sources
+
+    monkeypatch.setattr(files, "MAX_BVH_BYTES", len(BASE.encode()))
+    ok, big = tmp_path / "ok.bvh", tmp_path / "big.bvh"
+    ok.write_text(BASE)
+    big.write_text(BASE + "\n")
+    assert_same_motion(read_bvh(ok), parse_bvh(BASE))  # exactly the bound is taken
+    with pytest.raises(InputError, match=r"big\.bvh: larger than"):
+        read_bvh(big)
+    with zipfile.ZipFile(tmp_path / "z.zip", "w") as zf:
+        zf.writestr("a.bvh", BASE + "\n")
+    with pytest.raises(InputError, match=r"z\.zip::a\.bvh: larger than"):
+        list(iter_bvh_sources([tmp_path / "z.zip"]))
+    if os.path.exists("/dev/zero"):
+        with pytest.raises(InputError, match="/dev/zero: larger than"):
+            read_bvh("/dev/zero")
+
+
+def test_a_tiny_file_cannot_declare_a_huge_take():
+    """Joints x frames is bounded where the count is read: 200 joints of no channels and 10M declared
+    frames (a 7 KB file) would have made gigabytes of arrays downstream."""
+    joints = "".join(f"JOINT J{k}\n{{\nOFFSET 0 1 0\nCHANNELS 0\n}}\n" for k in range(199))
+    text = f"HIERARCHY\nROOT R\n{{\nOFFSET 0 0 0\nCHANNELS 0\n{joints}}}\nMOTION\nFrames: 10000000\nFrame Time: 0.1\n"
+    with pytest.raises(BVHError, match="10000000 frames of 200 joints is more than") as e:
+        parse_bvh(text, "tiny.bvh")
+    assert e.value.line == text.splitlines().index("Frames: 10000000") + 1
+
+
+def test_a_hierarchy_of_many_megabytes_is_refused_before_it_is_tokenized(monkeypatch):
+    monkeypatch.setattr(bvh_mod, "MAX_HIERARCHY_CHARS", sum(map(len, BASE.split("MOTION")[0].split("\n"))))
+    assert_same_motion(parse_bvh(BASE), parse_bvh(BASE))
+    with pytest.raises(BVHError, match="hierarchy before MOTION is over"):
+        parse_bvh(BASE.replace("HIERARCHY", "HIERARCHY "), "wide.bvh")

@@ -35,6 +35,9 @@ sync_api = pytest.importorskip("playwright.sync_api", reason="Playwright for Pyt
 
 
 
+MASTER = "master-token-of-the-test-server"  # what `dcmm serve` prints in the editor's URL as #token=
+
+
 @pytest.fixture(scope="module")
 def model():
     from dcmm.modelfile import load_model
@@ -47,7 +50,7 @@ def server(model):
     from dcmm.modelfile import DEFAULT_MODEL
     from dcmm.server.app import create_app
 
-    with live_server(create_app(DEFAULT_MODEL, model=model)) as url:
+    with live_server(create_app(DEFAULT_MODEL, model=model, token=MASTER)) as url:
         yield url
 
 
@@ -64,6 +67,10 @@ def upload_file(model, tmp_path):
 
 @pytest.fixture
 def page(server):
+    yield from _open_editor(server, f"{server}/#token={MASTER}")
+
+
+def _open_editor(server: str, url: str):
     with sync_api.sync_playwright() as pw:
         browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS, headless=True)
         context = browser.new_context(viewport={"width": 1440, "height": 900}, accept_downloads=True)
@@ -82,7 +89,7 @@ def page(server):
         pg.route("**/*", route)
         pg.on("console", lambda m: pg.console_errors.append(m.text) if m.type == "error" else None)
         pg.on("pageerror", lambda e: pg.console_errors.append(str(e)))
-        pg.goto(server + "/")
+        pg.goto(url)
         pg.wait_for_function("window.dcmmEditor.ready === true || window.dcmmEditor.lastError !== null")
         yield pg
         context.close()
@@ -313,3 +320,23 @@ def test_editor_ghosts_show_each_key_beside_the_result(page, upload_file, tmp_pa
     if os.environ.get("DCMM_UPDATE_DOCS") == "1":
         shutil.copyfile(shot, GHOSTS_PNG)
     assert page.remote_requests == [] and page.console_errors == [], (page.remote_requests, page.console_errors)
+
+
+def test_a_reload_keeps_the_session_and_its_results(page):
+    """The page keeps its session token for the tab (sessionStorage): a reload shows the same results."""
+    page.click("#sample")
+    page.wait_for_function("window.dcmmEditor.current !== null && window.dcmmEditor.current.kind === 'sample'")
+    before = [r["id"] for r in state(page, "results")]
+    page.reload()
+    page.wait_for_function("window.dcmmEditor.ready === true || window.dcmmEditor.lastError !== null")
+    assert state(page, "lastError") is None
+    assert [r["id"] for r in state(page, "results")] == before and before
+    assert page.console_errors == [], page.console_errors
+
+
+def test_without_the_printed_url_the_page_says_how_to_open_it(server):
+    """No #token= (another user of the machine who found the port, or a bookmark): no session, and the
+    page says to open the URL `dcmm serve` printed."""
+    for pg in _open_editor(server, f"{server}/"):
+        msg = state(pg, "lastError")
+        assert state(pg, "ready") is not True and msg and "URL `dcmm serve` printed" in msg, msg

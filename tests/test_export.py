@@ -229,8 +229,7 @@ def test_graph_and_json_declare_the_engine_facing_interface(model_file, tmp_path
         return [d.dim_param or d.dim_value for d in v.type.tensor_type.shape.dim]
     assert [i.name for i in graph.graph.input] == ["z"] and [o.name for o in graph.graph.output] == ["motion"]
     assert dims(graph.graph.input[0]) == ["batch", 12]
-    out_dims = dims(graph.graph.output[0])  # the exporter leaves the frame axis symbolic; the JSON gives 30
-    assert len(out_dims) == 3 and out_dims[0] == "batch" and out_dims[2] == m.spec.dim
+    assert dims(graph.graph.output[0]) == ["batch", 30, m.spec.dim]  # the frame axis is no second "batch"
     meta = json.loads(path.with_suffix(".json").read_text())
     assert meta["inputs"] == {"z": ["batch", 12]}
     assert meta["outputs"] == {"motion": ["batch", 30, m.spec.dim]}

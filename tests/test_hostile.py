@@ -251,14 +251,16 @@ def test_cross_site_requests_are_refused(model, bvh30):
         assert c.get("/api/session", headers={"Sec-Fetch-Site": "cross-site"}).status_code == 403
         assert c.get("/api/session", headers={"Sec-Fetch-Site": "same-site"}).status_code == 403
         own = {"Origin": "http://127.0.0.1:8000", "Sec-Fetch-Site": "same-origin"}
-        r = c.get("/api/session", headers=own)
+        r = c.get("/api/session", headers=own | {"X-DCMM-Token": app.state.token})
         assert r.status_code == 200 and r.headers["cache-control"] == "no-store"
         assert upload(c, bvh30, headers=own | {"X-DCMM-Token": r.json()["token"]}).status_code == 200
 
 
 def test_sessions_have_stores_and_jobs_of_their_own(model):
-    with TestClient(create_app(model=model)) as c:
-        a, b = ({"X-DCMM-Token": c.get("/api/session").json()["token"]} for _ in range(2))
+    app = create_app(model=model)
+    with TestClient(app) as c:
+        master = {"X-DCMM-Token": app.state.token}
+        a, b = ({"X-DCMM-Token": c.get("/api/session", headers=master).json()["token"]} for _ in range(2))
         ids = [x["id"] for x in c.post("/api/sample", json={"n": 64}, headers=b).json()["results"]]
         mine = c.post("/api/sample", json={"n": 1}, headers=a).json()["results"][0]["id"]
         assert [x["id"] for x in c.get("/api/results", headers=a).json()["results"]] == [mine]
@@ -278,8 +280,19 @@ def test_download_link_carries_the_token_in_its_query(client):
         assert bare.get(f"/api/results/{sid}", params={"token": token}).status_code == 401  # links only
 
 
+def test_sessions_are_given_only_for_the_master_token(model):
+    """On loopback too: every user of the machine reaches a loopback port, and a request without Origin
+    counts as same-origin; only the one who started the server has the master token (printed, 0600 file)."""
+    app = create_app(model=model)
+    with TestClient(app, base_url="http://127.0.0.1:8000") as c:
+        r = c.get("/api/session")
+        assert r.status_code == 401 and "URL `dcmm serve` printed" in r.json()["detail"]
+        assert c.get("/api/session", headers={"X-DCMM-Token": "guess"}).status_code == 401
+        assert c.get("/api/session", headers={"X-DCMM-Token": app.state.token}).status_code == 200
+
+
 def test_network_server_gives_sessions_only_for_the_master_token(model):
-    app = create_app(model=model, open_session=False, allowed_hosts=["studio.lan"])
+    app = create_app(model=model, allowed_hosts=["studio.lan"])
     with TestClient(app, base_url="http://studio.lan:8000") as c:
         assert c.get("/api/session").status_code == 401
         assert c.get("/api/session", headers={"X-DCMM-Token": app.state.token}).status_code == 200
@@ -296,7 +309,9 @@ def test_host_lists():
     with TestClient(app, base_url="http://evil.example:8000") as c:
         assert c.get("/api/info").status_code == 400
     assert serve_hosts("192.168.1.5") == (["192.168.1.5"], False)
-    assert serve_hosts("0.0.0.0", ["studio.lan"]) == (["studio.lan"], False)
+    assert serve_hosts("0.0.0.0", ["studio.lan"]) == (["studio.lan", "localhost", "127.0.0.1", "::1"], False)
+    assert serve_hosts("127.0.0.2") == (["127.0.0.2", "localhost", "127.0.0.1", "::1"], True)
+    assert serve_hosts("localhost")[0] == ["localhost", "127.0.0.1", "::1"]
     with pytest.raises(ValueError, match="--allow-host"):
         serve_hosts("0.0.0.0")
     for empty in ("", " "):

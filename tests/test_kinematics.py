@@ -359,3 +359,51 @@ def test_resample_motion_decimates_integer_ratios_and_slerps_others():
     assert rotation_angle_deg(odd_rot, want).max() < ATOL_DEG
     assert rotation_angle_deg(odd_rot[1], lrot[2]).max() > 0.01  # frame 1 is at 2.5 source frames, not 2
 
+
+
+HINGE_BVH = """HIERARCHY
+ROOT Hips
+{
+	OFFSET 0 0 0
+	CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation
+	JOINT Knee
+	{
+		OFFSET 0 -40 0
+		CHANNELS 1 Xrotation
+		JOINT Ankle
+		{
+			OFFSET 0 -40 0
+			CHANNELS 2 Zrotation Xrotation
+			End Site
+			{
+				OFFSET 0 0 10
+			}
+		}
+	}
+}
+MOTION
+Frames: 3
+Frame Time: 0.1
+0 90 0 10 5 -3 30 0 0
+1 90 0 11 4 -2 45 -20 15
+2 90 0 12 3 -1 60 35 -10
+"""
+
+
+def test_hinges_of_one_or_two_rotation_channels_convert_both_ways():
+    """A joint with one or two rotation channels (as three.js and Blender read them) rotates about those
+    axes only, in the file's order, and converts back to exactly its channels."""
+    import numpy as np
+    from scipy.spatial.transform import Rotation
+
+    from dcmm.io.bvh import parse_bvh
+    from dcmm.kinematics import local_to_values, motion_to_local
+
+    m = parse_bvh(HINGE_BVH)
+    assert m.skeleton.euler_order(1) == "XYZ" and m.skeleton.euler_order(2) == "ZXY"
+    lrot, lpos = motion_to_local(m)
+    want_knee = Rotation.from_euler("X", m.values[:, 6:7], degrees=True)
+    want_ankle = Rotation.from_euler("ZX", m.values[:, 7:9], degrees=True)
+    assert (Rotation.from_quat(lrot[:, 1]) * want_knee.inv()).magnitude().max() < 1e-9
+    assert (Rotation.from_quat(lrot[:, 2]) * want_ankle.inv()).magnitude().max() < 1e-9
+    np.testing.assert_allclose(local_to_values(m.skeleton, lrot, lpos), m.values, atol=1e-9)

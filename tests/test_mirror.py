@@ -161,3 +161,22 @@ def test_real_takes_mirror_exactly_down_to_one_frame(real_motions):
             assert np.allclose(gm, REFLECT * g[:, partners(m.skeleton)], atol=1e-6)
             turn = (mirror_motion(out).values - m.values + 180) % 360 - 180  # angles: the same modulo 360
             assert np.abs(turn).max(initial=0) < 1e-6
+
+
+def test_mirror_and_prepare_take_a_skeleton_with_hinge_joints(tmp_path):
+    """One- and two-axis rotation joints (a traceback from scipy before) go through mirror and prepare."""
+    from dcmm.cli import main
+    from tests.test_kinematics import HINGE_BVH
+
+    rows = HINGE_BVH.split("Frame Time: 0.1\n")[1].splitlines()
+    text = HINGE_BVH.replace("Frames: 3", "Frames: 120").split("Frame Time")[0] + "Frame Time: 0.0333333\n"
+    text += "\n".join(rows[k % 3] for k in range(120)) + "\n"
+    src = tmp_path / "hinge.bvh"
+    src.write_text(text)
+    main(["mirror", str(src), "--out", str(tmp_path / "m.bvh")])
+    twice = tmp_path / "mm.bvh"
+    main(["mirror", str(tmp_path / "m.bvh"), "--out", str(twice)])
+    from dcmm.io.bvh import read_bvh
+    np.testing.assert_allclose(read_bvh(twice).values, read_bvh(src).values, atol=1e-6)
+    main(["prepare", str(src), "--out", str(tmp_path / "h.safetensors"), "--quiet", "--workers", "1"])
+    assert (tmp_path / "h.safetensors").stat().st_size > 0

@@ -118,6 +118,19 @@ def test_bad_pose_keys_say_why(client):
     body = request(spec, rots, roots)
     body["keys"][0]["frame"], body["keys"][1]["frame"] = 10, 5
     assert client.post("/api/keypose/poses", json=body).status_code == 422
+    body = request(spec, rots, roots, out_fps=10.0)  # DCC keys at 24 fps, frames 0 and 1: one 10 fps frame
+    body["keys"][1]["frame"] = 1
+    r = client.post("/api/keypose/poses", json=body)
+    assert r.status_code == 422 and "key 0 (0.000 s) and key 1 (0.042 s) land on the same output frame 0" in r.text
+    body = request(spec, rots, roots)
+    body["keys"][0]["time"] = 0.0  # time 0 and a frame: "both", not "neither"
+    r = client.post("/api/keypose/poses", json=body)
+    assert r.status_code == 422 and "not both" in r.text, r.text
+    body = request(spec, rots, roots)
+    body["keys"][0]["rotations"]["Hips"] = [1e200, 0.0, 0.0, 1.0]  # a norm that overflows: still one rotation
+    body["keys"][0]["root_location"] = [1e308, 0.0, 0.0]
+    r = client.post("/api/keypose/poses", json=body)
+    assert r.status_code == 422 and "root_location" in r.text and "1e+308" not in r.text, r.text
 
 
 def test_openapi_documents_pose_keys_and_skeleton(client):
@@ -258,3 +271,22 @@ def test_transition_between_poses_joins_the_takes(client):
     body["b"][0]["rotations"]["Nope"] = [0.0, 0.0, 0.0, 1.0]
     r = client.post("/api/transition/poses", json=body)
     assert r.status_code == 422 and "b[0]" in r.json()["detail"] and "Nope" in r.json()["detail"]
+
+
+def test_a_quaternion_of_any_scale_is_its_rotation():
+    """[1e200, 0, 0, 1] is the half turn about X (its norm overflowed to infinity and divided it to zero:
+    a 500); one too small to have a direction is still refused."""
+    from dcmm.errors import InputError
+    from dcmm.posekeys import rotations_from
+
+    spec = _model().spec
+    names = spec.skeleton.names
+    rots = {n: [0.0, 0.0, 0.0, 1.0] for n in names}
+    rots[names[1]] = [1e200, 0.0, 0.0, 1.0]
+    q = rotations_from(spec, rots, "quaternion", "key 0")
+    np.testing.assert_allclose(q[1], [1.0, 0.0, 0.0, 0.0], atol=1e-12)
+    rots[names[1]] = [3e-308, 0.0, 0.0, 3e-308]
+    np.testing.assert_allclose(rotations_from(spec, rots, "quaternion", "key 0")[1], [0.5 ** 0.5, 0, 0, 0.5 ** 0.5])
+    rots[names[1]] = [0.0, 0.0, 0.0, 0.0]
+    with pytest.raises(InputError, match="non-zero quaternion"):
+        rotations_from(spec, rots, "quaternion", "key 0")

@@ -179,6 +179,9 @@ def test_low_pass_smooths_and_keeps_a_still_pose():
     assert np.abs(np.diff(y, n=2, axis=0)).mean() < 0.5 * np.abs(np.diff(x, n=2, axis=0)).mean()
     np.testing.assert_allclose(low_pass(np.ones((T, 2)), 0.7), 1.0)
     np.testing.assert_array_equal(low_pass(x, 0.0), x)
+    for tiny in (1e-300, 5e-324, 0.049):  # scipy divided by zero at 1e-300 (a 500 from the server)
+        np.testing.assert_array_equal(low_pass(x, tiny), x)
+    np.testing.assert_allclose(low_pass(x, 0.05), x, atol=1e-12)  # the first std that filters: its neighbours weigh e^-200
 
 
 def every_channel(spec):

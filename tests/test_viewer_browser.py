@@ -393,3 +393,47 @@ def test_invalid_clips_are_rejected(tmp_path, clips, error):
     with pytest.raises(error):
         write_viewer_page(clips, tmp_path / "bad.html")
     assert not (tmp_path / "bad.html").exists()
+
+
+def _odd_layout(text: str) -> str:
+    """FIVE_JOINT_BVH as other writers lay it out: braces on the joint's line, keywords in lowercase,
+    a blank line after MOTION, ``Frames:5`` without a space: all read by dcmm, some not by three.js."""
+    text = re.sub(r"\n\s*\{", " {", text)
+    for word in ("OFFSET", "CHANNELS", "JOINT", "End Site"):
+        text = text.replace(word, word.lower())
+    return text.replace("MOTION\n", "MOTION\n\n").replace("Frames: ", "Frames:")
+
+
+def test_a_file_in_any_layout_the_reader_takes_plays(tmp_path, open_viewer):
+    path = tmp_path / "odd.bvh"
+    path.write_text(_odd_layout(FIVE_JOINT_BVH), encoding="utf-8")
+    viewer = open_viewer(write_viewer_page_from_files([path], tmp_path / "odd.html"))
+    state = _assert_loaded(viewer)
+    assert [(c["name"], c["bones"], c["frames"]) for c in state["clips"]] == [("odd", 8, 5)]
+
+
+def test_from_files_embeds_the_file_as_the_writer_writes_it(tmp_path):
+    from dcmm.io.bvh import BVHError, format_bvh, parse_bvh
+
+    odd = tmp_path / "odd.bvh"
+    odd.write_text(_odd_layout(FIVE_JOINT_BVH), encoding="utf-8")
+    text = write_viewer_page_from_files([odd], tmp_path / "odd.html").read_text(encoding="utf-8")
+    (clip,) = json.loads(re.search(r'id="dcmm-clips">(.*?)</script>', text, re.S).group(1))
+    assert clip["bvh"] == format_bvh(parse_bvh(FIVE_JOINT_BVH))
+    two = tmp_path / "two.bvh"
+    head, motion = FIVE_JOINT_BVH.split("MOTION")
+    second = "ROOT Other\n{\n  OFFSET 0 0 0\n  CHANNELS 0\n}\n"
+    two.write_text(head + second + "MOTION" + motion, encoding="utf-8")
+    with pytest.raises(BVHError, match=r"two\.bvh: 2 ROOT hierarchies \(Hips, Other\)"):
+        write_viewer_page_from_files([two], tmp_path / "two.html")
+    assert not (tmp_path / "two.html").exists()
+
+
+def test_frames_pattern_stays_on_its_line():
+    """The declared frame count is read from its own line only (a pattern spanning newlines took
+    quadratic time on a file of many blank lines)."""
+    from dcmm.viewer import _declared_frames
+
+    assert _declared_frames("HIERARCHY\n\n\n  frames:\t12\nFrame Time: 0.1\n") == 12
+    assert _declared_frames("HIERARCHY\nFrames:\n5\n") is None
+    assert _declared_frames("HIERARCHY\n" + "\n" * 50_000 + "x") is None

@@ -21,11 +21,18 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from dcmm.errors import DCMMError, UnknownNameError
-from dcmm.io.files import atomic_write_text, missing_motion, read_source_text
+from dcmm.io.files import missing_motion, read_source_text
 
 VALID_CHANNELS = ("Xposition", "Yposition", "Zposition", "Xrotation", "Yrotation", "Zrotation")
 MAX_JOINTS = 1024  # far above any real skeleton; a guard against absurd files
 MAX_FRAMES = 10_000_000  # ~3 days at 30 fps
+# Joints x frames: what converting a take costs (a few (F, J, 4) float64 arrays, ~1 GB each at the bound):
+# 14 hours of a 22-joint skeleton at 30 fps. A 7 KB file declaring 200 joints and 10M frames is refused.
+MAX_JOINT_FRAMES = 1 << 25
+MAX_HIERARCHY_CHARS = 4 << 20  # 1,024 joints take ~200 KB; more is not a skeleton (and costs GBs to tokenize)
+# A number as BVH writers write one; float() would also take "1_0", "infinity" and other scripts' digits.
+_NUMBER_RE = re.compile(r"[+-]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?")
+_CANONICAL_CHANNELS = {c.lower(): c for c in VALID_CHANNELS}  # Blender reads "zrotation" too
 # Frame times a real take may have: 10 kHz capture to one frame per 10 s (a slow time-lapse).
 # Outside them the rate is a typo or an attack (5e-324 s makes fps infinite; 1000 s per frame makes
 # 30 frames last 8 hours, which a resampling export turns into millions of frames).
@@ -74,6 +81,12 @@ class Skeleton:
         """Intrinsic Euler order of joint j ("ZXY"), or None if it has no rotation channels."""
         order = "".join(c[0] for c in self.channels[j] if c.endswith("rotation"))
         return order or None
+
+    def euler_order(self, j: int) -> str | None:
+        """:meth:`rotation_order` completed to three axes, the file's first: the order joint j's rotations
+        convert in. A hinge of one or two rotation channels ("X") is "XYZ"; the missing angles are zero."""
+        order = self.rotation_order(j)
+        return order and order + "".join(a for a in "XYZ" if a not in order)
 
     def layout_signature(self) -> tuple:
         """What two skeletons must share to be used together: names, parents, channels."""
@@ -138,16 +151,21 @@ def read_bvh(path: str | os.PathLike) -> Motion:
 
 def parse_bvh(text: str, source: str = "<string>") -> Motion:
     """Parse BVH text. ``source`` names the file in error messages."""
-    lines = text.splitlines()
+    # Lines end at \n, \r\n or \r only: str.splitlines also ends them at \f, \v, \x1c-\x1e, \x85 and
+    # \u2028/9, which would shift every later line number in a message (and split a frame in two).
+    lines = text.replace("\r\n", "\n").replace("\r", "\n").split("\n")
     motion_at = _find_motion_line(lines, source)
+    if sum(map(len, lines[:motion_at])) > MAX_HIERARCHY_CHARS:
+        raise BVHError(source, motion_at + 1, f"the hierarchy before MOTION is over {MAX_HIERARCHY_CHARS >> 20} MB "
+                                              "of text: not a plausible skeleton")
     skeleton = _parse_hierarchy(lines[:motion_at], source)
-    frame_time, values = _parse_motion(lines, motion_at, skeleton.num_channels, source)
+    frame_time, values = _parse_motion(lines, motion_at, skeleton, source)
     return Motion(skeleton=skeleton, frame_time=frame_time, values=values, source=source)
 
 
 def _find_motion_line(lines: list[str], source: str) -> int:
     for i, line in enumerate(lines):
-        if line.strip() == "MOTION":
+        if line.strip().upper() == "MOTION":
             return i
     raise BVHError(source, *missing_motion(lines))
 
@@ -178,19 +196,23 @@ class _Tokens:
         self.pos += 1
         return tok
 
+    def is_(self, word: str) -> bool:
+        """Whether the next token is the keyword ``word``, in any letter case (as Blender reads them)."""
+        tok = self.peek()
+        return tok is not None and tok.upper() == word.upper()
+
     def expect(self, word: str) -> None:
         tok = self.next(repr(word))
-        if tok != word:
+        if tok.upper() != word.upper():
             self.pos -= 1
             raise self.error(f"expected {word!r}, found {tok!r}")
 
     def number(self, what: str) -> float:
         tok = self.next(what)
-        try:
-            value = float(tok)
-        except ValueError:
+        if not _NUMBER_RE.fullmatch(tok):
             self.pos -= 1
-            raise self.error(f"{what}: {tok!r} is not a number") from None
+            raise self.error(f"{what}: {tok!r} is not a number")
+        value = float(tok)
         if not np.isfinite(value):
             self.pos -= 1
             raise self.error(f"{what}: {tok!r} is not a finite number")
@@ -203,9 +225,9 @@ def _parse_hierarchy(lines: list[str], source: str) -> Skeleton:
     sk = Skeleton(names=[], parents=np.zeros(0, int), offsets=np.zeros((0, 3)), channels=[], end_sites=[])
     parents: list[int] = []
     offsets: list[list[float]] = []
-    if toks.peek() != "ROOT":
+    if not toks.is_("ROOT"):
         raise toks.error(f"expected 'ROOT', found {toks.peek()!r}")
-    while toks.peek() == "ROOT":
+    while toks.is_("ROOT"):
         toks.next("ROOT")
         root = len(sk.names)
         _parse_joint(toks, sk, parents, offsets, parent=-1)
@@ -219,11 +241,7 @@ def _parse_hierarchy(lines: list[str], source: str) -> Skeleton:
 
 
 def _is_number(tok: str) -> bool:
-    try:
-        float(tok)
-        return True
-    except ValueError:
-        return False
+    return _NUMBER_RE.fullmatch(tok) is not None
 
 
 def _parse_offset(toks: _Tokens) -> list[float]:
@@ -248,7 +266,8 @@ def _parse_channels(toks: _Tokens, joint: str) -> tuple[str, ...]:
         raise toks.error(f"channel count must be 0-6, found {count_tok!r}")
     chans: list[str] = []
     for k in range(count):
-        c = toks.next("channel name")
+        raw = toks.next("channel name")
+        c = _CANONICAL_CHANNELS.get(raw.lower(), raw)
         if c not in VALID_CHANNELS:
             toks.pos -= 1
             if toks.line() != at:  # the list ended early and the next keyword followed
@@ -292,9 +311,9 @@ def _parse_joint(toks: _Tokens, sk: Skeleton, parents: list, offsets: list, pare
             raise toks.error(f"hierarchy ends inside joint {sk.names[stack[-1]]!r}: missing '}}' "
                              "(unbalanced braces or truncated file)")
         tok = toks.next("'JOINT', 'End Site' or '}'")
-        if tok == "JOINT":
+        if tok.upper() == "JOINT":
             pending_name = True
-        elif tok == "End":
+        elif tok.upper() == "END":
             if sk.end_sites[stack[-1]] is not None:
                 toks.pos -= 1
                 raise toks.error(f"second End Site in joint {sk.names[stack[-1]]!r}")
@@ -312,13 +331,16 @@ def _parse_joint(toks: _Tokens, sk: Skeleton, parents: list, offsets: list, pare
     raise toks.error("unbalanced braces")  # pragma: no cover - loop exits via return
 
 
-def _header_value(lines: list[str], i: int, key: str, source: str) -> str:
+def _header_value(lines: list[str], i: int, key: str, source: str) -> tuple[str, int]:
+    """The value of the ``key`` line at or after index ``i`` (blank lines skipped) and that line's index."""
+    while i < len(lines) and not lines[i].strip():
+        i += 1
     if i >= len(lines):
-        raise BVHError(source, i + 1, f"missing '{key}' line (file truncated?)")
+        raise BVHError(source, i, f"missing '{key}' line (file truncated?)")
     line = lines[i].strip()
-    if not line.startswith(key):
+    if line[: len(key)].lower() != key.lower():
         raise BVHError(source, i + 1, f"expected '{key}', found {line[:40]!r}")
-    return line[len(key) :].strip()
+    return line[len(key) :].strip(), i
 
 
 def _non_negative_int(tok: str) -> int | None:
@@ -335,116 +357,59 @@ def _non_negative_int(tok: str) -> int | None:
 _CONVERT_RE = re.compile(r"could not convert string (.*) to \w+ at row (\d+), column (\d+)")
 
 
-def _parse_motion(lines: list[str], motion_at: int, num_channels: int, source: str):
-    i = motion_at + 1
-    frames_tok = _header_value(lines, i, "Frames:", source)
+def _parse_motion(lines: list[str], motion_at: int, skeleton: Skeleton, source: str):
+    num_channels = skeleton.num_channels
+    frames_tok, at = _header_value(lines, motion_at + 1, "Frames:", source)
     num_frames = _non_negative_int(frames_tok)
     if num_frames is None:
-        raise BVHError(source, i + 1, f"frame count {frames_tok!r} is not a non-negative integer")
+        raise BVHError(source, at + 1, f"frame count {frames_tok!r} is not a non-negative integer")
     if num_frames > MAX_FRAMES:
-        raise BVHError(source, i + 1, f"frame count {num_frames} is absurd (> {MAX_FRAMES})")
-    ft_tok = _header_value(lines, i + 1, "Frame Time:", source)
-    try:
-        frame_time = float(ft_tok)
-    except ValueError:
-        raise BVHError(source, i + 2, f"frame time {ft_tok!r} is not a number") from None
+        raise BVHError(source, at + 1, f"frame count {num_frames} is absurd (> {MAX_FRAMES})")
+    if num_frames * skeleton.num_joints > MAX_JOINT_FRAMES:
+        raise BVHError(source, at + 1, f"{num_frames} frames of {skeleton.num_joints} joints is more than "
+                                       f"{MAX_JOINT_FRAMES:,} joint-frames: split the take")
+    ft_tok, at = _header_value(lines, at + 1, "Frame Time:", source)
+    if not _NUMBER_RE.fullmatch(ft_tok):
+        raise BVHError(source, at + 1, f"frame time {ft_tok!r} is not a number")
+    frame_time = float(ft_tok)
     if not (np.isfinite(frame_time) and MIN_FRAME_TIME <= frame_time <= MAX_FRAME_TIME):
-        raise BVHError(source, i + 2, f"frame time must be positive and within {MIN_FRAME_TIME:g}-{MAX_FRAME_TIME:g} s "
-                                      f"({1 / MAX_FRAME_TIME:g}-{1 / MIN_FRAME_TIME:g} fps), found {ft_tok!r}; "
-                                      "fix the 'Frame Time:' line")
-    first = i + 2  # index of the first frame line
-    body = lines[first:]
-    while body and not body[-1].strip():  # trailing blank lines are harmless
-        body.pop()
-    if num_channels == 0:  # frame lines are blank, so the loop above may have removed them all
-        for k, line in enumerate(body):
-            if line.strip():
-                raise BVHError(source, first + k + 1, "frame values given but the skeleton has no channels")
+        raise BVHError(source, at + 1, f"frame time must be positive and within {MIN_FRAME_TIME:g}-{MAX_FRAME_TIME:g} s "
+                                       f"({1 / MAX_FRAME_TIME:g}-{1 / MIN_FRAME_TIME:g} fps), found {ft_tok!r}; "
+                                       "fix the 'Frame Time:' line")
+    # Frame lines with their 1-based line numbers; blank lines between frames are skipped, as Blender and
+    # three.js skip them (a skeleton of no channels has blank frame lines: its frames are the declared count).
+    rows = [(n + 1, line) for n, line in enumerate(lines[at + 1 :], start=at + 1) if line.strip()]
+    if num_channels == 0:
+        if rows:
+            raise BVHError(source, rows[0][0], "frame values given but the skeleton has no channels")
         return frame_time, np.zeros((num_frames, 0))
-    for k, line in enumerate(body):  # checked here so that the message names the right line
-        n = len(line.split())
-        if n != num_channels:
-            raise BVHError(source, first + k + 1,
-                           f"frame {k + 1} has {n} values but the hierarchy declares {num_channels} channels")
-    if len(body) < num_frames:  # the line named is the last one the file has
-        raise BVHError(source, first + len(body),
-                       f"file ends after {len(body)} of the {num_frames} frames the header declares (truncated?)")
-    if len(body) > num_frames:
-        raise BVHError(source, first + num_frames + 1,
-                       f"more frame lines than the {num_frames} the header declares")
+    for k, (n, line) in enumerate(rows[: num_frames + 1]):  # checked here so that the message names the line
+        count = len(line.split())
+        if count != num_channels:
+            raise BVHError(source, n, f"frame {k + 1} has {count} values but the hierarchy declares {num_channels} channels")
+    if len(rows) < num_frames:  # the line named is the last one the file has
+        raise BVHError(source, rows[-1][0] if rows else at + 1,
+                       f"file ends after {len(rows)} of the {num_frames} frames the header declares (truncated?)")
+    if len(rows) > num_frames:
+        raise BVHError(source, rows[num_frames][0], f"more frame lines than the {num_frames} the header declares")
     if num_frames == 0:
         return frame_time, np.zeros((0, num_channels))
     try:
-        values = np.loadtxt(io.StringIO("\n".join(body)), dtype=np.float64, ndmin=2, comments=None)
+        values = np.loadtxt(io.StringIO("\n".join(line for _, line in rows)), dtype=np.float64, ndmin=2, comments=None)
     except ValueError as e:
         m = _CONVERT_RE.search(str(e))
         if m is None:
             raise BVHError(source, None, f"bad frame values: {e}") from None
-        raise BVHError(source, first + int(m.group(2)) + 1,
+        raise BVHError(source, rows[int(m.group(2))][0],
                        f"value {m.group(3)} of frame {int(m.group(2)) + 1}, {m.group(1)}, is not a number") from None
     bad = ~np.isfinite(values)
     if bad.any():
         r, c = np.argwhere(bad)[0]
-        raise BVHError(source, first + int(r) + 1, f"value {c + 1} is not a finite number")
+        raise BVHError(source, rows[int(r)][0], f"value {c + 1} is not a finite number")
     return frame_time, values
 
 
-# --------------------------------------------------------------------------------------------
-# Writing
+# The writer lives in dcmm.io.bvhwrite; both halves are imported from here.
+from dcmm.io.bvhwrite import format_bvh, write_bvh  # noqa: E402  (bvhwrite needs this module's classes)
 
-
-def _fmt(v: float) -> str:
-    return np.format_float_positional(float(v), trim="-", precision=9)
-
-
-def format_bvh(motion: Motion) -> str:
-    sk = motion.skeleton
-    shape = np.shape(motion.values)
-    if len(shape) != 2 or shape[1] != sk.num_channels:
-        raise ValueError(f"{motion.source}: values have shape {shape}, expected (frames, {sk.num_channels})")
-    if not np.all(np.isfinite(motion.values)):
-        raise ValueError(f"{motion.source}: values contain NaN or infinity; a BVH file cannot hold them")
-    if not (np.isfinite(motion.frame_time) and motion.frame_time > 0):
-        raise ValueError(f"{motion.source}: frame time must be positive, not {motion.frame_time}")
-    out = ["HIERARCHY"]
-    children: list[list[int]] = [[] for _ in sk.names]
-    for j, p in enumerate(sk.parents):
-        if p >= 0:
-            children[p].append(j)
-
-    # Depth-first with an explicit stack, so that any hierarchy the reader accepts (however deep)
-    # can be written back. An entry (j, depth, False) opens joint j, (j, depth, True) closes it.
-    stack = [(j, 0, False) for j in reversed(range(sk.num_joints)) if sk.parents[j] < 0]
-    while stack:
-        j, depth, closing = stack.pop()
-        pad = "\t" * depth
-        if closing:
-            if sk.end_sites[j] is not None:
-                out.append(f"{pad}\tEnd Site")
-                out.append(f"{pad}\t{{")
-                out.append(f"{pad}\t\tOFFSET " + " ".join(_fmt(v) for v in sk.end_sites[j]))
-                out.append(f"{pad}\t}}")
-            out.append(f"{pad}}}")
-            continue
-        kind = "ROOT" if sk.parents[j] < 0 else "JOINT"
-        out.append(f"{pad}{kind} {sk.names[j]}")
-        out.append(f"{pad}{{")
-        out.append(f"{pad}\tOFFSET " + " ".join(_fmt(v) for v in sk.offsets[j]))
-        out.append(f"{pad}\tCHANNELS {len(sk.channels[j])}" + "".join(f" {c}" for c in sk.channels[j]))
-        stack.append((j, depth, True))
-        stack.extend((c, depth + 1, False) for c in reversed(children[j]))
-    out.append("MOTION")
-    out.append(f"Frames: {motion.num_frames}")
-    out.append(f"Frame Time: {motion.frame_time:.9g}")
-    buf = io.StringIO()
-    if motion.num_frames and motion.values.shape[1]:
-        # %.10g keeps 1e-6 absolute precision for values below 10^4 (degrees, cm): lossless here.
-        np.savetxt(buf, motion.values, fmt="%.10g", delimiter=" ")
-    elif motion.num_frames:
-        buf.write("\n" * motion.num_frames)
-    return "\n".join(out) + "\n" + buf.getvalue()
-
-
-def write_bvh(path: str | os.PathLike, motion: Motion) -> None:
-    """Write ``motion`` to ``path`` atomically (temporary file, then rename)."""
-    atomic_write_text(path, format_bvh(motion))
+__all__ = ["BVHError", "Motion", "Skeleton", "format_bvh", "parse_bvh", "read_bvh", "write_bvh"]

@@ -97,6 +97,9 @@ def check_outputs(outputs: Mapping[str, str | os.PathLike],
             raise InputError(f"{hit[0]} ({hit[1]}) would overwrite {name} ({path}): choose another --out")
 
 
+MAX_BVH_BYTES = 1 << 30  # ~7 hours of a 22-joint take at 30 fps; past it a file is not one take (or is /dev/zero)
+
+
 def iter_bvh_sources(sources: list[str | os.PathLike]) -> Iterator[tuple[str, str]]:
     """Yield ``(name, text)`` for every BVH in ``sources`` (files, folders, or .zip archives).
 
@@ -110,31 +113,49 @@ def iter_bvh_sources(sources: list[str | os.PathLike]) -> Iterator[tuple[str, st
         if src.is_dir():
             for p in sorted(src.rglob("*")):
                 if p.suffix.lower() == ".bvh" and p.is_file():
-                    yield str(p), p.read_text(encoding="utf-8", errors="replace")
+                    yield str(p), read_source_text(str(p))
                 elif p.suffix.lower() == ".zip" and p.is_file():
                     yield from _iter_zip(p)
         elif src.suffix.lower() == ".zip":
             yield from _iter_zip(src)
         else:
-            yield str(src), src.read_text(encoding="utf-8", errors="replace")
+            yield str(src), read_source_text(str(src))
 
 
 def _iter_zip(archive: Path) -> Iterator[tuple[str, str]]:
     with zipfile.ZipFile(archive) as zf:
         for member in sorted(n for n in zf.namelist() if n.lower().endswith(".bvh")):
-            yield f"{archive}::{member}", zf.read(member).decode("utf-8", errors="replace")
+            yield f"{archive}::{member}", _decode(_read_member(zf, member, f"{archive}::{member}"))
+
+
+def _too_large(name: str) -> InputError:
+    return InputError(f"{name}: larger than {MAX_BVH_BYTES >> 20} MB; not a plausible BVH take (split it)")
+
+
+def _read_member(zf: zipfile.ZipFile, member: str, name: str) -> bytes:
+    # Refused before inflating; zipfile inflates no more than the archive declares (a lie fails its CRC).
+    if zf.getinfo(member).file_size > MAX_BVH_BYTES:
+        raise _too_large(name)
+    return zf.read(member)
+
+
+def _decode(data: bytes) -> str:
+    # utf-8-sig: a UTF-8 byte-order mark (as some exporters write) is not part of the text
+    return data.decode("utf-8-sig", errors="replace")
 
 
 def read_source_text(name: str) -> str:
-    """Read the text behind a name produced by :func:`iter_bvh_sources` (``a.zip::member`` too)."""
+    """Read the text behind a name produced by :func:`iter_bvh_sources` (``a.zip::member`` too), refusing
+    (InputError) more than :data:`MAX_BVH_BYTES`: at most that much is read, so a device is not read whole."""
     if "::" in name:
         archive, member = name.split("::", 1)
         with zipfile.ZipFile(archive) as zf:
-            data = zf.read(member)
-    else:
-        data = Path(name).read_bytes()
-    # utf-8-sig: a UTF-8 byte-order mark (as some exporters write) is not part of the text
-    return data.decode("utf-8-sig", errors="replace")
+            return _decode(_read_member(zf, member, name))
+    with open(name, "rb") as f:
+        data = f.read(MAX_BVH_BYTES + 1)
+    if len(data) > MAX_BVH_BYTES:
+        raise _too_large(name)
+    return _decode(data)
 
 
 def missing_motion(lines: list[str]) -> tuple[int, str]:

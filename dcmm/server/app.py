@@ -64,7 +64,7 @@ def create_app(model_path: str | os.PathLike | None = None, data_root: str | os.
                max_upload_bytes: int = MAX_UPLOAD_BYTES, max_iter_limit: int = MAX_ITER,
                job_time_limit_s: float = 120.0, job_workers: int = 1, max_pending_jobs: int = 256,
                allowed_hosts: list[str] | None = None, token: str | None = None,
-               open_session: bool = True, clock: Callable[[], float] = time.monotonic,
+               clock: Callable[[], float] = time.monotonic,
                on_progress: Callable[[Job], None] | None = None) -> FastAPI:
     """The editing API and editor page for one model.
 
@@ -77,9 +77,9 @@ def create_app(model_path: str | os.PathLike | None = None, data_root: str | os.
     (against DNS rebinding; ``dcmm serve`` always passes a list).
     ``token``: the master client token (default: a new random one, ``app.state.token``); every
     ``/api`` request but ``GET /api/info`` and ``GET /api/session`` carries a session token in the
-    ``X-DCMM-Token`` header. ``GET /api/session`` gives each same-origin editor page a token and a
-    store of its own (``store_bytes``, at most ``max_sessions`` pages); with ``open_session=False``
-    (a server on the network) it does so only for a caller that shows the master token.
+    ``X-DCMM-Token`` header. ``GET /api/session`` gives each editor page a token and a store of its own
+    (``store_bytes``, at most ``max_sessions`` pages), for the master token only (the page has it from the
+    URL ``dcmm serve`` prints): another user of the machine reaches a loopback port too.
     ``clock`` measures a job's time against its limit and ``on_progress(job)`` is called from the worker
     after every search iteration, before the cancel and time checks: tests use both to hold a job at
     a known iteration and move time on, so that no test depends on the machine's speed.
@@ -93,7 +93,7 @@ def create_app(model_path: str | os.PathLike | None = None, data_root: str | os.
         limits=ServerLimits(max_upload_bytes=max_upload_bytes, max_iter=max(1, min(int(max_iter_limit), MAX_ITER)),
                             job_time_limit_s=job_time_limit_s, store_bytes=store_bytes),
         sessions=sessions, jobs=JobQueue(job_workers, max_pending_jobs, clock, on_progress),
-        data=DataRoot(data_root) if data_root is not None else None, open_session=open_session)
+        data=DataRoot(data_root) if data_root is not None else None)
 
     @asynccontextmanager
     async def lifespan(app: FastAPI):

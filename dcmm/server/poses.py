@@ -17,6 +17,8 @@ MIN_FPS, MAX_FPS = 1.0, 240.0  # the export rates of app.py
 MAX_POSES = 64  # poses per take of a transition (one clip's worth, 30 at the model's 10 fps, is used)
 
 Finite = Annotated[float, Field(allow_inf_nan=False)]
+MAX_ROOT_CM = 1e5  # a kilometre from the world's origin, as a position key's target (dcmm.search.parse)
+Position = Annotated[float, Field(allow_inf_nan=False, ge=-MAX_ROOT_CM, le=MAX_ROOT_CM)]
 RotationFormat = Literal["quaternion", "euler"]
 ROTATION_DOC = ("quaternion: [x, y, z, w] (scalar last); euler: degrees, intrinsic, in each joint's BVH channel "
                 "order (Zrotation Xrotation Yrotation: [z, x, y])")
@@ -30,9 +32,9 @@ class PoseSpec(BaseModel):
         max_length=256, description="every joint's local rotation, by joint name: quaternion [x, y, z, w] or Euler "
                                     "degrees in the joint's BVH channel order (see rotation); joints above the "
                                     "model's root (a fixed top joint) are not used")
-    root_location: list[Finite] = Field(min_length=3, max_length=3,
-                                        description="world position of the model's root joint (GET /api/skeleton "
-                                                    "root; cm, Y up, as in the model's BVH)")
+    root_location: list[Position] = Field(min_length=3, max_length=3,
+                                          description="world position of the model's root joint (GET /api/skeleton "
+                                                      "root; cm, Y up, as in the model's BVH; within +/-1e5)")
 
 
 class PlacedSampleRequest(BaseModel):

@@ -24,8 +24,9 @@ def serve(model: str | None, data: str | None, host: str, port: int, allow_host:
         if not loopback:
             print(f"dcmm serve: warning: listening on {host}, reachable from other machines; every request "
                   f"needs the token below, and Host must be one of {hosts}", file=sys.stderr)
-        app = create_app(model, data, allowed_hosts=hosts, open_session=loopback)
-        url = f"http://{f'[{host}]' if ':' in host else host}:{port}/"
+        app = create_app(model, data, allowed_hosts=hosts)
+        shown = hosts[0]  # the address, or for a wildcard (0.0.0.0) the first --allow-host name
+        url = f"http://{f'[{shown}]' if ':' in shown else shown}:{port}/"
         path = write_token_file(token_file(address, port), url, app.state.token)
         print(f"DCMM editor: {url}#token={app.state.token}  (API description: /openapi.json)")
         print(f"token for scripts (header X-DCMM-Token): {app.state.token}  (also in {path}, owner-only)")

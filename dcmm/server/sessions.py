@@ -254,11 +254,13 @@ Sess = Annotated[Session, Depends(current_session)]
 
 
 def serve_hosts(host: str, allow: list[str] | None = None) -> tuple[list[str], bool]:
-    """(Host headers to accept, loopback?) for a server listening on ``host``.
+    """(Host headers to accept, loopback?) for a server listening on ``host``; the first is the host of
+    the URL ``dcmm serve`` prints.
 
-    Loopback: its names (``::1`` too, so a browser at ``http://[::1]:8000/`` is accepted). Another
-    address: that address plus the names in ``allow`` (what clients type in the address bar); a
-    wildcard address (0.0.0.0, ::) has no name of its own, so ``allow`` must name one."""
+    Loopback: that address and the loopback names (``::1`` too, so a browser at ``http://[::1]:8000/`` is
+    accepted; ``127.0.0.2`` is its own). Another address: that address plus the names in ``allow`` (what
+    clients type in the address bar). A wildcard address (0.0.0.0, ::) has no name of its own, so
+    ``allow`` must name one; the machine itself reaches it at the loopback names too."""
     if not host.strip():  # the socket would take it for every address, the Host check for a name
         raise InputError("--host is empty: give the address to listen on (127.0.0.1, the default; 0.0.0.0 for every "
                          "address, with --allow-host)")
@@ -266,15 +268,15 @@ def serve_hosts(host: str, allow: list[str] | None = None) -> tuple[list[str], b
         ip = ipaddress.ip_address(host.strip("[]"))
     except ValueError:
         ip = None
+    allow = list(allow or [])
     if host == "localhost" or (ip is not None and ip.is_loopback):
-        return LOOPBACK_NAMES + list(allow or []), True
-    names = list(allow or [])
-    if ip is None or not ip.is_unspecified:
-        names.insert(0, host)
-    if not names:
-        raise InputError(f"--host {host} listens on every address: name the host names clients will use with "
-                         "--allow-host NAME (the Host header is checked against them, against DNS rebinding)")
-    return names, False
+        return list(dict.fromkeys([host.strip("[]"), *LOOPBACK_NAMES, *allow])), True
+    if ip is not None and ip.is_unspecified:
+        if not allow:
+            raise InputError(f"--host {host} listens on every address: name the host names clients will use with "
+                             "--allow-host NAME (the Host header is checked against them, against DNS rebinding)")
+        return list(dict.fromkeys([*allow, *LOOPBACK_NAMES])), False
+    return list(dict.fromkeys([host, *allow])), False
 
 
 def token_file(address: str, port: int) -> Path:

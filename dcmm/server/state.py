@@ -31,7 +31,6 @@ class EditorState:
     sessions: Sessions  # the master token's session and the editor pages'
     jobs: JobQueue
     data: DataRoot | None  # clips /api/data/* lists and opens; None: no data root
-    open_session: bool  # GET /api/session mints a token for any same-origin page (False: master token only)
 
     @property
     def G(self) -> torch.nn.Module:

@@ -29,8 +29,6 @@ from importlib import resources
 from pathlib import Path
 from typing import Union
 
-from dcmm.io.files import read_source_text
-
 from dcmm.io.files import atomic_write_text
 
 __all__ = ["render_viewer_html", "write_viewer_page", "write_viewer_page_from_files"]
@@ -45,7 +43,8 @@ _MODULES = {
     "three/addons/controls/OrbitControls.js": "OrbitControls.js",
 }
 _PLACEHOLDERS = ("__DCMM_TITLE__", "__DCMM_IMPORTMAP__", "__DCMM_CLIPS__")
-_FRAMES_RE = re.compile(r"^\s*Frames\s*:\s*(\d+)", re.MULTILINE)
+# [ \t], not \s: \s also matches newlines, which made a file of many blank lines cost quadratic time.
+_FRAMES_RE = re.compile(r"^[ \t]*Frames[ \t]*:[ \t]*(\d+)", re.MULTILINE | re.IGNORECASE)
 
 
 def _package_file(*parts: str) -> str:
@@ -132,13 +131,19 @@ def write_viewer_page_from_files(
     """Like :func:`write_viewer_page`, reading BVH files; each clip is named by its file stem.
 
     Every file is parsed first (:func:`dcmm.io.bvh.read_bvh`): a file that is not a sound BVH raises
-    a BVHError naming it, its line and the problem, and no page is written."""
-    from dcmm.io.bvh import BVHError, read_bvh
+    a BVHError naming it, its line and the problem, and no page is written. The page holds each file as
+    the writer writes it (one statement a line, canonical keywords), so every layout the reader takes
+    (``ROOT Hips {`` on one line, lowercase keywords, blank lines) plays in three.js's stricter loader."""
+    from dcmm.io.bvh import BVHError, format_bvh, read_bvh
 
     clips = []
     for p in paths:
         motion = read_bvh(p)
         if motion.num_frames == 0:
             raise BVHError(str(p), None, "the file has no frames to show")
-        clips.append((Path(p).stem, read_source_text(str(p))))
+        roots = [motion.skeleton.names[j] for j, q in enumerate(motion.skeleton.parents) if q < 0]
+        if len(roots) > 1:
+            raise BVHError(str(p), None, f"{len(roots)} ROOT hierarchies ({', '.join(roots[:4])}); the viewer "
+                                         "plays one skeleton a clip")
+        clips.append((Path(p).stem, format_bvh(motion)))
     return write_viewer_page(clips, out_path, title=title)

@@ -90,11 +90,11 @@ def pose_keys_of(spec: FeatureSpec, frames: int, req: PoseKeysRequest) -> tuple[
     for i, k in enumerate(req.keys):
         if (k.time is None) == (k.frame is None):
             raise InputError(f"key {i}: give either time (seconds) or frame (at fps), not "
-                             f"{'both' if k.time else 'neither'}")
+                             f"{'neither' if k.time is None else 'both'}")
         t = k.time if k.time is not None else k.frame / (req.fps or out_fps)
         keys.append(PoseKey(time=float(t), lrot=rotations_from(spec, k.rotations, req.rotation, f"key {i}"),
                             root_pos=np.asarray(k.root_location, np.float64), label=k.label or f"key {i}"))
-    check_times(spec, keys, frames)
+    check_times(spec, keys, frames, out_fps=out_fps)
     return keys, out_fps
 
 

@@ -14,19 +14,21 @@ router = APIRouter(tags=["session"])
 
 @router.get("/api/session", response_model=SessionResponse,
             responses={403: {"description": "a request from another site"},
-                       401: {"description": "a server on the network: show the master token"}})
+                       401: {"description": "no master token: open the editor with the URL `dcmm serve` printed"}})
 async def new_session(request: Request, state: State):
-    """A token and an empty store for one editor page. Same origin only: a request another site's
-    page sends (``Origin`` of another host, ``Sec-Fetch-Site`` other than same-origin or none) is
-    refused. On a server listening on the network, only a caller showing the master token gets one."""
+    """A token and an empty store for one editor page, for a caller showing the master token (the page
+    reads it from the ``#token=`` of the URL `dcmm serve` prints; a loopback port is open to every user of
+    the machine, the 0600 token file and the printed URL only to the one who started it). Same origin
+    only: a request another site's page sends (``Origin`` of another host, ``Sec-Fetch-Site`` other than
+    same-origin or none) is refused."""
     fetch_site = request.headers.get("sec-fetch-site")
     if fetch_site not in (None, "same-origin", "none"):
         raise HTTPException(403, f"Sec-Fetch-Site {fetch_site!r}: a session is given to this server's own "
                                  "page only")
     sessions = state.sessions
-    if not state.open_session and sessions.find(request.headers.get(TOKEN_HEADER)) is not sessions.master:
-        raise HTTPException(401, f"this server listens on the network: open the editor with the URL "
-                                 f"`dcmm serve` printed (it holds the token), or send {TOKEN_HEADER}")
+    if sessions.find(request.headers.get(TOKEN_HEADER)) is not sessions.master:
+        raise HTTPException(401, f"open the editor with the URL `dcmm serve` printed (its #token= is the master "
+                                 f"token), or send the master token in {TOKEN_HEADER}")
     session = sessions.mint()
     return JSONResponse(SessionResponse(token=session.token, store_bytes=state.limits.store_bytes).model_dump(),
                         headers={"Cache-Control": "no-store"})

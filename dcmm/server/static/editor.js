@@ -39,13 +39,27 @@ function authHeaders() {
   return session.token ? { [session.header]: session.token } : {};
 }
 
+const SESSION_KEY = 'dcmm-session';  // this tab's session: a reload keeps it, and the results in its store
+
+async function keptSession() {
+  let kept = null;
+  try { kept = JSON.parse(sessionStorage.getItem(SESSION_KEY)); } catch (e) { kept = null; }
+  if (!kept || typeof kept.header !== 'string' || typeof kept.token !== 'string') return null;
+  const res = await fetch('/api/results', { headers: { [kept.header]: kept.token } }).catch(() => null);
+  return res && res.ok ? kept : null;  // 401: the server restarted or dropped it
+}
+
 async function startSession() {
+  const kept = await keptSession();
+  if (kept) { Object.assign(session, kept); return; }
   const master = new URLSearchParams(location.hash.slice(1)).get('token');
-  const res = await fetch('/api/session', { headers: master ? { 'X-DCMM-Token': master } : {} });
+  if (!master) throw new Error('open the editor with the URL `dcmm serve` printed: its #token=... lets this page in');
+  const res = await fetch('/api/session', { headers: { 'X-DCMM-Token': master } });
   const data = await res.json().catch(() => null);
   if (!res.ok) throw new Error(`${res.status}: ${data && data.detail ? formatDetail(data.detail) : 'no session'}`);
   session.header = data.header;
   session.token = data.token;
+  sessionStorage.setItem(SESSION_KEY, JSON.stringify({ header: data.header, token: data.token }));
 }
 
 async function api(method, path, body) {
@@ -58,6 +72,10 @@ async function api(method, path, body) {
   try { data = text ? JSON.parse(text) : null; } catch (e) { data = text; }
   if (!res.ok) {
     const msg = data && data.detail !== undefined ? formatDetail(data.detail) : `${res.status} ${res.statusText}`;
+    if (res.status === 401) {  // the server restarted or dropped this page's session: a reload makes a new one
+      sessionStorage.removeItem(SESSION_KEY);
+      throw new Error(`${res.status}: ${msg} (this page's session has ended: reload the page)`);
+    }
     throw new Error(`${res.status}: ${msg}`);
   }
   return data;
