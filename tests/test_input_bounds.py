@@ -118,6 +118,19 @@ def test_a_pose_files_joints_and_the_commands_must_agree(spec, tmp_path):
         parse_key(spec, str(pose), ["NoSuchJoint"])
 
 
+def test_a_pose_file_with_a_misspelt_or_empty_field_is_refused(spec, tmp_path):
+    """{"frme": 3} made a timed key free without a word; "joints": [] read as every joint."""
+    pose = tmp_path / "p.json"
+    pose.write_text(json.dumps({"pose": [0.0] * spec.dim, "frme": 3}))
+    with pytest.raises(InputError, match=r"p\.json: unknown field\(s\) 'frme'; the fields are pose, frame, joints"):
+        parse_key(spec, str(pose))
+    pose.write_text(json.dumps({"pose": [0.0] * spec.dim, "joints": []}))
+    with pytest.raises(InputError, match="non-empty list of joint names"):
+        parse_key(spec, str(pose))
+    pose.write_text(json.dumps({"pose": [0.0] * spec.dim, "frame": 3}))
+    assert parse_key(spec, str(pose)).frame == 3
+
+
 def test_json_inputs_are_read_only_up_to_their_bound(tmp_path, monkeypatch):
     import dcmm.io.files as files
 
@@ -145,6 +158,13 @@ def test_a_key_with_an_empty_target_frame_is_refused(spec):
     ({"segments": [{"latent": "a.json"}] * (MAX_TIMELINE_SEGMENTS + 1)}, "at most"),
     ({"segments": [{"keys": ["p.json"] * 65}]}, "at most 64"),
     ({"mode": "transitions", "overlap": 999999, "segments": [{"latent": "a.json"}]}, "without one"),
+    ({"overlap": 0, "segments": [{"latent": "a.json"}]}, "overlap' must be a whole number of frames >= 1"),
+    ({"segments": [{"latent": "a.json", "keys": ["c.bvh:3"]}]}, "not both"),
+    ({"segments": [{"latent": ""}]}, "'latent' must be a latent file name"),
+    ({"segments": [{"latent": "a.json", "joints": ["Hand_R"]}]}, "a 'latent' segment has no keys"),
+    ({"segments": [{"keys": ["c.bvh:3"], "joints": []}]}, "at least one joint"),
+    ({"via": "bogus", "segments": [{"latent": "a.json"}]}, "via must be 'search' or 'paper'"),
+    ({"via": "paper", "segments": [{"latent": "a.json"}]}, "'via' chooses how mode 'transitions'"),
 ])
 def test_timelines_with_unknown_fields_or_a_negative_overlap_are_refused(timeline, what, tmp_path):
     path = tmp_path / "t.json"

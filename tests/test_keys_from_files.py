@@ -1,5 +1,7 @@
 """A key taken from a BVH frame holds that frame's rotations: checked against the file's own channels
 with scipy and an engine-style decoder (tests/test_export.py), not through dcmm's decoding."""
+import copy
+
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation as R
@@ -92,3 +94,24 @@ def test_key_fields_mask_timing_and_labels(spec):
         want = x[min(int(round(frame * spec.fps / m24.fps)), len(x) - 1)]
         np.testing.assert_array_equal(key_from_motion(spec, m24, frame).pose, want)
     assert not np.array_equal(key_from_motion(spec, m24, 17).pose, key_from_motion(spec, m24, 5).pose)
+
+
+@pytest.mark.parametrize("scale", [0.01, 1.2])
+def test_a_key_from_a_rig_of_another_size_stands_at_the_models_height(spec, scale):
+    """A take in metres (x0.01) or of a taller performer (x1.2): the same joint rotations, so the same key,
+    its root height at the model's size (before, the hips stood at 0.9 cm, the feet under the floor)."""
+    from dcmm.search.keys import skeleton_scale
+
+    motion = walking_motion(99, frames=40, fps=10.0)
+    other = copy.deepcopy(motion)
+    other.skeleton.offsets = other.skeleton.offsets * scale
+    pos = [c for c, name in enumerate(_channel_names(other)) if name.endswith("position")]
+    other.values[:, pos] *= scale
+    assert skeleton_scale(spec, other.skeleton) == pytest.approx(skeleton_scale(spec, motion.skeleton) / scale)
+    a, b = key_from_motion(spec, motion, 12), key_from_motion(spec, other, 12)
+    np.testing.assert_allclose(b.pose, a.pose, atol=1e-6)
+    np.testing.assert_allclose(b.local_pos[spec.root], a.local_pos[spec.root], rtol=1e-9)
+
+
+def _channel_names(motion) -> list[str]:
+    return [c for chans in motion.skeleton.channels for c in chans]

@@ -313,3 +313,25 @@ def test_serve_stopped_by_sigterm_removes_its_token_file(work, tmp_path):
         if proc.poll() is None:
             proc.kill()
     assert not path.exists()
+
+
+def test_an_output_that_is_a_folder_is_refused_before_anything_is_written(work, capsys, tmp_path):
+    """``x.latent.json`` a folder: the command stops before writing ``x.bvh`` (it replaced it, then failed)."""
+    (tmp_path / "x.latent.json").mkdir()
+    (tmp_path / "x.bvh").write_text("OLD")
+    assert main(["interpolate", work["a"], work["b"], "--t", "0.5", "--model", work["model"], "--out", "x.bvh"]) == 2
+    err = capsys.readouterr().err
+    assert "the latent file written next to --out (x.latent.json) is a folder" in err, err
+    assert (tmp_path / "x.bvh").read_text() == "OLD"
+
+
+def test_outputs_not_named_bvh_keep_latents_of_their_own(work, capsys, tmp_path):
+    """``--out take.v1`` and ``--out take.v2`` wrote one ``take.latent.json``; now each its own."""
+    from dcmm.cli.commands import _latent_path
+
+    assert _latent_path("out/take.BVH") == Path("out/take.latent.json")
+    assert _latent_path("out/take.v1") == Path("out/take.v1.latent.json")
+    for t, out in (("0.25", "take.v1"), ("0.75", "take.v2")):
+        assert main(["interpolate", work["a"], work["b"], "--t", t, "--model", work["model"], "--out", out]) == 0
+    a, b = (json.loads((tmp_path / f"take.v{k}.latent.json").read_text())["z"] for k in (1, 2))
+    assert a != b and not (tmp_path / "take.latent.json").exists()

@@ -9,8 +9,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from dcmm.data import (MIN_TRAIN_WINDOWS, MotionDataset, PrepareConfig, SkeletonLayoutError, format_summary,
-                       parse_name, prepare, split_files)
+from dcmm.data import (MIN_TRAIN_WINDOWS, MotionDataset, PrepareConfig, SkeletonLayoutError, parse_name, prepare,
+                       split_files)
+from dcmm.datasummary import format_summary
+from dcmm.errors import InputError
 from dcmm.features import encode
 from dcmm.io.bvh import read_bvh
 from dcmm.kinematics import motion_to_local, resample_local
@@ -410,8 +412,18 @@ def test_a_clip_of_exactly_one_window_is_one_window(tmp_path, fps, frame_time):
     ds = prepare([tmp_path], PrepareConfig(split="none", dense_below=0), progress=False, workers=1)
     assert ds.summary["windows"] == 1 and ds.summary["shorter_than_window"] == 0
     (tmp_path / "one.bvh").write_text(make_bvh_text(7, frames=round(2.9 * fps), frame_time=frame_time, seed=2))
-    ds = prepare([tmp_path], PrepareConfig(split="none", dense_below=0), progress=False, workers=1)
-    assert ds.summary["windows"] == 0 and ds.summary["shorter_than_window"] == 1
+    with pytest.raises(InputError, match=r"no take holds one window \(30 frames = 3 s at 10 fps; the longest has 29"):
+        prepare([tmp_path], PrepareConfig(split="none", dense_below=0), progress=False, workers=1)
+
+
+@pytest.mark.parametrize("frames, cfg", [(1, {}), (120, {"fps": 0.001}), (120, {"window": 10_000})])
+def test_data_of_no_window_is_refused_before_anything_is_written(tmp_path, frames, cfg):
+    """A one-frame take or --fps 0.001 made a traceback; --window 10000 wrote a dataset of no windows."""
+    from tests.synthetic import make_bvh_text
+
+    (tmp_path / "one.bvh").write_text(make_bvh_text(7, frames=frames, frame_time=1 / 30, seed=2))
+    with pytest.raises(InputError, match="no take holds one window"):
+        prepare([tmp_path], PrepareConfig(split="none", **cfg), progress=False, workers=1)
 
 
 def test_dense_default_only_below_the_threshold(folder):

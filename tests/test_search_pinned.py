@@ -11,8 +11,10 @@ cases, once interpolated clips were finished by default as transitions are (dcmm
 the continuous compose cases, once their key segments' keys were met exactly (the exact-key warp, as
 in keypose); and every shipped and server case once the default model became the wide generator
 (tiny cases unchanged), and again for the 179,731-step, the 280,000-step and the 306,000-step
-defaults; the tiny refine case once --max-iter capped the refinement's steps too, and four tiny
-keypose cases once a free key could no longer land on the timed key's frame. Torch runs on one
+defaults; the tiny refine case once --max-iter capped the refinement's steps too, four tiny
+keypose cases once a free key could no longer land on the timed key's frame, and every case that writes
+an offset of more than 9 decimals or a frame time other than 0.1 once the writer wrote them exactly (the
+frame values are unchanged: compared line by line with the previous writer's files). Torch runs on one
 thread, so that the constants
 do not depend on the machine's core count (the searches set one thread anyway), and on AVX2 kernels
 (tests/conftest.py pins x86 machines to them: AVX-512 kernels round differently and changed 13 tiny cases).
@@ -82,23 +84,23 @@ CASES: dict[str, tuple[str, list[str]]] = {
 # server cases recaptured when the 179,731-step model became the default, and again for the 280,000-step
 # one; the tiny cases unchanged).
 EXPECTED: dict[str, str] = {
-    "server keypose cma": "de0dcba6c1d704a4b222753b",
-    "server keypose default": "8235c9d17a98ab4a517e382d",
-    "server keypose fields": "118f2dc5f184a0f8c852a219",
-    "shipped compose continuous": "2b3b4f23f592d2d741f9e65c",
-    "shipped compose transitions paper": "e522be38883e577885022fd2",
-    "shipped interpolate": "b6811dc611018501d1af5c4d",
-    "shipped keypose default": "cfc5d8ab82e64ab0f2a50f37",
-    "shipped keypose fast": "8c32ad0807984dd9432f84a5",
-    "shipped keypose paper": "ac5c869ac45b32ca74010b38",
-    "shipped transition default": "e98342cf1a4152800a4ac939",
-    "shipped transition paper": "7562e2c9fbe6e79d5549b5fc",
+    "server keypose cma": "579455c793c2069d33432a74",
+    "server keypose default": "1b3f34572b3e5b195f3b5484",
+    "server keypose fields": "9a56167e8c1a7767359439f3",
+    "shipped compose continuous": "429e525ce23f2f42c9ed5e28",
+    "shipped compose transitions paper": "80aba8721cc722c050f542a0",
+    "shipped interpolate": "58dff290cc2f426d927da7f6",
+    "shipped keypose default": "1c8e334f340778f36145a3f7",
+    "shipped keypose fast": "6353e39c42cb473ca1b86cc1",
+    "shipped keypose paper": "008e96e5c4717784d4a65958",
+    "shipped transition default": "efa69fa8fa1c9b7a874c3e97",
+    "shipped transition paper": "9e18f51a4b90de887e6ad1a9",
     "tiny compose continuous": "22b828052438e78f79896d40",
     "tiny compose transitions paper": "d7a64b5b318f9b7325238669",
     "tiny compose transitions search": "53565538eb86f988e06d65e9",
     "tiny interpolate": "ade6134ad54038124cf51b8b",
-    "tiny interpolate 24 fps cleanup": "bb8e49afa41a750734724668",
-    "tiny keypose any order, position key, raw": "929eea62ae4637335fd355f6",
+    "tiny interpolate 24 fps cleanup": "5d4748171672b44b6f1440f2",
+    "tiny keypose any order, position key, raw": "51a78428e7aa3d118b264f97",
     "tiny keypose cma flags": "29d97175be1fbaf2f6651c1e",
     "tiny keypose default": "08ce1eb2962e985443cedd39",
     "tiny keypose fast": "3c6670ae58dc3623abafe088",
@@ -109,7 +111,7 @@ EXPECTED: dict[str, str] = {
     "tiny keypose refine": "374c9269c3a49c28103e9f70",
     "tiny keypose restarts": "669d5bdb9c337faf6dc07e46",
     "tiny transition default": "f39579a20c965b007be53af4",
-    "tiny transition default whole": "b6c4b0a7e5c0f7e99037ff01",
+    "tiny transition default whole": "6e40720563d53081ccb078d5",
     "tiny transition paper": "9ea5a27baceaa7c1ed296cb9",
 }
 

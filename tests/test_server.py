@@ -170,6 +170,8 @@ def test_editor_page_and_vendored_three(client):
                 "/static/editor.js", "/static/editor.css"]:
         assert client.get(url).status_code == 200, url
     assert "http://" not in page.text and "https://" not in page.text  # nothing from the network
+    assert page.headers["x-frame-options"] == "DENY"  # no other site's page frames the editor's buttons
+    assert page.headers["content-security-policy"] == "frame-ancestors 'none'"
 
 
 # ---------------------------------------------------------------- sample, results, BVH
@@ -788,6 +790,24 @@ def test_transition(client, samples):
     assert parse_bvh(client.get(f"/api/results/{d['id']}/bvh").text).num_frames == 30
     assert client.post("/api/transition", json={"a": samples[0]}).status_code == 422
     assert client.post("/api/transition", json={"a": samples[0], "b": "nope"}).status_code == 404
+
+
+def test_transitions_and_timelines_made_in_the_request_are_few_at_once(client, samples):
+    """Made within the request (seconds each): while every place is held, another is told to try again."""
+    from dcmm.server.state import MAX_BLOCKING
+
+    places = client.app.state.editor.blocking
+    for _ in range(MAX_BLOCKING):
+        assert places.acquire(blocking=False)
+    try:
+        for path, body in (("/api/transition", {"a": samples[0], "b": samples[1]}),
+                           ("/api/compose", {"segments": samples[:2], "via": "paper"})):
+            r = client.post(path, json=body)
+            assert r.status_code == 429 and "try again" in detail(r), (path, r.text)
+    finally:
+        for _ in range(MAX_BLOCKING):
+            places.release()
+    assert client.post("/api/compose", json={"segments": samples[:2], "via": "paper"}).status_code == 200
 
 
 def test_compose(client, samples):

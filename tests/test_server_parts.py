@@ -264,3 +264,31 @@ def test_routes_are_module_functions_given_their_state(model):
     assert served == documented
     state = app.state.editor
     assert state.model is model and state.sessions is app.state.sessions and state.frames == model.net.cfg.frames
+
+
+def test_one_session_cannot_fill_the_queue_for_the_others(monkeypatch):
+    import dcmm.server.jobs as jobs_mod
+
+    monkeypatch.setattr(jobs_mod, "MAX_PENDING_PER_SESSION", 2)
+    release = threading.Event()
+    queue = JobQueue(workers=1, max_pending=10)
+    mine, other = Session("a", Store(1024)), Session("b", Store(1024))
+    held = lambda progress: release.wait(30) and SimpleNamespace(error=0.0, iterations=1)  # noqa: E731
+    try:
+        for k in range(2):
+            queue.submit(Job(id=f"m{k}", max_iter=1, time_limit=10.0, owner=mine), held, 0.01, Finish())
+        with pytest.raises(HTTPException) as e:
+            queue.submit(Job(id="m2", max_iter=1, time_limit=10.0, owner=mine), held, 0.01, Finish())
+        assert e.value.status_code == 429 and "this session has 2 searches" in e.value.detail
+        queue.submit(Job(id="o0", max_iter=1, time_limit=10.0, owner=other), held, 0.01, Finish())  # the others go on
+        assert "o0" in queue.jobs and "m2" not in queue.jobs
+    finally:
+        release.set()
+        queue.shutdown()
+
+
+def test_a_validation_error_names_a_huge_field_by_its_first_characters():
+    from dcmm.server.app import error_without_input
+
+    e = error_without_input({"loc": ("body", "rotations", "k" * 300_000), "msg": "bad", "type": "value_error"})
+    assert e["loc"] == ["body", "rotations", "k" * 64] and len(str(e)) < 400

@@ -82,11 +82,16 @@ def setup(tmp_path_factory):
 
 
 def _keypose(capsys, model, out, *args) -> dict:
+    return _keypose_and_err(capsys, model, out, *args)[0]
+
+
+def _keypose_and_err(capsys, model, out, *args) -> tuple[dict, str]:
     from dcmm.cli import main
 
     assert main(["keypose", "--model", str(model), "--json", "--method", "fast", "--grad-steps", "15",
                  "--screen", "32", "--out", str(out), *map(str, args)]) == 0
-    return json.loads(capsys.readouterr().out)
+    r = capsys.readouterr()
+    return json.loads(r.out), r.err
 
 
 def _errors(spec, out, src, pairs, joints=None):
@@ -168,8 +173,39 @@ def test_position_keys_root_and_ik(setup, tmp_path, capsys):
     assert np.linalg.norm(gp[g, foot] - foot_target) < 0.1
     assert np.linalg.norm(gp[g + 4, hips] - hips_target) < 1e-3
     assert _errors(spec, out, src, [(rep["warp"]["keys"][0]["frame"], 37)])[0][0] < 0.01  # the pose key still holds
-    rep = _keypose(capsys, model, out, *base, "--pos", f"Foot_L:{g}:{xyz(far)}")
+    rep, err = _keypose_and_err(capsys, model, out, *base, "--pos", f"Foot_L:{g}:{xyz(far)}")
     assert rep["warp"]["keys"][1]["position_after_cm"] > 100  # the distance left is reported
+    assert f"warning: key Foot_L@{g} is not met:" in err and "out of the skeleton's reach" in err, err  # and said
+    assert "warning" not in _keypose_and_err(capsys, model, out, *base, "--pos", f"Foot_L:{g}:{xyz(foot_target)}")[1]
+
+
+def test_timed_keys_on_one_frame_are_refused(setup, tmp_path, capsys):
+    """Two whole-pose keys @10 (or @10 and @14 at 1 fps: one output frame) were accepted and one of them
+    missed by 80 degrees; keys of other joints may share a frame."""
+    from dcmm.cli import main
+
+    spec, model, src, _ = setup
+    base = ["keypose", "--model", str(model), "--method", "fast", "--grad-steps", "5", "--out", str(tmp_path / "o.bvh")]
+    assert main(base + ["--key", f"{src}:10@10", "--key", f"{src}:95@10"]) == 2
+    assert "both hold at frame 10 and count the same joints" in capsys.readouterr().err
+    assert main(base + ["--key", f"{src}:10@10", "--key", f"{src}:95@14", "--fps", "1"]) == 2
+    assert "both hold at output frame 1 at 1 fps" in capsys.readouterr().err
+    assert main(base + ["--key", f"{src}:10@10", "--key", f"{src}:95@14", "--fps", "30"]) == 0
+    for name in ("Head", "UpperLeg_L"):  # two keys of other joints at one frame: both can hold
+        (tmp_path / f"{name}.json").write_text(json.dumps({"pose": [0.0] * spec.dim, "frame": 10, "joints": [name]}))
+    assert main(base + ["--key", str(tmp_path / "Head.json"), "--key", str(tmp_path / "UpperLeg_L.json")]) == 0
+
+
+def test_search_flags_without_effect_or_in_contradiction_are_refused(setup, tmp_path, capsys):
+    from dcmm.cli import main
+
+    spec, model, src, _ = setup
+    base = ["keypose", "--model", str(model), "--key", f"{src}:10", "--out", str(tmp_path / "o.bvh")]
+    assert main(base + ["--method", "fast", "--popsize", "300", "--diagonal"]) == 2
+    assert "popsize, diagonal set the CMA-ES search, which method 'fast' does not run" in capsys.readouterr().err
+    assert main(base + ["--any-order", "--ordered"]) == 2
+    assert "ordered and any_order contradict each other" in capsys.readouterr().err
+    assert main(base + ["--method", "paper", "--popsize", "6", "--max-iter", "3"]) == 0
 
 
 def test_pose_vector_keys_hold_as_decoded(setup, tmp_path, capsys):

@@ -18,7 +18,8 @@ from pathlib import Path
 from dcmm.baselines import MMTrainConfig, train_motion_manifold
 from dcmm.blender import write_addon_zip
 from dcmm.checkpoint import checkpoint_step
-from dcmm.data import MotionDataset, PrepareConfig, format_summary, prepare
+from dcmm.data import MotionDataset, PrepareConfig, prepare
+from dcmm.datasummary import format_summary
 from dcmm.demo import OUTPUTS as DEMO_OUTPUTS, run_demo
 from dcmm.devices import init_distributed
 from dcmm.encoder import EncoderTrainConfig, train_motion_encoder
@@ -35,7 +36,7 @@ from dcmm.models import ModelKind
 from dcmm.interpolation import FinishConfig, interpolate
 from dcmm.paths import decode_latents, lerp_details, slerp
 from dcmm.runsummary import run_summary
-from dcmm.search import (config_from_options, load_model_code, load_timeline, parse_key, parse_position_key,
+from dcmm.search import (check_timed_keys, config_from_options, load_model_code, load_timeline, parse_key, parse_position_key,
                          read_timeline, search_keys)
 from dcmm.search.warp import WarpConfig, exact_motion
 from dcmm.timeline import compose_timeline
@@ -63,8 +64,10 @@ REPORT_FILES = ("report.md", "metrics.json", "quality.png", "support.png", "inbe
 
 
 def _latent_path(out: str | os.PathLike) -> Path:
-    """The latent file keypose and interpolate write next to their BVH ``out``."""
-    return Path(out).with_suffix(".latent.json")
+    """The latent file keypose and interpolate write next to their BVH ``out``: ``X.bvh`` -> ``X.latent.json``,
+    any other name gets ``.latent.json`` added (``take.v1`` and ``take.v2`` must not share ``take.latent.json``)."""
+    out = Path(out)
+    return out.with_suffix(".latent.json") if out.suffix.lower() == ".bvh" else out.with_name(out.name + ".latent.json")
 
 
 def _bvh_and_latent(out: str | os.PathLike) -> dict:
@@ -295,6 +298,8 @@ def cmd_keypose(a: argparse.Namespace) -> None:
         raise InputError("give at least one --key or --pos")
     G = m.generator
     cfg = _search_config(a, G)
+    if a.fps and not a.no_exact:  # two timed keys that the output rate puts on one frame: one would be missed
+        check_timed_keys(keys, m.spec.dim, a.fps, m.spec.fps)
     if a.backend == "onnx":
         if cfg.refine_steps or cfg.gradient_steps or cfg.detail_steps:
             raise InputError(f"--backend onnx has no gradients and these settings use them (method {a.method!r}, "
@@ -307,6 +312,7 @@ def cmd_keypose(a: argparse.Namespace) -> None:
         write_motion(a.out, m.spec, r.clip, a.fps, a.cleanup)
     else:  # the keys win: warped after clean-up and resampling, at the output rate
         warp, _ = _write_exact(a, m, r.clip, keys, r.key_frames)
+        _warn_unmet(keys, warp)
     latent = _latent_path(a.out)
     save_latent(latent, r.z, r.detail, model=m, error=r.error, keys=[k.label for k in keys])
     if a.json:
@@ -324,7 +330,8 @@ def cmd_keypose(a: argparse.Namespace) -> None:
             after = f"{w.position_after_cm:.2f} cm" if k.pose is None else f"{w.max_error_after_deg:.4f} deg"
             err += (f"; warped: {before} -> {after} (largest offset {w.max_offset_deg:.1f} deg, "
                     f"jerk {w.jerk_added_pct:+.1f} % near the key)")
-        print(f"  key {k.label}: landed at frame {f}, {err}")
+        where = f"frame {f}" if warp is None else f"frame {warp.keys[i].frame} of {a.out} (model frame {f})"
+        print(f"  key {k.label}: landed at {where}, {err}")
     if warp is not None:
         print(f"  warp: jerk {warp.jerk_added_pct:+.1f} % over the clip, largest offset {warp.max_offset_deg:.1f} deg")
 
@@ -366,6 +373,17 @@ def _written(motion, model_frames: int, model_fps: float) -> str:
     return f"{motion.num_frames} frames ({motion.num_frames / motion.fps:.1f} s) at {motion.fps:.4g} fps{own}"
 
 
+def _warn_unmet(keys: list, warp) -> None:
+    """A warning line per key the warp could not meet: a joint position out of the skeleton's reach, or
+    two keys on one output frame (every other key holds exactly)."""
+    for k, w in zip(keys, warp.keys):
+        off = w.position_after_cm if k.pose is None else w.max_error_after_deg
+        if off > (1.0 if k.pose is None else 0.1):
+            unit, why = ("cm", "out of the skeleton's reach") if k.pose is None else ("deg", "another key holds there")
+            print(f"warning: key {k.label} is not met: {off:.2f} {unit} from its target at output frame {w.frame} "
+                  f"({why})", file=sys.stderr)
+
+
 def _write_exact(a: argparse.Namespace, m, clip, keys: list, frames: list[int]):
     """Write ``clip`` to ``a.out`` warped so that every key holds at its frame (after clean-up and
     resampling, at the output rate: the keys win); returns the warp's report and the written motion."""
@@ -389,6 +407,7 @@ def cmd_compose(a: argparse.Namespace) -> None:
         print(f"keys of the key segments met within {max(k.max_error_after_deg for k in warp.keys):.4f} deg "
               f"(before the warp up to {max(k.error_before_deg for k in warp.keys):.2f} deg; largest offset "
               f"{warp.max_offset_deg:.1f} deg, jerk {warp.jerk_added_pct:+.1f} %)")
+        _warn_unmet(comp.keys, warp)
     else:
         motion = clip_to_motion(m.spec, x, a.fps, cleanup=a.cleanup)
         write_bvh(a.out, motion)

@@ -87,6 +87,8 @@ def check_outputs(outputs: Mapping[str, str | os.PathLike],
     """
     written: dict[tuple, tuple[str, str | os.PathLike]] = {}
     for what, path in outputs.items():
+        if Path(path).is_dir():  # refused here, before the first output is written, not when the last one is
+            raise InputError(f"{what} ({path}) is a folder: choose another --out")
         key = _file_key(path)
         if key in written:
             raise InputError(f"{written[key][0]} and {what} are the same file ({path}): choose another --out")

@@ -22,13 +22,13 @@ from __future__ import annotations
 from dcmm.search.config import (BUDGETS, DEFAULT_METHOD, METHODS, Option, OptionSpec, SearchConfig,
                                 config_from_options, method_config, search_options)
 from dcmm.search.keys import Key, Segment, key_from_motion
-from dcmm.search.objective import (KeyObjective, channel_weights, check_key_order, free_key_ties, ordered_landing,
+from dcmm.search.objective import (KeyObjective, channel_weights, check_key_order, check_timed_keys, free_key_ties, ordered_landing,
                                    pose_error_deg)
 from dcmm.search.parse import (Timeline, load_model_code, load_timeline, parse_key, parse_position_key, read_json,
                                read_timeline)
 from dcmm.search.run import SearchResult, search_keys
 
 __all__ = ["BUDGETS", "DEFAULT_METHOD", "METHODS", "Key", "KeyObjective", "Option", "OptionSpec", "SearchConfig",
-           "SearchResult", "Segment", "Timeline", "channel_weights", "check_key_order", "free_key_ties", "config_from_options", "key_from_motion",
+           "SearchResult", "Segment", "Timeline", "channel_weights", "check_key_order", "check_timed_keys", "free_key_ties", "config_from_options", "key_from_motion",
            "load_model_code", "load_timeline", "method_config", "ordered_landing", "parse_key", "parse_position_key",
            "pose_error_deg", "read_json", "read_timeline", "search_keys", "search_options"]

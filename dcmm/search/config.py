@@ -179,6 +179,9 @@ class OptionSpec:
     option: Option
 
 
+CMA_ONLY = ("popsize", "sigma", "generations", "cma_runs", "diagonal", "refine_steps")  # no effect with Adam on z
+
+
 def search_options() -> list[OptionSpec]:
     """Every search option: the budgets, then the fields of :class:`SearchConfig` in order."""
     hints = typing.get_type_hints(SearchConfig)
@@ -195,9 +198,17 @@ def config_from_options(method: str, values: typing.Mapping[str, Any], decoder=N
     for spec in search_options():
         value = values.get(spec.name)
         if spec.option.negation and values.get(spec.option.negation):
-            value = False  # the negation wins over the older positive switch
+            if value:
+                raise InputError(f"{spec.name} and {spec.option.negation} contradict each other: give one")
+            value = False
         if value is not None:
             given[spec.name] = value
     if decoder is not None and decoder.detail_shape is None and "detail_steps" not in given:
         given["detail_steps"] = 0
-    return method_config(method, **given)
+    cfg = method_config(method, **given)
+    unused = [n for n in CMA_ONLY if values.get(n) not in (None, False)] if cfg.gradient_steps else []
+    if unused:  # a flag given and silently without effect reads as if it had one
+        raise InputError(f"{', '.join(unused)} set the CMA-ES search, which method {method!r} does not run (it "
+                         f"searches with Adam, gradient_steps {cfg.gradient_steps}): choose method paper, restarts "
+                         "or refine, or set gradient_steps 0")
+    return cfg

@@ -43,6 +43,19 @@ class Segment:
     keys: list[Key] = field(default_factory=list)  # key poses the segment's 3-second clip must contain
 
 
+def skeleton_scale(spec: FeatureSpec, skeleton) -> float:
+    """The model's size over ``skeleton``'s (same layout): the ratio of their bone lengths below the root.
+
+    A key's root position is multiplied by it, so that the hips of a taller performer, or of a rig in
+    metres (100), stand at the model's height: the key's pose is its joint rotations, and the model's
+    skeleton (its offsets) draws them. 1 for a take of the model's own performer."""
+    from dcmm.features import _descendants
+
+    below = _descendants(spec.skeleton.parents, spec.root)
+    mine, theirs = (float(np.linalg.norm(sk.offsets[below], axis=1).sum()) for sk in (spec.skeleton, skeleton))
+    return mine / theirs if theirs > 0 and mine > 0 else 1.0
+
+
 def key_from_motion(spec: FeatureSpec, motion, frame: int, joints: list[str] | None = None,
                     target_frame: int | None = None, label: str | None = None) -> Key:
     """The pose at ``frame`` of a BVH motion (counted at the file's own rate) as a key.
@@ -58,6 +71,7 @@ def key_from_motion(spec: FeatureSpec, motion, frame: int, joints: list[str] | N
     if not 0 <= frame < motion.num_frames:
         raise InputError(f"{motion.source}: frame {frame} is outside 0..{motion.num_frames - 1}")
     lrot, lpos = motion_to_local(motion)
+    lpos[:, spec.root] *= skeleton_scale(spec, motion.skeleton)  # a taller rig's hips, at the model's size
     k = integer_ratio(motion.fps, spec.fps)
     if k:  # exact: the sampling phase that contains the frame
         idx, phase = frame // k, frame % k

@@ -91,6 +91,7 @@ class KeyObjective:
         # Ordered keys: the free keys land at increasing frames in the order given (equal only for
         # keys of one group, e.g. one source frame); timed keys keep their own frames, exempt.
         self.ordered = ordered
+        check_timed_keys(keys, D)
         self.free = [i for i, k in enumerate(keys) if k.frame is None]
         self.tie = free_key_ties(keys)
         if ordered:
@@ -158,6 +159,19 @@ def free_key_ties(keys: list[Key]) -> list[bool]:
     (both of one group, e.g. one source frame)."""
     free = [k for k in keys if k.frame is None]
     return [m > 0 and k.group is not None and k.group == free[m - 1].group for m, k in enumerate(free)]
+
+
+def check_timed_keys(keys: list[Key], D: int, out_fps: float | None = None, fps: float | None = None) -> None:
+    """InputError if two timed pose keys counting a channel in common hold at one frame (of the model's clip,
+    or given ``out_fps``, of the output at that rate): no pose meets both, and one was missed without a word."""
+    at = (lambda f: f) if out_fps is None else (lambda f: round(f * out_fps / fps))
+    timed = [k for k in keys if k.frame is not None and k.pose is not None]
+    for i, a in enumerate(timed):
+        for b in timed[i + 1:]:
+            if at(a.frame) == at(b.frame) and (a.group is None or a.group != b.group) and _share_channels(a, b, D):
+                where = f"frame {a.frame}" if out_fps is None else f"output frame {at(a.frame)} at {out_fps:g} fps"
+                raise InputError(f"keys {a.label} and {b.label} both hold at {where} and count the same joints: no "
+                                 "pose meets both; move one (@FRAME), key other joints (--joints) or raise --fps")
 
 
 def check_key_order(keys: list[Key], frames: int) -> None:

@@ -64,6 +64,8 @@ def parse_key(spec: FeatureSpec, text: str, joints: list[str] | None = None) -> 
 
 def _pose_file_key(spec: FeatureSpec, path: str, joints: list[str] | None) -> Key:
     d = read_json(path, "pose")
+    if isinstance(d, dict):  # a misspelt "frme" would make a timed key free without a word
+        _check_fields(path, d, POSE_FIELDS, "README, Key poses")
     pose = d.get("pose") if isinstance(d, dict) else None
     if not (isinstance(pose, list) and all(isinstance(v, (int, float)) and not isinstance(v, bool)
                                            and abs(v) <= MAX_POSE_VALUE for v in pose)):
@@ -74,8 +76,8 @@ def _pose_file_key(spec: FeatureSpec, path: str, joints: list[str] | None) -> Ke
         raise InputError(f"{path}: the file names joints {d['joints']} and the command {joints}: give them once")
     if frame is not None and (not isinstance(frame, int) or isinstance(frame, bool) or frame < 0):
         raise InputError(f"{path}: 'frame' must be a non-negative integer (the target frame), not {frame!r}")
-    if not isinstance(wanted, (list, type(None))) or not all(isinstance(j, str) for j in wanted or []):
-        raise InputError(f"{path}: 'joints' must be a list of joint names")
+    if not isinstance(wanted, (list, type(None))) or not all(isinstance(j, str) for j in wanted or []) or d.get("joints") == []:
+        raise InputError(f"{path}: 'joints' must be a non-empty list of joint names (leave it out for every joint)")
     mask = spec.joint_mask(wanted) if wanted else None
     return Key(pose=np.asarray(pose, float), mask=mask, frame=frame, label=path,
                joints=list(wanted) if wanted else None)
@@ -125,6 +127,7 @@ MAX_POSE_VALUE = 1e3  # a pose JSON's normalised values (the model's lie in [-1,
 MAX_TIMELINE_SEGMENTS = 1000  # about 50 minutes of 3-second clips; each is generated, and searched when keyed
 TIMELINE_FIELDS = ("mode", "via", "overlap", "segments")  # a misspelt field is refused, not ignored
 SEGMENT_FIELDS = ("latent", "keys", "joints", "hold")
+POSE_FIELDS = ("pose", "frame", "joints")
 
 
 def read_timeline(path: str | Path) -> dict:
@@ -138,10 +141,13 @@ def read_timeline(path: str | Path) -> dict:
     if mode not in MODES:
         raise InputError(f"{path}: mode must be 'continuous' or 'transitions', not {t.get('mode')!r}")
     overlap = t.get("overlap", 4)
-    if not isinstance(overlap, int) or isinstance(overlap, bool) or overlap < 0:
-        raise InputError(f"{path}: 'overlap' must be a whole number of frames >= 0, not {overlap!r}")
-    if mode == "transitions" and t.get("via", "search") not in VIAS:
+    if not isinstance(overlap, int) or isinstance(overlap, bool) or overlap < 1:
+        raise InputError(f"{path}: 'overlap' must be a whole number of frames >= 1, not {overlap!r}")
+    if t.get("via", "search") not in VIAS:
         raise InputError(f"{path}: via must be 'search' or 'paper', not {t.get('via')!r}")
+    if mode == "continuous" and "via" in t:
+        raise InputError(f"{path}: 'via' chooses how mode 'transitions' joins segments; continuous segments are "
+                         "crossfaded (leave 'via' out, or set mode 'transitions')")
     if mode == "transitions" and t.get("via", "search") == "search" and "overlap" in t:
         raise InputError(f"{path}: 'overlap' is the crossfade of continuous segments and of via 'paper'; searched "
                          "transitions (via 'search') join clips without one")
@@ -158,21 +164,26 @@ def read_timeline(path: str | Path) -> dict:
     return t
 
 
-def _check_fields(where: str, obj: dict, allowed: tuple[str, ...]) -> None:
+def _check_fields(where: str, obj: dict, allowed: tuple[str, ...], doc: str = "README, Timeline format") -> None:
     unknown = sorted(set(obj) - set(allowed))
     if unknown:
         raise InputError(f"{where}: unknown field(s) {', '.join(map(repr, unknown))}; the fields are "
-                         f"{', '.join(allowed)} (see README, Timeline format)")
+                         f"{', '.join(allowed)} (see {doc})")
 
 
 def _check_segment(where: str, seg) -> None:
     if not isinstance(seg, dict):
         raise InputError(f"{where} must be an object with 'latent' (a file) or 'keys' (a list), not {seg!r}")
     _check_fields(where, seg, SEGMENT_FIELDS)
-    if "latent" not in seg and "keys" not in seg:
-        raise InputError(f"{where} needs 'latent' or 'keys'")
-    if "latent" in seg and not isinstance(seg["latent"], str):
+    if ("latent" in seg) == ("keys" in seg):
+        raise InputError(f"{where} needs 'latent' (a clip made before) or 'keys' (a clip searched now), "
+                         f"not {'both' if 'latent' in seg else 'neither'}")
+    if "latent" in seg and not (isinstance(seg["latent"], str) and seg["latent"].strip()):
         raise InputError(f"{where}: 'latent' must be a latent file name")
+    if "latent" in seg and "joints" in seg:
+        raise InputError(f"{where}: 'joints' says which joints of the keys count; a 'latent' segment has no keys")
+    if seg.get("joints") == []:
+        raise InputError(f"{where}: 'joints' must name at least one joint (leave it out for every joint)")
     if "keys" in seg and not (isinstance(seg["keys"], list) and seg["keys"]
                               and all(isinstance(k, str) for k in seg["keys"])):
         raise InputError(f"{where}: 'keys' must be a non-empty list of keys (CLIP.bvh:FRAME or pose .json)")

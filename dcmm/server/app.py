@@ -120,12 +120,14 @@ def create_app(model_path: str | os.PathLike | None = None, data_root: str | os.
 
 
 def editor_page():
-    return FileResponse(STATIC_DIR / "editor.html", media_type="text/html")
+    # No other site may frame the page (clickjacking: a page of its own over the editor's buttons).
+    return FileResponse(STATIC_DIR / "editor.html", media_type="text/html",
+                        headers={"X-Frame-Options": "DENY", "Content-Security-Policy": "frame-ancestors 'none'"})
 
 
 def error_without_input(error: dict) -> dict:
     """A validation error as ``{loc, msg, type}``: where and what, without the offending value."""
-    loc = [p if isinstance(p, (str, int)) else str(p) for p in error.get("loc", ())]
+    loc = [p if isinstance(p, int) else str(p)[:64] for p in error.get("loc", ())]  # a 300 KB key is not echoed
     msg = str(error.get("msg", "invalid value"))
     if error.get("type") == "finite_number" or "nan" in msg.lower().split():
         msg = "must be a finite number"

@@ -111,6 +111,9 @@ def run_job(job: Job, search: Search, tol: float, finish: Finish, clock: Callabl
     job.result_id, job.status, job.finished = item.id, "done", time.monotonic()
 
 
+MAX_PENDING_PER_SESSION = 32
+
+
 class JobQueue:
     """The server's jobs by id: at most ``max_pending`` queued or running, ``workers`` at once; the
     oldest finished ones are forgotten beyond ``max(1000, max_pending)``."""
@@ -133,6 +136,10 @@ class JobQueue:
             if sum(j.active for j in self.jobs.values()) >= self.max_pending:
                 raise HTTPException(429, f"{self.max_pending} searches are already waiting or running; "
                                          "try again later or cancel one")
+            mine = sum(j.active and j.owner is job.owner for j in self.jobs.values())
+            if mine >= MAX_PENDING_PER_SESSION:  # one page (or script) cannot fill the queue for the others
+                raise HTTPException(429, f"this session has {mine} searches waiting or running; wait for one or "
+                                         "cancel one")
             self.jobs[job.id] = job
             while len(self.jobs) > max(1000, self.max_pending):  # forget the oldest finished jobs
                 old = next((k for k, j in self.jobs.items() if not j.active), None)

@@ -7,11 +7,13 @@ by FastAPI) or, for the public routes, :data:`State`; no route closes over anyth
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+import threading
+from contextlib import contextmanager
+from dataclasses import dataclass, field
 from typing import Annotated
 
 import torch
-from fastapi import Depends, Request
+from fastapi import Depends, HTTPException, Request
 
 from dcmm.features import FeatureSpec
 from dcmm.modelfile import LoadedModel
@@ -31,6 +33,9 @@ class EditorState:
     sessions: Sessions  # the master token's session and the editor pages'
     jobs: JobQueue
     data: DataRoot | None  # clips /api/data/* lists and opens; None: no data root
+    # Transitions and timelines are made within their request (seconds each, not queued as searches are):
+    # at most this many at once, so that a burst of them cannot take every request thread.
+    blocking: threading.BoundedSemaphore = field(default_factory=lambda: threading.BoundedSemaphore(MAX_BLOCKING))
 
     @property
     def G(self) -> torch.nn.Module:
@@ -44,6 +49,22 @@ class EditorState:
     def frames(self) -> int:
         """T: frames of one generated clip."""
         return self.G.frames
+
+
+MAX_BLOCKING = 2
+
+
+@contextmanager
+def one_of_few(state: EditorState):
+    """Hold one of ``state.blocking``'s places for a transition or timeline made in the request; 429 when
+    every place is taken (the client tries again: nothing waits unbounded in the server)."""
+    if not state.blocking.acquire(blocking=False):
+        raise HTTPException(429, f"{MAX_BLOCKING} transitions or timelines are being made already; try again "
+                                 "when one has ended")
+    try:
+        yield
+    finally:
+        state.blocking.release()
 
 
 @dataclass

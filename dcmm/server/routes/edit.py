@@ -15,7 +15,7 @@ from dcmm.server.schemas import ComposeRequest, InterpolateRequest, InterpolateR
     TransitionPosesResponse, TransitionRequest
 from dcmm.server.sessions import Item, new_id
 from dcmm.server.poses import TransitionPosesRequest, pose_transition
-from dcmm.server.state import Ws
+from dcmm.server.state import Ws, one_of_few
 from dcmm.transition import TransitionConfig, make_transition
 from dcmm.transition import compose as compose_search  # the searched timeline (dcmm.timeline.compose: the paper's)
 
@@ -39,19 +39,22 @@ def interpolate_(req: InterpolateRequest, ws: Ws):
 def transition_(req: TransitionRequest, ws: Ws):
     """A transition clip that starts like ``a`` and ends like ``b`` (paper 4.3)."""
     (za, da), (zb, db) = latent_of(ws.store, req.a, "a"), latent_of(ws.store, req.b, "b")
-    x = make_transition(ws.G, ws.spec, za, zb, da, db, TransitionConfig(via=req.via)).clip
+    with one_of_few(ws.state):
+        x = make_transition(ws.G, ws.spec, za, zb, da, db, TransitionConfig(via=req.via)).clip
     item = store_generated(ws.store, "transition", "transition", x, parents=[req.a, req.b], meta={"via": req.via})
     return summary(ws.spec, item)
 
 
 @router.post("/api/transition/poses", response_model=TransitionPosesResponse,
-             responses={422: {"description": "joints missing or a bad pose"}})
+             responses={422: {"description": "joints missing or a bad pose"},
+                        429: {"description": "two transitions or timelines are being made already"}})
 def transition_poses(req: TransitionPosesRequest, ws: Ws):
     """The searched transition (dcmm.transition) from the last poses of one take into the first poses
     of another, as BVH at ``out_fps``: its first frame is ``a[-2]`` (placed there), its last frame
     ``b[1]`` (every joint; on the ground where the motion took it), and the answer says how to turn
     and move ``b`` to go on from there (:mod:`dcmm.poseclips`)."""
-    motion, meta = pose_transition(ws.G, ws.spec, req)  # InputError: 422
+    with one_of_few(ws.state):
+        motion, meta = pose_transition(ws.G, ws.spec, req)  # InputError: 422
     item = ws.store.add(Item(id=new_id("r"), kind="transition", label="transition", motion=motion, meta=meta))
     return summary(ws.spec, item) | {"bvh": bvh_of(ws.spec, ws.store, item), "b_turn_deg": meta["b_turn_deg"],
                                      "b_shift": meta["b_shift"]}
@@ -66,10 +69,11 @@ def compose_(req: ComposeRequest, ws: Ws):
     hold_list = hold if isinstance(hold, list) else [bool(hold)] * len(req.segments)
     codes = [latent_of(ws.store, s, f"segment {i}") for i, s in enumerate(req.segments)]
     latents, details = [z for z, _ in codes], [d for _, d in codes]
-    if req.via == "paper":
-        x = compose(ws.G, latents, hold_list, overlap=req.overlap, details=details)
-    else:
-        x, _ = compose_search(ws.G, ws.spec, latents, hold_list, details)
+    with one_of_few(ws.state):
+        if req.via == "paper":
+            x = compose(ws.G, latents, hold_list, overlap=req.overlap, details=details)
+        else:
+            x, _ = compose_search(ws.G, ws.spec, latents, hold_list, details)
     item = store_generated(ws.store, "compose", f"timeline of {len(latents)}", x, parents=list(req.segments),
                            meta={"hold": hold_list, "overlap": req.overlap, "via": req.via})
     return summary(ws.spec, item)
