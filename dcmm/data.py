@@ -204,7 +204,9 @@ def _check_layouts(motions: list[tuple[str, Motion]]) -> None:
     for name, m in motions:
         if m.skeleton.layout_signature() != sig:
             a, b = ref.skeleton, m.skeleton
-            detail = (f"joints {b.names[:5]}... vs {a.names[:5]}..." if a.names != b.names
+            k = next((i for i, (x, y) in enumerate(zip(a.names, b.names)) if x != y), min(len(a.names), len(b.names)))
+            detail = (f"joint {k} is {(b.names + ['none'])[k]!r}, not {(a.names + ['none'])[k]!r}; {len(b.names)} "
+                      f"joints vs {len(a.names)}" if a.names != b.names
                       else "same joints but different parents or channel layout")
             raise SkeletonLayoutError(
                 f"{name} has a different skeleton from {ref_name} ({detail}); clips in one dataset must "

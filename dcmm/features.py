@@ -186,9 +186,10 @@ class FeatureSpec:
     def to_json(self) -> str:
         return json.dumps(self.to_dict())
 
-    def check_skeleton(self, skeleton: Skeleton, what: str = "motion") -> None:
-        """Raise :class:`SkeletonMismatchError` unless ``skeleton`` has this spec's layout."""
-        if skeleton.layout_signature() != self.skeleton.layout_signature():
+    def check_skeleton(self, skeleton: Skeleton, what: str = "motion", channels: bool = True) -> None:
+        """:class:`SkeletonMismatchError` unless ``skeleton`` has this spec's layout (``channels`` False: joints and parents)."""
+        sig = lambda sk: sk.layout_signature() if channels else sk.layout_signature()[:2]  # noqa: E731
+        if sig(skeleton) != sig(self.skeleton):
             mine, theirs = self.skeleton.names, skeleton.names
             diff = sorted(set(mine) ^ set(theirs))
             detail = f"joints differ: {diff[:6]}" if diff else "same joints, different parents or channels"

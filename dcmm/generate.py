@@ -124,16 +124,20 @@ def clip_to_motion(spec: FeatureSpec, x: np.ndarray, fps: float | None = None, s
 
 
 def write_motion(path: str | os.PathLike, spec: FeatureSpec, x: np.ndarray, fps: float | None = None,
-                 cleanup: bool = False) -> str:
-    """Write a normalised clip as BVH; returns the BVH text."""
-    text = format_bvh(clip_to_motion(spec, x, fps, cleanup=cleanup))
+                 cleanup: bool = False, rotations_only: bool = False) -> str:
+    """Write a normalised clip as BVH; returns the BVH text. ``rotations_only``: position channels on the
+    moving root only (:func:`dcmm.io.bvhwrite.root_positions_only`, the layout three.js reads right)."""
+    text = format_bvh(clip_to_motion(spec, x, fps, cleanup=cleanup), rotations_only)
     atomic_write_text(path, text)
     return text
 
 
+PAGE_CLIPS = 64  # clips one viewer page plays side by side (500 made a 22 MB page; 10,000 at 240 fps, 9 GB)
+
+
 def write_clips(spec: FeatureSpec, clips: np.ndarray, out_dir: str | os.PathLike, prefix: str = "clip",
                 latents: np.ndarray | None = None, page: bool = True, fps: float | None = None,
-                cleanup: bool = False, model=None) -> list[Path]:
+                cleanup: bool = False, model=None, rotations_only: bool = False) -> list[Path]:
     """Decode normalised clips ``(B, T, D)`` to BVH files in ``out_dir`` (+ latents, + viewer page).
 
     Everything is written to a temporary folder first and moved in only when all of it succeeded,
@@ -148,16 +152,18 @@ def write_clips(spec: FeatureSpec, clips: np.ndarray, out_dir: str | os.PathLike
         tmp = Path(tmp)
         for i, x in enumerate(clips):
             stem = f"{prefix}_{i:03d}"
-            text = write_motion(tmp / f"{stem}.bvh", spec, x, fps, cleanup)
+            text = write_motion(tmp / f"{stem}.bvh", spec, x, fps, cleanup, rotations_only)
             names.append(f"{stem}.bvh")
-            texts.append((stem, text))
+            if len(texts) < PAGE_CLIPS:  # the page plays the first ones; every clip is a file
+                texts.append((stem, text))
             if latents is not None:
                 save_latent(tmp / f"{stem}.latent.json", latents[i], model=model)
                 names.append(f"{stem}.latent.json")
         if page:
             from dcmm.viewer import write_viewer_page
 
-            write_viewer_page(texts, tmp / "index.html", title=f"DCMM - {out_dir.name}")
+            more = f" (the first {len(texts)} of {len(clips)})" if len(clips) > len(texts) else ""
+            write_viewer_page(texts, tmp / "index.html", title=f"DCMM - {out_dir.name}{more}")
             names.append("index.html")
         for old in out_dir.glob(f"{prefix}_*"):  # an earlier run's clips that this run does not replace
             if old.name not in names and old.suffix in (".bvh", ".json"):

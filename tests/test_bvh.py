@@ -302,6 +302,7 @@ MALFORMED = {
     "truncated-before-frame-time": ("\n".join(BASE_LINES[: FIRST_FRAME - 2]) + "\n", FIRST_FRAME - 1,
                                     "missing 'Frame Time:'"),
     "offset-not-a-number": (edit(OFFSET_J1, "\t\tOFFSET 1.0 1.2.3 4.0"), OFFSET_J1, "'1.2.3' is not a number"),
+    "joint-name-with-space": (edit(OFFSET_J1 - 2, BASE_LINES[OFFSET_J1 - 3] + " Arm"), OFFSET_J1 - 2, "has a space"),
     "offset-nan": (edit(OFFSET_J1, "\tOFFSET 0 nan 0"), OFFSET_J1, "'nan' is not a number"),
     "offset-overflow": (edit(OFFSET_J1, "\tOFFSET 0 1e999 0"), OFFSET_J1, "not a finite number"),
     "offset-underscore-digits": (edit(OFFSET_J1, "\tOFFSET 0 1_0 0"), OFFSET_J1, "'1_0' is not a number"),
@@ -488,7 +489,7 @@ def test_write_failing_midway_removes_temp_file(tmp_path, monkeypatch):
     before = _dir_state(target)
     # text that cannot be encoded: the temporary file is created, then writing it fails
     import dcmm.io.bvhwrite
-    monkeypatch.setattr(dcmm.io.bvhwrite, "format_bvh", lambda m: "HIERARCHY\n\udc80")
+    monkeypatch.setattr(dcmm.io.bvhwrite, "format_bvh", lambda *a: "HIERARCHY\n\udc80")
     with pytest.raises(UnicodeEncodeError):
         write_bvh(target, _motion())
     assert _dir_state(target) == before
@@ -668,3 +669,46 @@ def test_a_hierarchy_of_many_megabytes_is_refused_before_it_is_tokenized(monkeyp
     assert_same_motion(parse_bvh(BASE), parse_bvh(BASE))
     with pytest.raises(BVHError, match="hierarchy before MOTION is over"):
         parse_bvh(BASE.replace("HIERARCHY", "HIERARCHY "), "wide.bvh")
+
+
+def _three_js_world_positions(motion) -> np.ndarray:
+    """World joint positions as three.js's BVHLoader builds them: a joint's translation is its OFFSET plus
+    its position channels (it adds the two; DCMM and Blender take the channels in place of the OFFSET)."""
+    from dcmm.kinematics import forward_kinematics, motion_to_local
+
+    lrot, lpos = motion_to_local(motion)
+    sk = motion.skeleton
+    for j, chans in enumerate(sk.channels):
+        if any(c.endswith("position") for c in chans):
+            lpos[:, j] += sk.offsets[j]
+    return forward_kinematics(sk.parents, lrot, lpos)[1]
+
+
+def test_rotations_only_plays_in_three_js_as_dcmm_reads_it():
+    """The shared data's layout (position channels equal to the offsets on every joint) plays in three.js
+    with every bone twice as long; written --rotations-only, three.js and DCMM agree to the written digits."""
+    from dcmm.io.bvhwrite import root_positions_only
+    from dcmm.kinematics import forward_kinematics, motion_to_local
+
+    sk = bvh_mod.Skeleton(names=["Root", "Hips", "Chest", "Head"], parents=np.array([-1, 0, 1, 2]),
+                          offsets=np.array([[0.0, 0, 0], [4.6, 91.5, -427.2], [0, 15.7, 0], [0, 20.0, 1e-6]]),
+                          channels=[("Xposition", "Yposition", "Zposition", "Zrotation", "Xrotation", "Yrotation")] * 4,
+                          end_sites=[None, None, None, np.array([0.0, 10.0, 0.0])])
+    rng = np.random.default_rng(0)
+    values = np.zeros((5, 24))
+    values[:, 6:9] = [4.6, 91.5, -427.2] + rng.normal(0, 30, (5, 3))  # the hips travel
+    for j in range(4):
+        values[:, 6 * j + 3:6 * j + 6] = rng.normal(0, 20, (5, 3))
+        if j >= 2:
+            values[:, 6 * j:6 * j + 3] = sk.offsets[j]  # constant translations, as the shared data writes them
+    values[:, 0:3] = 0.0
+    m = Motion(sk, 1 / 30, values)
+    dcmm_world = forward_kinematics(sk.parents, *motion_to_local(m))[1]
+    assert np.abs(_three_js_world_positions(m) - dcmm_world).max() > 100  # the model's layout: doubled bones
+    text = format_bvh(m, rotations_only=True)
+    back = parse_bvh(text)
+    assert back.skeleton.channels[2] == ("Zrotation", "Xrotation", "Yrotation") and len(back.skeleton.channels[1]) == 6
+    assert np.array_equal(back.skeleton.offsets[1], [0, 0, 0])  # the moving root: channels alone
+    assert np.abs(_three_js_world_positions(back) - dcmm_world).max() < 1e-6  # the frame values' 10 digits
+    np.testing.assert_allclose(forward_kinematics(sk.parents, *motion_to_local(back))[1], dcmm_world, atol=1e-6)
+    assert root_positions_only(Motion(sk, 1 / 30, values[:0])).skeleton.offsets[1].tolist() == [4.6, 91.5, -427.2]

@@ -625,3 +625,25 @@ def test_dry_run_resume_past_four_steps_writes_the_model_it_names(tmp_path, caps
     stamp = model.stat().st_mtime_ns
     assert cli.main(["train", "--data", str(data), "--out", str(run), "--resume", "--dry-run"]) == 0
     assert checkpoint_step(run / "checkpoint.safetensors") == 14 and model.stat().st_mtime_ns != stamp
+
+
+def test_a_large_sample_writes_every_clip_and_a_page_of_the_first_ones(tmp_path, monkeypatch, capsys):
+    """--n 500 made a 22 MB page (10,000 at 240 fps: 9 GB held in memory); the page plays the first
+    PAGE_CLIPS, every clip is a file. --rotations-only writes the layout three.js reads."""
+    import json as json_mod
+    import re
+
+    from dcmm import generate
+    from dcmm.io.bvh import read_bvh
+
+    monkeypatch.setattr(generate, "PAGE_CLIPS", 3)
+    monkeypatch.setattr(cli.commands, "PAGE_CLIPS", 3)
+    out = tmp_path / "s"
+    assert cli.main(["sample", "--n", "5", "--out", str(out), "--rotations-only"]) == 0
+    assert "wrote 5 BVH clips" in capsys.readouterr().out
+    assert len(list(out.glob("sample_*.bvh"))) == 5
+    page = (out / "index.html").read_text()
+    clips = json_mod.loads(re.search(r'id="dcmm-clips">(.*?)</script>', page, re.S).group(1))
+    assert [c["name"] for c in clips] == ["sample_000", "sample_001", "sample_002"] and "the first 3 of 5" in page
+    sk = read_bvh(out / "sample_004.bvh").skeleton
+    assert [len(c) for c in sk.channels].count(6) == 1  # position channels on the moving root alone

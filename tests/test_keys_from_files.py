@@ -115,3 +115,27 @@ def test_a_key_from_a_rig_of_another_size_stands_at_the_models_height(spec, scal
 
 def _channel_names(motion) -> list[str]:
     return [c for chans in motion.skeleton.channels for c in chans]
+
+
+def test_a_key_from_the_same_rig_in_another_channel_layout_is_the_same_key(spec):
+    """The rig with position channels on every joint (the shared data's layout; or Blender's export, three
+    channels a joint, or --rotations-only): the same joints and parents, other channels. It was refused as
+    "a different skeleton", and is the same key."""
+    from dcmm.io.bvh import Motion, Skeleton
+
+    motion = walking_motion(99, frames=40, fps=10.0)
+    sk = motion.skeleton
+    six = ("Xposition", "Yposition", "Zposition", "Zrotation", "Xrotation", "Yrotation")
+    cols = []
+    for j, chans in enumerate(sk.channels):
+        j_values = motion.joint_channels(j)
+        cols.append(j_values if len(chans) == 6 else np.hstack([np.broadcast_to(sk.offsets[j], (40, 3)), j_values]))
+    assert all(c[:3] == ("Zrotation", "Xrotation", "Yrotation") for c in sk.channels[1:])
+    other = Motion(Skeleton(list(sk.names), sk.parents.copy(), sk.offsets.copy(), [six] * sk.num_joints,
+                            list(sk.end_sites)), motion.frame_time, np.hstack(cols), "six.bvh")
+    assert other.skeleton.layout_signature() != spec.skeleton.layout_signature()
+    a, b = key_from_motion(spec, motion, 12), key_from_motion(spec, other, 12)
+    np.testing.assert_allclose(b.pose, a.pose, atol=1e-9)
+    other.skeleton.names[1] = "Elsewhere"
+    with pytest.raises(ValueError, match="different skeleton"):
+        key_from_motion(spec, other, 12)

@@ -238,6 +238,7 @@ def test_different_layout_raises_naming_the_file(tmp_path, odd_first):
     msg = str(e.value)
     assert msg.startswith(f"{odd} has a different skeleton from "), msg  # the odd one is blamed
     assert any(str(p) in msg for p in paths)
+    assert "joints vs" in msg and "8 joints" in msg, msg  # where they part, not the same first five names twice
 
 
 def test_malformed_file_is_skipped_and_reported(tmp_path):

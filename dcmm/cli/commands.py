@@ -26,7 +26,7 @@ from dcmm.encoder import EncoderTrainConfig, train_motion_encoder
 from dcmm.errors import InputError
 from dcmm.evaluate import EvalConfig, format_report, run_evaluation, write_report
 from dcmm.export import OnnxGenerator, export_onnx, spec_path
-from dcmm.generate import clip_to_motion, generate, sample_latents, save_latent, write_clips, write_motion
+from dcmm.generate import PAGE_CLIPS, clip_to_motion, generate, sample_latents, save_latent, write_clips, write_motion
 from dcmm.io.bvh import read_bvh, write_bvh
 from dcmm.io.files import check_outputs
 from dcmm.mirror import mirror_motion
@@ -280,8 +280,9 @@ def cmd_sample(a: argparse.Namespace) -> None:
         raise InputError(f"{a.model}: sampling needs a DCMM generator; a {m.kind} model has no latent prior")
     z = sample_latents(a.n, m.latent_dim, a.seed)
     paths = write_clips(m.spec, generate(m.net, z), a.out, prefix="sample", latents=z.numpy(), fps=a.fps,
-                        cleanup=a.cleanup, model=m)
-    print(f"wrote {len(paths)} BVH clips and {Path(a.out) / 'index.html'}")
+                        cleanup=a.cleanup, model=m, rotations_only=a.rotations_only)
+    shown = "" if len(paths) <= PAGE_CLIPS else f" (it plays the first {PAGE_CLIPS})"
+    print(f"wrote {len(paths)} BVH clips and {Path(a.out) / 'index.html'}{shown}")
 
 
 def _search_config(a: argparse.Namespace, G=None):
@@ -309,7 +310,7 @@ def cmd_keypose(a: argparse.Namespace) -> None:
     r = search_keys(G, m.spec, keys, cfg)
     warp = None
     if a.no_exact:
-        write_motion(a.out, m.spec, r.clip, a.fps, a.cleanup)
+        write_motion(a.out, m.spec, r.clip, a.fps, a.cleanup, a.rotations_only)
     else:  # the keys win: warped after clean-up and resampling, at the output rate
         warp, _ = _write_exact(a, m, r.clip, keys, r.key_frames)
         _warn_unmet(keys, warp)
@@ -349,7 +350,8 @@ def cmd_interpolate(a: argparse.Namespace) -> None:
         raise InputError(f"--t must be in [0, 1], not {a.t}")
     m, (z0, d0), (z1, d1) = _load_pair(a, _bvh_and_latent(a.out))
     finish = FinishConfig(edge=a.edge, smooth=a.smooth, pin_feet=not a.free_feet)
-    write_motion(a.out, m.spec, interpolate(m.generator, m.spec, z0, z1, a.t, d0, d1, finish), a.fps, a.cleanup)
+    write_motion(a.out, m.spec, interpolate(m.generator, m.spec, z0, z1, a.t, d0, d1, finish), a.fps, a.cleanup,
+                 a.rotations_only)
     save_latent(_latent_path(a.out), slerp(z0, z1, a.t), lerp_details(m.generator, d0, d1, a.t), model=m)
     print(f"wrote {a.out}")
 
@@ -361,7 +363,7 @@ def cmd_transition(a: argparse.Namespace) -> None:
     tr = make_transition(m.net, m.spec, z0, z1, d0, d1, cfg)
     x = tr.motion(decode_latents(m.net, z0, d0)[0], decode_latents(m.net, z1, d1)[0]) if a.whole else tr.clip
     motion = clip_to_motion(m.spec, x, a.fps, cleanup=a.cleanup)
-    write_bvh(a.out, motion)
+    write_bvh(a.out, motion, a.rotations_only)
     err = f", key error {tr.key_error_deg:.2f} deg before inertialization" if a.via == "search" else ""
     print(f"wrote {a.out}: {_written(motion, len(x), m.spec.fps)} (--via {a.via}: leaves A at frame {tr.leave}, "
           f"enters B at frame {tr.enter}, in the model's frames{err})")
@@ -388,7 +390,7 @@ def _write_exact(a: argparse.Namespace, m, clip, keys: list, frames: list[int]):
     """Write ``clip`` to ``a.out`` warped so that every key holds at its frame (after clean-up and
     resampling, at the output rate: the keys win); returns the warp's report and the written motion."""
     motion, warp = exact_motion(m.spec, clip, keys, frames, a.fps, a.cleanup, WarpConfig(fade=a.warp_fade))
-    write_bvh(a.out, motion)
+    write_bvh(a.out, motion, a.rotations_only)
     return warp, motion
 
 
@@ -410,7 +412,7 @@ def cmd_compose(a: argparse.Namespace) -> None:
         _warn_unmet(comp.keys, warp)
     else:
         motion = clip_to_motion(m.spec, x, a.fps, cleanup=a.cleanup)
-        write_bvh(a.out, motion)
+        write_bvh(a.out, motion, a.rotations_only)
     print(f"wrote {a.out}: {_written(motion, len(x), m.spec.fps)} from {len(timeline.segments)} segments "
           f"({timeline.mode})")
 

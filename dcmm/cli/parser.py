@@ -158,6 +158,7 @@ def _add_sample(sub) -> None:
     s.add_argument("--seed", type=_SEED, default=0, help="random seed (same seed, same clips)")
     s.add_argument("--fps", type=_export_fps, default=None, help="export frame rate, 1-240 (e.g. 30 or 60; slerp)")
     s.add_argument("--cleanup", action="store_true", help="remove foot sliding (contacts + two-bone leg IK)")
+    _add_rotations_only(s)
     s.set_defaults(fn=commands.cmd_sample)
 
 
@@ -312,6 +313,13 @@ def _add_out_flags(s) -> None:
     s.add_argument("--out", required=True, help="BVH file to write")
     s.add_argument("--fps", type=_export_fps, default=None, help="export frame rate, 1-240 (e.g. 30 or 60; slerp)")
     s.add_argument("--cleanup", action="store_true", help="remove foot sliding (contacts + two-bone leg IK)")
+    _add_rotations_only(s)
+
+
+def _add_rotations_only(s) -> None:
+    s.add_argument("--rotations-only", action="store_true",
+                   help="position channels on the moving root only, every other joint's translation in its OFFSET "
+                        "(three.js's BVHLoader adds OFFSET to position channels: the model's layout doubles its bones)")
 
 
 

@@ -297,6 +297,10 @@ def _parse_joint(toks: _Tokens, sk: Skeleton, parents: list, offsets: list, pare
             if len(sk.names) >= MAX_JOINTS:
                 raise toks.error(f"more than {MAX_JOINTS} joints: not a plausible skeleton")
             toks.pos += 1
+            after = toks.peek()
+            if after not in (None, "{") and toks.items[toks.pos][1] == toks.items[toks.pos - 1][1]:
+                raise toks.error(f"joint name {name + ' ' + after!r} has a space: BVH names are one word (Blender's "
+                                 f"importer reads it as {name + '_' + after!r}); write it so in the file")
             toks.expect("{")
             offset = _parse_offset(toks)
             chans = _parse_channels(toks, name)

@@ -22,7 +22,38 @@ def _fmt(v: float) -> str:
     """The shortest positional decimal that reads back as ``v`` exactly (1.87007e-05 -> 0.0000187007)."""
     return np.format_float_positional(float(v), trim="-")
 
-def format_bvh(motion: Motion) -> str:
+def root_positions_only(motion: Motion) -> Motion:
+    """The same motion with position channels only on the joints whose translation moves (the root), their
+    OFFSET zero, and every other joint's constant translation in its OFFSET: the layout three.js's BVHLoader
+    reads right, which adds OFFSET to position channels (a file of the shared data's layout, position
+    channels equal to the offsets on every joint, plays there with every bone twice as long). DCMM, Blender
+    and this layout agree on every joint's translation: position channels where there are any, else OFFSET."""
+    from dcmm.io.bvh import Motion, Skeleton
+
+    sk, values = motion.skeleton, motion.values
+    start = sk.channel_offsets()
+    offsets, channels, columns = sk.offsets.copy(), [], []
+    for j, chans in enumerate(sk.channels):
+        cols = {c: start[j] + k for k, c in enumerate(chans)}
+        pos = [cols[f"{a}position"] for a in "XYZ" if f"{a}position" in cols]
+        keep = list(chans)
+        if len(pos) == 3 and (len(values) == 0 or np.all(values[:, pos] == values[:1, pos])):
+            if len(values):  # a constant translation: the OFFSET it is (exact: the reader takes the channels)
+                offsets[j] = values[0, pos]
+            keep = [c for c in chans if not c.endswith("position")]
+        elif len(pos) == 3:  # a moving translation: the channels alone, so that three.js adds nothing
+            offsets[j] = 0.0
+        channels.append(tuple(keep))
+        columns += [cols[c] for c in keep]
+    skeleton = Skeleton(names=list(sk.names), parents=sk.parents.copy(), offsets=offsets, channels=channels,
+                        end_sites=list(sk.end_sites))
+    return Motion(skeleton, motion.frame_time, values[:, columns], motion.source)
+
+
+def format_bvh(motion: Motion, rotations_only: bool = False) -> str:
+    """BVH text of ``motion``; ``rotations_only``: in the layout of :func:`root_positions_only`."""
+    if rotations_only:
+        motion = root_positions_only(motion)
     sk = motion.skeleton
     shape = np.shape(motion.values)
     if len(shape) != 2 or shape[1] != sk.num_channels:
@@ -69,6 +100,6 @@ def format_bvh(motion: Motion) -> str:
     return "\n".join(out) + "\n" + buf.getvalue()
 
 
-def write_bvh(path: str | os.PathLike, motion: Motion) -> None:
+def write_bvh(path: str | os.PathLike, motion: Motion, rotations_only: bool = False) -> None:
     """Write ``motion`` to ``path`` atomically (temporary file, then rename)."""
-    atomic_write_text(path, format_bvh(motion))
+    atomic_write_text(path, format_bvh(motion, rotations_only))

@@ -67,9 +67,12 @@ def key_from_motion(spec: FeatureSpec, motion, frame: int, joints: list[str] | N
     from dcmm.features import encode
     from dcmm.kinematics import integer_ratio, motion_to_local, resample_local
 
-    spec.check_skeleton(motion.skeleton, motion.source)
+    # The joints and their parents must be the model's; the channels need not be (a key is its joints'
+    # rotations and the root's translation: a Blender export's three channels a joint, or --rotations-only).
+    spec.check_skeleton(motion.skeleton, motion.source, channels=False)
     if not 0 <= frame < motion.num_frames:
-        raise InputError(f"{motion.source}: frame {frame} is outside 0..{motion.num_frames - 1}")
+        raise InputError(f"{motion.source}: the file has no frames" if motion.num_frames == 0 else
+                         f"{motion.source}: frame {frame} is outside 0..{motion.num_frames - 1}")
     lrot, lpos = motion_to_local(motion)
     lpos[:, spec.root] *= skeleton_scale(spec, motion.skeleton)  # a taller rig's hips, at the model's size
     k = integer_ratio(motion.fps, spec.fps)
