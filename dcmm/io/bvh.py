@@ -26,9 +26,10 @@ from dcmm.io.files import missing_motion, read_source_text
 VALID_CHANNELS = ("Xposition", "Yposition", "Zposition", "Xrotation", "Yrotation", "Zrotation")
 MAX_JOINTS = 1024  # far above any real skeleton; a guard against absurd files
 MAX_FRAMES = 10_000_000  # ~3 days at 30 fps
-# Joints x frames: what converting a take costs (a few (F, J, 4) float64 arrays, ~1 GB each at the bound):
-# 14 hours of a 22-joint skeleton at 30 fps. A 7 KB file declaring 200 joints and 10M frames is refused.
-MAX_JOINT_FRAMES = 1 << 25
+# Joints x frames: what converting a take costs (~160 bytes a joint-frame in mirror or prepare: 2.7 GB at
+# the bound): 7 hours of a 22-joint skeleton at 30 fps, 18 times the longest take of the shared data.
+# A 7 KB file declaring 200 joints and 10M frames is refused (it asked for 60 GB).
+MAX_JOINT_FRAMES = 1 << 24
 MAX_HIERARCHY_CHARS = 4 << 20  # 1,024 joints take ~200 KB; more is not a skeleton (and costs GBs to tokenize)
 # A number as BVH writers write one; float() would also take "1_0", "infinity" and other scripts' digits.
 _NUMBER_RE = re.compile(r"[+-]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?")
