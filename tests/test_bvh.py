@@ -712,3 +712,18 @@ def test_rotations_only_plays_in_three_js_as_dcmm_reads_it():
     assert np.abs(_three_js_world_positions(back) - dcmm_world).max() < 1e-6  # the frame values' 10 digits
     np.testing.assert_allclose(forward_kinematics(sk.parents, *motion_to_local(back))[1], dcmm_world, atol=1e-6)
     assert root_positions_only(Motion(sk, 1 / 30, values[:0])).skeleton.offsets[1].tolist() == [4.6, 91.5, -427.2]
+
+
+def test_sources_name_zip_members_and_read_each_file_once(tmp_path):
+    """``archive.zip::take.bvh`` is a source as it is a key; a file named twice (its folder and itself,
+    another spelling) is one take, not two."""
+    from dcmm.io.files import iter_bvh_sources
+
+    (tmp_path / "takes").mkdir()
+    (tmp_path / "takes" / "a.bvh").write_text(BASE)
+    with zipfile.ZipFile(tmp_path / "z.zip", "w") as zf:
+        zf.writestr("in/b.bvh", BASE)
+        zf.writestr("in/c.bvh", BASE)
+    names = [n for n, _ in iter_bvh_sources([tmp_path / "takes", tmp_path / "takes" / "a.bvh",
+                                             f"{tmp_path}/takes/../takes/a.bvh", f"{tmp_path / 'z.zip'}::in/b.bvh"])]
+    assert names == [str(tmp_path / "takes" / "a.bvh"), f"{tmp_path / 'z.zip'}::in/b.bvh"]

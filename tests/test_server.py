@@ -171,6 +171,7 @@ def test_editor_page_and_vendored_three(client):
         assert client.get(url).status_code == 200, url
     assert "http://" not in page.text and "https://" not in page.text  # nothing from the network
     assert page.headers["x-frame-options"] == "DENY"  # no other site's page frames the editor's buttons
+    assert client.head("/").status_code == 200  # a HEAD (link checkers, curl -I) is no 405
     assert page.headers["content-security-policy"] == "frame-ancestors 'none'"
 
 

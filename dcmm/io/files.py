@@ -106,9 +106,23 @@ def iter_bvh_sources(sources: list[str | os.PathLike]) -> Iterator[tuple[str, st
     """Yield ``(name, text)`` for every BVH in ``sources`` (files, folders, or .zip archives).
 
     Folders are searched recursively; zip members are read without unpacking. Names are
-    ``path`` for plain files and ``archive.zip::member`` for zip members, sorted for determinism.
+    ``path`` for plain files and ``archive.zip::member`` for zip members (given so too, one member), sorted
+    for determinism. A file named twice (a folder and a file in it) is read once.
     """
+    seen: set[str] = set()
+    for name, text in _iter_sources(sources):
+        path, sep, member = name.partition("::")
+        key = os.path.realpath(path) + sep + member  # ./a.bvh and a.bvh, a link to it: one file
+        if key not in seen:
+            seen.add(key)
+            yield name, text
+
+
+def _iter_sources(sources: list[str | os.PathLike]) -> Iterator[tuple[str, str]]:
     for src in sources:
+        if "::" in str(src) and Path(str(src).split("::", 1)[0]).is_file():  # archive.zip::member, as keys take
+            yield str(src), read_source_text(str(src))
+            continue
         src = Path(src)
         if not src.exists():
             raise FileNotFoundError(f"motion source not found: {src}")

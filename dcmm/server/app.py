@@ -111,7 +111,7 @@ def create_app(model_path: str | os.PathLike | None = None, data_root: str | os.
     app.add_middleware(ClientMiddleware, sessions=sessions, allowed_hosts=allowed_hosts)  # outermost
     app.add_exception_handler(RequestValidationError, validation_error)
     app.add_exception_handler(DCMMError, input_error)  # BVHError, SkeletonMismatchError, InputError, ...
-    app.add_api_route("/", editor_page, methods=["GET"], include_in_schema=False)
+    app.add_api_route("/", editor_page, methods=["GET", "HEAD"], include_in_schema=False)
     app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")
     app.mount("/vendor", StaticFiles(directory=VENDOR_DIR), name="vendor")
     for router in ROUTERS:
