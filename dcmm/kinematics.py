@@ -57,6 +57,10 @@ def local_to_values(skeleton: Skeleton, lrot: np.ndarray, lpos: np.ndarray) -> n
         angles = np.zeros((F, 3))  # no frames: nothing to convert
         if order and F:  # a hinge's order is completed with its missing axes, whose angles the file cannot hold
             angles = Rotation.from_quat(lrot[:, j]).as_euler(skeleton.euler_order(j), degrees=True)
+            if len(order) == 2:  # the other solution (a + 180, 180 - b, c + 180) where the dropped angle is c ~ 180
+                flip = np.abs(angles[:, 2]) > 90.0
+                angles[flip] = (angles[flip] + [180.0, 0.0, 180.0]) * [1, -1, 1] + [0.0, 180.0, 0.0]
+                angles = (angles + 180.0) % 360.0 - 180.0
             angles = np.degrees(np.unwrap(np.radians(angles), axis=0))  # no +-180 jumps in files
         for k, c in enumerate(chans):
             if c.endswith("rotation"):

@@ -56,6 +56,8 @@ GROUPS = [
     # test_bvh_fuzz.py draws hundreds of examples per test: too slow to run once per mutant
     # the tokenizer's next(what) / number(what): ``what`` is only the error's "expected ..." wording
     Group("bvh", "dcmm/io/bvh.py", ["tests/test_bvh.py"], ["dcmm.io.bvh.*"], message_calls=("next", "number")),
+    Group("bvhwrite", "dcmm/io/bvhwrite.py", ["tests/test_bvh.py"], ["dcmm.io.bvhwrite.*"],
+          note="the BVH writer and root_positions_only"),
     Group("export", "dcmm/export.py", ["tests/test_export.py"], ["dcmm.export.*"]),
     # the real-data cases read and fit 40 clips per test: minutes per mutant; the synthetic ones stay
     Group("features", "dcmm/features.py", ["tests/test_features.py"], ["dcmm.features.*"], select="not real"),

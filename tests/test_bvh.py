@@ -727,3 +727,83 @@ def test_sources_name_zip_members_and_read_each_file_once(tmp_path):
     names = [n for n, _ in iter_bvh_sources([tmp_path / "takes", tmp_path / "takes" / "a.bvh",
                                              f"{tmp_path}/takes/../takes/a.bvh", f"{tmp_path / 'z.zip'}::in/b.bvh"])]
     assert names == [str(tmp_path / "takes" / "a.bvh"), f"{tmp_path / 'z.zip'}::in/b.bvh"]
+
+
+def test_a_brace_on_the_joints_line_and_a_name_on_its_own_line_read():
+    """``ROOT Hips {`` (one line) is no name with a space; ``JOINT`` then ``Left Arm`` on the next line is."""
+    one_line = re.sub(r"(ROOT|JOINT) (\w+)\n(\s*)\{", r"\1 \2 {", BASE)
+    assert one_line != BASE
+    assert_same_motion(parse_bvh(one_line), parse_bvh(BASE))
+    split = BASE.replace("JOINT J1\n", "JOINT\nLeft Arm\n")
+    with pytest.raises(BVHError) as e:
+        parse_bvh(split, "sp.bvh")
+    assert e.value.line == BASE.splitlines().index("\tJOINT J1") + 2
+    assert e.value.problem == ("joint name 'Left Arm' has a space: BVH names are one word (Blender's importer reads "
+                               "it as 'Left_Arm'); write it so in the file")
+
+
+@pytest.mark.parametrize("newline", ["\r\n", "\r"])
+def test_crlf_and_cr_files_read_with_the_lines_an_editor_shows(newline):
+    bad = frame_edit(3, lambda t: set_value(t, 1, "x"))
+    with pytest.raises(BVHError) as want:
+        parse_bvh(bad)
+    with pytest.raises(BVHError) as got:
+        parse_bvh(bad.replace("\n", newline))
+    assert got.value.line == want.value.line == FIRST_FRAME + 3
+    assert_same_motion(parse_bvh(BASE.replace("\n", newline)), parse_bvh(BASE))
+
+
+def test_the_last_frame_and_lines_past_the_frames_are_checked_where_they_are():
+    lines = BASE.splitlines()
+    short_last = "\n".join(lines[:-1] + [" ".join(lines[-1].split()[:-1])]) + "\n"
+    with pytest.raises(BVHError, match="frame 5 has") as e:
+        parse_bvh(short_last)
+    assert e.value.line == FIRST_FRAME + 4
+    extra = BASE + lines[-1] + "\n1 2 3\n"  # two lines past the 5 frames, the second of another length
+    with pytest.raises(BVHError, match="more frame lines than the 5") as e:
+        parse_bvh(extra)
+    assert e.value.line == FIRST_FRAME + 5
+
+
+def test_the_hierarchy_bound_names_file_line_and_size(monkeypatch):
+    monkeypatch.setattr(bvh_mod, "MAX_HIERARCHY_CHARS", 3 << 20)
+    wide = BASE.replace("HIERARCHY\n", "HIERARCHY\n" + " " * (3 << 20) + "\n")
+    with pytest.raises(BVHError) as e:
+        parse_bvh(wide, "wide.bvh")
+    assert (e.value.source, e.value.line) == ("wide.bvh", wide.splitlines().index("MOTION") + 1)
+    assert e.value.problem == "the hierarchy before MOTION is over 3 MB of text: not a plausible skeleton"
+
+
+def test_euler_order_completes_a_hinges_axes_after_its_own():
+    sk = bvh_mod.Skeleton(names=["A", "B", "C", "D"], parents=np.array([-1, 0, 1, 2]), offsets=np.zeros((4, 3)),
+                          channels=[("Xposition", "Zrotation", "Xrotation", "Yrotation"), ("Xrotation",),
+                                    ("Zrotation", "Xrotation"), ("Yposition",)], end_sites=[None] * 4)
+    assert [sk.euler_order(j) for j in range(4)] == ["ZXY", "XYZ", "ZXY", None]
+    assert [sk.rotation_order(j) for j in range(4)] == ["ZXY", "X", "ZX", None]
+
+
+def test_root_positions_only_keeps_its_source_and_a_one_frame_take():
+    from dcmm.io.bvhwrite import root_positions_only
+
+    m = parse_bvh(make_bvh_text(4, frames=5, channels=6, seed=1), "base.bvh")
+    one = Motion(m.skeleton, m.frame_time, m.values[:1], "one.bvh")
+    for motion in (m, one):
+        r = root_positions_only(motion)
+        assert r.source == motion.source and r.num_frames == motion.num_frames
+        np.testing.assert_array_equal(motion_to_local_pair(r), motion_to_local_pair(motion))
+
+
+def motion_to_local_pair(motion) -> np.ndarray:
+    from dcmm.kinematics import motion_to_local
+
+    lrot, lpos = motion_to_local(motion)
+    return np.concatenate([lrot.ravel(), lpos.ravel()])
+
+
+def test_write_bvh_writes_the_layout_asked_for(tmp_path):
+    m = parse_bvh(make_bvh_text(4, frames=5, channels=6, seed=1))  # position channels on every joint
+    assert format_bvh(m, rotations_only=True) != format_bvh(m)
+    write_bvh(tmp_path / "a.bvh", m, rotations_only=True)
+    write_bvh(tmp_path / "b.bvh", m)
+    assert (tmp_path / "a.bvh").read_text() == format_bvh(m, rotations_only=True)
+    assert (tmp_path / "b.bvh").read_text() == format_bvh(m)

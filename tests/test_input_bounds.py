@@ -150,7 +150,7 @@ def test_a_key_with_an_empty_target_frame_is_refused(spec):
         parse_key(spec, "walk.bvh:5@")  # refused before the file is read
 
 
-@pytest.mark.parametrize("timeline, what", [
+TIMELINES_REFUSED = [
     ({"mdoe": "transitions", "segments": [{"latent": "a.json"}]}, "'mdoe'"),
     ({"segments": [{"latent": "a.json", "hodl": True}]}, "'hodl'"),
     ({"segments": [{"keys": ["c.bvh:3"], "seed": 1}]}, "'seed'"),
@@ -159,13 +159,23 @@ def test_a_key_with_an_empty_target_frame_is_refused(spec):
     ({"segments": [{"keys": ["p.json"] * 65}]}, "at most 64"),
     ({"mode": "transitions", "overlap": 999999, "segments": [{"latent": "a.json"}]}, "without one"),
     ({"overlap": 0, "segments": [{"latent": "a.json"}]}, "overlap' must be a whole number of frames >= 1"),
+    ({"mode": "transitions", "via": "paper", "overlap": -1, "segments": [{"latent": "a.json"}]}, ">= 0"),
     ({"segments": [{"latent": "a.json", "keys": ["c.bvh:3"]}]}, "not both"),
     ({"segments": [{"latent": ""}]}, "'latent' must be a latent file name"),
     ({"segments": [{"latent": "a.json", "joints": ["Hand_R"]}]}, "a 'latent' segment has no keys"),
     ({"segments": [{"keys": ["c.bvh:3"], "joints": []}]}, "at least one joint"),
     ({"via": "bogus", "segments": [{"latent": "a.json"}]}, "via must be 'search' or 'paper'"),
     ({"via": "paper", "segments": [{"latent": "a.json"}]}, "'via' chooses how mode 'transitions'"),
-])
+]
+
+
+def test_the_papers_transitions_may_cut_without_an_overlap(tmp_path):
+    path = tmp_path / "t.json"
+    path.write_text(json.dumps({"mode": "transitions", "via": "paper", "overlap": 0, "segments": [{"latent": "a.json"}]}))
+    assert read_timeline(path)["overlap"] == 0
+
+
+@pytest.mark.parametrize("timeline, what", TIMELINES_REFUSED)
 def test_timelines_with_unknown_fields_or_a_negative_overlap_are_refused(timeline, what, tmp_path):
     path = tmp_path / "t.json"
     path.write_text(json.dumps(timeline))

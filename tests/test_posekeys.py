@@ -290,3 +290,18 @@ def test_a_quaternion_of_any_scale_is_its_rotation():
     rots[names[1]] = [0.0, 0.0, 0.0, 0.0]
     with pytest.raises(InputError, match="non-zero quaternion"):
         rotations_from(spec, rots, "quaternion", "key 0")
+
+
+def test_dcc_keys_one_frame_apart_share_a_model_frame_and_are_both_met(client):
+    """Keys at 24 fps frames 0 and 1 are one 10 fps model frame: the search takes both as targets there,
+    and the warp meets each on its own output frame (a check of timed keys failed this job)."""
+    spec = _model().spec
+    rots, roots = moved_keys(spec)
+    body = request(spec, rots, roots)
+    body["keys"] = body["keys"][:2]
+    body["keys"][1]["frame"] = 1
+    result, text = run(client, body)
+    assert result["key_frames"] == [0, 1]
+    lrot, _ = motion_to_local(parse_bvh(text, source="result"))
+    for f, q in zip((0, 1), rots[:2]):
+        assert rotation_angle_deg(lrot[f], q).max() < 0.01

@@ -930,3 +930,16 @@ def test_keypose_results_meet_their_keys_exactly(client, model):
             assert res["meta"]["warp"]["keys"][0]["error_before_deg"] > 0.1
     assert errors[True, "30 fps"] < 0.01 and errors[True, "clean"] < 0.01
     assert errors[False, "30 fps"] > 1.0
+
+
+def test_a_clip_of_the_models_joints_in_another_channel_layout_is_taken(client, model):
+    """Written --rotations-only (or by Blender, three channels a joint): the model's joints, other channels.
+    It was refused as "a different skeleton"; now it uploads and its frames are keys, as on the command line."""
+    text = format_bvh(parse_bvh(model_bvh(model, 5)), rotations_only=True)
+    r = client.post("/api/clips", files={"file": ("rot.bvh", text, "text/plain")})
+    assert r.status_code == 200, r.text
+    job = client.post("/api/keypose", json={"keys": [{"clip_id": r.json()["id"], "frame": 10}], "max_iter": 3}).json()
+    assert wait_job(client, job["id"])["status"] == "done"
+    renamed = text.replace("JOINT Spine", "JOINT Elsewhere")
+    r = client.post("/api/clips", files={"file": ("renamed.bvh", renamed, "text/plain")})
+    assert r.status_code == 422 and "different skeleton" in detail(r)

@@ -299,7 +299,8 @@ def cmd_keypose(a: argparse.Namespace) -> None:
         raise InputError("give at least one --key or --pos")
     G = m.generator
     cfg = _search_config(a, G)
-    if a.fps and not a.no_exact:  # two timed keys that the output rate puts on one frame: one would be missed
+    check_timed_keys(keys, m.spec.dim)  # two timed keys on one frame: one would be missed
+    if a.fps and not a.no_exact:  # or on one frame of the output
         check_timed_keys(keys, m.spec.dim, a.fps, m.spec.fps)
     if a.backend == "onnx":
         if cfg.refine_steps or cfg.gradient_steps or cfg.detail_steps:

@@ -43,8 +43,9 @@ class Segment:
     keys: list[Key] = field(default_factory=list)  # key poses the segment's 3-second clip must contain
 
 
-def skeleton_scale(spec: FeatureSpec, skeleton) -> float:
-    """The model's size over ``skeleton``'s (same layout): the ratio of their bone lengths below the root.
+def skeleton_scale(spec: FeatureSpec, skeleton, lpos: np.ndarray | None = None) -> float:
+    """The model's size over ``skeleton``'s (same joints): the ratio of their bone lengths below the root,
+    the other's measured on its translations ``lpos`` (J, 3) where given (position channels win over OFFSET).
 
     A key's root position is multiplied by it, so that the hips of a taller performer, or of a rig in
     metres (100), stand at the model's height: the key's pose is its joint rotations, and the model's
@@ -52,7 +53,8 @@ def skeleton_scale(spec: FeatureSpec, skeleton) -> float:
     from dcmm.features import _descendants
 
     below = _descendants(spec.skeleton.parents, spec.root)
-    mine, theirs = (float(np.linalg.norm(sk.offsets[below], axis=1).sum()) for sk in (spec.skeleton, skeleton))
+    mine = float(np.linalg.norm(spec.skeleton.offsets[below], axis=1).sum())
+    theirs = float(np.linalg.norm((skeleton.offsets if lpos is None else lpos)[below], axis=1).sum())
     return mine / theirs if theirs > 0 and mine > 0 else 1.0
 
 
@@ -74,7 +76,7 @@ def key_from_motion(spec: FeatureSpec, motion, frame: int, joints: list[str] | N
         raise InputError(f"{motion.source}: the file has no frames" if motion.num_frames == 0 else
                          f"{motion.source}: frame {frame} is outside 0..{motion.num_frames - 1}")
     lrot, lpos = motion_to_local(motion)
-    lpos[:, spec.root] *= skeleton_scale(spec, motion.skeleton)  # a taller rig's hips, at the model's size
+    lpos[:, spec.root] *= skeleton_scale(spec, motion.skeleton, lpos[frame])  # a taller rig's hips, at the model's size
     k = integer_ratio(motion.fps, spec.fps)
     if k:  # exact: the sampling phase that contains the frame
         idx, phase = frame // k, frame % k

@@ -91,7 +91,6 @@ class KeyObjective:
         # Ordered keys: the free keys land at increasing frames in the order given (equal only for
         # keys of one group, e.g. one source frame); timed keys keep their own frames, exempt.
         self.ordered = ordered
-        check_timed_keys(keys, D)
         self.free = [i for i, k in enumerate(keys) if k.frame is None]
         self.tie = free_key_ties(keys)
         if ordered:

@@ -22,7 +22,7 @@ from dcmm.errors import InputError
 from dcmm.features import FeatureSpec
 from dcmm.io.files import read_small_text
 from dcmm.search.keys import Key, Segment, key_from_motion
-from dcmm.search.objective import MAX_KEYS
+from dcmm.search.objective import MAX_KEYS, check_timed_keys
 
 MODES = ("continuous", "transitions")
 VIAS = ("search", "paper")
@@ -140,9 +140,9 @@ def read_timeline(path: str | Path) -> dict:
     mode = t.get("mode", "continuous")
     if mode not in MODES:
         raise InputError(f"{path}: mode must be 'continuous' or 'transitions', not {t.get('mode')!r}")
-    overlap = t.get("overlap", 4)
-    if not isinstance(overlap, int) or isinstance(overlap, bool) or overlap < 1:
-        raise InputError(f"{path}: 'overlap' must be a whole number of frames >= 1, not {overlap!r}")
+    overlap, least = t.get("overlap", 4), 1 if mode == "continuous" else 0  # the paper's seams may cut
+    if not isinstance(overlap, int) or isinstance(overlap, bool) or overlap < least:
+        raise InputError(f"{path}: 'overlap' must be a whole number of frames >= {least}, not {overlap!r}")
     if t.get("via", "search") not in VIAS:
         raise InputError(f"{path}: via must be 'search' or 'paper', not {t.get('via')!r}")
     if mode == "continuous" and "via" in t:
@@ -209,6 +209,7 @@ def load_timeline(path: str | Path, model, checked: dict | None = None) -> Timel
         else:
             keys = [parse_key(model.spec, k if Path(k).is_absolute() else str(base / k), seg.get("joints"))
                     for k in seg["keys"]]
+            check_timed_keys(keys, model.spec.dim)  # two of the segment's keys on one frame: one would be missed
             segments.append(Segment(keys=keys))
     return Timeline(segments=segments, hold=[bool(s.get("hold", False)) for s in t["segments"]],
                     mode=t.get("mode", "continuous"), via=t.get("via", "search"), overlap=t.get("overlap", 4))

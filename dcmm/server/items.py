@@ -46,7 +46,7 @@ def store_generated(store: Store, kind: str, label: str, x: np.ndarray, z: np.nd
 def add_motion(spec: FeatureSpec, store: Store, text: str, name: str, source: str) -> Item:
     """Parse and check a BVH clip, then store it (nothing is stored when a check fails)."""
     motion = parse_bvh(text, source=name)  # BVHError -> 422
-    spec.check_skeleton(motion.skeleton, name)  # SkeletonMismatchError -> 422
+    spec.check_skeleton(motion.skeleton, name, channels=False)  # its joints, any channels (as keys); else 422
     check_clip_seconds(name, motion.num_frames, motion.frame_time)
     label = PurePosixPath(name.replace("\\", "/").split("::")[-1]).name[:120] or "clip"
     return store.add(Item(id=new_id("c"), kind="clip", label=label, motion=motion, source=source, bvh_text=text))

@@ -10,7 +10,7 @@ from functools import partial
 import numpy as np
 from fastapi import APIRouter, Query
 
-from dcmm.search import (Key, SearchConfig, SearchResult, check_key_order, config_from_options, method_config,
+from dcmm.search import (Key, SearchConfig, SearchResult, check_key_order, check_timed_keys, config_from_options, method_config,
                          search_keys)
 from dcmm.errors import InputError
 from dcmm.features import FeatureSpec
@@ -73,6 +73,7 @@ def keypose(req: KeyposeRequest, ws: Ws):
     ws.limits.check_max_iter(req.max_iter)
     keys = [make_key(ws.spec, ws.frames, ws.store, i, k) for i, k in enumerate(req.keys)]
     cfg = keypose_config(req, ws.G)
+    check_timed_keys(keys, ws.spec.dim)  # two timed keys on one frame: 422 now, not one missed later
     if cfg.ordered:  # refuse an order the keys cannot take now rather than fail the job later
         check_key_order(keys, ws.frames)
     sources = [{"clip_id": k.clip_id, "frame": k.frame} for k in req.keys]
