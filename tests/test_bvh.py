@@ -780,6 +780,8 @@ def test_euler_order_completes_a_hinges_axes_after_its_own():
                                     ("Zrotation", "Xrotation"), ("Yposition",)], end_sites=[None] * 4)
     assert [sk.euler_order(j) for j in range(4)] == ["ZXY", "XYZ", "ZXY", None]
     assert [sk.rotation_order(j) for j in range(4)] == ["ZXY", "X", "ZX", None]
+    sk.channels[1] = ("Yrotation",)
+    assert sk.euler_order(1) == "YXZ"
 
 
 def test_root_positions_only_keeps_its_source_and_a_one_frame_take():
