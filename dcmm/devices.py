@@ -15,7 +15,10 @@ def resolve_device(device: str = "cpu") -> torch.device:
     """``cpu``, ``cuda`` (``cuda:N``) or ``auto`` (CUDA when available) as a torch.device."""
     if device == "auto":
         device = "cuda" if torch.cuda.is_available() else "cpu"
-    dev = torch.device(device)  # raises for a name torch does not know
+    try:
+        dev = torch.device(device)
+    except (RuntimeError, ValueError):
+        raise InputError(f"device {device!r}: give cpu, cuda, cuda:N or auto") from None
     if dev.type == "cuda" and not torch.cuda.is_available():
         raise InputError(f"device {device!r}: this machine has no CUDA device (or this torch build has no CUDA); "
                          "use --device cpu or auto")

@@ -115,6 +115,9 @@ def load_model(path: str | os.PathLike | None = None) -> LoadedModel:
         net.load_state_dict(state)
     except (SafetensorError, RuntimeError, OSError) as e:
         raise ModelFileError(f"{path}: weights do not match the stored config ({e})") from e
+    bad = next((k for k, v in state.items() if v.is_floating_point() and not torch.isfinite(v).all()), None)
+    if bad is not None:  # a diverged run's weights (--ema nan): every clip would be NaN
+        raise ModelFileError(f"{path}: weight {bad} holds NaN or infinity: the run that wrote it diverged")
     net.eval()
     return LoadedModel(kind=kind, net=net, spec=FeatureSpec.from_dict(meta["spec"]), info=meta["info"])
 

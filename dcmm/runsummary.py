@@ -20,7 +20,7 @@ import numpy as np
 import torch
 
 from dcmm.data import MotionDataset
-from dcmm.io.files import atomic_path, atomic_write_text
+from dcmm.io.files import atomic_path, atomic_write_text, json_safe
 
 QUICK_CLIPS = 200  # clips per set: seconds on one core; the full `dcmm evaluate` uses 1000
 SAMPLES = 8  # clips on the samples page
@@ -61,7 +61,7 @@ def run_summary(st, ds: MotionDataset, out: str | os.PathLike, seconds: float, q
     facts = {"steps": st.step, "seconds": round(seconds, 1), "windows_train": ds.summary.get("windows_train"),
              "windows_test": ds.summary.get("windows_test"), "samples": str(out / "samples" / "index.html"),
              "model": str(out / "model.safetensors"), "quality": rows}
-    atomic_write_text(out / "summary.json", json.dumps(facts, indent=1))
+    atomic_write_text(out / "summary.json", json.dumps(json_safe(facts), indent=1, allow_nan=False))
     lines = [f"trained to step {st.step} in {seconds / 60:.1f} min on {facts['windows_train']} training windows",
              f"model: {facts['model']}", f"samples: {facts['samples']}"]
     if rows is None:

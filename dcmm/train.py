@@ -41,7 +41,8 @@ from dcmm.windows import WindowSampler  # lives in the data layer; still importa
 # checkpoint's, a model file's ``train_config``) use: name -> (part of TrainConfig, field of its config).
 ARCHITECTURE = {"latent_dim": ("generator", "latent_dim"), "g_widths": ("generator", "widths"),
                 "g_kernel": ("generator", "kernel"), "d_widths": ("discriminator", "widths"),
-                "minibatch_std": ("discriminator", "minibatch_std"), "mbstd_group": ("discriminator", "mbstd_group")}
+                "minibatch_std": ("discriminator", "minibatch_std"), "mbstd_group": ("discriminator", "mbstd_group"),
+                "g_smooth": ("generator", "smooth")}  # the output low-pass: a fine-tuned model keeps the shipped one's
 MAX_IMLE_POOL = 8192  # latents per IMLE search: the pool is rendered in one forward, its memory grows with it
 SWITCHABLE = ("mbstd_group",)  # stored with the shapes but changes no weight: a resumed run may switch it
 G_FIELDS = tuple(k for k, (part, _) in ARCHITECTURE.items() if part == "generator")  # the generator's shape
@@ -172,13 +173,14 @@ def check_resume_config(ckpt: Path, stored: TrainConfig, asked: dict) -> None:
 
     ``asked``: the settings the user gave explicitly (None for those left out)."""
     have_all = stored.flat()
-    for name in (*ARCHITECTURE_FIELDS, "bf16", "loss"):
+    for name in (*ARCHITECTURE_FIELDS, "bf16", "loss", "batch", "seed", "ema", "r1_weight"):
         want, have = asked.get(name), have_all[name]
         if want is None:
             continue
         if (tuple(want) if isinstance(want, (list, tuple)) else want) != (tuple(have) if isinstance(have, (list, tuple)) else have):
-            raise InputError(f"{ckpt} was trained with {name}={have!r}, not {want!r}: a run keeps its architecture "
-                             "and precision; leave the option out to resume, or start a new run folder")
+            raise InputError(f"{ckpt} was trained with {name}={have!r}, not {want!r}: a run keeps its architecture, "
+                             "precision, loss, batch, seed, EMA and R1; leave the option out to resume, or start a new "
+                             "run folder")
 
 
 # ---- starting from trained weights (fine-tuning) ----------------------------------------------
@@ -404,6 +406,12 @@ def train(ds: MotionDataset, out: str | os.PathLike, cfg: TrainConfig, resume: b
     return st
 
 
+def _kept(folder: _RunFolder) -> str:
+    """What an interrupted or diverged run leaves: its last checkpoint, or none yet."""
+    return (f"the last checkpoint ({folder.ckpt}) is kept" if Path(folder.ckpt).exists()
+            else "no checkpoint was written yet (--ckpt-every)")
+
+
 def _loop(st: State, cfg: TrainConfig, step, folder: _RunFolder, bar, on_step, dev: torch.device) -> None:
     """Steps until ``cfg.steps``, logging, saving and previewing on their schedules; Ctrl-C saves at a
     step boundary (:class:`DeferredInterrupt`)."""
@@ -419,7 +427,7 @@ def _loop(st: State, cfg: TrainConfig, step, folder: _RunFolder, bar, on_step, d
                 in_step = False
                 if not (math.isfinite(ld) and math.isfinite(lg)) or max(abs(ld), abs(lg)) > cfg.max_loss:
                     raise TrainingDiverged(f"step {st.step}: loss_d={ld:.4g}, loss_g={lg:.4g} is not finite or above "
-                                           f"{cfg.max_loss:g}; the last good checkpoint ({folder.ckpt}) is kept. "
+                                           f"{cfg.max_loss:g}; {_kept(folder)}. "
                                            "Lower --lr or try --loss wgan-gp.")
                 bar.update(1)
                 if st.step % cfg.log_every == 0:
@@ -436,7 +444,7 @@ def _loop(st: State, cfg: TrainConfig, step, folder: _RunFolder, bar, on_step, d
                     raise KeyboardInterrupt
     except KeyboardInterrupt:
         if in_step:  # a second Ctrl-C inside a step: the state is half-updated, keep the last checkpoint
-            bar.write(f"interrupted inside step {st.step + 1}: not saved; the last checkpoint ({folder.ckpt}) is kept")
+            bar.write(f"interrupted inside step {st.step + 1}: not saved; {_kept(folder)}")
         else:
             folder.save()
             bar.write(f"interrupted at step {st.step}: checkpoint saved to {folder.ckpt}; continue with --resume")

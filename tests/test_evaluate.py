@@ -75,7 +75,8 @@ def test_cli_evaluate(tmp_path):
     assert (tmp_path / "ev" / "encoder" / "model.safetensors").exists()
     real = res["rows"][1]
     assert real["fd"] < res["rows"][3]["fd"] and res["rows"][2]["fd"] < res["rows"][3]["fd"]  # nearer than noise
-    assert np.isnan(res["rows"][2]["nn_train"]) and np.isfinite(res["rows"][2]["coverage"])  # its own windows
+    assert res["rows"][2]["nn_train"] is None and np.isfinite(res["rows"][2]["coverage"])  # its own windows: null
+    assert "NaN" not in (tmp_path / "ev" / "metrics.json").read_text()  # strict JSON: jq and JSON.parse read it
     methods = {s["method"] for s in res["keypose"]["summary"]}
     assert methods == {"dcmm (precise, default)", "dcmm (fast, no detail code)", "dcmm (paper CMA-ES)", "retrieval"}
     assert all(np.isfinite(g["scores"][m]["npss"]) for g in res["inbetween"]["gaps"].values() for m in g["scores"])

@@ -259,8 +259,9 @@ def test_servers_on_one_port_at_two_addresses_keep_a_token_file_each(work, tmp_p
     assert token_file("::1", 8000).name == "server-__1-8000.json"
     with pytest.raises(ValueError):  # a name, not a number, never reaches a file name
         token_file("../../escaped", 8000)
-    with pytest.raises(addon.ServerError, match="not a server URL"):
-        addon.token_files("http://127.0.0.1:99999/")
+    for bad in ("http://127.0.0.1:99999/", "127.0.0.1:8000", "localhost:8000"):  # no scheme: "server-80.json" was named
+        with pytest.raises(addon.ServerError, match="not a server URL: write http://HOST:PORT"):
+            addon.token_files(bad)
     if not socket.has_ipv6:
         pytest.skip("no IPv6 on this machine: the second address cannot be bound")
     with socket.create_server(("127.0.0.1", 0)) as running:

@@ -57,8 +57,11 @@ def test_divergence_stops_and_keeps_checkpoint(ds, tmp_path):
         if st.step == 14:
             with torch.no_grad():
                 next(st.D.parameters()).fill_(float("nan"))
-    with pytest.raises(TrainingDiverged, match="last good checkpoint"):
+    with pytest.raises(TrainingDiverged, match="the last checkpoint .* is kept"):
         train(ds, tmp_path, cfg, progress=False, on_step=poison)
+    early = TrainConfig(steps=30, ckpt_every=20, **SMALL)  # diverged before its first checkpoint: it says so
+    with pytest.raises(TrainingDiverged, match=r"no checkpoint was written yet \(--ckpt-every\)"):
+        train(ds, tmp_path / "early", early, progress=False, on_step=poison)
     assert checkpoint_config(tmp_path / "checkpoint.safetensors") is not None
     from safetensors import safe_open
     with safe_open(str(tmp_path / "checkpoint.safetensors"), "pt") as f:

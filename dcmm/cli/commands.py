@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import sys
 import time
@@ -22,13 +21,13 @@ from dcmm.data import MotionDataset, PrepareConfig, prepare
 from dcmm.datasummary import format_summary
 from dcmm.demo import OUTPUTS as DEMO_OUTPUTS, run_demo
 from dcmm.devices import init_distributed
-from dcmm.encoder import EncoderTrainConfig, train_motion_encoder
+from dcmm.encoder import EncoderTrainConfig, train_motion_encoder, window_labels
 from dcmm.errors import InputError
 from dcmm.evaluate import EvalConfig, format_report, run_evaluation, write_report
 from dcmm.export import OnnxGenerator, export_onnx, spec_path
 from dcmm.generate import PAGE_CLIPS, clip_to_motion, generate, sample_latents, save_latent, write_clips, write_motion
 from dcmm.io.bvh import read_bvh, write_bvh
-from dcmm.io.files import check_outputs
+from dcmm.io.files import check_outputs, json_safe
 from dcmm.mirror import mirror_motion
 from dcmm.modelfile import DEFAULT_MODEL, load_companion, load_model
 from dcmm.provenance import provenance
@@ -46,15 +45,7 @@ from dcmm.transition import TransitionConfig, make_transition
 from dcmm.viewer import write_viewer_page_from_files
 
 
-def _json_safe(value):
-    """``value`` with every non-finite float replaced by None (JSON has no NaN or Infinity)."""
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, dict):
-        return {k: _json_safe(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_json_safe(v) for v in value]
-    return value
+_json_safe = json_safe
 
 
 # ---- what a command reads and writes, for check_outputs ---------------------------------------
@@ -183,21 +174,28 @@ def _dcmm_config(a: argparse.Namespace, ds: MotionDataset, ckpt: Path) -> TrainC
     arch = _architecture(a)
     if a.resume and ckpt.exists():
         cfg = checkpoint_config(ckpt)  # continue exactly with the settings the run started with
-        check_resume_config(ckpt, cfg, arch | {"bf16": True if a.bf16 else None})
-        # --lr on a resume is a step decay: the run continues at that rate, and its checkpoints say so
+        check_resume_config(ckpt, cfg, arch | {"bf16": True if a.bf16 else None, "loss": a.loss, "batch": a.batch,
+                                               "seed": a.seed, "ema": a.ema, "r1_weight": a.r1})
+        # --lr on a resume is a step decay of both optimisers (D keeps its ratio to G unless --lr-d is given):
+        # the run continues at that rate, and its checkpoints say so
+        lr_d = cfg.lr_d * a.lr / cfg.lr if a.lr and a.lr_d is None and cfg.lr_d is not None else a.lr_d
         cfg = replace(cfg, steps=a.steps or cfg.steps, lr=a.lr or cfg.lr)
         # the loss terms and the minibatch-std groups given: switched from here on; the checkpoints record them
         switched = {"foot_weight": a.foot_weight, "diversity_weight": a.diversity_weight, "mbstd_group": a.mbstd_group,
-                    "lr_d": a.lr_d, "imle_weight": a.imle_weight, "imle_pool": a.imle_pool,
-                    "imle_refresh": a.imle_refresh}
+                    "lr_d": lr_d, "imle_weight": a.imle_weight, "imle_pool": a.imle_pool,
+                    "imle_refresh": a.imle_refresh, "ckpt_every": a.ckpt_every, "preview_every": a.preview_every}
         cfg = cfg.updated({k: v for k, v in switched.items() if v is not None})
     else:
         if a.init_from:
             check_init_config(a.init_from, ds, arch)
         steps, lr = _train_defaults(a)
-        cfg = TrainConfig(loss=a.loss, steps=steps, batch=a.batch or TrainConfig.batch, lr=lr, lr_d=a.lr_d, seed=a.seed,
-                          bf16=a.bf16, ema=a.ema, ckpt_every=a.ckpt_every, preview_every=a.preview_every,
-                          r1_weight=a.r1, foot_weight=a.foot_weight or 0.0, diversity_weight=a.diversity_weight or 0.0,
+        d = TrainConfig()
+        cfg = TrainConfig(loss=a.loss or d.loss, steps=steps, batch=a.batch or d.batch, lr=lr, lr_d=a.lr_d,
+                          seed=d.seed if a.seed is None else a.seed, bf16=a.bf16, ema=d.ema if a.ema is None else a.ema,
+                          ckpt_every=a.ckpt_every or d.ckpt_every,
+                          preview_every=d.preview_every if a.preview_every is None else a.preview_every,
+                          r1_weight=d.r1_weight if a.r1 is None else a.r1, foot_weight=a.foot_weight or 0.0,
+                          diversity_weight=a.diversity_weight or 0.0,
                           imle_weight=a.imle_weight or 0.0, imle_pool=a.imle_pool or TrainConfig.imle_pool,
                           imle_refresh=a.imle_refresh or 0,
                           init_from=a.init_from)
@@ -209,17 +207,23 @@ def _dcmm_config(a: argparse.Namespace, ds: MotionDataset, ckpt: Path) -> TrainC
 
 def cmd_train(a: argparse.Namespace) -> None:
     resumed = a.resume and (Path(a.out) / "checkpoint.safetensors").exists()  # continues its own files: no --init-from
+    held = [n for n in ("checkpoint.safetensors", "model.safetensors") if (Path(a.out) / n).exists()]
+    if held and not a.resume:  # a new run there would replace the one it holds (a --dry-run too)
+        raise InputError(f"{a.out} holds a run ({', '.join(held)}): --resume continues it; choose another --out to "
+                         "start a new one (or remove that one)")
     check_outputs(_in_folder(a.out, RUN_FILES), {"--data": a.data, "--init-from": None if resumed else a.init_from})
     init_distributed(a.device)  # no-op unless launched with torchrun
     ds = MotionDataset.load(a.data)
     kind = ModelKind(a.model)
     if kind is ModelKind.MOTION_MANIFOLD:
-        mm = MMTrainConfig(seed=a.seed, ckpt_every=a.ckpt_every)
+        mm = MMTrainConfig()
+        mm = replace(mm, seed=mm.seed if a.seed is None else a.seed, ckpt_every=a.ckpt_every or mm.ckpt_every)
         mm = replace(mm, steps=a.steps or mm.steps, batch=a.batch or mm.batch)
         train_motion_manifold(ds, a.out, dry_run(kind, mm) if a.dry_run else mm, resume=a.resume)
         return
     if kind is ModelKind.MOTION_ENCODER:
-        ec = EncoderTrainConfig(seed=a.seed)
+        ec = EncoderTrainConfig()
+        ec = replace(ec, seed=ec.seed if a.seed is None else a.seed)
         ec = replace(ec, steps=a.steps or ec.steps, batch=a.batch or ec.batch)
         train_motion_encoder(ds, a.out, dry_run(kind, ec) if a.dry_run else ec)  # minutes: no checkpoints
         print(f"model: {Path(a.out) / 'model.safetensors'}")
@@ -235,13 +239,16 @@ def cmd_train(a: argparse.Namespace) -> None:
 
 
 def cmd_evaluate(a: argparse.Namespace) -> None:
-    check_outputs(_in_folder(a.out, REPORT_FILES), _model_file(a) | {"--data": a.data, "--encoder": a.encoder,
-                                                                     "--baseline": a.baseline})
+    outputs = _in_folder(a.out, REPORT_FILES) | _in_folder(Path(a.out) / "encoder", RUN_FILES)  # the encoder's run too
+    check_outputs(outputs, _model_file(a) | {"--data": a.data, "--encoder": a.encoder, "--baseline": a.baseline})
     m = load_model(a.model)
     if m.kind is ModelKind.MOTION_ENCODER:
         raise InputError(f"{a.model}: a motion encoder (evaluation features) does not generate motion")
     ds = MotionDataset.load(a.data)
     m.spec.check_layout(ds.spec, a.data)
+    if len(ds.window_indices("test")) < 4:  # before minutes of encoder training, not after
+        raise InputError(f"{a.data}: the test split has {len(ds.window_indices('test'))} windows; evaluation needs at "
+                         "least 4 (prepare more data, or --split time)")
     cfg = EvalConfig(n=a.n, seed=a.seed, train_subsample=a.train_subsample, keypose_queries=a.queries,
                      inbetween_windows=a.inbetween_windows)
     if a.quick:
@@ -249,6 +256,12 @@ def cmd_evaluate(a: argparse.Namespace) -> None:
         cfg.world_clips = 20
     encoder = load_companion(a.encoder, ModelKind.MOTION_ENCODER, ds.spec)
     if encoder is None:
+        _, _, contents, styles = window_labels(ds)
+        if len(contents) < 2 and len(styles) < 2:  # one class: the encoder's loss is 0 from the start
+            raise InputError(f"{a.data}: every file has one content and style label ({contents[0]}, {styles[0]}; labels "
+                             "come from names like dataset-2_walk_normal_001.bvh), so no feature encoder can be trained "
+                             "on it: give --encoder (the shipped one, for the shipped rig) or name the files by content "
+                             "and style")
         print("no motion encoder for this dataset's layout: training one on its train split")
         steps = 20 if a.quick else EncoderTrainConfig.steps
         train_motion_encoder(ds, Path(a.out) / "encoder", EncoderTrainConfig(steps=steps))

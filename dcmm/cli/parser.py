@@ -8,8 +8,8 @@ import argparse
 
 from dcmm.baselines import MMTrainConfig
 from dcmm.cli import commands
-from dcmm.cli.args import (MAX_FADE_SECONDS, MAX_FILTER_FRAMES, MAX_SAMPLES, MAX_THREADS, MAX_WINDOW, _at_least,
-                           _bounded, _count, _export_fps, _finite, _non_negative, _positive)
+from dcmm.cli.args import (MAX_BATCH, MAX_FADE_SECONDS, MAX_FILTER_FRAMES, MAX_SAMPLES, MAX_THREADS, MAX_WIDTH, MAX_WINDOW,
+                           _at_least, _bounded, _count, _decay, _device, _export_fps, _finite, _non_negative, _odd, _positive)
 from dcmm.data import PrepareConfig
 from dcmm.evaluate import EvalConfig
 from dcmm.interpolation import FinishConfig
@@ -93,13 +93,14 @@ def _add_train(sub) -> None:
     s.add_argument("--out", required=True, help="run folder (checkpoint, model, log, previews)")
     s.add_argument("--model", choices=[k.value for k in ModelKind], default=ModelKind.DCMM.value,
                    help="what to train: the GAN, the Motion Manifold baseline, or the evaluation's feature encoder")
-    s.add_argument("--loss", choices=["sn", "wgan-gp"], default=d.loss,
-                   help="sn: paper's loss, 1 D step per G step; wgan-gp: 5 D steps, gradient penalty")
-    s.add_argument("--steps", type=int, default=None, help=f"generator steps (default {d.steps}; {FINETUNE_STEPS} with "
+    s.add_argument("--loss", choices=["sn", "wgan-gp"], default=None,
+                   help=f"sn: paper's loss, 1 D step per G step; wgan-gp: 5 D steps, gradient penalty (default {d.loss}; "
+                        "with --resume: the run's own, another is refused, as for --batch, --seed, --ema, --r1)")
+    s.add_argument("--steps", type=_count(1), default=None, help=f"generator steps (default {d.steps}; {FINETUNE_STEPS} with "
                    f"--init-from; motion-manifold: {mm.steps} updates)")
-    s.add_argument("--batch", type=int, default=None,
+    s.add_argument("--batch", type=_count(1, MAX_BATCH), default=None,
                    help=f"minibatch size (DCMM default and paper: {d.batch}; motion-manifold: {mm.batch})")
-    s.add_argument("--lr", type=float, default=None,
+    s.add_argument("--lr", type=_positive, default=None,
                    help=f"Adam learning rate (paper and default: {_rate(d.lr)}; {_rate(FINETUNE_LR)} with --init-from; "
                         "with --resume: the run continues at this rate, a step decay)")
     s.add_argument("--lr-d", type=_positive, default=None,
@@ -109,21 +110,22 @@ def _add_train(sub) -> None:
                    help="start from a model file (G and EMA, fresh D) or a checkpoint (G, D, EMA); data prepared "
                         f"with `dcmm prepare --spec-from` it. Defaults then: {FINETUNE_STEPS} steps, "
                         f"lr {_rate(FINETUNE_LR)}")
-    s.add_argument("--seed", type=_SEED, default=d.seed, help="random seed")
+    s.add_argument("--seed", type=_SEED, default=None, help=f"random seed (default {d.seed})")
     s.add_argument("--bf16", action="store_true", help="bf16 autocast (fast with AMX or CUDA, slow on AVX2); "
                    "never switched on by the machine, and a resumed run keeps its precision")
-    s.add_argument("--device", default="cpu", help="cpu, cuda, cuda:N or auto (CUDA when available); "
+    s.add_argument("--device", type=_device, default="cpu", help="cpu, cuda, cuda:N or auto (CUDA when available); "
                    "a checkpoint resumes on any device")
-    s.add_argument("--g-widths", type=int, nargs=len(g.widths), default=None, metavar="W",
+    s.add_argument("--g-widths", type=_count(1, MAX_WIDTH), nargs=len(g.widths), default=None, metavar="W",
                    help=f"generator stage widths (default {_words(g.widths)}; the wide model: 256 256 128 128 64)")
-    s.add_argument("--g-kernel", type=int, default=None, help=f"generator temporal kernel (default {g.kernel}; wide: 5)")
-    s.add_argument("--d-widths", type=int, nargs="+", default=None, metavar="W",
+    s.add_argument("--g-kernel", type=_odd, default=None, help=f"generator temporal kernel (default {g.kernel}; wide: 5)")
+    s.add_argument("--d-widths", type=_count(1, MAX_WIDTH), nargs="+", default=None, metavar="W",
                    help=f"discriminator stage widths (default {_words(dc.widths)})")
     s.add_argument("--mbstd-group", type=_count(0), default=None, metavar="N",
                    help="clips per minibatch-std group of the discriminator (default 0: the whole batch; "
                         "Karras et al. 2020: 4); it changes no weight, so with --resume: from here on")
-    s.add_argument("--ema", type=float, default=d.ema, help="EMA decay of generator weights (0 = off)")
-    s.add_argument("--r1", type=float, default=d.r1_weight, help="R1 penalty weight (0 = off)")
+    s.add_argument("--ema", type=_decay, default=None, help=f"EMA decay of generator weights, 0 to < 1 (0 = off; "
+                   f"default {d.ema:g})")
+    s.add_argument("--r1", type=_non_negative, default=None, help=f"R1 penalty weight (0 = off; default {d.r1_weight:g})")
     s.add_argument("--foot-weight", type=_non_negative, default=None,
                    help=f"weight of the foot-skating penalty on generated clips (default {d.foot_weight:g}: off, as "
                         "in the paper; with --resume: from here on)")
@@ -141,8 +143,10 @@ def _add_train(sub) -> None:
                    help="of the pool, latents drawn afresh and rendered per update; the rest are kept from earlier "
                         "updates, so a large pool costs what N cost (default 0: all, a fresh pool each update; with "
                         "--resume: from here on)")
-    s.add_argument("--ckpt-every", type=int, default=d.ckpt_every, help="steps between checkpoints")
-    s.add_argument("--preview-every", type=int, default=d.preview_every, help="steps between previews (0 = off)")
+    s.add_argument("--ckpt-every", type=_count(1), default=None,
+                   help=f"steps between checkpoints (default {d.ckpt_every}; with --resume: from here on)")
+    s.add_argument("--preview-every", type=_count(0), default=None,
+                   help=f"steps between previews (0 = off; default {d.preview_every}; with --resume: from here on)")
     _add_threads_flag(s, "leave a core free for other work")
     s.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.safetensors")
     s.add_argument("--dry-run", action="store_true",

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dcmm.io.files import atomic_path, atomic_write_text
+from dcmm.io.files import atomic_path, atomic_write_text, json_safe
 
 
 def _fmt(v, spec: str) -> str:
@@ -162,7 +162,7 @@ def write_report(res: dict, out: str) -> str:
     """report.md, metrics.json and PNG plots into ``out``; returns the report text."""
     out_dir = Path(out)
     out_dir.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(out_dir / "metrics.json", json.dumps(res, indent=1, default=float))
+    atomic_write_text(out_dir / "metrics.json", json.dumps(json_safe(res), indent=1, default=float, allow_nan=False))
     _plots(res, out_dir)
     text = format_report(res)
     atomic_write_text(out_dir / "report.md", text)

@@ -2,6 +2,7 @@
 (folders, files, .zip members read in place)."""
 from __future__ import annotations
 
+import math
 import os
 import tempfile
 import zipfile
@@ -44,6 +45,20 @@ def atomic_path(path: str | os.PathLike, mode: int | None = None):
 def atomic_write_text(path: str | os.PathLike, text: str, mode: int | None = None) -> None:
     with atomic_path(path, mode) as tmp:
         tmp.write_text(text, encoding="utf-8")
+
+
+def json_safe(value):
+    """``value`` with every non-finite float replaced by None (JSON has no NaN or Infinity: jq and the
+    browser's JSON.parse refuse Python's NaN token) and numpy scalars made Python numbers."""
+    if getattr(value, "ndim", None) == 0 and hasattr(value, "item"):  # a numpy scalar
+        value = value.item()
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [json_safe(v) for v in value]
+    return value
 
 
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:

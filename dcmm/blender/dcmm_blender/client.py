@@ -28,6 +28,8 @@ def token_files(url: str) -> list[Path]:
     127.0.0.1, then ``server-PORT.json`` (a server on 127.0.0.1, or on every address), and for ``localhost``
     the ::1 server's too. ServerError for a URL with no valid port."""
     parts = urllib.parse.urlparse(url)
+    if parts.scheme not in ("http", "https") or not parts.netloc:  # "127.0.0.1:8000" parses as scheme "127.0.0.1"
+        raise ServerError(f"{url!r} is not a server URL: write http://HOST:PORT, e.g. {DEFAULT_URL}")
     try:
         port = parts.port or 80
     except ValueError:
