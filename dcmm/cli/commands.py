@@ -207,11 +207,11 @@ def _dcmm_config(a: argparse.Namespace, ds: MotionDataset, ckpt: Path) -> TrainC
 
 def cmd_train(a: argparse.Namespace) -> None:
     resumed = a.resume and (Path(a.out) / "checkpoint.safetensors").exists()  # continues its own files: no --init-from
+    check_outputs(_in_folder(a.out, RUN_FILES), {"--data": a.data, "--init-from": None if resumed else a.init_from})
     held = [n for n in ("checkpoint.safetensors", "model.safetensors") if (Path(a.out) / n).exists()]
     if held and not a.resume:  # a new run there would replace the one it holds (a --dry-run too)
         raise InputError(f"{a.out} holds a run ({', '.join(held)}): --resume continues it; choose another --out to "
                          "start a new one (or remove that one)")
-    check_outputs(_in_folder(a.out, RUN_FILES), {"--data": a.data, "--init-from": None if resumed else a.init_from})
     init_distributed(a.device)  # no-op unless launched with torchrun
     ds = MotionDataset.load(a.data)
     kind = ModelKind(a.model)
