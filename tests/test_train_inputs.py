@@ -124,3 +124,15 @@ def test_evaluate_refuses_data_it_cannot_measure_before_training_an_encoder(data
                      str(tmp_path / "ev"), "--n", "8", "--quick"]) == 2
     assert "one content and style label" in capsys.readouterr().err
     assert not (tmp_path / "ev" / "encoder").exists()
+
+
+def test_the_baselines_refuse_the_gans_flags(data, tmp_path, capsys):
+    """`--model motion-manifold --lr 5 --bf16 --g-widths 1 1 1 1 1` trained, ignoring them all; an encoder
+    --resume wrote over the folder's baseline model."""
+    base = ["train", "--data", str(data), "--out", str(tmp_path / "r"), "--steps", "2", "--threads", "1"]
+    assert cli.main(base + ["--model", "motion-manifold", "--lr", "5", "--bf16", "--g-widths", "1", "1", "1", "1", "1"]) == 2
+    err = capsys.readouterr().err
+    assert "--model motion-manifold does not take --lr, --g-widths, --bf16" in err, err
+    assert cli.main(base + ["--model", "motion-encoder", "--resume"]) == 2
+    assert "--resume (the encoder trains in minutes" in capsys.readouterr().err
+    assert not (tmp_path / "r").exists()

@@ -14,7 +14,7 @@ import sys
 
 import torch
 
-from dcmm.cli.commands import _train_defaults, dry_run  # noqa: F401 (part of the CLI's tested surface)
+from dcmm.cli.trainargs import _train_defaults, dry_run  # noqa: F401 (part of the CLI's tested surface)
 from dcmm.cli.parser import build_parser
 from dcmm.errors import DCMMError
 
