@@ -306,8 +306,10 @@ def _start_state(ds: MotionDataset, cfg: TrainConfig, ckpt: Path, resume: bool, 
     if starting:
         load_init(st, cfg.init_from)
     if resume and ckpt.exists():
-        if checkpoint_meta(ckpt).get("layout", _layout(ds)) != _layout(ds):
-            raise InputError(f"{ckpt} was trained on another skeleton or channel layout than this dataset "
+        meta = checkpoint_meta(ckpt)  # its names, and its spec's scaling where it holds one (a same-named other set)
+        theirs = ds.spec.from_dict(meta["spec"]) if meta.get("spec") else ds.spec  # a FeatureSpec, as ds.spec is
+        if meta.get("layout", _layout(ds)) != _layout(ds) or not theirs.same_layout(ds.spec):
+            raise InputError(f"{ckpt} was trained on another skeleton, channel layout or scaling than this dataset "
                              f"({len(ds.spec.names)} channels of {ds.spec.skeleton.names[:3]}...); resume with the "
                              "dataset the run was started on")
         load_checkpoint(ckpt, st)
@@ -406,10 +408,8 @@ def train(ds: MotionDataset, out: str | os.PathLike, cfg: TrainConfig, resume: b
     return st
 
 
-def _kept(folder: _RunFolder) -> str:
-    """What an interrupted or diverged run leaves: its last checkpoint, or none yet."""
-    return (f"the last checkpoint ({folder.ckpt}) is kept" if Path(folder.ckpt).exists()
-            else "no checkpoint was written yet (--ckpt-every)")
+def _kept(folder: _RunFolder) -> str:  # what an interrupted or diverged run leaves
+    return f"the last checkpoint ({folder.ckpt}) is kept" if Path(folder.ckpt).exists() else "no checkpoint was written yet (--ckpt-every)"
 
 
 def _loop(st: State, cfg: TrainConfig, step, folder: _RunFolder, bar, on_step, dev: torch.device) -> None:

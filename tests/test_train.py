@@ -141,7 +141,7 @@ def test_cli_dry_run_and_sample(ds, tmp_path):
 def test_resume_refuses_other_layout(ds, tmp_path):
     train(ds, tmp_path, TrainConfig(steps=2, ckpt_every=2, **SMALL), progress=False)
     other = tiny_dataset(tmp_path / "other", rotation="6d")
-    with pytest.raises(ValueError, match="another skeleton or channel layout"):
+    with pytest.raises(ValueError, match="another skeleton, channel layout or scaling"):
         train(other, tmp_path, TrainConfig(steps=4, ckpt_every=2, **SMALL), resume=True, progress=False)
     (tmp_path / "checkpoint.safetensors").write_bytes(b"garbage")
     with pytest.raises(ValueError, match="damaged"):

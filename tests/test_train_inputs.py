@@ -136,3 +136,17 @@ def test_the_baselines_refuse_the_gans_flags(data, tmp_path, capsys):
     assert cli.main(base + ["--model", "motion-encoder", "--resume"]) == 2
     assert "--resume (the encoder trains in minutes" in capsys.readouterr().err
     assert not (tmp_path / "r").exists()
+
+
+def test_a_resume_refuses_a_dataset_of_the_same_channels_and_other_scaling(data, tmp_path, capsys):
+    from dcmm.data import MotionDataset
+
+    run = tmp_path / "run"
+    assert cli.main(["train", "--data", str(data), "--out", str(run), "--steps", "2", "--ckpt-every", "2", *TINY]) == 0
+    ds = MotionDataset.load(data)
+    ds.spec.hi = ds.spec.hi * 3  # the same names, another scaling: its windows mean other poses
+    other = tmp_path / "scaled.safetensors"
+    ds.save(other)
+    capsys.readouterr()
+    assert cli.main(["train", "--data", str(other), "--out", str(run), "--resume", "--steps", "4", *TINY]) == 2
+    assert "another skeleton, channel layout or scaling" in capsys.readouterr().err
