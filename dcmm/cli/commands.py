@@ -44,9 +44,6 @@ from dcmm.transition import TransitionConfig, make_transition
 from dcmm.viewer import write_viewer_page_from_files
 
 
-_json_safe = json_safe
-
-
 # ---- what a command reads and writes, for check_outputs ---------------------------------------
 
 RUN_FILES = ("checkpoint.safetensors", "model.safetensors", "train.log")  # what a trainer writes in its --out
@@ -271,7 +268,7 @@ def cmd_keypose(a: argparse.Namespace) -> None:
     latent = _latent_path(a.out)
     save_latent(latent, r.z, r.detail, model=m, error=r.error, keys=[k.label for k in keys])
     if a.json:
-        report = _json_safe(r.to_json() | {"method": a.method, "bvh": str(a.out), "latent": str(latent),
+        report = json_safe(r.to_json() | {"method": a.method, "bvh": str(a.out), "latent": str(latent),
                                            "warp": None if warp is None else warp.to_json()})
         print(json.dumps(report, allow_nan=False))
         return

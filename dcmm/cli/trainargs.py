@@ -38,37 +38,37 @@ def _architecture(a: argparse.Namespace) -> dict:
     return {"g_widths": a.g_widths, "g_kernel": a.g_kernel, "d_widths": a.d_widths, "mbstd_group": a.mbstd_group}
 
 
+def _given(a: argparse.Namespace) -> dict:
+    """Every TrainConfig setting the user gave but steps and rates, by its flat name (None for those left out)."""
+    return {"loss": a.loss, "batch": a.batch, "seed": a.seed, "ema": a.ema, "r1_weight": a.r1,
+            "ckpt_every": a.ckpt_every, "preview_every": a.preview_every, "foot_weight": a.foot_weight,
+            "diversity_weight": a.diversity_weight, "imle_weight": a.imle_weight, "imle_pool": a.imle_pool,
+            "imle_refresh": a.imle_refresh} | _architecture(a)
+
+
+# What a resumed run takes from the flags from there on (the checkpoints record it); the rest of _given is fixed.
+SWITCHED_ON_RESUME = ("foot_weight", "diversity_weight", "mbstd_group", "imle_weight", "imle_pool", "imle_refresh",
+                      "ckpt_every", "preview_every")
+
+
 def _dcmm_config(a: argparse.Namespace, ds: MotionDataset, ckpt: Path) -> TrainConfig:
     """The run's TrainConfig: a resumed checkpoint's own (checked against the flags), else the flags'."""
-    arch = _architecture(a)
+    given = _given(a)
     if a.resume and ckpt.exists():
         cfg = checkpoint_config(ckpt)  # continue exactly with the settings the run started with
-        check_resume_config(ckpt, cfg, arch | {"bf16": True if a.bf16 else None, "loss": a.loss, "batch": a.batch,
-                                               "seed": a.seed, "ema": a.ema, "r1_weight": a.r1})
+        check_resume_config(ckpt, cfg, given | {"bf16": True if a.bf16 else None})
         # --lr on a resume is a step decay of both optimisers (D keeps its ratio to G unless --lr-d is given):
         # the run continues at that rate, and its checkpoints say so
         lr_d = cfg.lr_d * a.lr / cfg.lr if a.lr and a.lr_d is None and cfg.lr_d is not None else a.lr_d
         cfg = replace(cfg, steps=a.steps or cfg.steps, lr=a.lr or cfg.lr)
-        # the loss terms and the minibatch-std groups given: switched from here on; the checkpoints record them
-        switched = {"foot_weight": a.foot_weight, "diversity_weight": a.diversity_weight, "mbstd_group": a.mbstd_group,
-                    "lr_d": lr_d, "imle_weight": a.imle_weight, "imle_pool": a.imle_pool,
-                    "imle_refresh": a.imle_refresh, "ckpt_every": a.ckpt_every, "preview_every": a.preview_every}
+        switched = {k: given[k] for k in SWITCHED_ON_RESUME} | {"lr_d": lr_d}
         cfg = cfg.updated({k: v for k, v in switched.items() if v is not None})
     else:
         if a.init_from:
-            check_init_config(a.init_from, ds, arch)
+            check_init_config(a.init_from, ds, _architecture(a))
         steps, lr = _train_defaults(a)
-        d = TrainConfig()
-        cfg = TrainConfig(loss=a.loss or d.loss, steps=steps, batch=a.batch or d.batch, lr=lr, lr_d=a.lr_d,
-                          seed=d.seed if a.seed is None else a.seed, bf16=a.bf16, ema=d.ema if a.ema is None else a.ema,
-                          ckpt_every=a.ckpt_every or d.ckpt_every,
-                          preview_every=d.preview_every if a.preview_every is None else a.preview_every,
-                          r1_weight=d.r1_weight if a.r1 is None else a.r1, foot_weight=a.foot_weight or 0.0,
-                          diversity_weight=a.diversity_weight or 0.0,
-                          imle_weight=a.imle_weight or 0.0, imle_pool=a.imle_pool or TrainConfig.imle_pool,
-                          imle_refresh=a.imle_refresh or 0,
-                          init_from=a.init_from)
-        cfg = cfg.updated({k: v for k, v in arch.items() if v is not None})
+        cfg = TrainConfig(steps=steps, lr=lr, lr_d=a.lr_d, bf16=a.bf16, init_from=a.init_from)
+        cfg = cfg.updated({k: v for k, v in given.items() if v is not None})  # the rest: TrainConfig's defaults
     if a.dry_run:  # the model file named at the end is written even when resuming past 4 steps
         cfg = dry_run(ModelKind.DCMM, cfg, checkpoint_step(ckpt) if a.resume and ckpt.exists() else 0)
     return cfg

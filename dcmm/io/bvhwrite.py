@@ -22,6 +22,7 @@ def _fmt(v: float) -> str:
     """The shortest positional decimal that reads back as ``v`` exactly (1.87007e-05 -> 0.0000187007)."""
     return np.format_float_positional(float(v), trim="-")
 
+
 def root_positions_only(motion: Motion) -> Motion:
     """The same motion with position channels only on the joints whose translation moves (the root), their
     OFFSET zero, and every other joint's constant translation in its OFFSET: the layout three.js's BVHLoader

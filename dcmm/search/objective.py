@@ -13,6 +13,7 @@ frame (the paper's).
 from __future__ import annotations
 
 import math
+import sys
 
 import numpy as np
 import torch
@@ -21,6 +22,7 @@ from dcmm.errors import InputError
 from dcmm.features import FeatureSpec
 from dcmm.models import Decoder
 from dcmm.search.keys import Key
+from dcmm.search.warp import output_frame
 
 MAX_KEYS = 64  # keys of one search (or the clip's frames, for transitions' matched frames): each sizes the screen
 
@@ -163,7 +165,7 @@ def free_key_ties(keys: list[Key]) -> list[bool]:
 def check_timed_keys(keys: list[Key], D: int, out_fps: float | None = None, fps: float | None = None) -> None:
     """InputError if two timed pose keys counting a channel in common hold at one frame (of the model's clip,
     or given ``out_fps``, of the output at that rate): no pose meets both, and one was missed without a word."""
-    at = (lambda f: f) if out_fps is None else (lambda f: round(f * out_fps / fps))
+    at = (lambda f: f) if out_fps is None else (lambda f: output_frame(f, fps, out_fps, sys.maxsize))  # as the warp
     timed = [k for k in keys if k.frame is not None and k.pose is not None]
     for i, a in enumerate(timed):
         for b in timed[i + 1:]:
